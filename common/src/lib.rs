@@ -1,0 +1,18 @@
+//! mprd's pure core: the robot model, kinematic constraints, motion spaces, formations,
+//! inverse and forward kinematics. No I/O, no networking, no async: every function's result
+//! depends only on its arguments.
+
+pub mod constraints;
+pub mod describe;
+pub mod fleet;
+pub mod formation;
+pub mod forward;
+pub mod inverse;
+pub mod model;
+pub mod motion;
+pub mod subspace;
+pub mod twist;
+
+pub use model::{DefinitionError, RobotModel, Wheel, WheelKind, WheelMode};
+pub use subspace::Subspace;
+pub use twist::{Icr, Pose2, Twist, TwistShift};

@@ -1,0 +1,661 @@
+//! The robot model definition (SPEC §3, §8): wheels with their kind, fault mode, position in the
+//! robot frame Σ_R, steering offset and radius, plus the drive constants and motion limits that
+//! belong to the model rather than to code. Loaded from TOML (see `deploy/examples/`) and
+//! validated; every error names the origin (file), the line and the field.
+
+use serde::Deserialize;
+use std::fmt;
+use toml::Spanned;
+
+/// Minimum distance (m) between two wheels; closer ones count as "two wheels at one position".
+pub const MIN_WHEEL_SPACING: f64 = 1e-3;
+
+/// Kind of a wheel (SPEC §1, §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WheelKind {
+    /// Steered standard wheel: driven and steered (a wheel cell).
+    Steered,
+    /// Fixed standard wheel: driven, not steered (fault 1 by construction).
+    Fixed,
+    /// Passive castor (fault 4 by construction).
+    Castor,
+    /// Swedish/omni wheel: driven, rollers at `roller_angle`, not steered.
+    Swedish,
+}
+
+/// Operating mode of a steered wheel (SPEC §3 table).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WheelMode {
+    /// Drive and steering work.
+    Ok,
+    /// Fault 1: drive works, steering blocked at `beta`.
+    SteerBlocked,
+    /// Fault 2: wheel rolls freely, steering blocked at `beta`.
+    FreeSteerBlocked,
+    /// Fault 3: wheel blocked, steering works.
+    WheelBlocked,
+    /// Fault 4: wheel rolls freely, steering works.
+    Free,
+}
+
+impl WheelKind {
+    /// The TOML name of the kind.
+    pub fn name(self) -> &'static str {
+        match self {
+            WheelKind::Steered => "steered",
+            WheelKind::Fixed => "fixed",
+            WheelKind::Castor => "castor",
+            WheelKind::Swedish => "swedish",
+        }
+    }
+}
+
+impl WheelMode {
+    /// The TOML name of the mode.
+    pub fn name(self) -> &'static str {
+        match self {
+            WheelMode::Ok => "ok",
+            WheelMode::SteerBlocked => "steer_blocked",
+            WheelMode::FreeSteerBlocked => "free_steer_blocked",
+            WheelMode::WheelBlocked => "wheel_blocked",
+            WheelMode::Free => "free",
+        }
+    }
+}
+
+/// One wheel of a robot, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Wheel {
+    /// Cell id (unique within the robot).
+    pub id: u32,
+    /// Wheel kind.
+    pub kind: WheelKind,
+    /// Operating mode (always `Ok` for kinds other than `Steered`).
+    pub mode: WheelMode,
+    /// Position of the wheel's steering axis in Σ_R (m).
+    pub x: f64,
+    /// Position of the wheel's steering axis in Σ_R (m).
+    pub y: f64,
+    /// Fixed or blocked steering angle β (rad) for fixed wheels, faults 1/2 and swedish wheels.
+    pub beta: f64,
+    /// Steering offset β_os (rad): the commanded drive angle is β + β_os (SPEC §6).
+    pub offset: f64,
+    /// Wheel radius (m).
+    pub radius: f64,
+    /// Roller angle γ (rad) of a swedish wheel; 0 for other kinds.
+    pub roller_angle: f64,
+    /// CANopen node id of the wheel (drive) axis, if known.
+    pub drive_node: Option<u8>,
+    /// CANopen node id of the steering axis, if known.
+    pub steer_node: Option<u8>,
+}
+
+impl Wheel {
+    /// Distance l (m) of the wheel from the robot centre p0.
+    pub fn l(&self) -> f64 {
+        self.x.hypot(self.y)
+    }
+
+    /// Polar angle α (rad) of the wheel position in Σ_R (atan2, SPEC §4).
+    pub fn alpha(&self) -> f64 {
+        self.y.atan2(self.x)
+    }
+
+    /// Whether the steering of this wheel can be commanded (steered kind, steering working).
+    pub fn is_steerable(&self) -> bool {
+        self.kind == WheelKind::Steered && matches!(self.mode, WheelMode::Ok | WheelMode::WheelBlocked)
+    }
+
+    /// Whether the wheel's drive motor can be commanded.
+    pub fn is_driven(&self) -> bool {
+        match self.kind {
+            WheelKind::Steered => matches!(self.mode, WheelMode::Ok | WheelMode::SteerBlocked),
+            WheelKind::Fixed | WheelKind::Swedish => true,
+            WheelKind::Castor => false,
+        }
+    }
+}
+
+/// Drive constants of a wheel cell (SPEC §8): one source of truth for the unit conversions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveConstants {
+    /// Encoder counts per wheel revolution (2000 counts per motor turn × gear 91/6).
+    pub wheel_counts_per_rev: f64,
+    /// Encoder counts per steering cage revolution (48.148 counts per 0.1°).
+    pub steer_counts_per_rev: f64,
+}
+
+impl Default for DriveConstants {
+    fn default() -> Self {
+        DriveConstants {
+            wheel_counts_per_rev: 2000.0 * 91.0 / 6.0,
+            steer_counts_per_rev: 2000.0 * 91.0 / 6.0 * 40.0 / 7.0,
+        }
+    }
+}
+
+/// Motion limits of the robot's wheels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionLimits {
+    /// Largest wheel speed |ω| (rad/s).
+    pub wheel_speed: f64,
+    /// Largest steering rate |β̇| (rad/s).
+    pub steer_rate: f64,
+    /// Largest steering acceleration |β̈| (rad/s²).
+    pub steer_accel: f64,
+    /// Allowed steering angles [min, max] (rad), or `None` for endless steering.
+    pub steer_range: Option<(f64, f64)>,
+}
+
+impl Default for MotionLimits {
+    fn default() -> Self {
+        MotionLimits { wheel_speed: 20.0, steer_rate: 4.0, steer_accel: 40.0, steer_range: None }
+    }
+}
+
+/// A validated robot model: a name, its wheels in Σ_R, drive constants and limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotModel {
+    /// Robot name.
+    pub name: String,
+    /// Wheels, in file order.
+    pub wheels: Vec<Wheel>,
+    /// Unit conversion constants of the drives.
+    pub drive: DriveConstants,
+    /// Wheel and steering limits.
+    pub limits: MotionLimits,
+}
+
+/// A model or fleet definition error, naming where it is and what is wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub struct DefinitionError {
+    /// The file (or other origin) the definition came from.
+    pub origin: String,
+    /// 1-based line, where known.
+    pub line: Option<usize>,
+    /// What is wrong, naming the field.
+    pub message: String,
+}
+
+impl fmt::Display for DefinitionError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.line {
+            Some(line) => write!(f, "{}:{}: {}", self.origin, line, self.message),
+            None => write!(f, "{}: {}", self.origin, self.message),
+        }
+    }
+}
+
+/// Turns TOML text and spans into error locations.
+pub(crate) struct Source<'a> {
+    pub origin: &'a str,
+    pub text: &'a str,
+}
+
+impl Source<'_> {
+    pub fn line_of(&self, offset: usize) -> usize {
+        let end = offset.min(self.text.len());
+        self.text.as_bytes()[..end].iter().filter(|&&b| b == b'\n').count() + 1
+    }
+
+    pub fn error(&self, offset: Option<usize>, message: impl Into<String>) -> DefinitionError {
+        DefinitionError {
+            origin: self.origin.to_string(),
+            line: offset.map(|o| self.line_of(o)),
+            message: message.into(),
+        }
+    }
+
+    pub fn toml_error(&self, e: &toml::de::Error) -> DefinitionError {
+        let message = e.message().trim().to_string();
+        self.error(e.span().map(|s| s.start), message)
+    }
+}
+
+/// A wheel table as written in TOML.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawWheel {
+    id: u32,
+    kind: WheelKind,
+    mode: Option<WheelMode>,
+    x: Option<f64>,
+    y: Option<f64>,
+    l: Option<f64>,
+    alpha: Option<f64>,
+    beta: Option<f64>,
+    offset: Option<f64>,
+    radius: f64,
+    roller_angle: Option<f64>,
+    drive_node: Option<u8>,
+    steer_node: Option<u8>,
+}
+
+/// The `[drive]` table.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawDrive {
+    wheel_counts_per_rev: Option<f64>,
+    steer_counts_per_rev: Option<f64>,
+}
+
+/// The `[limits]` table.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawLimits {
+    wheel_speed: Option<f64>,
+    steer_rate: Option<f64>,
+    steer_accel: Option<f64>,
+    steer_range: Option<[f64; 2]>,
+}
+
+/// A robot model file as written in TOML.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawModel {
+    name: String,
+    drive: Option<Spanned<RawDrive>>,
+    limits: Option<Spanned<RawLimits>>,
+    #[serde(default)]
+    wheel: Vec<Spanned<RawWheel>>,
+}
+
+impl RobotModel {
+    /// Parses and validates a robot model from TOML text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<RobotModel, DefinitionError> {
+        let src = Source { origin, text };
+        let raw: RawModel = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
+        build_model(&src, raw.name, raw.drive.as_ref(), raw.limits.as_ref(), &raw.wheel)
+    }
+
+    /// The wheel with cell id `id`, if any.
+    pub fn wheel(&self, id: u32) -> Option<&Wheel> {
+        self.wheels.iter().find(|w| w.id == id)
+    }
+
+    /// Writes the model as TOML that [`RobotModel::from_toml_str`] accepts.
+    pub fn to_toml(&self) -> String {
+        use fmt::Write;
+        let mut out = String::new();
+        let _ = writeln!(out, "name = {}", toml_string(&self.name));
+        let _ = writeln!(out, "\n[drive]");
+        let _ = writeln!(out, "wheel_counts_per_rev = {:?}", self.drive.wheel_counts_per_rev);
+        let _ = writeln!(out, "steer_counts_per_rev = {:?}", self.drive.steer_counts_per_rev);
+        let _ = writeln!(out, "\n[limits]");
+        let _ = writeln!(out, "wheel_speed = {:?}", self.limits.wheel_speed);
+        let _ = writeln!(out, "steer_rate = {:?}", self.limits.steer_rate);
+        let _ = writeln!(out, "steer_accel = {:?}", self.limits.steer_accel);
+        if let Some((lo, hi)) = self.limits.steer_range {
+            let _ = writeln!(out, "steer_range = [{lo:?}, {hi:?}]");
+        }
+        for w in &self.wheels {
+            let _ = writeln!(out, "\n[[wheel]]");
+            let _ = writeln!(out, "id = {}", w.id);
+            let _ = writeln!(out, "kind = \"{}\"", w.kind.name());
+            let _ = writeln!(out, "mode = \"{}\"", w.mode.name());
+            let _ = writeln!(out, "x = {:?}", w.x);
+            let _ = writeln!(out, "y = {:?}", w.y);
+            let _ = writeln!(out, "beta = {:?}", w.beta);
+            let _ = writeln!(out, "offset = {:?}", w.offset);
+            let _ = writeln!(out, "radius = {:?}", w.radius);
+            if w.kind == WheelKind::Swedish {
+                let _ = writeln!(out, "roller_angle = {:?}", w.roller_angle);
+            }
+            if let Some(n) = w.drive_node {
+                let _ = writeln!(out, "drive_node = {n}");
+            }
+            if let Some(n) = w.steer_node {
+                let _ = writeln!(out, "steer_node = {n}");
+            }
+        }
+        out
+    }
+}
+
+fn toml_string(s: &str) -> String {
+    let escaped: String = s
+        .chars()
+        .flat_map(|c| match c {
+            '"' => vec!['\\', '"'],
+            '\\' => vec!['\\', '\\'],
+            c if c.is_control() => format!("\\u{:04X}", c as u32).chars().collect(),
+            c => vec![c],
+        })
+        .collect();
+    format!("\"{escaped}\"")
+}
+
+fn finite(src: &Source, at: usize, field: &str, value: f64) -> Result<f64, DefinitionError> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(src.error(Some(at), format!("{field} must be a finite number (got {value})")))
+    }
+}
+
+fn positive(src: &Source, at: usize, field: &str, value: f64) -> Result<f64, DefinitionError> {
+    let v = finite(src, at, field, value)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(src.error(Some(at), format!("{field} must be greater than zero (got {v})")))
+    }
+}
+
+/// Validates the parts of a model (shared by model files and inline fleet robots).
+pub(crate) fn build_model(
+    src: &Source,
+    name: String,
+    drive: Option<&Spanned<RawDrive>>,
+    limits: Option<&Spanned<RawLimits>>,
+    raw_wheels: &[Spanned<RawWheel>],
+) -> Result<RobotModel, DefinitionError> {
+    if name.trim().is_empty() {
+        return Err(src.error(None, "name must not be empty"));
+    }
+    if raw_wheels.is_empty() {
+        return Err(src.error(None, format!("robot '{name}' has no [[wheel]] tables")));
+    }
+    let mut constants = DriveConstants::default();
+    if let Some(d) = drive {
+        let at = d.span().start;
+        if let Some(v) = d.get_ref().wheel_counts_per_rev {
+            constants.wheel_counts_per_rev = positive(src, at, "drive.wheel_counts_per_rev", v)?;
+        }
+        if let Some(v) = d.get_ref().steer_counts_per_rev {
+            constants.steer_counts_per_rev = positive(src, at, "drive.steer_counts_per_rev", v)?;
+        }
+    }
+    let mut lim = MotionLimits::default();
+    if let Some(l) = limits {
+        let at = l.span().start;
+        let raw = l.get_ref();
+        if let Some(v) = raw.wheel_speed {
+            lim.wheel_speed = positive(src, at, "limits.wheel_speed", v)?;
+        }
+        if let Some(v) = raw.steer_rate {
+            lim.steer_rate = positive(src, at, "limits.steer_rate", v)?;
+        }
+        if let Some(v) = raw.steer_accel {
+            lim.steer_accel = positive(src, at, "limits.steer_accel", v)?;
+        }
+        if let Some([lo, hi]) = raw.steer_range {
+            let lo = finite(src, at, "limits.steer_range[0]", lo)?;
+            let hi = finite(src, at, "limits.steer_range[1]", hi)?;
+            if hi - lo < std::f64::consts::PI {
+                return Err(src.error(
+                    Some(at),
+                    format!(
+                        "limits.steer_range [{lo}, {hi}] must span at least π rad, or some \
+                         directions cannot be steered to"
+                    ),
+                ));
+            }
+            if lo > 0.0 || hi < 0.0 {
+                return Err(src.error(Some(at), "limits.steer_range must contain β = 0"));
+            }
+            lim.steer_range = Some((lo, hi));
+        }
+    }
+    let mut wheels: Vec<Wheel> = Vec::with_capacity(raw_wheels.len());
+    for spanned in raw_wheels {
+        let at = spanned.span().start;
+        let wheel = build_wheel(src, at, spanned.get_ref())?;
+        let line = src.line_of(at);
+        if wheels.iter().any(|w| w.id == wheel.id) {
+            return Err(src.error(Some(at), format!("wheel id {} is used twice", wheel.id)));
+        }
+        if let Some(other) = wheels
+            .iter()
+            .find(|w| (w.x - wheel.x).hypot(w.y - wheel.y) < MIN_WHEEL_SPACING)
+        {
+            return Err(src.error(
+                Some(at),
+                format!(
+                    "wheel {} is at the same position ({:.4}, {:.4}) as wheel {}",
+                    wheel.id, wheel.x, wheel.y, other.id
+                ),
+            ));
+        }
+        for node in [wheel.drive_node, wheel.steer_node].into_iter().flatten() {
+            let clash = wheels.iter().find(|w| w.drive_node == Some(node) || w.steer_node == Some(node));
+            if let Some(other) = clash {
+                return Err(src.error(
+                    Some(at),
+                    format!("wheel {}: CANopen node {node} is already used by wheel {}", wheel.id, other.id),
+                ));
+            }
+        }
+        if wheel.drive_node.is_some() && wheel.drive_node == wheel.steer_node {
+            return Err(src.error(
+                Some(at),
+                format!("wheel {}: drive_node and steer_node must differ (line {line})", wheel.id),
+            ));
+        }
+        wheels.push(wheel);
+    }
+    Ok(RobotModel { name, wheels, drive: constants, limits: lim })
+}
+
+fn build_wheel(src: &Source, at: usize, raw: &RawWheel) -> Result<Wheel, DefinitionError> {
+    let id = raw.id;
+    let field = |f: &str| format!("wheel {id}: {f}");
+    let (x, y) = match (raw.x, raw.y, raw.l, raw.alpha) {
+        (Some(x), Some(y), None, None) => {
+            (finite(src, at, &field("x"), x)?, finite(src, at, &field("y"), y)?)
+        }
+        (None, None, Some(l), Some(alpha)) => {
+            let l = finite(src, at, &field("l"), l)?;
+            let alpha = finite(src, at, &field("alpha"), alpha)?;
+            if l < 0.0 {
+                return Err(src.error(Some(at), format!("{} must not be negative (got {l})", field("l"))));
+            }
+            (l * alpha.cos(), l * alpha.sin())
+        }
+        (None, None, None, None) => {
+            return Err(src.error(Some(at), format!("wheel {id}: give its position as x and y, or as l and alpha")))
+        }
+        _ => {
+            return Err(src.error(
+                Some(at),
+                format!("wheel {id}: give either both x and y or both l and alpha, not a mix"),
+            ))
+        }
+    };
+    let radius = positive(src, at, &field("radius"), raw.radius)?;
+    let offset = finite(src, at, &field("offset"), raw.offset.unwrap_or(0.0))?;
+    let mode = raw.mode.unwrap_or(WheelMode::Ok);
+    if raw.kind != WheelKind::Steered && mode != WheelMode::Ok {
+        return Err(src.error(
+            Some(at),
+            format!("wheel {id}: mode '{}' applies only to steered wheels, this one is {}", mode.name(), raw.kind.name()),
+        ));
+    }
+    let needs_beta = matches!(raw.kind, WheelKind::Fixed)
+        || matches!(mode, WheelMode::SteerBlocked | WheelMode::FreeSteerBlocked);
+    let beta = match raw.beta {
+        Some(b) => finite(src, at, &field("beta"), b)?,
+        None if needs_beta => {
+            return Err(src.error(
+                Some(at),
+                format!("wheel {id}: beta (the fixed or blocked steering angle) is required for this kind/mode"),
+            ))
+        }
+        None => 0.0,
+    };
+    let roller_angle = match (raw.kind, raw.roller_angle) {
+        (WheelKind::Swedish, Some(g)) => {
+            let g = finite(src, at, &field("roller_angle"), g)?;
+            if g.cos().abs() < 1e-3 {
+                return Err(src.error(
+                    Some(at),
+                    format!("wheel {id}: roller_angle {g} rad puts the rollers parallel to the axle; the wheel could not drive"),
+                ));
+            }
+            g
+        }
+        (WheelKind::Swedish, None) => 0.0,
+        (_, Some(_)) => {
+            return Err(src.error(Some(at), format!("wheel {id}: roller_angle applies only to swedish wheels")))
+        }
+        (_, None) => 0.0,
+    };
+    for (name, node) in [("drive_node", raw.drive_node), ("steer_node", raw.steer_node)] {
+        if let Some(n) = node {
+            if !(1..=127).contains(&n) {
+                return Err(src.error(Some(at), format!("wheel {id}: {name} must be a CANopen node id 1..127 (got {n})")));
+            }
+        }
+    }
+    Ok(Wheel {
+        id,
+        kind: raw.kind,
+        mode,
+        x,
+        y,
+        beta,
+        offset,
+        radius,
+        roller_angle,
+        drive_node: raw.drive_node,
+        steer_node: raw.steer_node,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+name = "robot1"
+[[wheel]]
+id = 1
+kind = "steered"
+x = 0.26
+y = 0.0
+offset = -1.5708
+radius = 0.05
+drive_node = 1
+steer_node = 2
+[[wheel]]
+id = 2
+kind = "fixed"
+l = 0.26
+alpha = 2.0943951
+beta = 0.0
+radius = 0.05
+[[wheel]]
+id = 3
+kind = "castor"
+x = -0.13
+y = -0.2252
+radius = 0.03
+"#;
+
+    fn err(text: &str) -> String {
+        match RobotModel::from_toml_str(text, "r.toml") {
+            Ok(_) => panic!("expected an error for:\n{text}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn loads_a_valid_model() {
+        let m = RobotModel::from_toml_str(GOOD, "r.toml").expect("valid");
+        assert_eq!(m.name, "robot1");
+        assert_eq!(m.wheels.len(), 3);
+        assert!((m.wheels[1].x + 0.13).abs() < 1e-6 && (m.wheels[1].y - 0.22517).abs() < 1e-4);
+        assert!((m.wheels[0].l() - 0.26).abs() < 1e-12 && m.wheels[0].alpha() == 0.0);
+        assert_eq!(m.wheels[0].drive_node, Some(1));
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let m = RobotModel::from_toml_str(GOOD, "r.toml").expect("valid");
+        let again = RobotModel::from_toml_str(&m.to_toml(), "again.toml").expect("valid");
+        assert_eq!(m, again);
+    }
+
+    #[test]
+    fn unknown_kind_names_line() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"hover\"\nx = 0.0\ny = 0.0\nradius = 0.05\n");
+        assert!(e.starts_with("r.toml:4:") && e.contains("unknown variant"), "{e}");
+    }
+
+    #[test]
+    fn missing_field_is_named() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\n");
+        assert!(e.contains("missing field `radius`"), "{e}");
+    }
+
+    #[test]
+    fn unknown_field_is_rejected() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.05\nradious = 1\n");
+        assert!(e.contains("radious"), "{e}");
+    }
+
+    #[test]
+    fn duplicate_ids_rejected() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.05\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 1.0\ny = 0.0\nradius = 0.05\n");
+        assert!(e.starts_with("r.toml:8:") && e.contains("wheel id 1 is used twice"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_rejected() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = nan\ny = 0.0\nradius = 0.05\n");
+        assert!(e.contains("wheel 1: x must be a finite number"), "{e}");
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = inf\nradius = 0.05\n");
+        assert!(e.contains("wheel 1: y must be a finite number"), "{e}");
+    }
+
+    #[test]
+    fn zero_radius_rejected() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.0\n");
+        assert!(e.contains("wheel 1: radius must be greater than zero"), "{e}");
+    }
+
+    #[test]
+    fn two_wheels_at_one_position_rejected() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\n[[wheel]]\nid = 2\nkind = \"steered\"\nl = 0.1\nalpha = 0.0\nradius = 0.05\n");
+        assert!(e.contains("wheel 2 is at the same position") && e.contains("wheel 1"), "{e}");
+    }
+
+    #[test]
+    fn position_must_be_complete_and_unmixed() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\nradius = 0.05\n");
+        assert!(e.contains("not a mix"), "{e}");
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nradius = 0.05\n");
+        assert!(e.contains("give its position"), "{e}");
+    }
+
+    #[test]
+    fn blocked_modes_need_beta_and_modes_need_steered() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nmode = \"steer_blocked\"\nx = 0.1\ny = 0.0\nradius = 0.05\n");
+        assert!(e.contains("beta"), "{e}");
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"castor\"\nmode = \"free\"\nx = 0.1\ny = 0.0\nradius = 0.05\n");
+        assert!(e.contains("applies only to steered"), "{e}");
+    }
+
+    #[test]
+    fn node_ids_checked() {
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\ndrive_node = 3\n[[wheel]]\nid = 2\nkind = \"steered\"\nx = 0.5\ny = 0.0\nradius = 0.05\nsteer_node = 3\n");
+        assert!(e.contains("node 3 is already used by wheel 1"), "{e}");
+        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\ndrive_node = 0\n");
+        assert!(e.contains("1..127"), "{e}");
+    }
+
+    #[test]
+    fn no_wheels_and_bad_limits_rejected() {
+        assert!(err("name = \"r\"\n").contains("no [[wheel]]"));
+        let e = err("name = \"r\"\n[limits]\nsteer_range = [-1.0, 1.0]\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\n");
+        assert!(e.starts_with("r.toml:2:") && e.contains("at least π"), "{e}");
+    }
+
+    #[test]
+    fn syntax_error_names_line() {
+        let e = err("name = \"r\"\n[[wheel]\nid = 1\n");
+        assert!(e.starts_with("r.toml:2:"), "{e}");
+    }
+}
