@@ -23,7 +23,13 @@ const SMALL: f64 = 1e-9;
 
 fn direction(dx: f64, dy: f64, names: &FrameNames) -> String {
     let angle = dy.atan2(dx).to_degrees();
-    let folded = if angle <= -90.0 + 1e-6 { angle + 180.0 } else if angle > 90.0 + 1e-6 { angle - 180.0 } else { angle };
+    let folded = if angle <= -90.0 + 1e-6 {
+        angle + 180.0
+    } else if angle > 90.0 + 1e-6 {
+        angle - 180.0
+    } else {
+        angle
+    };
     if folded.abs() < 1e-6 {
         names.x.to_string()
     } else if (folded.abs() - 90.0).abs() < 1e-6 {
@@ -45,7 +51,7 @@ fn point(x: f64, y: f64, names: &FrameNames) -> String {
 pub fn describe(b: &Subspace, names: &FrameNames) -> String {
     match b.dim() {
         0 => "no motion at all".to_string(),
-        3 => format!("any planar motion: translate in any direction and rotate about any point (omnidirectional)"),
+        3 => "any planar motion: translate in any direction and rotate about any point (omnidirectional)".to_string(),
         1 => {
             let v = b.basis()[0];
             if v.z.abs() < SMALL {

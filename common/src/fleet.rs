@@ -84,8 +84,9 @@ impl Fleet {
                             format!("robot {}: [drive] and [limits] belong in the model file '{path}'", index + 1),
                         ));
                     }
-                    let (model_text, model_origin) = load(path)
-                        .map_err(|e| src.error(Some(at), format!("robot {}: cannot read model '{path}': {e}", index + 1)))?;
+                    let (model_text, model_origin) = load(path).map_err(|e| {
+                        src.error(Some(at), format!("robot {}: cannot read model '{path}': {e}", index + 1))
+                    })?;
                     RobotModel::from_toml_str(&model_text, &model_origin)?
                 }
                 (None, Some(wheels)) => {
@@ -93,16 +94,24 @@ impl Fleet {
                     build_model(&src, name, r.drive.as_ref(), r.limits.as_ref(), wheels)?
                 }
                 (Some(_), Some(_)) => {
-                    return Err(src.error(Some(at), format!("robot {}: give either model = \"…\" or [[robot.wheel]] tables, not both", index + 1)))
+                    return Err(src.error(
+                        Some(at),
+                        format!("robot {}: give either model = \"…\" or [[robot.wheel]] tables, not both", index + 1),
+                    ))
                 }
                 (None, None) => {
-                    return Err(src.error(Some(at), format!("robot {}: needs model = \"…\" or [[robot.wheel]] tables", index + 1)))
+                    return Err(src.error(
+                        Some(at),
+                        format!("robot {}: needs model = \"…\" or [[robot.wheel]] tables", index + 1),
+                    ))
                 }
             };
             let name = r.name.clone().unwrap_or_else(|| model.name.clone());
             let [x, y, theta] = *r.pose.get_ref();
             if !(x.is_finite() && y.is_finite() && theta.is_finite()) {
-                return Err(src.error(Some(r.pose.span().start), format!("robot '{name}': pose must be three finite numbers")));
+                return Err(
+                    src.error(Some(r.pose.span().start), format!("robot '{name}': pose must be three finite numbers"))
+                );
             }
             if robots.iter().any(|o| o.name == name) {
                 return Err(src.error(Some(at), format!("robot name '{name}' is used twice")));
@@ -134,7 +143,7 @@ y = 0.0
 radius = 0.05
 [[robot]]
 name = "b"
-pose = [-0.13, 0.0, 3.14159]
+pose = [-0.13, 0.0, 3.0]
 [[robot.wheel]]
 id = 2
 kind = "steered"
@@ -148,7 +157,7 @@ radius = 0.05
         let f = Fleet::from_toml_str(INLINE, "f.toml", &mut no_files).expect("valid");
         assert_eq!(f.robots.len(), 2);
         assert_eq!(f.robots[1].name, "b");
-        assert_eq!(f.robots[1].pose.theta, 3.14159);
+        assert_eq!(f.robots[1].pose.theta, 3.0);
     }
 
     #[test]
@@ -156,7 +165,10 @@ radius = 0.05
         let text = "name = \"f\"\n[[robot]]\nmodel = \"m.toml\"\npose = [0.0, 0.0, 0.0]\n";
         let mut load = |p: &str| -> Result<LoadedText, String> {
             assert_eq!(p, "m.toml");
-            Ok(("name = \"m\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.0\n".into(), "dir/m.toml".into()))
+            Ok((
+                "name = \"m\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.0\n".into(),
+                "dir/m.toml".into(),
+            ))
         };
         let e = Fleet::from_toml_str(text, "f.toml", &mut load).expect_err("radius 0");
         assert!(e.to_string().starts_with("dir/m.toml:"), "{e}");
@@ -164,15 +176,20 @@ radius = 0.05
 
     #[test]
     fn errors_name_the_robot() {
-        let e = Fleet::from_toml_str("name = \"f\"\n[[robot]]\nmodel = \"x.toml\"\npose = [0.0, 0.0, 0.0]\n", "f.toml", &mut no_files)
-            .expect_err("missing file");
+        let e = Fleet::from_toml_str(
+            "name = \"f\"\n[[robot]]\nmodel = \"x.toml\"\npose = [0.0, 0.0, 0.0]\n",
+            "f.toml",
+            &mut no_files,
+        )
+        .expect_err("missing file");
         assert!(e.to_string().contains("cannot read model 'x.toml'"), "{e}");
         let e = Fleet::from_toml_str("name = \"f\"\n", "f.toml", &mut no_files).expect_err("empty");
         assert!(e.to_string().contains("no [[robot]]"), "{e}");
         let dup = INLINE.replace("name = \"b\"", "name = \"a\"");
         let e = Fleet::from_toml_str(&dup, "f.toml", &mut no_files).expect_err("duplicate");
         assert!(e.to_string().contains("'a' is used twice"), "{e}");
-        let e = Fleet::from_toml_str("name = \"f\"\n[[robot]]\npose = [0.0, 0.0]\n", "f.toml", &mut no_files).expect_err("short pose");
+        let e = Fleet::from_toml_str("name = \"f\"\n[[robot]]\npose = [0.0, 0.0]\n", "f.toml", &mut no_files)
+            .expect_err("short pose");
         assert!(e.to_string().starts_with("f.toml:3:"), "{e}");
     }
 }

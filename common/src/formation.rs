@@ -5,7 +5,7 @@
 use crate::fleet::Fleet;
 use crate::motion::MotionSpaces;
 use crate::subspace::Subspace;
-use crate::twist::{formation_centre_in_robot, Pose2, Twist, TwistShift};
+use crate::twist::{formation_centre_in_robot, wrap_angle, Pose2, Twist, TwistShift};
 
 /// The old host's shift parameters of a robot (SPEC §5): polar position (l m, α rad) of p0,m in
 /// Σ_R,i, and γ = rotation of Σ_R,m against Σ_R,i = −θ_i (rad).
@@ -23,7 +23,7 @@ impl ShiftParameters {
     /// The shift parameters of a robot whose frame has `pose` in Σ_R,m.
     pub fn of(pose: Pose2) -> Self {
         let (x, y) = formation_centre_in_robot(pose);
-        ShiftParameters { l: x.hypot(y), alpha: y.atan2(x), gamma: -pose.theta }
+        ShiftParameters { l: x.hypot(y), alpha: wrap_angle(y.atan2(x)), gamma: wrap_angle(-pose.theta) + 0.0 }
     }
 }
 
@@ -92,11 +92,8 @@ impl Formation {
 
     /// Builds the formation of a fleet, computing each robot's motion spaces.
     pub fn of_fleet(fleet: &Fleet, tolerance: f64) -> Self {
-        let robots: Vec<(String, Pose2, MotionSpaces)> = fleet
-            .robots
-            .iter()
-            .map(|r| (r.name.clone(), r.pose, MotionSpaces::of(&r.model, tolerance)))
-            .collect();
+        let robots: Vec<(String, Pose2, MotionSpaces)> =
+            fleet.robots.iter().map(|r| (r.name.clone(), r.pose, MotionSpaces::of(&r.model, tolerance))).collect();
         Formation::new(&robots, tolerance)
     }
 

@@ -151,9 +151,11 @@ fn nearest_representative(angle: f64, reference: f64, range: Option<(f64, f64)>)
             }
             // The nearest one is outside: try the neighbours on either side.
             let candidates = [best - TAU, best + TAU];
-            let inside = candidates.iter().copied().filter(|c| (lo..=hi).contains(c)).min_by(|a, b| {
-                (a - reference).abs().total_cmp(&(b - reference).abs())
-            });
+            let inside = candidates
+                .iter()
+                .copied()
+                .filter(|c| (lo..=hi).contains(c))
+                .min_by(|a, b| (a - reference).abs().total_cmp(&(b - reference).abs()));
             match inside {
                 Some(c) => (c, true),
                 None => (best.clamp(lo, hi), false),
@@ -253,7 +255,13 @@ impl InverseKinematics {
     /// Solves one cycle: from the previous state `prev`, the twist `xi` (at p0 in Σ_R) and the
     /// cycle time `dt` (s), writes the next state into `next` (which must have one entry per
     /// wheel, e.g. a clone of [`InverseKinematics::initial_state`]). Does not allocate.
-    pub fn solve(&self, prev: &SteeringState, xi: Twist, dt: f64, next: &mut SteeringState) -> Result<IkReport, IkError> {
+    pub fn solve(
+        &self,
+        prev: &SteeringState,
+        xi: Twist,
+        dt: f64,
+        next: &mut SteeringState,
+    ) -> Result<IkReport, IkError> {
         let n = self.wheels.len();
         for given in [prev.wheels.len(), next.wheels.len()] {
             if given != n {
@@ -374,7 +382,7 @@ mod tests {
     }
 
     fn single_wheel() -> RobotModel {
-        model("name = \"w\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\noffset = -1.5707963\nradius = 0.05\n")
+        model("name = \"w\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\noffset = -1.25\nradius = 0.05\n")
     }
 
     #[test]
@@ -387,7 +395,7 @@ mod tests {
         let s = next.wheels[0];
         assert!((s.beta - (0.4f64.atan2(0.3) + FRAC_PI_2)).abs() < 1e-12);
         assert!((s.omega - 0.5 / 0.05).abs() < 1e-12);
-        assert!((s.drive_angle - (s.beta - 1.5707963)).abs() < 1e-12);
+        assert!((s.drive_angle - (s.beta - 1.25)).abs() < 1e-12);
     }
 
     #[test]

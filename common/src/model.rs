@@ -407,10 +407,7 @@ pub(crate) fn build_model(
         if wheels.iter().any(|w| w.id == wheel.id) {
             return Err(src.error(Some(at), format!("wheel id {} is used twice", wheel.id)));
         }
-        if let Some(other) = wheels
-            .iter()
-            .find(|w| (w.x - wheel.x).hypot(w.y - wheel.y) < MIN_WHEEL_SPACING)
-        {
+        if let Some(other) = wheels.iter().find(|w| (w.x - wheel.x).hypot(w.y - wheel.y) < MIN_WHEEL_SPACING) {
             return Err(src.error(
                 Some(at),
                 format!(
@@ -429,10 +426,9 @@ pub(crate) fn build_model(
             }
         }
         if wheel.drive_node.is_some() && wheel.drive_node == wheel.steer_node {
-            return Err(src.error(
-                Some(at),
-                format!("wheel {}: drive_node and steer_node must differ (line {line})", wheel.id),
-            ));
+            return Err(
+                src.error(Some(at), format!("wheel {}: drive_node and steer_node must differ (line {line})", wheel.id))
+            );
         }
         wheels.push(wheel);
     }
@@ -443,9 +439,7 @@ fn build_wheel(src: &Source, at: usize, raw: &RawWheel) -> Result<Wheel, Definit
     let id = raw.id;
     let field = |f: &str| format!("wheel {id}: {f}");
     let (x, y) = match (raw.x, raw.y, raw.l, raw.alpha) {
-        (Some(x), Some(y), None, None) => {
-            (finite(src, at, &field("x"), x)?, finite(src, at, &field("y"), y)?)
-        }
+        (Some(x), Some(y), None, None) => (finite(src, at, &field("x"), x)?, finite(src, at, &field("y"), y)?),
         (None, None, Some(l), Some(alpha)) => {
             let l = finite(src, at, &field("l"), l)?;
             let alpha = finite(src, at, &field("alpha"), alpha)?;
@@ -458,10 +452,9 @@ fn build_wheel(src: &Source, at: usize, raw: &RawWheel) -> Result<Wheel, Definit
             return Err(src.error(Some(at), format!("wheel {id}: give its position as x and y, or as l and alpha")))
         }
         _ => {
-            return Err(src.error(
-                Some(at),
-                format!("wheel {id}: give either both x and y or both l and alpha, not a mix"),
-            ))
+            return Err(
+                src.error(Some(at), format!("wheel {id}: give either both x and y or both l and alpha, not a mix"))
+            )
         }
     };
     let radius = positive(src, at, &field("radius"), raw.radius)?;
@@ -470,11 +463,15 @@ fn build_wheel(src: &Source, at: usize, raw: &RawWheel) -> Result<Wheel, Definit
     if raw.kind != WheelKind::Steered && mode != WheelMode::Ok {
         return Err(src.error(
             Some(at),
-            format!("wheel {id}: mode '{}' applies only to steered wheels, this one is {}", mode.name(), raw.kind.name()),
+            format!(
+                "wheel {id}: mode '{}' applies only to steered wheels, this one is {}",
+                mode.name(),
+                raw.kind.name()
+            ),
         ));
     }
-    let needs_beta = matches!(raw.kind, WheelKind::Fixed)
-        || matches!(mode, WheelMode::SteerBlocked | WheelMode::FreeSteerBlocked);
+    let needs_beta =
+        matches!(raw.kind, WheelKind::Fixed) || matches!(mode, WheelMode::SteerBlocked | WheelMode::FreeSteerBlocked);
     let beta = match raw.beta {
         Some(b) => finite(src, at, &field("beta"), b)?,
         None if needs_beta => {
@@ -505,7 +502,9 @@ fn build_wheel(src: &Source, at: usize, raw: &RawWheel) -> Result<Wheel, Definit
     for (name, node) in [("drive_node", raw.drive_node), ("steer_node", raw.steer_node)] {
         if let Some(n) = node {
             if !(1..=127).contains(&n) {
-                return Err(src.error(Some(at), format!("wheel {id}: {name} must be a CANopen node id 1..127 (got {n})")));
+                return Err(
+                    src.error(Some(at), format!("wheel {id}: {name} must be a CANopen node id 1..127 (got {n})"))
+                );
             }
         }
     }
@@ -592,7 +591,8 @@ radius = 0.03
 
     #[test]
     fn unknown_field_is_rejected() {
-        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.05\nradious = 1\n");
+        let e =
+            err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.05\nradious = 1\n");
         assert!(e.contains("radious"), "{e}");
     }
 
@@ -634,7 +634,9 @@ radius = 0.03
     fn blocked_modes_need_beta_and_modes_need_steered() {
         let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nmode = \"steer_blocked\"\nx = 0.1\ny = 0.0\nradius = 0.05\n");
         assert!(e.contains("beta"), "{e}");
-        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"castor\"\nmode = \"free\"\nx = 0.1\ny = 0.0\nradius = 0.05\n");
+        let e = err(
+            "name = \"r\"\n[[wheel]]\nid = 1\nkind = \"castor\"\nmode = \"free\"\nx = 0.1\ny = 0.0\nradius = 0.05\n",
+        );
         assert!(e.contains("applies only to steered"), "{e}");
     }
 
@@ -642,7 +644,9 @@ radius = 0.03
     fn node_ids_checked() {
         let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\ndrive_node = 3\n[[wheel]]\nid = 2\nkind = \"steered\"\nx = 0.5\ny = 0.0\nradius = 0.05\nsteer_node = 3\n");
         assert!(e.contains("node 3 is already used by wheel 1"), "{e}");
-        let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\ndrive_node = 0\n");
+        let e = err(
+            "name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\ndrive_node = 0\n",
+        );
         assert!(e.contains("1..127"), "{e}");
     }
 

@@ -63,7 +63,7 @@ impl Mobility {
         }
         let mut steerability = 0;
         // Two different generic combinations guard against a wheel sitting on the ICR of one.
-        for weights in [[1.0, 0.414_213_56, 0.141_592_65], [0.318_309_9, -1.0, 0.577_215_66]] {
+        for weights in [[1.0, 0.414_213_56, 0.141_592_65], [0.293_847_1, -1.0, 0.577_215_66]] {
             let generic: Vector3<f64> = z.basis().iter().zip(weights).fold(Vector3::zeros(), |acc, (b, w)| acc + b * w);
             let xi = Twist::from_vector(generic);
             let mut rows: Vec<RowVector3<f64>> = z.complement().basis().iter().map(|b| b.transpose()).collect();

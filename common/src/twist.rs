@@ -139,11 +139,7 @@ impl Pose2 {
         let dx_body = (a * local.vx - b * local.vy) * dt;
         let dy_body = (b * local.vx + a * local.vy) * dt;
         let (s, c) = self.theta.sin_cos();
-        Pose2::new(
-            self.x + c * dx_body - s * dy_body,
-            self.y + s * dx_body + c * dy_body,
-            self.theta + dtheta,
-        )
+        Pose2::new(self.x + c * dx_body - s * dy_body, self.y + s * dx_body + c * dy_body, self.theta + dtheta)
     }
 
     /// The constant local (body) twist that moves this pose to `target` in `dt` seconds:

@@ -1,1 +1,143 @@
-fn main(){}
+//! `mprd-host`: the operator's command line. Offline analysis of robot models and fleets
+//! (`model`, `fleet`).
+
+mod analysis;
+mod text;
+
+use analysis::{analyse_fleet, analyse_model, AnalysisSettings};
+use anyhow::{anyhow, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use mprd_common::fleet::Fleet;
+use mprd_common::subspace::DEFAULT_TOLERANCE;
+use mprd_common::{RobotModel, Twist};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// mprd host: configure, analyse and command modular mobile robots.
+#[derive(Debug, Parser)]
+#[command(name = "mprd-host", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Show what one robot can do: wheel coordinates, J_q, C_q, motion spaces, Campion class.
+    Model {
+        /// Robot model definition (TOML).
+        robot: PathBuf,
+        #[command(flatten)]
+        common: AnalysisArgs,
+    },
+    /// Show what a formation can do and, with --command, how it executes one command.
+    Fleet {
+        /// Fleet definition (TOML).
+        fleet: PathBuf,
+        /// A formation command ξ_m = VX,VY,W at p0,m in Σ_R,m (m/s, m/s, rad/s).
+        #[arg(long, value_name = "VX,VY,W", value_parser = parse_twist, allow_hyphen_values = true)]
+        command: Option<Twist>,
+        #[command(flatten)]
+        common: AnalysisArgs,
+    },
+}
+
+#[derive(Debug, Args)]
+struct AnalysisArgs {
+    /// Print exactly one JSON document instead of the readable report.
+    #[arg(long)]
+    json: bool,
+    /// Relative rank tolerance for motion spaces and feasibility.
+    #[arg(long, default_value_t = DEFAULT_TOLERANCE, value_parser = parse_positive)]
+    tolerance: f64,
+    /// Characteristic length (m) that weights rotation when a command is projected onto B.
+    #[arg(long, default_value_t = 0.5, value_parser = parse_positive)]
+    length: f64,
+}
+
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a positive finite number, got {v}")),
+        Err(e) => Err(format!("'{s}' is not a number: {e}")),
+    }
+}
+
+fn parse_twist(s: &str) -> Result<Twist, String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 3 {
+        return Err(format!("expected three comma-separated numbers VX,VY,W, got '{s}'"));
+    }
+    let mut v = [0.0; 3];
+    for (slot, (name, part)) in v.iter_mut().zip(["VX", "VY", "W"].iter().zip(&parts)) {
+        *slot = part.trim().parse::<f64>().map_err(|e| format!("{name} '{}' is not a number: {e}", part.trim()))?;
+        if !slot.is_finite() {
+            return Err(format!("{name} must be finite, got {}", part.trim()));
+        }
+    }
+    Ok(Twist::new(v[0], v[1], v[2]))
+}
+
+fn read(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+fn load_model(path: &Path) -> Result<RobotModel> {
+    let text = read(path)?;
+    RobotModel::from_toml_str(&text, &path.display().to_string()).map_err(|e| anyhow!(e))
+}
+
+fn load_fleet(path: &Path) -> Result<Fleet> {
+    let text = read(path)?;
+    let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let mut loader = |relative: &str| -> Result<(String, String), String> {
+        let model_path = dir.join(relative);
+        std::fs::read_to_string(&model_path)
+            .map(|t| (t, model_path.display().to_string()))
+            .map_err(|e| format!("{}: {e}", model_path.display()))
+    };
+    Fleet::from_toml_str(&text, &path.display().to_string(), &mut loader).map_err(|e| anyhow!(e))
+}
+
+fn settings(args: &AnalysisArgs) -> AnalysisSettings {
+    AnalysisSettings { tolerance: args.tolerance, characteristic_length: args.length }
+}
+
+fn print_json(value: &impl serde::Serialize) -> Result<()> {
+    println!("{}", serde_json::to_string_pretty(value)?);
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Model { robot, common } => {
+            let report = analyse_model(&load_model(&robot)?, &settings(&common));
+            if common.json {
+                print_json(&report)
+            } else {
+                print!("{}", text::model(&report));
+                Ok(())
+            }
+        }
+        Command::Fleet { fleet, command, common } => {
+            let report = analyse_fleet(&load_fleet(&fleet)?, command, &settings(&common));
+            if common.json {
+                print_json(&report)
+            } else {
+                print!("{}", text::fleet(&report));
+                Ok(())
+            }
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mprd-host: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,182 @@
+//! The offline CLI as operators use it: real `mprd-host` processes on the example robots and fleets.
+
+use mprd_tests::{example, run};
+use serde_json::Value;
+use std::process::Output;
+
+fn json(out: &Output) -> Value {
+    assert!(out.status.success(), "failed: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    match serde_json::from_str(&text) {
+        Ok(v) => v,
+        Err(e) => panic!("stdout is not exactly one JSON document ({e}):\n{text}"),
+    }
+}
+
+fn host(args: &[&str]) -> Output {
+    run("mprd-host", args)
+}
+
+fn path(name: &str) -> String {
+    example(name).display().to_string()
+}
+
+fn num(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+#[test]
+fn model_json_has_the_documented_keys() {
+    let v = json(&host(&["model", &path("robot3.toml"), "--json"]));
+    for key in ["name", "wheels", "J_q", "C_q", "Z", "S_bar", "B", "dim_B"] {
+        assert!(v.get(key).is_some(), "missing key {key}");
+    }
+    assert_eq!(v["name"], "robot3");
+    assert_eq!(v["dim_B"], 3);
+    // The SPEC §4 example: wheel 3 at α = 120°, l = 0.26.
+    let w3 = &v["wheels"][1];
+    assert_eq!(w3["id"], 3);
+    assert!((num(&w3["alpha"]).to_degrees() - 120.0).abs() < 0.01);
+    assert!((num(&w3["l"]) - 0.26).abs() < 1e-4);
+    for key in ["id", "kind", "mode", "x", "y", "l", "alpha"] {
+        assert!(w3.get(key).is_some(), "wheel misses {key}");
+    }
+    assert_eq!(v["J_q"].as_array().map(Vec::len), Some(6));
+    assert_eq!(v["C_q"].as_array().map(Vec::len), Some(0));
+}
+
+#[test]
+fn model_report_says_what_the_robot_can_do() {
+    let out = host(&["model", &path("robot5.toml")]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("robot 'robot5': 5 wheels"), "{text}");
+    assert!(text.contains("Campion class (1, 2)"), "{text}");
+    assert!(text.contains("omnidirectional"), "{text}");
+}
+
+#[test]
+fn fleet_json_with_command() {
+    let v = json(&host(&["fleet", &path("pair.toml"), "--command", "0.5,0,0.3", "--json"]));
+    for key in ["B", "dim_B", "Z", "S_bar", "robots", "command"] {
+        assert!(v.get(key).is_some(), "missing key {key}");
+    }
+    assert_eq!(v["dim_B"], 3);
+    let robots = v["robots"].as_array().cloned().unwrap_or_default();
+    assert_eq!(robots.len(), 2);
+    assert_eq!(robots[0]["name"], "master");
+    // Master frame at (−0.26, 0): p0,m lies 0.26 m ahead of it, γ = 0.
+    assert!((num(&robots[0]["shift"]["l"]) - 0.26).abs() < 1e-9);
+    assert!(num(&robots[0]["shift"]["alpha"]).abs() < 1e-9);
+    let c = &v["command"];
+    assert_eq!(c["feasible"], true);
+    assert_eq!(c["reconfigured"], false);
+    for key in ["requested", "feasible", "executed", "reconfigured", "robots"] {
+        assert!(c.get(key).is_some(), "command misses {key}");
+    }
+    let master = &c["robots"][0];
+    // ξ at the master's centre: (0.5 − 0.3·0, 0 + 0.3·(−0.26), 0.3).
+    assert!((num(&master["xi"][1]) + 0.078).abs() < 1e-9);
+    let wheels = master["wheels"].as_array().cloned().unwrap_or_default();
+    assert_eq!(wheels.len(), 3);
+    for w in &wheels {
+        for key in ["id", "beta", "omega", "drive_angle"] {
+            assert!(w.get(key).is_some(), "wheel misses {key}");
+        }
+    }
+    assert!(master["icr"].is_array());
+}
+
+#[test]
+fn pure_translation_has_icr_at_infinity() {
+    let v = json(&host(&["fleet", &path("single5.toml"), "--command", "0.3,0.1,0", "--json"]));
+    assert!(v["command"]["robots"][0]["icr"].is_null());
+}
+
+#[test]
+fn distributed_fleet_can_rotate_only_together() {
+    let v = json(&host(&["fleet", &path("distributed.toml"), "--json"]));
+    assert_eq!(v["dim_B"], 3, "two single wheels together control rotation");
+    for r in v["robots"].as_array().cloned().unwrap_or_default() {
+        assert_eq!(r["dim_B_local"], 2, "one wheel alone cannot rotate its own frame");
+    }
+}
+
+#[test]
+fn infeasible_command_is_reconfigured() {
+    let dir = std::env::temp_dir().join(format!("mprd-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let fleet = dir.join("diff.toml");
+    std::fs::write(
+        &fleet,
+        "name = \"diff\"\n[[robot]]\nname = \"d\"\npose = [0.0, 0.0, 0.0]\n\
+         [[robot.wheel]]\nid = 1\nkind = \"fixed\"\nx = 0.0\ny = 0.2\nbeta = 0.0\nradius = 0.05\n\
+         [[robot.wheel]]\nid = 2\nkind = \"fixed\"\nx = 0.0\ny = -0.2\nbeta = 3.141592653589793\nradius = 0.05\n\
+         [[robot.wheel]]\nid = 3\nkind = \"castor\"\nx = -0.3\ny = 0.0\nradius = 0.03\n",
+    )
+    .expect("write");
+    let v = json(&host(&["fleet", &fleet.display().to_string(), "--command", "0.5,0.2,0", "--json"]));
+    assert_eq!(v["dim_B"], 2);
+    let c = &v["command"];
+    assert_eq!(c["feasible"], false);
+    assert_eq!(c["reconfigured"], true);
+    assert!(num(&c["executed"][1]).abs() < 1e-9, "the sideways part is removed");
+    let text =
+        String::from_utf8_lossy(&host(&["fleet", &fleet.display().to_string(), "--command", "0.5,0.2,0"]).stdout)
+            .to_string();
+    assert!(text.contains("translate along x_R,m and rotate about p0,m"), "{text}");
+    assert!(text.contains("NOT executable") && text.contains("reconfigured:"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn fails_with(args: &[&str], needle: &str) {
+    let out = host(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "expected failure for {args:?}");
+    assert!(err.contains(needle), "stderr lacks '{needle}': {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "one-line error: {err}");
+}
+
+#[test]
+fn bad_input_gives_one_line_errors() {
+    fails_with(&["model", "/nonexistent/robot.toml"], "cannot read /nonexistent/robot.toml");
+    let dir = std::env::temp_dir().join(format!("mprd-cli-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = -1.0\n")
+        .expect("write");
+    let bad = bad.display().to_string();
+    fails_with(&["model", &bad], &format!("{bad}:2: wheel 1: radius must be greater than zero"));
+    let fleet = dir.join("fleet.toml");
+    std::fs::write(&fleet, "name = \"f\"\n[[robot]]\nmodel = \"missing.toml\"\npose = [0.0, 0.0, 0.0]\n")
+        .expect("write");
+    fails_with(&["fleet", &fleet.display().to_string()], "cannot read model 'missing.toml'");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_command_arguments_are_refused() {
+    for (arg, needle) in
+        [("1,2", "three comma-separated"), ("1,x,3", "VY 'x' is not a number"), ("1,2,inf", "W must be finite")]
+    {
+        let out = host(&["fleet", &path("pair.toml"), "--command", arg]);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{arg}: {err}");
+    }
+}
+
+#[test]
+fn master_and_slave_check_their_arguments() {
+    let out = run("mprd-master", &["--fleet", &path("pair.toml")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run("mprd-master", &["--fleet", &path("pair.toml"), "--drive", "can0"]);
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("expected 'sim' or 'socketcan:IFACE'")
+    );
+    let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "pair"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "a/b"]);
+    assert!(!out.status.success());
+}
