@@ -1,1 +1,18 @@
+//! mprd's drive layer: CAN buses (Linux SocketCAN and an in-process virtual bus), the CANopen
+//! master side, the Elmo binary interpreter, the wheel-cell driver, simulated Elmo drives and
+//! the bus budget. The only crate that knows CAN frames.
 
+pub mod budget;
+pub mod bus;
+pub mod canopen;
+pub mod client;
+pub mod driver;
+pub mod elmo;
+pub mod frame;
+pub mod sim;
+#[cfg(target_os = "linux")]
+pub mod socketcan_bus;
+pub mod virtual_bus;
+
+pub use bus::{BusError, CanBus, TimedFrame};
+pub use frame::CanFrame;

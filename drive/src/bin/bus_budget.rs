@@ -1,0 +1,53 @@
+//! `bus-budget`: prints the CAN bus budget of the control cycle for 1 to 12 wheel cells at
+//! 1 Mbit/s and 500 kbit/s: frames and worst-case bits per cycle, and the shortest cycle time
+//! T_d at 50 % and 100 % bus load.
+
+use mprd_drive::budget::{cycle_budget, MAX_CYCLE_US};
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let mut rows = 2u32;
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--rows-per-axis" => match args.next().and_then(|v| v.parse::<u32>().ok()) {
+                Some(v) if (1..=4).contains(&v) => rows = v,
+                _ => {
+                    eprintln!("bus-budget: error: --rows-per-axis takes 1 to 4");
+                    std::process::exit(2);
+                }
+            },
+            "-h" | "--help" => {
+                println!("usage: bus-budget [--rows-per-axis N]\n\nPrints frames and worst-case bits per cycle and the shortest T_d at 50 % and 100 % bus load\nfor 1 to 12 wheel cells at 1 Mbit/s and 500 kbit/s. N: PT rows written per axis and cycle (default 2:\nsetpoint and guard row).");
+                return;
+            }
+            other => {
+                eprintln!("bus-budget: error: unknown argument '{other}' (try --help)");
+                std::process::exit(2);
+            }
+        }
+    }
+    println!("| wheels | frames/cycle | bits/cycle | 1 Mbit/s: bus time | T_d min @50 % | T_d min @100 % | 500 kbit/s: bus time | T_d min @50 % | T_d min @100 % |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for wheels in 1..=12 {
+        let fast = cycle_budget(wheels, 1_000_000, rows);
+        let slow = cycle_budget(wheels, 500_000, rows);
+        let ms = |us: f64| {
+            if us > MAX_CYCLE_US {
+                format!("{:.1} ms (> 102.4)", us / 1000.0)
+            } else {
+                format!("{:.1} ms", us / 1000.0)
+            }
+        };
+        println!(
+            "| {wheels} | {} | {} | {:.2} ms | {} | {} | {:.2} ms | {} | {} |",
+            fast.frames,
+            fast.bits,
+            fast.bus_time_us / 1000.0,
+            ms(fast.min_cycle_50_us),
+            ms(fast.min_cycle_100_us),
+            slow.bus_time_us / 1000.0,
+            ms(slow.min_cycle_50_us),
+            ms(slow.min_cycle_100_us)
+        );
+    }
+}

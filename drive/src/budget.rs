@@ -1,0 +1,80 @@
+//! The CAN bus budget of the control cycle: frames and bits per cycle for a number of wheel
+//! cells, and the shortest cycle time T_d the bus allows (SPEC §7, §8).
+//!
+//! Per cycle the bus carries one SYNC (no data) and one time stamp (4 bytes), and per wheel cell
+//! (two axes) one TPDO1 per axis (8 bytes), and per axis `rows_per_axis` QP writes (8 bytes) each
+//! answered by its echo (8 bytes). mprd writes two rows per axis per cycle: the setpoint and a
+//! guard copy of it, so that a late cycle holds position instead of replaying an old row.
+//! Bits are worst case (maximum stuffing); T_d is rounded up to a whole number of 0.4 ms steps.
+
+use crate::frame::CanFrame;
+
+/// Step of the drive's position loop and PT interpolation (µs).
+pub const STEP_US: f64 = 400.0;
+/// Largest T_d (µs): 256 interpolation steps.
+pub const MAX_CYCLE_US: f64 = 256.0 * STEP_US;
+
+/// The bus load of one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleBudget {
+    /// Wheel cells on the bus.
+    pub wheels: usize,
+    /// Frames per cycle.
+    pub frames: u32,
+    /// Worst-case bits per cycle.
+    pub bits: u32,
+    /// Bus time per cycle at the bit rate (µs).
+    pub bus_time_us: f64,
+    /// Shortest T_d at 50 % bus load (µs, multiple of 0.4 ms).
+    pub min_cycle_50_us: f64,
+    /// Shortest T_d at 100 % bus load (µs, multiple of 0.4 ms).
+    pub min_cycle_100_us: f64,
+}
+
+fn round_up_to_step(us: f64) -> f64 {
+    (us / STEP_US).ceil().max(1.0) * STEP_US
+}
+
+/// The budget of one cycle for `wheels` wheel cells at `bitrate` bit/s with `rows_per_axis`
+/// table rows written per axis and cycle.
+pub fn cycle_budget(wheels: usize, bitrate: u32, rows_per_axis: u32) -> CycleBudget {
+    let axes = 2 * wheels as u32;
+    let shared_frames = 2;
+    let shared_bits = CanFrame::worst_case_bits(0) + CanFrame::worst_case_bits(4);
+    let per_axis_frames = 1 + 2 * rows_per_axis;
+    let per_axis_bits = CanFrame::worst_case_bits(8) * per_axis_frames;
+    let frames = shared_frames + axes * per_axis_frames;
+    let bits = shared_bits + axes * per_axis_bits;
+    let bus_time_us = bits as f64 * 1e6 / bitrate.max(1) as f64;
+    CycleBudget {
+        wheels,
+        frames,
+        bits,
+        bus_time_us,
+        min_cycle_50_us: round_up_to_step(2.0 * bus_time_us),
+        min_cycle_100_us: round_up_to_step(bus_time_us),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_wheel_at_one_megabit() {
+        let b = cycle_budget(1, 1_000_000, 2);
+        // SYNC 55 + time stamp 95 + 2 axes × 5 frames × 135 bits.
+        assert_eq!(b.frames, 12);
+        assert_eq!(b.bits, 55 + 95 + 2 * 5 * 135);
+        assert!((b.bus_time_us - 1500.0).abs() < 1e-9);
+        assert_eq!(b.min_cycle_100_us, 1600.0);
+        assert_eq!(b.min_cycle_50_us, 3200.0);
+    }
+
+    #[test]
+    fn grows_linearly_with_wheels() {
+        let one = cycle_budget(1, 500_000, 1);
+        let twelve = cycle_budget(12, 500_000, 1);
+        assert_eq!(twelve.bits - 150, 12 * (one.bits - 150));
+    }
+}

@@ -1,0 +1,697 @@
+//! The wheel-cell driver: the low-level interface of SPEC §8 for all wheel cells on one bus.
+//!
+//! - `init`: NMT start, TPDO1 remap, PT-table parameterisation (MO=0, UM=5, PX=0, MP[1]=1,
+//!   MP[2]=10, MP[3]=1, MP[4]=N with T_d = N × 0.4 ms, QP[1..3]=0, PT=1, MO=1), a coarse clock
+//!   preset (TM), then SYNC/time-stamp pairs until every drive clock is locked; the residual is
+//!   reported.
+//! - `reference`: every steering axis jogs to its light barrier, which becomes position 0, then
+//!   moves to β = 0, i.e. drive angle β_os.
+//! - `arm_start`: fills the first rows with the current positions and arms a time-triggered begin
+//!   (BT) at a master time; drive clocks are locked to the master's, so all axes begin together.
+//! - `cycle`: once per T_d: SYNC + time stamp, actual values from every TPDO1, then the next PT row
+//!   of every axis, written exactly when the drive needs it (three cycles before it is reached)
+//!   plus a guard copy behind it, so a late or missing cycle holds position instead of replaying
+//!   a row of the previous lap. Underruns (rows the drive read before they were written) and
+//!   following errors are reported as [`DriveFault`]s.
+//!
+//! Positions on the drive: steering counts = drive angle (β + β_os) × steer counts per rad, zero
+//! at the light barrier; wheel counts integrate speed, inc_k = inc_{k−1} + ω·T_d × counts per rad.
+
+use crate::bus::CanBus;
+use crate::canopen::{self, NmtCommand};
+use crate::client::{CanOpenError, DriveBus, DriveFault};
+use crate::elmo::{self, Request, Value};
+use mprd_common::model::DriveConstants;
+use mprd_common::RobotModel;
+use std::f64::consts::TAU;
+use std::time::Duration;
+use tokio::time::Instant;
+
+/// Rows of the cyclic PT table (MP[1] = 1 … MP[2] = 10).
+pub const TABLE_ROWS: u64 = 10;
+/// Rows the drive reads when it begins (the segment 1→2 and its look-ahead row 3).
+const ROWS_AT_BEGIN: u64 = 3;
+
+/// Settings of the driver.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriverConfig {
+    /// Cycle time T_d: a whole number (1 to 256) of 0.4 ms steps.
+    pub cycle: Duration,
+    /// How long to wait for a binary-interpreter answer.
+    pub answer_timeout: Duration,
+    /// How long to wait for an SDO answer.
+    pub sdo_timeout: Duration,
+    /// Most SYNC/time-stamp pairs to spend on locking the clocks.
+    pub max_sync_pairs: u32,
+    /// |drive − master| at SYNC (µs) below which a clock counts as locked.
+    pub lock_threshold_us: f64,
+    /// Consecutive pairs within the threshold that make a lock.
+    pub lock_pairs: u32,
+    /// Interval between pairs while locking.
+    pub pair_interval: Duration,
+    /// Steering speed while searching the light barrier (rad/s of the cage).
+    pub reference_speed: f64,
+    /// Following error of a steering axis that counts as a fault (rad).
+    pub steer_following_limit: f64,
+    /// Following error of a wheel axis that counts as a fault (rad).
+    pub wheel_following_limit: f64,
+    /// Cycles a following error must last to be reported.
+    pub following_cycles: u32,
+    /// Write a guard copy of each row behind it (holds position if a cycle is late).
+    pub guard_row: bool,
+    /// Delay of the cycle's SYNC after the drives' row boundary.
+    pub sync_phase: Duration,
+}
+
+impl DriverConfig {
+    /// Defaults for cycle time `cycle`.
+    pub fn new(cycle: Duration) -> Self {
+        DriverConfig {
+            cycle,
+            answer_timeout: Duration::from_millis(20),
+            sdo_timeout: Duration::from_millis(50),
+            max_sync_pairs: 200,
+            lock_threshold_us: 5.0,
+            lock_pairs: 5,
+            pair_interval: Duration::from_millis(2),
+            reference_speed: 0.5,
+            steer_following_limit: 0.15,
+            wheel_following_limit: 0.5,
+            following_cycles: 3,
+            guard_row: true,
+            sync_phase: cycle / 10,
+        }
+    }
+
+    /// Interpolation steps per row, N = T_d / 0.4 ms.
+    pub fn steps_per_row(&self) -> Result<u32, DriverError> {
+        let us = self.cycle.as_micros();
+        if us == 0 || !us.is_multiple_of(400) || us / 400 > 256 {
+            return Err(DriverError::Config(format!(
+                "cycle time {:?} must be a whole number of 0.4 ms steps, at most 102.4 ms",
+                self.cycle
+            )));
+        }
+        Ok((us / 400) as u32)
+    }
+}
+
+/// Errors of the driver.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DriverError {
+    /// A CANopen transaction failed.
+    #[error(transparent)]
+    CanOpen(#[from] CanOpenError),
+    /// The model or the settings cannot be driven.
+    #[error("configuration: {0}")]
+    Config(String),
+    /// A drive clock did not lock.
+    #[error("node {node}: drive clock not locked after {pairs} SYNC/time-stamp pairs (residual {residual_us:.1} µs)")]
+    ClockNotLocked {
+        /// Node.
+        node: u8,
+        /// Pairs spent.
+        pairs: u32,
+        /// Last |drive − master| (µs).
+        residual_us: f64,
+    },
+    /// The light barrier of a steering axis was not found within one and a half cage turns.
+    #[error("wheel {wheel} (steering node {node}): light barrier not found")]
+    ReferenceNotFound {
+        /// Wheel id.
+        wheel: u32,
+        /// Steering node.
+        node: u8,
+    },
+    /// An operation needs a state the driver is not in.
+    #[error("driver: {0}")]
+    State(String),
+}
+
+/// Setpoint of one wheel cell for one cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WheelCommand {
+    /// Drive angle β + β_os of the steering (rad).
+    pub drive_angle: f64,
+    /// Wheel speed ω (rad/s).
+    pub omega: f64,
+}
+
+/// Actual values of one wheel cell, from the TPDO1s of the last SYNC.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WheelActual {
+    /// Wheel (cell) id.
+    pub id: u32,
+    /// Steering angle β (rad).
+    pub beta: f64,
+    /// Drive angle β + β_os (rad).
+    pub drive_angle: f64,
+    /// Wheel speed ω (rad/s) over the last cycle.
+    pub omega: f64,
+    /// Wheel angle (rad) since init.
+    pub wheel_angle: f64,
+}
+
+/// Clock lock result of one drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockLock {
+    /// Node.
+    pub node: u8,
+    /// |drive − master| at the last SYNC (µs).
+    pub residual_us: f64,
+}
+
+/// Result of `init`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InitReport {
+    /// SYNC/time-stamp pairs used to lock all clocks.
+    pub pairs: u32,
+    /// Residual per node.
+    pub clocks: Vec<ClockLock>,
+}
+
+/// Result of one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleReport {
+    /// Transmit time of this cycle's SYNC.
+    pub sync_at: Instant,
+    /// Whether table rows were written (false before the armed start).
+    pub wrote: bool,
+    /// Rows the drives read that were not (yet) written, summed over all axes, this cycle.
+    pub underruns: u64,
+    /// Whether position was held (setpoints missing or an underrun).
+    pub held: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Axis {
+    node: u8,
+    counts_per_rad: f64,
+    following_limit_counts: f64,
+    /// Absolute row numbers (1-based, growing): rows written and rows the drive has read.
+    written: u64,
+    consumed: u64,
+    last_head: Option<u16>,
+    /// Value of each absolute row, by row number modulo 16 (for the following check).
+    history: [f64; 16],
+    /// The value of the last row written (counts, unrounded).
+    last_value: f64,
+    position: i32,
+    previous_position: Option<i32>,
+    following_count: u32,
+    following_reported: bool,
+}
+
+impl Axis {
+    fn new(node: u8, counts_per_rad: f64, limit_rad: f64) -> Self {
+        Axis {
+            node,
+            counts_per_rad,
+            following_limit_counts: limit_rad * counts_per_rad,
+            written: 0,
+            consumed: 0,
+            last_head: None,
+            history: [0.0; 16],
+            last_value: 0.0,
+            position: 0,
+            previous_position: None,
+            following_count: 0,
+            following_reported: false,
+        }
+    }
+
+    fn row_index(abs: u64) -> u16 {
+        ((abs - 1) % TABLE_ROWS + 1) as u16
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Cell {
+    id: u32,
+    offset: f64,
+    steer: Axis,
+    wheel: Axis,
+}
+
+/// The driver of all wheel cells on one bus.
+pub struct WheelCellDriver<B: CanBus> {
+    bus: DriveBus<B>,
+    cfg: DriverConfig,
+    steps: u32,
+    cells: Vec<Cell>,
+    actual: Vec<WheelActual>,
+    batch: Vec<(u8, Request)>,
+    start_us: Option<u64>,
+    initialised: bool,
+}
+
+fn int(v: i32) -> Value {
+    Value::Int(v)
+}
+
+impl<B: CanBus> WheelCellDriver<B> {
+    /// A driver for the wheels of `model` (steered wheels with both node ids) on `bus`.
+    pub fn new(bus: B, model: &RobotModel, cfg: DriverConfig) -> Result<Self, DriverError> {
+        let steps = cfg.steps_per_row()?;
+        let DriveConstants { wheel_counts_per_rev, steer_counts_per_rev } = model.drive;
+        let mut cells = Vec::new();
+        for w in &model.wheels {
+            let (Some(drive), Some(steer)) = (w.drive_node, w.steer_node) else {
+                if w.drive_node.is_some() || w.steer_node.is_some() {
+                    return Err(DriverError::Config(format!("wheel {} needs both drive_node and steer_node", w.id)));
+                }
+                continue;
+            };
+            cells.push(Cell {
+                id: w.id,
+                offset: w.offset,
+                steer: Axis::new(steer, steer_counts_per_rev / TAU, cfg.steer_following_limit),
+                wheel: Axis::new(drive, wheel_counts_per_rev / TAU, cfg.wheel_following_limit),
+            });
+        }
+        if cells.is_empty() {
+            return Err(DriverError::Config(format!("robot '{}' has no wheel with CANopen node ids", model.name)));
+        }
+        let actual = cells.iter().map(|c| WheelActual { id: c.id, ..WheelActual::default() }).collect();
+        let batch = Vec::with_capacity(4 * cells.len());
+        Ok(WheelCellDriver {
+            bus: DriveBus::new(bus),
+            cfg,
+            steps,
+            cells,
+            actual,
+            batch,
+            start_us: None,
+            initialised: false,
+        })
+    }
+
+    /// The CANopen bus (for its clock and fault queue).
+    pub fn bus(&mut self) -> &mut DriveBus<B> {
+        &mut self.bus
+    }
+
+    /// Actual values of every wheel cell, in model order, as of the last cycle.
+    pub fn actuals(&self) -> &[WheelActual] {
+        &self.actual
+    }
+
+    /// Takes the next reported fault.
+    pub fn take_fault(&mut self) -> Option<DriveFault> {
+        self.bus.take_fault()
+    }
+
+    fn nodes(&self) -> impl Iterator<Item = u8> + '_ {
+        self.cells.iter().flat_map(|c| [c.steer.node, c.wheel.node])
+    }
+
+    async fn all(&mut self, request: Request) -> Result<(), DriverError> {
+        self.batch.clear();
+        let nodes: Vec<u8> = self.nodes().collect();
+        self.batch.extend(nodes.into_iter().map(|n| (n, request)));
+        self.bus.elmo_batch(&self.batch, self.cfg.answer_timeout).await?;
+        Ok(())
+    }
+
+    /// When to start cycle `k` (0 = the first cycle after the armed start): the SYNC goes out
+    /// `sync_phase` after the drives' row boundary, so that read pointers are never sampled
+    /// at a boundary. `None` before a start is armed.
+    pub fn cycle_instant(&self, k: u64) -> Option<Instant> {
+        let start = self.start_us?;
+        let at = start + k * self.cfg.cycle.as_micros() as u64 + self.cfg.sync_phase.as_micros() as u64;
+        Some(self.bus.instant_of(at))
+    }
+
+    /// The armed start time (master µs), if any.
+    pub fn start_us(&self) -> Option<u64> {
+        self.start_us
+    }
+
+    /// Parameterises every drive and locks its clock.
+    pub async fn init(&mut self) -> Result<InitReport, DriverError> {
+        let nodes: Vec<u8> = self.nodes().collect();
+        self.bus.nmt(NmtCommand::Start, 0).await?;
+        for &node in &nodes {
+            for (index, sub, value, size) in canopen::TPDO1_REMAP {
+                self.bus.sdo_write(node, index, sub, value, size, self.cfg.sdo_timeout).await?;
+            }
+        }
+        let steps = self.steps as i32;
+        let sequence = [
+            Request::set(elmo::MO, 0, int(0)),
+            Request::set(elmo::UM, 0, int(5)),
+            Request::set(elmo::PX, 0, int(0)),
+            Request::set(elmo::MP, 1, int(1)),
+            Request::set(elmo::MP, 2, int(TABLE_ROWS as i32)),
+            Request::set(elmo::MP, 3, int(1)),
+            Request::set(elmo::MP, 4, int(steps)),
+            Request::set(elmo::QP, 1, int(0)),
+            Request::set(elmo::QP, 2, int(0)),
+            Request::set(elmo::QP, 3, int(0)),
+            Request::set(elmo::PT, 0, int(1)),
+            Request::set(elmo::MO, 0, int(1)),
+        ];
+        for r in sequence {
+            self.all(r).await?;
+        }
+        let report = self.lock_clocks(&nodes).await?;
+        for c in &mut self.cells {
+            for a in [&mut c.steer, &mut c.wheel] {
+                a.written = 0;
+                a.consumed = 0;
+                a.last_head = None;
+                a.last_value = 0.0;
+                a.previous_position = None;
+            }
+        }
+        self.initialised = true;
+        Ok(report)
+    }
+
+    async fn lock_clocks(&mut self, nodes: &[u8]) -> Result<InitReport, DriverError> {
+        // Coarse preset: the master time the frame will have when it is on the bus.
+        let preset_lead = Duration::from_micros(200);
+        for &node in nodes {
+            let at = self.bus.micros_at(Instant::now() + preset_lead) as u32;
+            self.bus.elmo(node, Request::set(elmo::TM, 0, int(at as i32)), self.cfg.answer_timeout).await?;
+        }
+        let mut in_lock = vec![0u32; nodes.len()];
+        let mut residual = vec![f64::INFINITY; nodes.len()];
+        let query = Request::query(elmo::TM, 1);
+        for pair in 1..=self.cfg.max_sync_pairs {
+            let sync_at = self.bus.sync_with_time_stamp().await?;
+            let master = self.bus.micros_at(sync_at) as u32;
+            for (i, &node) in nodes.iter().enumerate() {
+                let latched = self.bus.elmo(node, query, self.cfg.answer_timeout).await?.as_int() as u32;
+                let error = canopen::wrapping_diff_us(latched, master) as f64;
+                residual[i] = error.abs();
+                in_lock[i] = if error.abs() <= self.cfg.lock_threshold_us { in_lock[i] + 1 } else { 0 };
+            }
+            if in_lock.iter().all(|&n| n >= self.cfg.lock_pairs) {
+                let clocks =
+                    nodes.iter().zip(&residual).map(|(&node, &r)| ClockLock { node, residual_us: r }).collect();
+                return Ok(InitReport { pairs: pair, clocks });
+            }
+            tokio::time::sleep_until(sync_at + self.cfg.pair_interval).await;
+        }
+        let (i, worst) =
+            residual.iter().enumerate().fold((0, 0.0f64), |acc, (i, &r)| if r > acc.1 { (i, r) } else { acc });
+        Err(DriverError::ClockNotLocked { node: nodes[i], pairs: self.cfg.max_sync_pairs, residual_us: worst })
+    }
+
+    /// Homes every steering axis on its light barrier and moves it to β = 0.
+    pub async fn reference(&mut self) -> Result<(), DriverError> {
+        if !self.initialised {
+            return Err(DriverError::State("reference before init".into()));
+        }
+        let t = self.cfg.answer_timeout;
+        let speeds: Vec<(u8, f64)> = self.cells.iter().map(|c| (c.steer.node, c.steer.counts_per_rad)).collect();
+        let poll = Duration::from_millis(2);
+        // An axis that starts inside the barrier first backs out of it, so that every axis
+        // meets the barrier's edge turning in the positive direction.
+        for &(node, k) in &speeds {
+            if self.bus.elmo(node, Request::query(elmo::IP, 0), t).await?.as_int() & elmo::IP_LIGHT_BARRIER == 0 {
+                continue;
+            }
+            let jog = -(self.cfg.reference_speed * k).round() as i32;
+            self.bus.elmo(node, Request::set(elmo::JV, 0, int(jog)), t).await?;
+            self.bus.elmo(node, Request::set(elmo::BG, 0, int(0)), t).await?;
+            let deadline = Instant::now() + Duration::from_secs_f64(TAU / self.cfg.reference_speed);
+            while self.bus.elmo(node, Request::query(elmo::IP, 0), t).await?.as_int() & elmo::IP_LIGHT_BARRIER != 0 {
+                if Instant::now() > deadline {
+                    let wheel = self.cells.iter().find(|c| c.steer.node == node).map_or(0, |c| c.id);
+                    return Err(DriverError::ReferenceNotFound { wheel, node });
+                }
+                tokio::time::sleep(poll).await;
+            }
+            self.bus.elmo(node, Request::set(elmo::ST, 0, int(0)), t).await?;
+        }
+        for &(node, k) in &speeds {
+            let jog = (self.cfg.reference_speed * k).round() as i32;
+            self.bus.elmo(node, Request::set(elmo::JV, 0, int(jog)), t).await?;
+            self.bus.elmo(node, Request::set(elmo::BG, 0, int(0)), t).await?;
+        }
+        let mut start = vec![None; speeds.len()];
+        let mut found = vec![false; speeds.len()];
+        let search_limit = |k: f64| 1.5 * TAU * k;
+        let deadline = Instant::now() + Duration::from_secs_f64(1.5 * TAU / self.cfg.reference_speed + 1.0);
+        while found.iter().any(|f| !f) {
+            if Instant::now() > deadline {
+                break;
+            }
+            for (i, &(node, k)) in speeds.iter().enumerate() {
+                if found[i] {
+                    continue;
+                }
+                let ip = self.bus.elmo(node, Request::query(elmo::IP, 0), t).await?.as_int();
+                let px = self.bus.elmo(node, Request::query(elmo::PX, 0), t).await?.as_int();
+                let origin = *start[i].get_or_insert(px);
+                if ip & elmo::IP_LIGHT_BARRIER != 0 {
+                    self.bus.elmo(node, Request::set(elmo::ST, 0, int(0)), t).await?;
+                    let now = self.bus.elmo(node, Request::query(elmo::PX, 0), t).await?.as_int();
+                    self.bus.elmo(node, Request::set(elmo::PX, 0, int(now - px)), t).await?;
+                    found[i] = true;
+                } else if ((px - origin) as f64).abs() > search_limit(k) {
+                    self.bus.elmo(node, Request::set(elmo::ST, 0, int(0)), t).await?;
+                    return Err(DriverError::ReferenceNotFound { wheel: self.cells[i].id, node });
+                }
+            }
+            tokio::time::sleep(poll).await;
+        }
+        if let Some(i) = found.iter().position(|f| !f) {
+            return Err(DriverError::ReferenceNotFound { wheel: self.cells[i].id, node: speeds[i].0 });
+        }
+        // Move to β = 0: drive angle β_os.
+        let targets: Vec<(u8, i32, i32)> = self
+            .cells
+            .iter()
+            .map(|c| {
+                let k = c.steer.counts_per_rad;
+                (c.steer.node, (c.offset * k).round() as i32, (self.cfg.reference_speed * 4.0 * k).round() as i32)
+            })
+            .collect();
+        for &(node, target, speed) in &targets {
+            self.bus.elmo(node, Request::set(elmo::SP, 0, int(speed)), t).await?;
+            self.bus.elmo(node, Request::set(elmo::PA, 0, int(target)), t).await?;
+            self.bus.elmo(node, Request::set(elmo::BG, 0, int(0)), t).await?;
+        }
+        let move_deadline = Instant::now() + Duration::from_secs(10);
+        for &(node, target, _) in &targets {
+            loop {
+                let sr = self.bus.elmo(node, Request::query(elmo::SR, 0), t).await?.as_int();
+                let px = self.bus.elmo(node, Request::query(elmo::PX, 0), t).await?.as_int();
+                if sr & elmo::SR_MOVING == 0 && (px - target).abs() <= 50 {
+                    break;
+                }
+                if Instant::now() > move_deadline {
+                    return Err(DriverError::State(format!(
+                        "steering node {node} did not reach β = 0 (at {px}, target {target})"
+                    )));
+                }
+                tokio::time::sleep(poll).await;
+            }
+        }
+        Ok(())
+    }
+
+    /// Arms a time-triggered begin of every axis at master time `start_us` (µs of this bus's
+    /// master clock): the first rows hold the current positions.
+    pub async fn arm_start(&mut self, start_us: u64) -> Result<(), DriverError> {
+        if !self.initialised {
+            return Err(DriverError::State("start before init".into()));
+        }
+        let t = self.cfg.answer_timeout;
+        let lead = Duration::from_micros(start_us.saturating_sub(self.bus.micros()));
+        if lead < 2 * self.cfg.cycle {
+            return Err(DriverError::State(format!("start time is only {lead:?} ahead; needs at least two cycles")));
+        }
+        let nodes: Vec<u8> = self.nodes().collect();
+        let mut held = Vec::with_capacity(nodes.len());
+        for node in nodes {
+            let px = self.bus.elmo(node, Request::query(elmo::PX, 0), t).await?.as_int();
+            held.push((node, px));
+        }
+        for &(node, px) in &held {
+            for row in 1..=(ROWS_AT_BEGIN as u16 + 1) {
+                self.bus.elmo(node, Request::set(elmo::QP, row, int(px)), t).await?;
+            }
+            self.bus.elmo(node, Request::set(elmo::PT, 0, int(1)), t).await?;
+            self.bus.elmo(node, Request::set(elmo::BT, 0, int(start_us as u32 as i32)), t).await?;
+        }
+        for c in &mut self.cells {
+            for a in [&mut c.steer, &mut c.wheel] {
+                let px = held.iter().find(|(n, _)| *n == a.node).map_or(0, |h| h.1);
+                a.written = ROWS_AT_BEGIN + 1;
+                a.consumed = 0;
+                a.last_head = None;
+                a.last_value = px as f64;
+                a.history = [px as f64; 16];
+                a.previous_position = None;
+                a.following_count = 0;
+                a.following_reported = false;
+            }
+        }
+        self.start_us = Some(start_us);
+        Ok(())
+    }
+
+    /// The master time (µs) before which absolute row `row` must be written: the drive reads it
+    /// when it enters segment `row − 2`.
+    fn deadline_us(&self, row: u64) -> Option<u64> {
+        let start = self.start_us?;
+        Some(start + row.saturating_sub(ROWS_AT_BEGIN) * self.cfg.cycle.as_micros() as u64)
+    }
+
+    /// One control cycle: [`WheelCellDriver::read_actuals`], then the next table row of every
+    /// axis. `setpoints` (one per wheel cell, model order) become the row; `None` (the source
+    /// missed this cycle) holds position. Before the armed start no rows are written.
+    pub async fn cycle(&mut self, setpoints: Option<&[WheelCommand]>) -> Result<CycleReport, DriverError> {
+        if let Some(s) = setpoints {
+            if s.len() != self.cells.len() {
+                return Err(DriverError::Config(format!("{} setpoints for {} wheel cells", s.len(), self.cells.len())));
+            }
+        }
+        let mut report = self.read_actuals().await?;
+        let started = self.start_us.is_some_and(|s| self.bus.micros_at(report.sync_at) >= s);
+        if !started {
+            return Ok(report);
+        }
+        report.wrote = true;
+        report.held |= setpoints.is_none();
+        let td = self.cfg.cycle.as_secs_f64();
+        let guard = self.cfg.guard_row;
+        self.batch.clear();
+        for (i, cell) in self.cells.iter_mut().enumerate() {
+            let command = setpoints.map(|s| s[i]);
+            for (axis, steering) in [(&mut cell.steer, true), (&mut cell.wheel, false)] {
+                if axis.consumed > axis.written {
+                    // The drive read rows that were never written (it replayed old ones):
+                    // resynchronise and hold where the axis actually is.
+                    axis.written = axis.consumed;
+                    axis.last_value = axis.position as f64;
+                    report.held = true;
+                }
+                let value = match command {
+                    Some(c) if steering => c.drive_angle * axis.counts_per_rad,
+                    Some(c) => axis.last_value + c.omega * td * axis.counts_per_rad,
+                    None => axis.last_value,
+                };
+                axis.last_value = value;
+                let counts = int(value.round() as i32);
+                // The row the drive reads at the next segment boundary (it overwrites the guard
+                // copy of the previous cycle), then this cycle's guard copy behind it.
+                let row = axis.consumed + 1;
+                axis.history[(row % 16) as usize] = value;
+                self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row), counts)));
+                axis.written = axis.written.max(row);
+                if guard {
+                    axis.history[((row + 1) % 16) as usize] = value;
+                    self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row + 1), counts)));
+                    axis.written = axis.written.max(row + 1);
+                }
+            }
+        }
+        let last_sent = self.bus.elmo_batch(&self.batch, self.cfg.answer_timeout).await?;
+        // A row that reached the drive after it entered that segment was replayed.
+        let done_us = self.bus.micros_at(last_sent);
+        if let Some(c) = self.cells.first() {
+            if let Some(deadline) = self.deadline_us(c.steer.consumed + 1) {
+                if done_us > deadline {
+                    report.underruns += 1;
+                    report.held = true;
+                    self.bus.report(DriveFault::Underrun { node: c.steer.node, missing_rows: 1 });
+                }
+            }
+        }
+        Ok(report)
+    }
+
+    /// SYNC and time stamp, then the actual values of every axis from its TPDO1, the drives'
+    /// table read pointers, and the checks for underruns and following errors. Writes no rows:
+    /// on its own it is what a stalled setpoint writer does.
+    pub async fn read_actuals(&mut self) -> Result<CycleReport, DriverError> {
+        let sync_at = self.bus.sync_with_time_stamp().await?;
+        let deadline = sync_at + self.cfg.cycle / 2;
+        let expected = self.cells.len() * 2;
+        let cells = &self.cells;
+        let fresh = |b: &DriveBus<B>, n: u8| b.node(n).tpdo1.is_some_and(|(_, at)| at >= sync_at);
+        let complete = self
+            .bus
+            .pump_until(deadline, |b| {
+                cells.iter().flat_map(|c| [c.steer.node, c.wheel.node]).filter(|&n| fresh(b, n)).count() == expected
+            })
+            .await?;
+        if !complete {
+            let missing = self.nodes().find(|&n| !fresh(&self.bus, n)).unwrap_or(0);
+            return Err(CanOpenError::Timeout {
+                node: missing,
+                what: "TPDO1 after SYNC".into(),
+                timeout: self.cfg.cycle / 2,
+            }
+            .into());
+        }
+        let td = self.cfg.cycle.as_secs_f64();
+        let mut underruns = 0;
+        for (cell, actual) in self.cells.iter_mut().zip(self.actual.iter_mut()) {
+            for axis in [&mut cell.steer, &mut cell.wheel] {
+                let Some((t, _)) = self.bus.node(axis.node).tpdo1 else { continue };
+                axis.previous_position = Some(axis.position);
+                axis.position = t.position;
+                match axis.last_head {
+                    Some(last) => axis.consumed += (t.head as i64 - last as i64).rem_euclid(TABLE_ROWS as i64) as u64,
+                    // The head leaves row 1 when the drive begins and has read rows 1 to 3.
+                    None if t.head != 1 => {
+                        axis.consumed = ROWS_AT_BEGIN + (t.head as u64 + TABLE_ROWS - 1 - ROWS_AT_BEGIN) % TABLE_ROWS
+                    }
+                    None => {}
+                }
+                if axis.consumed > 0 {
+                    axis.last_head = Some(t.head);
+                }
+                if axis.consumed > axis.written {
+                    underruns += axis.consumed - axis.written;
+                    let missing_rows = axis.consumed - axis.written;
+                    self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
+                }
+                // Following error against the row the drive is interpolating from.
+                if axis.consumed >= ROWS_AT_BEGIN && axis.consumed <= axis.written + 1 {
+                    let expected = axis.history[((axis.consumed - 2) % 16) as usize];
+                    let error = (t.position as f64 - expected).abs();
+                    if error > axis.following_limit_counts {
+                        axis.following_count += 1;
+                        if axis.following_count >= self.cfg.following_cycles && !axis.following_reported {
+                            axis.following_reported = true;
+                            self.bus.report(DriveFault::FollowingError { node: axis.node, error_counts: error as i64 });
+                        }
+                    } else {
+                        axis.following_count = 0;
+                        axis.following_reported = false;
+                    }
+                }
+            }
+            let k_s = cell.steer.counts_per_rad;
+            let k_w = cell.wheel.counts_per_rad;
+            actual.drive_angle = cell.steer.position as f64 / k_s;
+            actual.beta = actual.drive_angle - cell.offset;
+            actual.wheel_angle = cell.wheel.position as f64 / k_w;
+            actual.omega = match cell.wheel.previous_position {
+                Some(p) => cell.wheel.position.wrapping_sub(p) as f64 / k_w / td,
+                None => 0.0,
+            };
+        }
+        Ok(CycleReport { sync_at, wrote: false, underruns, held: underruns > 0 })
+    }
+
+    /// Motor on (true) or off (false) for every axis.
+    pub async fn enable(&mut self, on: bool) -> Result<(), DriverError> {
+        self.all(Request::set(elmo::MO, 0, int(on as i32))).await
+    }
+
+    /// Stops every motion and switches the motors off.
+    pub async fn stop(&mut self) -> Result<(), DriverError> {
+        self.all(Request::set(elmo::ST, 0, int(0))).await?;
+        self.all(Request::set(elmo::MO, 0, int(0))).await?;
+        self.start_us = None;
+        Ok(())
+    }
+}

@@ -1,0 +1,77 @@
+//! A bus with simulated wheel cells and a driver for them.
+#![allow(dead_code)]
+
+use mprd_common::RobotModel;
+use mprd_drive::driver::{DriverConfig, WheelCellDriver, WheelCommand};
+use mprd_drive::sim::{spawn_axis, LightBarrier, SimAxisConfig, SimAxisHandle};
+use mprd_drive::virtual_bus::{VirtualBus, VirtualEndpoint};
+use std::time::Duration;
+
+/// A robot with `n` steered wheels on a circle, node ids 2k−1 (wheel) and 2k (steering).
+pub fn model(n: usize) -> RobotModel {
+    let mut text = String::from("name = \"sim\"\n");
+    for k in 0..n {
+        let a = k as f64 * std::f64::consts::TAU / n as f64;
+        text += &format!(
+            "[[wheel]]\nid = {}\nkind = \"steered\"\nx = {}\ny = {}\noffset = {}\nradius = 0.05\ndrive_node = {}\nsteer_node = {}\n",
+            k + 1,
+            0.3 * a.cos(),
+            0.3 * a.sin(),
+            -1.2 + 0.4 * k as f64,
+            2 * k + 1,
+            2 * k + 2
+        );
+    }
+    RobotModel::from_toml_str(&text, "sim").expect("valid model")
+}
+
+/// Simulated axes for `model`: per wheel (drive, steer). Steering barriers at assorted angles.
+pub struct Rig {
+    pub bus: VirtualBus,
+    pub driver: WheelCellDriver<VirtualEndpoint>,
+    pub axes: Vec<(SimAxisHandle, SimAxisHandle)>,
+    pub model: RobotModel,
+}
+
+pub fn steer_counts_per_rad(model: &RobotModel) -> f64 {
+    model.drive.steer_counts_per_rev / std::f64::consts::TAU
+}
+
+pub fn rig(n: usize, cycle: Duration, clock: impl Fn(usize) -> (f64, f64)) -> Rig {
+    let model = model(n);
+    let bus = VirtualBus::new(1_000_000);
+    let k = steer_counts_per_rad(&model);
+    let mut axes = Vec::new();
+    for (i, w) in model.wheels.iter().enumerate() {
+        let (offset, drift) = clock(2 * i);
+        let mut drive = SimAxisConfig::new(w.drive_node.expect("node"));
+        drive.clock_offset_us = offset;
+        drive.clock_drift_ppm = drift;
+        let (offset, drift) = clock(2 * i + 1);
+        let mut steer = SimAxisConfig::new(w.steer_node.expect("node"));
+        steer.clock_offset_us = offset;
+        steer.clock_drift_ppm = drift;
+        steer.light_barrier = Some(LightBarrier { at: (0.3 + 0.7 * i as f64) * k, width: 0.02 * k });
+        axes.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
+    }
+    let driver = WheelCellDriver::new(bus.endpoint(), &model, DriverConfig::new(cycle)).expect("driver");
+    Rig { bus, driver, axes, model }
+}
+
+pub fn perfect_clock(_: usize) -> (f64, f64) {
+    (0.0, 0.0)
+}
+
+/// Commands for wheel `i` at cycle `k`: a steering sine and a speed ramp.
+pub fn profile(model: &RobotModel, k: u64) -> Vec<WheelCommand> {
+    let t = k as f64 * 0.01;
+    model
+        .wheels
+        .iter()
+        .enumerate()
+        .map(|(i, w)| WheelCommand {
+            drive_angle: w.offset + 0.6 * (1.0 + 0.1 * i as f64) * (0.8 * t).sin(),
+            omega: 8.0 * (0.5 * t).sin(),
+        })
+        .collect()
+}

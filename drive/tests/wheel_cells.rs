@@ -1,0 +1,280 @@
+//! The wheel-cell driver against simulated Elmo drives on the virtual bus, with tokio's paused
+//! clock: init, referencing, cyclic setpoints, starvation, clock lock, time-triggered start and
+//! every injected fault.
+
+mod support;
+
+use mprd_drive::client::{CanOpenError, DriveFault};
+use mprd_drive::driver::{DriverError, WheelCommand};
+use mprd_drive::elmo::{self, Request, Value};
+use mprd_drive::sim::SimFault;
+use std::time::Duration;
+use support::{perfect_clock, profile, rig, steer_counts_per_rad, Rig};
+use tokio::time::Instant;
+
+const TD: Duration = Duration::from_millis(10);
+
+async fn start(r: &mut Rig) -> u64 {
+    let start_us = r.driver.bus().micros() + 50_000;
+    r.driver.arm_start(start_us).await.expect("armed");
+    // Cycles before the start keep the clocks locked and write nothing.
+    while r.driver.bus().micros() + 10_000 < start_us {
+        let report = r.driver.read_actuals().await.expect("cycle");
+        assert!(!report.wrote);
+        tokio::time::sleep(TD).await;
+    }
+    start_us
+}
+
+async fn run(
+    r: &mut Rig,
+    cycles: std::ops::Range<u64>,
+    mut commands: impl FnMut(u64) -> Option<Vec<WheelCommand>>,
+) -> u64 {
+    let mut underruns = 0;
+    for k in cycles {
+        let at = r.driver.cycle_instant(k).expect("armed");
+        tokio::time::sleep_until(at).await;
+        let c = commands(k);
+        let report = r.driver.cycle(c.as_deref()).await.expect("cycle");
+        underruns += report.underruns;
+    }
+    underruns
+}
+
+fn faults(r: &mut Rig) -> Vec<DriveFault> {
+    std::iter::from_fn(|| r.driver.take_fault()).collect()
+}
+
+#[tokio::test(start_paused = true)]
+async fn six_wheel_cells_initialise_and_reference() {
+    let mut r = rig(6, TD, perfect_clock);
+    let report = r.driver.init().await.expect("init");
+    assert_eq!(report.clocks.len(), 12);
+    assert!(report.pairs <= 200);
+    for c in &report.clocks {
+        assert!(c.residual_us <= 5.0, "{c:?}");
+    }
+    for (d, s) in &r.axes {
+        assert!(d.observe().operational && s.observe().operational);
+    }
+    r.driver.reference().await.expect("referenced");
+    let k = steer_counts_per_rad(&r.model);
+    for ((_, steer), w) in r.axes.iter().zip(&r.model.wheels) {
+        let o = steer.observe();
+        // The axis sits at its barrier edge plus β_os: β = 0.
+        let barrier = (0.3 + 0.7 * (w.id - 1) as f64) * k;
+        let expected = barrier + w.offset * k;
+        assert!((o.position - expected).abs() < 0.01 * k, "wheel {}: at {} want {}", w.id, o.position, expected);
+        assert!((o.reported as f64 - w.offset * k).abs() < 0.01 * k, "reported {}", o.reported);
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_thousand_cycles_follow_with_three_cycles_lag() {
+    let mut r = rig(4, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    r.driver.reference().await.expect("referenced");
+    start(&mut r).await;
+    let model = r.model.clone();
+    let mut setpoints: Vec<Vec<WheelCommand>> = Vec::new();
+    let mut actual_angles: Vec<Vec<f64>> = Vec::new();
+    let mut actual_speeds: Vec<Vec<f64>> = Vec::new();
+    let mut underruns = 0;
+    for k in 0..1000u64 {
+        let at = r.driver.cycle_instant(k).expect("armed");
+        tokio::time::sleep_until(at).await;
+        let sp = profile(&model, k);
+        let report = r.driver.cycle(Some(&sp)).await.expect("cycle");
+        underruns += report.underruns;
+        actual_angles.push(r.driver.actuals().iter().map(|a| a.drive_angle).collect());
+        actual_speeds.push(r.driver.actuals().iter().map(|a| a.omega).collect());
+        setpoints.push(sp);
+    }
+    assert_eq!(underruns, 0);
+    let f = faults(&mut r);
+    assert!(f.is_empty(), "{f:?}");
+    for (d, s) in &r.axes {
+        assert_eq!(d.observe().stale_rows, 0);
+        assert_eq!(s.observe().stale_rows, 0);
+    }
+    // The actual drive angle at cycle k follows the setpoint of cycle k − 3 best.
+    let rms = |lag: usize| {
+        let mut sum = 0.0;
+        let mut n = 0.0;
+        for k in 50..1000 {
+            for w in 0..model.wheels.len() {
+                let e = actual_angles[k][w] - setpoints[k - lag][w].drive_angle;
+                sum += e * e;
+                n += 1.0;
+            }
+        }
+        (sum / n).sqrt()
+    };
+    let (e2, e3, e4) = (rms(2), rms(3), rms(4));
+    eprintln!("steering rms error by lag: 2: {e2:.5} rad, 3: {e3:.5} rad, 4: {e4:.5} rad; worst speed error follows");
+    assert!(e3 < e2 && e3 < e4, "lag 2: {e2}, 3: {e3}, 4: {e4}");
+    assert!(e3 < 0.002, "rms steering error at three cycles lag: {e3} rad");
+    // Speeds: the measured speed over cycle k is the commanded speed of about three cycles back.
+    let mut worst: f64 = 0.0;
+    for k in 50..1000 {
+        for w in 0..model.wheels.len() {
+            worst = worst.max((actual_speeds[k][w] - setpoints[k - 3][w].omega).abs());
+        }
+    }
+    eprintln!("worst speed error at three cycles lag: {worst:.4} rad/s");
+    assert!(worst < 0.1, "worst speed error {worst} rad/s");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_starved_table_is_detected_and_held() {
+    let mut r = rig(2, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    start(&mut r).await;
+    let model = r.model.clone();
+    let fast =
+        |_: u64| Some(model.wheels.iter().map(|w| WheelCommand { drive_angle: w.offset, omega: 10.0 }).collect());
+    assert_eq!(run(&mut r, 0..50, fast).await, 0);
+
+    // The source misses cycles: the driver holds, nothing is replayed.
+    assert_eq!(run(&mut r, 50..60, |_| None).await, 0);
+    let held = r.axes[0].0.observe().position;
+    assert_eq!(run(&mut r, 60..65, |_| None).await, 0);
+    let now = r.axes[0].0.observe().position;
+    assert!((now - held).abs() < 1.0, "the wheel stands still: {held} then {now}");
+    for (d, _) in &r.axes {
+        assert_eq!(d.observe().stale_rows, 0);
+    }
+
+    // The writer stalls for five cycles: the guard row covers one, then the drive replays rows
+    // of the previous lap — the simulator shows it — and the driver detects it on resuming.
+    assert_eq!(run(&mut r, 65..80, fast).await, 0);
+    for k in 80..85 {
+        tokio::time::sleep_until(r.driver.cycle_instant(k).expect("armed")).await;
+        r.driver.read_actuals().await.expect("cycle");
+    }
+    let replayed = r.axes[0].0.observe().stale_rows;
+    assert!(replayed >= 3, "the simulator replays stale rows: {replayed}");
+    let underruns = run(&mut r, 85..86, fast).await;
+    assert!(underruns > 0);
+    assert!(faults(&mut r).iter().any(|f| matches!(f, DriveFault::Underrun { .. })));
+    // After resynchronising no row is stale any more.
+    let before = r.axes[0].0.observe().stale_rows;
+    assert_eq!(run(&mut r, 86..120, fast).await, 0);
+    assert_eq!(r.axes[0].0.observe().stale_rows, before);
+}
+
+#[tokio::test(start_paused = true)]
+async fn clocks_lock_from_one_second_and_two_hundred_ppm() {
+    let clock = |i: usize| {
+        let sign = if i.is_multiple_of(2) { 1.0 } else { -1.0 };
+        (sign * 1_000_000.0 * (1.0 - 0.1 * (i / 2) as f64), -sign * 200.0)
+    };
+    let mut r = rig(3, TD, clock);
+    let report = r.driver.init().await.expect("locks");
+    assert!(report.pairs <= 200, "pairs {}", report.pairs);
+    start(&mut r).await;
+    let model = r.model.clone();
+    assert_eq!(run(&mut r, 0..200, |k| Some(profile(&model, k))).await, 0);
+    // Residual clock error after 2 s of cycles (one pair per cycle).
+    let now = Instant::now();
+    let master = r.driver.bus().micros_at(now) as f64;
+    for (d, s) in &r.axes {
+        for a in [d, s] {
+            let error = a.drive_time_at(now) - master;
+            assert!(error.abs() < 20.0, "clock error {error} µs");
+        }
+    }
+    // The time-triggered begin happened at the same true instant everywhere.
+    let begins: Vec<Instant> = r.axes.iter().flat_map(|(d, s)| [d, s]).filter_map(|a| a.observe().began_at).collect();
+    assert_eq!(begins.len(), 6);
+    let first = begins.iter().min().copied().expect("begins");
+    let last = begins.iter().max().copied().expect("begins");
+    assert!(last - first <= Duration::from_micros(400), "start skew {:?}", last - first);
+}
+
+#[tokio::test(start_paused = true)]
+async fn injected_faults_surface() {
+    let mut r = rig(3, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    r.driver.reference().await.expect("referenced");
+    start(&mut r).await;
+    let model = r.model.clone();
+    let moving = |k: u64| Some(profile(&model, k));
+    assert_eq!(run(&mut r, 0..30, moving).await, 0);
+    let f = faults(&mut r);
+    assert!(f.is_empty(), "{f:?}");
+
+    // Steering blocked, wheel blocked, wheel free-rolling: following errors on those nodes.
+    r.axes[0].1.set_fault(SimFault::Blocked);
+    r.axes[1].0.set_fault(SimFault::Blocked);
+    r.axes[2].0.set_fault(SimFault::FreeRolling);
+    run(&mut r, 30..130, moving).await;
+    let reported = faults(&mut r);
+    for node in [2u8, 3, 5] {
+        assert!(
+            reported.iter().any(|f| matches!(f, DriveFault::FollowingError { node: n, .. } if *n == node)),
+            "node {node} not reported: {reported:?}"
+        );
+    }
+
+    // A drive fault: EMCY, and the motor cannot be switched on again.
+    r.axes[0].0.set_fault(SimFault::DriveFault(0x2310));
+    run(&mut r, 130..132, moving).await;
+    let reported = faults(&mut r);
+    assert!(reported
+        .iter()
+        .any(|f| matches!(f, DriveFault::Emergency { node: 1, emergency } if emergency.code == 0x2310)));
+    let refused = r.driver.bus().elmo(1, Request::set(elmo::MO, 0, Value::Int(1)), Duration::from_millis(20)).await;
+    assert!(matches!(refused, Err(CanOpenError::Refused { node: 1, code, .. }) if code == elmo::EC_MOTOR_OFF));
+
+    // No answer: the cycle fails naming the node.
+    r.axes[2].1.set_fault(SimFault::NoAnswer);
+    tokio::time::sleep_until(r.driver.cycle_instant(133).expect("armed")).await;
+    match r.driver.cycle(moving(133).as_deref()).await {
+        Err(DriverError::CanOpen(CanOpenError::Timeout { node: 6, .. })) => {}
+        other => panic!("expected a timeout of node 6, got {other:?}"),
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn protocol_errors_are_typed() {
+    let mut r = rig(1, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    let t = Duration::from_millis(50);
+    let bus = r.driver.bus();
+    assert!(matches!(
+        bus.sdo_write(1, 0x2345, 0, 1, 4, t).await,
+        Err(CanOpenError::SdoAbort { node: 1, index: 0x2345, code: mprd_drive::canopen::ABORT_NO_OBJECT, .. })
+    ));
+    assert!(matches!(bus.sdo_read(1, 0x1A00, 9, t).await, Err(CanOpenError::SdoAbort { .. })));
+    assert_eq!(bus.sdo_read(1, 0x1A00, 0, t).await, Ok(3));
+    assert!(matches!(
+        bus.elmo(1, Request::set(elmo::MP, 4, Value::Int(300)), t).await,
+        Err(CanOpenError::Refused { code: elmo::EC_RANGE, .. })
+    ));
+    assert!(matches!(bus.elmo(1, Request::query(*b"XX", 0), t).await, Err(CanOpenError::Refused { .. })));
+    assert!(matches!(bus.elmo(99, Request::query(elmo::SR, 0), t).await, Err(CanOpenError::Timeout { node: 99, .. })));
+}
+
+#[tokio::test(start_paused = true)]
+async fn missing_light_barrier_is_reported() {
+    let mut r = rig(1, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    r.axes[0].1.set_fault(SimFault::Blocked);
+    match r.driver.reference().await {
+        Err(DriverError::ReferenceNotFound { wheel: 1, node: 2 }) => {}
+        other => panic!("expected ReferenceNotFound, got {other:?}"),
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn bad_cycle_times_are_refused() {
+    let model = support::model(1);
+    let bus = mprd_drive::virtual_bus::VirtualBus::new(1_000_000);
+    for td in [Duration::from_micros(1000), Duration::from_millis(110), Duration::ZERO] {
+        let cfg = mprd_drive::driver::DriverConfig::new(td);
+        let r = mprd_drive::driver::WheelCellDriver::new(bus.endpoint(), &model, cfg);
+        assert!(matches!(r, Err(DriverError::Config(_))), "{td:?} accepted");
+    }
+}
