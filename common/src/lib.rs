@@ -7,6 +7,7 @@ pub mod describe;
 pub mod fleet;
 pub mod formation;
 pub mod forward;
+pub mod geometry;
 pub mod inverse;
 pub mod model;
 pub mod motion;

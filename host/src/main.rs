@@ -2,12 +2,14 @@
 //! (`model`, `fleet`).
 
 mod analysis;
+mod geometry;
 mod text;
 
 use analysis::{analyse_fleet, analyse_model, AnalysisSettings};
 use anyhow::{anyhow, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use mprd_common::fleet::Fleet;
+use mprd_common::geometry::table::CellsFile;
 use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{RobotModel, Twist};
 use std::path::{Path, PathBuf};
@@ -39,6 +41,24 @@ enum Command {
         command: Option<Twist>,
         #[command(flatten)]
         common: AnalysisArgs,
+    },
+    /// Work out the robot's geometry from the cells' contact tables (SPEC §4) by running one
+    /// agent per cell, and print every cell's view and the wheel coordinates.
+    Geometry {
+        /// Contact tables (TOML).
+        cells: PathBuf,
+        /// Print exactly one JSON document instead of the readable report.
+        #[arg(long)]
+        json: bool,
+        /// Write the assembled robot model here (loadable by `mprd-host model`).
+        #[arg(long, value_name = "OUT.toml")]
+        emit_model: Option<PathBuf>,
+        /// Run the agents over Zenoh (one session in this process) instead of in-memory channels.
+        #[arg(long)]
+        zenoh: bool,
+        /// Zenoh configuration file (default: peer mode, multicast scouting off).
+        #[arg(long, requires = "zenoh")]
+        zenoh_config: Option<PathBuf>,
     },
 }
 
@@ -110,6 +130,21 @@ fn print_json(value: &impl serde::Serialize) -> Result<()> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Geometry { cells, json, emit_model, zenoh, zenoh_config } => {
+            let text = read(&cells)?;
+            let file = CellsFile::from_toml_str(&text, &cells.display().to_string()).map_err(|e| anyhow!(e))?;
+            let outcome = geometry::run(&file, zenoh, zenoh_config.as_deref())?;
+            if let Some(out) = emit_model {
+                std::fs::write(&out, outcome.model.to_toml())
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+            }
+            if json {
+                print_json(&geometry::json(&outcome, &file, zenoh))
+            } else {
+                print!("{}", geometry::text(&outcome, &file, zenoh));
+                Ok(())
+            }
+        }
         Command::Model { robot, common } => {
             let report = analyse_model(&load_model(&robot)?, &settings(&common));
             if common.json {

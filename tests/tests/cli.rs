@@ -180,3 +180,67 @@ fn master_and_slave_check_their_arguments() {
     let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "a/b"]);
     assert!(!out.status.success());
 }
+
+fn cells(name: &str) -> String {
+    mprd_tests::workspace_root().join("deploy").join("cells").join(name).display().to_string()
+}
+
+#[test]
+fn geometry_reproduces_the_spec_example_on_both_transports() {
+    let memory = json(&host(&["geometry", &cells("spec4.toml"), "--json"]));
+    let zenoh = json(&host(&["geometry", &cells("spec4.toml"), "--json", "--zenoh"]));
+    for v in [&memory, &zenoh] {
+        for key in ["cells", "wheels", "messages", "rounds"] {
+            assert!(v.get(key).is_some(), "missing {key}");
+        }
+        let c2 = v["cells"].as_array().and_then(|a| a.iter().find(|c| c["id"] == 2)).cloned().unwrap_or_default();
+        assert!((num(&c2["p0_local"][0]) - 0.2252).abs() < 1e-4 && (num(&c2["p0_local"][1]) - 0.13).abs() < 1e-9);
+        assert_eq!(c2["positions"].as_object().map(|o| o.len()), Some(4));
+        let w3 = v["wheels"].as_array().and_then(|a| a.iter().find(|w| w["id"] == 3)).cloned().unwrap_or_default();
+        assert!((num(&w3["x"]) + 0.13).abs() < 1e-9 && (num(&w3["y"]) - 0.2252).abs() < 1e-4);
+        assert!((num(&w3["alpha"]).to_degrees() - 120.0).abs() < 1e-6);
+        for key in ["id", "x", "y", "l", "alpha"] {
+            assert!(w3.get(key).is_some(), "wheel misses {key}");
+        }
+    }
+    assert_eq!(memory["cells"], zenoh["cells"], "both transports give the same answer");
+    assert_eq!(memory["wheels"], zenoh["wheels"]);
+}
+
+#[test]
+fn emitted_model_loads_in_model() {
+    let dir = std::env::temp_dir().join(format!("mprd-geometry-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let out = dir.join("emitted.toml");
+    let r = host(&["geometry", &cells("blob19.toml"), "--emit-model", &out.display().to_string()]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v = json(&host(&["model", &out.display().to_string(), "--json"]));
+    assert_eq!(v["name"], "blob19");
+    assert_eq!(v["wheels"].as_array().map(Vec::len), Some(12));
+    assert_eq!(v["dim_B"], 3);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn geometry_errors_name_the_cells() {
+    let dir = std::env::temp_dir().join(format!("mprd-geometry-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        "[[cell]]\nid = 1\nkind = \"cpu\"\nmaster = true\ncontacts = { b = [2, \"a\"] }\n[[cell]]\nid = 2\nkind = \"wheel\"\ncockpit = true\ncontacts = { a = [1, \"c\"] }\n",
+    )
+    .expect("write");
+    fails_with(&["geometry", &bad.display().to_string()], "cells 1 and 2 disagree");
+    let clash = dir.join("clash.toml");
+    std::fs::write(
+        &clash,
+        "[[cell]]\nid = 1\nkind = \"cpu\"\nmaster = true\ncontacts = { a = [2, \"d\"], b = [4, \"e\"] }\n\
+         [[cell]]\nid = 2\nkind = \"wheel\"\ncockpit = true\ncontacts = { d = [1, \"a\"] }\n\
+         [[cell]]\nid = 4\nkind = \"battery\"\ncontacts = { e = [1, \"b\"], f = [3, \"c\"] }\n\
+         [[cell]]\nid = 3\nkind = \"wheel\"\ncontacts = { c = [4, \"f\"] }\n",
+    )
+    .expect("write");
+    fails_with(&["geometry", &clash.display().to_string()], "cells 2 and 3 are at the same position");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,98 @@
+//! `mprd-geometry-bench`: how long the cell agents (SPEC §4) take to find a robot's geometry,
+//! and how many messages and rounds they need: in memory (concurrent tasks and channels) for
+//! 10, 100 and 1000 cells, and over Zenoh in one process for 50 cells. Prints a table.
+//!
+//! Rounds: the longest causal chain of position messages in a lock-step (first-in, first-out)
+//! run, next to the hop diameter of the cell graph; the concurrent run's own causal depth is
+//! longer, since a far path may deliver first.
+
+use mprd_common::geometry::agent::simulate;
+use mprd_common::geometry::shapes::random_shape;
+use mprd_common::geometry::table::CellsFile;
+use mprd_node::cells::{run_in_memory, ZenohCells};
+use mprd_node::session::{self, Endpoints};
+use std::collections::{BTreeMap, VecDeque};
+use std::time::{Duration, Instant};
+
+fn diameter(file: &CellsFile) -> usize {
+    let adj: BTreeMap<u32, Vec<u32>> =
+        file.cells.iter().map(|c| (c.id, c.contacts.values().map(|(n, _)| *n).collect())).collect();
+    let mut best = 0;
+    for &start in adj.keys() {
+        let mut dist = BTreeMap::from([(start, 0usize)]);
+        let mut queue = VecDeque::from([start]);
+        while let Some(u) = queue.pop_front() {
+            for &v in &adj[&u] {
+                if !dist.contains_key(&v) {
+                    dist.insert(v, dist[&u] + 1);
+                    queue.push_back(v);
+                }
+            }
+        }
+        best = best.max(dist.values().copied().max().unwrap_or(0));
+    }
+    best
+}
+
+fn shape(n: usize) -> CellsFile {
+    // A seed whose cockpit does not land on the centroid.
+    (1..100u64).map(|s| random_shape(n, s).0).find(|f| simulate(f, 0).is_ok()).unwrap_or_else(|| random_shape(n, 1).0)
+}
+
+fn main() {
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("mprd-geometry-bench: error: cannot start tokio: {e}");
+            std::process::exit(1);
+        }
+    };
+    println!("| transport | cells | links | diameter | time to result | messages | messages / (cells × links) | lock-step rounds | concurrent causal depth |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for n in [10usize, 100, 1000] {
+        let file = shape(n);
+        let links: usize = file.cells.iter().map(|c| c.contacts.len()).sum::<usize>() / 2;
+        let lockstep = simulate(&file, 0);
+        let start = Instant::now();
+        let out = runtime.block_on(run_in_memory(&file, None));
+        let elapsed = start.elapsed();
+        match (out, lockstep) {
+            (Ok(out), Ok(ls)) => println!(
+                "| memory | {n} | {links} | {} | {:.1} ms | {} | {:.3} | {} | {} |",
+                diameter(&file),
+                elapsed.as_secs_f64() * 1e3,
+                out.messages,
+                out.messages as f64 / (n * links) as f64,
+                ls.rounds,
+                out.rounds
+            ),
+            (Err(e), _) | (_, Err(e)) => println!("| memory | {n} | {links} | - | failed: {e} | | | | |"),
+        }
+    }
+    let file = shape(50);
+    let links: usize = file.cells.iter().map(|c| c.contacts.len()).sum::<usize>() / 2;
+    let result = runtime.block_on(async {
+        let s = session::open(None, &Endpoints::default()).await.map_err(|e| e.to_string())?;
+        let start = Instant::now();
+        let cells = ZenohCells::spawn(&s, "bench", &file, None).await.map_err(|e| e.to_string())?;
+        cells.settle(Duration::from_secs(120)).await.map_err(|e| e.to_string())?;
+        let elapsed = start.elapsed();
+        let out = cells.outcome().await.map_err(|e| e.to_string())?;
+        cells.stop().await;
+        let _ = s.close().await;
+        Ok::<_, String>((elapsed, out))
+    });
+    match (result, simulate(&file, 0)) {
+        (Ok((elapsed, out)), Ok(ls)) => println!(
+            "| zenoh (one session) | 50 | {links} | {} | {:.1} ms | {} | {:.3} | {} | {} |",
+            diameter(&file),
+            elapsed.as_secs_f64() * 1e3,
+            out.messages,
+            out.messages as f64 / (50 * links) as f64,
+            ls.rounds,
+            out.rounds
+        ),
+        (Err(e), _) => println!("| zenoh | 50 | {links} | - | failed: {e} | | | | |"),
+        (_, Err(e)) => println!("| zenoh | 50 | {links} | - | failed: {e} | | | | |"),
+    }
+}

@@ -1,0 +1,10 @@
+//! mprd's node runtime, shared by `mprd-host`, `mprd-master` and `mprd-slave`: the Zenoh key
+//! space, session setup, the wire format (postcard behind a schema version), and the cell agents
+//! of SPEC §4 on two transports (in-memory tasks and Zenoh).
+//!
+//! Together with the three binaries this is the only code that knows key expressions.
+
+pub mod cells;
+pub mod keys;
+pub mod session;
+pub mod wire;
