@@ -2,6 +2,7 @@
 //! inverse and forward kinematics. No I/O, no networking, no async: every function's result
 //! depends only on its arguments.
 
+pub mod clock;
 pub mod constraints;
 pub mod describe;
 pub mod fleet;
@@ -9,6 +10,7 @@ pub mod formation;
 pub mod forward;
 pub mod geometry;
 pub mod inverse;
+pub mod messages;
 pub mod model;
 pub mod motion;
 pub mod subspace;

@@ -100,10 +100,21 @@ pub struct NodeStatus {
     pub state: Option<NmtState>,
 }
 
+/// The clock the bus master uses for SYNC time stamps and time-triggered commands: by default
+/// µs since the bus was opened; a node replaces it with its estimate of the formation master's
+/// clock, so that every drive of every robot runs on one time base.
+pub trait TimeBase: Send + Sync {
+    /// Master µs at `t`.
+    fn micros_at(&self, t: Instant) -> u64;
+    /// The instant of master µs `micros`.
+    fn instant_of(&self, micros: u64) -> Instant;
+}
+
 /// The CANopen master on one bus.
 pub struct DriveBus<B: CanBus> {
     bus: B,
     epoch: Instant,
+    time_base: Option<std::sync::Arc<dyn TimeBase>>,
     nodes: Box<[NodeStatus; 128]>,
     sdo: VecDeque<(u8, SdoResponse)>,
     answers: VecDeque<(u8, Answer)>,
@@ -126,6 +137,7 @@ impl<B: CanBus> DriveBus<B> {
         DriveBus {
             bus,
             epoch: Instant::now(),
+            time_base: None,
             nodes: Box::new([NodeStatus::default(); 128]),
             sdo: VecDeque::with_capacity(16),
             answers: VecDeque::with_capacity(ANSWER_BACKLOG),
@@ -134,9 +146,17 @@ impl<B: CanBus> DriveBus<B> {
         }
     }
 
+    /// Replaces the bus clock (see [`TimeBase`]).
+    pub fn set_time_base(&mut self, base: std::sync::Arc<dyn TimeBase>) {
+        self.time_base = Some(base);
+    }
+
     /// The master's µs clock at `t`.
     pub fn micros_at(&self, t: Instant) -> u64 {
-        t.saturating_duration_since(self.epoch).as_micros() as u64
+        match &self.time_base {
+            Some(b) => b.micros_at(t),
+            None => t.saturating_duration_since(self.epoch).as_micros() as u64,
+        }
     }
 
     /// The master's µs clock now.
@@ -146,7 +166,10 @@ impl<B: CanBus> DriveBus<B> {
 
     /// The instant of master time `micros`.
     pub fn instant_of(&self, micros: u64) -> Instant {
-        self.epoch + Duration::from_micros(micros)
+        match &self.time_base {
+            Some(b) => b.instant_of(micros),
+            None => self.epoch + Duration::from_micros(micros),
+        }
     }
 
     /// What is known about `node`.

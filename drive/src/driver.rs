@@ -61,6 +61,9 @@ pub struct DriverConfig {
     pub guard_row: bool,
     /// Delay of the cycle's SYNC after the drives' row boundary.
     pub sync_phase: Duration,
+    /// Extra rows written ahead of the one the drive reads next: each adds one cycle of
+    /// latency and one cycle of tolerance to a late writer (0: the SPEC's three-cycle lag).
+    pub lead_rows: u64,
 }
 
 impl DriverConfig {
@@ -80,6 +83,7 @@ impl DriverConfig {
             following_cycles: 3,
             guard_row: true,
             sync_phase: cycle / 10,
+            lead_rows: 0,
         }
     }
 
@@ -502,6 +506,12 @@ impl<B: CanBus> WheelCellDriver<B> {
         }
         let t = self.cfg.answer_timeout;
         let lead = Duration::from_micros(start_us.saturating_sub(self.bus.micros()));
+        if self.cfg.lead_rows > 5 {
+            return Err(DriverError::Config(format!(
+                "lead_rows {} leaves no room in the 10-row table",
+                self.cfg.lead_rows
+            )));
+        }
         if lead < 2 * self.cfg.cycle {
             return Err(DriverError::State(format!("start time is only {lead:?} ahead; needs at least two cycles")));
         }
@@ -511,8 +521,9 @@ impl<B: CanBus> WheelCellDriver<B> {
             let px = self.bus.elmo(node, Request::query(elmo::PX, 0), t).await?.as_int();
             held.push((node, px));
         }
+        let prefill = ROWS_AT_BEGIN as u16 + 1 + self.cfg.lead_rows as u16;
         for &(node, px) in &held {
-            for row in 1..=(ROWS_AT_BEGIN as u16 + 1) {
+            for row in 1..=prefill {
                 self.bus.elmo(node, Request::set(elmo::QP, row, int(px)), t).await?;
             }
             self.bus.elmo(node, Request::set(elmo::PT, 0, int(1)), t).await?;
@@ -521,7 +532,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         for c in &mut self.cells {
             for a in [&mut c.steer, &mut c.wheel] {
                 let px = held.iter().find(|(n, _)| *n == a.node).map_or(0, |h| h.1);
-                a.written = ROWS_AT_BEGIN + 1;
+                a.written = prefill as u64;
                 a.consumed = 0;
                 a.last_head = None;
                 a.last_value = px as f64;
@@ -560,6 +571,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         report.held |= setpoints.is_none();
         let td = self.cfg.cycle.as_secs_f64();
         let guard = self.cfg.guard_row;
+        let lead = self.cfg.lead_rows;
         self.batch.clear();
         for (i, cell) in self.cells.iter_mut().enumerate() {
             let command = setpoints.map(|s| s[i]);
@@ -580,7 +592,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 let counts = int(value.round() as i32);
                 // The row the drive reads at the next segment boundary (it overwrites the guard
                 // copy of the previous cycle), then this cycle's guard copy behind it.
-                let row = axis.consumed + 1;
+                let row = axis.consumed + 1 + lead;
                 axis.history[(row % 16) as usize] = value;
                 self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row), counts)));
                 axis.written = axis.written.max(row);
@@ -595,7 +607,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         // A row that reached the drive after it entered that segment was replayed.
         let done_us = self.bus.micros_at(last_sent);
         if let Some(c) = self.cells.first() {
-            if let Some(deadline) = self.deadline_us(c.steer.consumed + 1) {
+            if let Some(deadline) = self.deadline_us(c.steer.consumed + 1 + self.cfg.lead_rows) {
                 if done_us > deadline {
                     report.underruns += 1;
                     report.held = true;

@@ -33,7 +33,6 @@ use tokio::time::Instant;
 
 /// Position loop period of the drive (s).
 pub const LOOP_PERIOD: f64 = 0.0004;
-const LOOP: Duration = Duration::from_micros(400);
 /// Largest PT row index the simulator supports.
 pub const MAX_ROWS: usize = 63;
 
@@ -146,7 +145,11 @@ struct Clock {
 
 impl Clock {
     fn at(&self, t: Instant) -> f64 {
-        let dt = t.saturating_duration_since(self.anchor).as_secs_f64() * 1e6;
+        let dt = if t >= self.anchor {
+            t.duration_since(self.anchor).as_secs_f64() * 1e6
+        } else {
+            -(self.anchor.duration_since(t).as_secs_f64() * 1e6)
+        };
         self.anchor_local + dt * self.rate * (1.0 + self.correction)
     }
 
@@ -321,11 +324,20 @@ impl Axis {
         }
     }
 
+    /// Runs the position loop up to true time `t`. The loop ticks when the drive clock passes
+    /// a multiple of 0.4 ms, so drives whose clocks are locked to one master tick together.
     fn advance_to(&mut self, t: Instant) {
-        while self.last_tick + LOOP <= t {
-            self.last_tick += LOOP;
-            let at = self.last_tick;
-            self.tick(at);
+        loop {
+            let local = self.clock.at(self.last_tick);
+            let next_local = ((local / 400.0).floor() + 1.0) * 400.0;
+            let rate = self.clock.rate * (1.0 + self.clock.correction);
+            let ahead = ((next_local - local) / rate).max(1.0);
+            let next = self.last_tick + Duration::from_nanos((ahead * 1000.0).ceil() as u64);
+            if next > t {
+                break;
+            }
+            self.last_tick = next;
+            self.tick(next);
         }
         let mut o = lock(&self.obs);
         o.position = self.x;

@@ -2,6 +2,7 @@
 //! (`model`, `fleet`).
 
 mod analysis;
+mod fleet_cmd;
 mod geometry;
 mod text;
 
@@ -60,6 +61,81 @@ enum Command {
         #[arg(long, requires = "zenoh")]
         zenoh_config: Option<PathBuf>,
     },
+    /// Every robot's state, clock offset and counters (via the master).
+    Status {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Save settings (cycle time, lookahead, trajectory) on every node.
+    Settings {
+        /// Settings file (TOML).
+        file: PathBuf,
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+    },
+    /// Parameterise the drives, lock the clocks, compute B_m.
+    Init {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+    },
+    /// Reference every steering axis.
+    Reference {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+    },
+    /// Pre-steer every wheel, time-triggered.
+    Align {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+    },
+    /// Start the drive, time-triggered: all robots at one instant.
+    Start {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+    },
+    /// Stop every motion.
+    Stop {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+    },
+    /// Load the recorded drive data from the master.
+    Data {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Write the data as JSON to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Print every sample of an mprd topic as a JSON line (like `ros2 topic echo`).
+    Echo {
+        /// Key expression, e.g. mprd/pair/xi or mprd/pair/state/*.
+        key: String,
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Stop after this many samples.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+    },
+    /// Print the rate of an mprd topic once a second (like `ros2 topic hz`).
+    Hz {
+        /// Key expression.
+        key: String,
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Seconds to measure.
+        #[arg(long, default_value_t = 5)]
+        seconds: u64,
+    },
+}
+
+fn block_on<T>(f: impl std::future::Future<Output = Result<T>>) -> Result<T> {
+    tokio::runtime::Builder::new_multi_thread().enable_all().build()?.block_on(f)
 }
 
 #[derive(Debug, Args)]
@@ -129,7 +205,40 @@ fn print_json(value: &impl serde::Serialize) -> Result<()> {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    use mprd_common::messages::Command as C;
     match cli.command {
+        Command::Status { fleet, json } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
+        Command::Settings { file, fleet } => {
+            let settings = fleet_cmd::load_settings(&file)?;
+            block_on(fleet_cmd::command(&fleet, C::Settings { settings, pose: [0.0; 3] }))
+        }
+        Command::Init { fleet } => block_on(fleet_cmd::command(&fleet, C::Init)),
+        Command::Reference { fleet } => block_on(fleet_cmd::command(&fleet, C::Reference)),
+        Command::Align { fleet } => block_on(fleet_cmd::command(&fleet, C::Align { at_us: 0 })),
+        Command::Start { fleet } => block_on(fleet_cmd::command(&fleet, C::Start { at_us: 0 })),
+        Command::Stop { fleet } => block_on(fleet_cmd::command(&fleet, C::Stop)),
+        Command::Data { fleet, out } => {
+            let data = block_on(fleet_cmd::data(&fleet))?;
+            println!(
+                "fleet '{}': {} cycles of {} robots ({} ms cycle), {} events",
+                fleet.fleet,
+                data.cycles.len(),
+                data.robots.len(),
+                data.cycle_us as f64 / 1000.0,
+                data.events.len()
+            );
+            for e in &data.events {
+                println!("  event: {e}");
+            }
+            if let Some(out) = out {
+                std::fs::write(&out, serde_json::to_string(&data)?)
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+                println!("written to {}", out.display());
+            }
+            Ok(())
+        }
+        Command::Echo { key, fleet, count, duration } => block_on(fleet_cmd::echo(&fleet, &key, count, duration)),
+        Command::Hz { key, fleet, seconds } => block_on(fleet_cmd::hz(&fleet, &key, seconds)),
         Command::Geometry { cells, json, emit_model, zenoh, zenoh_config } => {
             let text = read(&cells)?;
             let file = CellsFile::from_toml_str(&text, &cells.display().to_string()).map_err(|e| anyhow!(e))?;

@@ -1,10 +1,14 @@
-//! `mprd-master`: the master node (SPEC §2). This version parses and validates its arguments and
-//! the fleet definition; the Zenoh runtime comes with the distributed-runtime issue.
+//! `mprd-master`: the master node (SPEC §2): drives its own robot (the fleet's first), leads the
+//! formation, serves the master clock, streams ξ_m and records the drive data.
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, Result};
 use clap::Parser;
-use mprd_common::fleet::Fleet;
-use std::path::{Path, PathBuf};
+use mprd_common::messages::Role;
+use mprd_node::cli::{init_logging, NodeArgs};
+use mprd_node::robot::DriveSpec;
+use mprd_node::runtime::{self, NodeConfig};
+use mprd_node::session;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// mprd master node: drives its own robot and leads the formation.
@@ -14,42 +18,70 @@ struct Cli {
     /// Fleet definition (TOML); the first robot is the master's own.
     #[arg(long)]
     fleet: PathBuf,
-    /// Zenoh configuration file.
+    /// Zenoh configuration file (default: peer mode, multicast scouting off).
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
+    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
     /// Drive backend: `sim` (simulated drives) or `socketcan:IFACE`.
     #[arg(long, default_value = "sim")]
     drive: String,
+    /// Injected offset of this node's clock (ms), for simulation.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    clock_offset_ms: f64,
+    /// Injected drift of this node's clock (ppm), for simulation.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    clock_drift_ppm: f64,
+    /// Only check the arguments and the fleet, then exit.
+    #[arg(long)]
+    check: bool,
 }
 
-fn check_drive(spec: &str) -> Result<()> {
-    match spec.split_once(':') {
-        None if spec == "sim" => Ok(()),
-        Some(("socketcan", iface)) if !iface.is_empty() => Ok(()),
-        _ => Err(anyhow!("--drive '{spec}': expected 'sim' or 'socketcan:IFACE'")),
-    }
-}
-
-fn run(cli: &Cli) -> Result<()> {
-    check_drive(&cli.drive)?;
-    let text = std::fs::read_to_string(&cli.fleet).with_context(|| format!("cannot read {}", cli.fleet.display()))?;
-    let dir = cli.fleet.parent().map(Path::to_path_buf).unwrap_or_default();
-    let mut loader = |rel: &str| -> Result<(String, String), String> {
-        let p = dir.join(rel);
-        std::fs::read_to_string(&p).map(|t| (t, p.display().to_string())).map_err(|e| format!("{}: {e}", p.display()))
+async fn run(cli: Cli) -> Result<()> {
+    let drive = DriveSpec::parse(&cli.drive).map_err(|e| anyhow!(e))?;
+    let fleet = runtime::load_fleet(&cli.fleet).map_err(|e| anyhow!(e))?;
+    mprd_node::keys::check_fleet(&fleet.name).map_err(|e| anyhow!("{}: {e}", cli.fleet.display()))?;
+    let args = NodeArgs {
+        zenoh_config: cli.zenoh_config.clone(),
+        listen: cli.listen.clone(),
+        connect: cli.connect.clone(),
+        clock_offset_ms: cli.clock_offset_ms,
+        clock_drift_ppm: cli.clock_drift_ppm,
     };
-    let fleet = Fleet::from_toml_str(&text, &cli.fleet.display().to_string(), &mut loader).map_err(|e| anyhow!(e))?;
-    println!(
-        "mprd-master: fleet '{}' with {} robots is valid; the networked runtime is not built yet",
-        fleet.name,
-        fleet.robots.len()
-    );
+    let clock = args.clock().map_err(|e| anyhow!(e))?;
+    let own = fleet.robots[0].clone();
+    if cli.check {
+        println!(
+            "mprd-master: fleet '{}' with {} robots is valid; own robot '{}'",
+            fleet.name,
+            fleet.robots.len(),
+            own.name
+        );
+        return Ok(());
+    }
+    let session = session::open(args.zenoh_config.as_deref(), &args.endpoints()).await?;
+    let cfg = NodeConfig {
+        fleet: fleet.name.clone(),
+        robot: own.name.clone(),
+        role: Role::Master,
+        model: own.model.clone(),
+        drive,
+        clock,
+        fleet_def: Some(fleet),
+    };
+    eprintln!("mprd-master: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
+    runtime::run(session, cfg).await?;
     Ok(())
 }
 
-fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(&cli) {
+#[tokio::main]
+async fn main() -> ExitCode {
+    init_logging();
+    match run(Cli::parse()).await {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("mprd-master: error: {e:#}");

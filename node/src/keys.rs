@@ -12,3 +12,63 @@ pub fn check_fleet(fleet: &str) -> Result<(), String> {
 pub fn cell_link(fleet: &str, from: u32, to: u32) -> String {
     format!("mprd/{fleet}/cell/{from}/to/{to}")
 }
+
+/// The master's time service (queryable): `mprd/<fleet>/time`.
+pub fn time(fleet: &str) -> String {
+    format!("mprd/{fleet}/time")
+}
+
+/// The master's command queryable, used by the host: `mprd/<fleet>/master/command`.
+pub fn master_command(fleet: &str) -> String {
+    format!("mprd/{fleet}/master/command")
+}
+
+/// A slave's command queryable, used by the master: `mprd/<fleet>/node/<robot>/command`.
+pub fn node_command(fleet: &str, robot: &str) -> String {
+    format!("mprd/{fleet}/node/{robot}/command")
+}
+
+/// ξ_m for each cycle, published by the master: `mprd/<fleet>/xi`.
+pub fn xi(fleet: &str) -> String {
+    format!("mprd/{fleet}/xi")
+}
+
+/// A robot's state every cycle: `mprd/<fleet>/state/<robot>`.
+pub fn state(fleet: &str, robot: &str) -> String {
+    format!("mprd/{fleet}/state/{robot}")
+}
+
+/// All robots' states.
+pub fn all_states(fleet: &str) -> String {
+    format!("mprd/{fleet}/state/*")
+}
+
+/// A node's clock estimate, published every second: `mprd/<fleet>/clock/<robot>`.
+pub fn clock(fleet: &str, robot: &str) -> String {
+    format!("mprd/{fleet}/clock/{robot}")
+}
+
+/// A node's status queryable (JSON): `mprd/<fleet>/status/<robot>`.
+pub fn status(fleet: &str, robot: &str) -> String {
+    format!("mprd/{fleet}/status/{robot}")
+}
+
+/// The master's recorded drive data (queryable): `mprd/<fleet>/data`.
+pub fn data(fleet: &str) -> String {
+    format!("mprd/{fleet}/data")
+}
+
+/// A node's liveliness token: `mprd/<fleet>/alive/<robot>`.
+pub fn alive(fleet: &str, robot: &str) -> String {
+    format!("mprd/{fleet}/alive/{robot}")
+}
+
+/// All liveliness tokens of the fleet.
+pub fn all_alive(fleet: &str) -> String {
+    format!("mprd/{fleet}/alive/*")
+}
+
+/// The robot name at the end of a key such as `mprd/<fleet>/alive/<robot>`.
+pub fn last_chunk(key: &str) -> &str {
+    key.rsplit('/').next().unwrap_or(key)
+}

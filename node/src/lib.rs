@@ -5,6 +5,10 @@
 //! Together with the three binaries this is the only code that knows key expressions.
 
 pub mod cells;
+pub mod cli;
+pub mod clock;
 pub mod keys;
+pub mod robot;
+pub mod runtime;
 pub mod session;
 pub mod wire;

@@ -49,11 +49,88 @@ pub fn binary(name: &str) -> PathBuf {
     }
 }
 
-/// Runs binary `name` with `args` and returns its output.
+/// Runs binary `name` with `args` and returns its output; a run longer than two minutes is
+/// killed and fails the test instead of hanging it.
 pub fn run(name: &str, args: &[&str]) -> Output {
     let path = binary(name);
-    match Command::new(&path).args(args).output() {
-        Ok(out) => out,
+    let child = Command::new(&path)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn();
+    let mut child = match child {
+        Ok(c) => c,
         Err(e) => panic!("cannot start {}: {e}", path.display()),
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    loop {
+        match child.try_wait() {
+            Ok(Some(_)) => break,
+            Ok(None) if std::time::Instant::now() > deadline => {
+                let _ = child.kill();
+                panic!("{name} {args:?} did not finish within two minutes");
+            }
+            Ok(None) => std::thread::sleep(std::time::Duration::from_millis(20)),
+            Err(e) => panic!("waiting for {name}: {e}"),
+        }
     }
+    match child.wait_with_output() {
+        Ok(out) => out,
+        Err(e) => panic!("cannot read the output of {name}: {e}"),
+    }
+}
+
+/// A child process that is killed when dropped.
+pub struct Node {
+    child: std::process::Child,
+    /// What was started, for messages.
+    pub name: String,
+}
+
+impl Node {
+    /// Starts workspace binary `name` with `args`, output to files under the temp dir.
+    pub fn start(name: &str, args: &[&str]) -> Node {
+        let path = binary(name);
+        let log = std::env::temp_dir().join(format!(
+            "mprd-test-{}-{}-{}.log",
+            name,
+            std::process::id(),
+            args.join("_").len()
+        ));
+        let out = std::fs::File::create(&log).ok();
+        let mut cmd = Command::new(&path);
+        cmd.args(args).stdin(std::process::Stdio::null());
+        if let Some(f) = out {
+            if let Ok(g) = f.try_clone() {
+                cmd.stdout(f).stderr(g);
+            }
+        }
+        match cmd.spawn() {
+            Ok(child) => Node { child, name: name.to_string() },
+            Err(e) => panic!("cannot start {}: {e}", path.display()),
+        }
+    }
+
+    /// Kills the process now (like a crash).
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Whether it is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// A TCP port for a test's Zenoh listener, different per test process and `salt`.
+pub fn port(salt: u16) -> u16 {
+    20_000 + ((std::process::id() % 2000) as u16) * 8 + salt
 }

@@ -169,15 +169,20 @@ fn bad_command_arguments_are_refused() {
 
 #[test]
 fn master_and_slave_check_their_arguments() {
-    let out = run("mprd-master", &["--fleet", &path("pair.toml")]);
+    let out = run("mprd-master", &["--fleet", &path("pair.toml"), "--check"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = run("mprd-master", &["--fleet", &path("pair.toml"), "--drive", "can0"]);
+    let out = run("mprd-master", &["--fleet", &path("pair.toml"), "--drive", "can0", "--check"]);
     assert!(
         !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("expected 'sim' or 'socketcan:IFACE'")
     );
-    let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "pair"]);
+    let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "pair", "--check"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "a/b"]);
+    let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "a/b", "--check"]);
+    assert!(!out.status.success());
+    let out = run(
+        "mprd-slave",
+        &["--model", &path("robot2.toml"), "--fleet", "pair", "--clock-drift-ppm", "5000", "--check"],
+    );
     assert!(!out.status.success());
 }
 

@@ -1,0 +1,273 @@
+//! Messages between mprd nodes (host, master, slaves). Plain serde types; the node crate puts
+//! them on the wire behind a schema version. Times are µs of the master clock unless a field
+//! says otherwise; twists are (ẋ m/s, ẏ m/s, θ̇ rad/s).
+
+use serde::{Deserialize, Serialize};
+
+/// A node's role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Leads the formation.
+    Master,
+    /// Follows the master.
+    Slave,
+}
+
+/// The command state machine of every node (SPEC §2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NodeState {
+    /// Started, no settings.
+    Idle,
+    /// Settings saved.
+    Configured,
+    /// Drives parameterised, clocks locked, motion spaces known.
+    Initialised,
+    /// Steering referenced.
+    Referenced,
+    /// Wheels pre-steered at the start orientation.
+    Aligned,
+    /// Executing the path.
+    Driving,
+    /// Stopped (the path ended or `stop` was given).
+    Stopped,
+}
+
+impl NodeState {
+    /// The name as in the state machine.
+    pub fn name(self) -> &'static str {
+        match self {
+            NodeState::Idle => "idle",
+            NodeState::Configured => "configured",
+            NodeState::Initialised => "initialised",
+            NodeState::Referenced => "referenced",
+            NodeState::Aligned => "aligned",
+            NodeState::Driving => "driving",
+            NodeState::Stopped => "stopped",
+        }
+    }
+}
+
+/// One piece of a formation trajectory: ξ_m (at p0,m in Σ_R,m) held for `cycles` cycles.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Segment {
+    /// ξ_m (ẋ, ẏ, θ̇).
+    pub xi: [f64; 3],
+    /// Number of cycles.
+    pub cycles: u32,
+}
+
+/// The drive settings (SPEC §2 "save settings").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    /// Cycle time T_d (µs): a multiple of 400 µs, at most 102 400 µs.
+    pub cycle_us: u32,
+    /// How many cycles ahead of its execution time the master publishes ξ_m.
+    pub lookahead: u32,
+    /// How far ahead (µs) the master schedules time-triggered commands.
+    pub schedule_lead_us: u32,
+    /// Largest clock uncertainty (µs) with which a node accepts a time-triggered command.
+    pub max_uncertainty_us: f64,
+    /// Cycles of pre-steering between align and start.
+    pub align_cycles: u32,
+    /// The formation trajectory.
+    pub trajectory: Vec<Segment>,
+}
+
+impl Settings {
+    /// ξ_m of cycle `k` of the drive, or `None` past the end.
+    pub fn xi(&self, k: u64) -> Option<[f64; 3]> {
+        let mut left = k;
+        for s in &self.trajectory {
+            if left < s.cycles as u64 {
+                return Some(s.xi);
+            }
+            left -= s.cycles as u64;
+        }
+        None
+    }
+
+    /// Cycles of the drive.
+    pub fn drive_cycles(&self) -> u64 {
+        self.trajectory.iter().map(|s| s.cycles as u64).sum()
+    }
+}
+
+/// A command to a node (host → master, master → slaves).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Command {
+    /// Save settings; for a slave, with its pose [x, y, θ] in Σ_R,m.
+    Settings {
+        /// The settings.
+        settings: Settings,
+        /// The receiving robot's pose in Σ_R,m.
+        pose: [f64; 3],
+    },
+    /// Parameterise drives, lock clocks, report motion spaces.
+    Init,
+    /// Reference the steering.
+    Reference,
+    /// Begin pre-steering at master time `at_us`.
+    Align {
+        /// Master time (µs) of the first align cycle.
+        at_us: u64,
+    },
+    /// Begin the drive: cycle `first_cycle` (counted from align) is drive cycle 0.
+    Start {
+        /// Master time (µs) of drive cycle 0.
+        at_us: u64,
+    },
+    /// Stop every motion.
+    Stop,
+    /// Report status only.
+    Status,
+}
+
+impl Command {
+    /// The command's name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::Settings { .. } => "settings",
+            Command::Init => "init",
+            Command::Reference => "reference",
+            Command::Align { .. } => "align",
+            Command::Start { .. } => "start",
+            Command::Stop => "stop",
+            Command::Status => "status",
+        }
+    }
+}
+
+/// Motion spaces as bases (for the init reply).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpacesMessage {
+    /// Basis of Z_i (own frame).
+    pub z: Vec<[f64; 3]>,
+    /// Basis of S̄_i (own frame).
+    pub s_bar: Vec<[f64; 3]>,
+}
+
+/// A node's answer to a command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reply {
+    /// Robot name.
+    pub robot: String,
+    /// Whether the command was carried out.
+    pub ok: bool,
+    /// The node's state afterwards.
+    pub state: NodeState,
+    /// What happened, or why it was refused.
+    pub message: String,
+    /// Motion spaces, after init.
+    pub spaces: Option<SpacesMessage>,
+    /// The slaves' replies (master only).
+    pub robots: Vec<Reply>,
+}
+
+/// ξ_m for one cycle, published by the master `lookahead` cycles ahead.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CycleCommand {
+    /// Cycle number counted from align (drive cycles follow the align cycles).
+    pub k: u64,
+    /// Master time (µs) at which cycle k executes.
+    pub t_us: u64,
+    /// ξ_m (ẋ, ẏ, θ̇) at p0,m in Σ_R,m; zero during align.
+    pub xi: [f64; 3],
+    /// Whether this is a pre-steering (align) cycle: steer for `xi`, do not roll.
+    pub align: bool,
+    /// Whether this is the last cycle of the drive.
+    pub last: bool,
+}
+
+/// One wheel's set and actual values in a cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct WheelSample {
+    /// Wheel id.
+    pub id: u32,
+    /// Commanded steering angle β (rad).
+    pub beta_set: f64,
+    /// Commanded wheel speed ω (rad/s).
+    pub omega_set: f64,
+    /// Measured steering angle β (rad).
+    pub beta_actual: f64,
+    /// Measured wheel speed ω (rad/s).
+    pub omega_actual: f64,
+}
+
+/// What a robot did in one cycle, published every cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotState {
+    /// Robot name.
+    pub robot: String,
+    /// Cycle number.
+    pub k: u64,
+    /// Master time (µs) of the measurement (the cycle's SYNC).
+    pub t_us: u64,
+    /// ξ_i applied (own frame).
+    pub xi: [f64; 3],
+    /// Whether the command of this cycle was missing or late (held).
+    pub held: bool,
+    /// Wheels.
+    pub wheels: Vec<WheelSample>,
+    /// Odometry twist (own frame) from the measured wheels.
+    pub odometry_twist: [f64; 3],
+}
+
+/// The status a node serves as JSON on its status queryable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    /// Robot name.
+    pub robot: String,
+    /// Role.
+    pub role: Role,
+    /// State.
+    pub state: NodeState,
+    /// Estimated offset master − local (µs); 0 on the master.
+    pub clock_offset_us: f64,
+    /// Its uncertainty (µs).
+    pub clock_uncertainty_us: f64,
+    /// Cycles executed.
+    pub cycles: u64,
+    /// Commands that arrived after their execution time.
+    pub late: u64,
+    /// Commands that never arrived (held).
+    pub missing: u64,
+    /// Underruns of the drives' position tables.
+    pub pt_underruns: u64,
+    /// True time (µs since the Unix epoch, read from this machine's clock) at which the drives
+    /// began the time-triggered motion; for skew measurements.
+    pub began_true_us: Option<f64>,
+    /// The last wheel samples.
+    pub wheels: Vec<WheelSample>,
+    /// Faults reported by the drives.
+    pub faults: Vec<String>,
+}
+
+/// One cycle of the recorded drive data (SPEC §10).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CycleRecord {
+    /// Cycle number.
+    pub k: u64,
+    /// Master time (µs).
+    pub t_us: u64,
+    /// ξ_m commanded.
+    pub xi_m: [f64; 3],
+    /// Every robot's state in this cycle.
+    pub robots: Vec<RobotState>,
+    /// Odometry pose of the formation (x m, y m, θ rad) in the start frame.
+    pub pose: [f64; 3],
+}
+
+/// The recorded drive data.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DriveData {
+    /// Cycle time (µs).
+    pub cycle_us: u32,
+    /// Robots (fleet order).
+    pub robots: Vec<String>,
+    /// Cycles.
+    pub cycles: Vec<CycleRecord>,
+    /// Events (a robot left, a fault, a stop).
+    pub events: Vec<String>,
+}

@@ -1,0 +1,246 @@
+//! The operator's commands to a running fleet (SPEC §2): settings, init, reference, align,
+//! start, data, stop, status, and the topic tools `echo` and `hz`.
+
+use anyhow::{anyhow, bail, Context, Result};
+use mprd_common::messages::{Command, CycleCommand, DriveData, Reply, RobotState, Segment, Settings, Status};
+use mprd_node::keys;
+use mprd_node::runtime::ask;
+use mprd_node::session::{self, Endpoints};
+use mprd_node::wire;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Where the fleet is.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FleetArgs {
+    /// Fleet name.
+    #[arg(long)]
+    pub fleet: String,
+    /// Zenoh configuration file.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub connect: Vec<String>,
+}
+
+async fn open(args: &FleetArgs) -> Result<zenoh::Session> {
+    keys::check_fleet(&args.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
+    let s = session::open(args.zenoh_config.as_deref(), &Endpoints { listen: vec![], connect: args.connect.clone() })
+        .await?;
+    Ok(s)
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSegment {
+    xi: [f64; 3],
+    duration_s: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSettings {
+    cycle_ms: f64,
+    #[serde(default = "default_lookahead")]
+    lookahead: u32,
+    #[serde(default = "default_lead")]
+    schedule_lead_ms: f64,
+    #[serde(default = "default_uncertainty")]
+    max_uncertainty_us: f64,
+    #[serde(default = "default_align")]
+    align_cycles: u32,
+    segment: Vec<RawSegment>,
+}
+
+fn default_lookahead() -> u32 {
+    3
+}
+fn default_lead() -> f64 {
+    300.0
+}
+fn default_uncertainty() -> f64 {
+    2000.0
+}
+fn default_align() -> u32 {
+    50
+}
+
+/// Reads a settings file (TOML): cycle time, lookahead, and the trajectory as segments of
+/// constant ξ_m.
+pub fn load_settings(path: &Path) -> Result<Settings> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let raw: RawSettings = toml::from_str(&text).map_err(|e| anyhow!("{}: {}", path.display(), e.message()))?;
+    let cycle_us = (raw.cycle_ms * 1000.0).round();
+    if !(raw.cycle_ms.is_finite() && (400.0..=102_400.0).contains(&cycle_us) && (cycle_us as u32).is_multiple_of(400)) {
+        bail!("{}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", path.display(), raw.cycle_ms);
+    }
+    let mut trajectory = Vec::new();
+    for (i, s) in raw.segment.iter().enumerate() {
+        if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.xi.iter().all(|v| v.is_finite())) {
+            bail!("{}: segment {}: xi must be finite and duration_s positive", path.display(), i + 1);
+        }
+        trajectory.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us).round().max(1.0) as u32 });
+    }
+    if trajectory.is_empty() {
+        bail!("{}: no [[segment]]", path.display());
+    }
+    Ok(Settings {
+        cycle_us: cycle_us as u32,
+        lookahead: raw.lookahead.max(1),
+        schedule_lead_us: (raw.schedule_lead_ms * 1000.0).round().max(0.0) as u32,
+        max_uncertainty_us: raw.max_uncertainty_us,
+        align_cycles: raw.align_cycles,
+        trajectory,
+    })
+}
+
+fn print_reply(r: &Reply) -> bool {
+    let mut ok = r.ok;
+    println!("{:<12} {:<4} {:<12} {}", r.robot, if r.ok { "ok" } else { "FAIL" }, r.state.name(), r.message);
+    for s in &r.robots {
+        ok &= print_reply(s);
+    }
+    ok
+}
+
+/// Sends `command` to the master and prints every robot's result.
+pub async fn command(args: &FleetArgs, command: Command) -> Result<()> {
+    let s = open(args).await?;
+    let name = command.name();
+    let reply = ask(&s, &keys::master_command(&args.fleet), &command)
+        .await
+        .map_err(|e| anyhow!("master of fleet '{}': no answer to {name}: {e}", args.fleet))?;
+    let ok = print_reply(&reply);
+    let _ = s.close().await;
+    if ok {
+        Ok(())
+    } else {
+        bail!("{name} failed on at least one robot")
+    }
+}
+
+/// Every robot's status, via the master.
+pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
+    let s = open(args).await?;
+    let reply = ask(&s, &keys::master_command(&args.fleet), &Command::Status)
+        .await
+        .map_err(|e| anyhow!("master of fleet '{}': no answer to status: {e}", args.fleet))?;
+    let _ = s.close().await;
+    let mut out = Vec::new();
+    let mut failed = Vec::new();
+    for r in std::iter::once(&reply).chain(&reply.robots) {
+        match serde_json::from_str::<Status>(&r.message) {
+            Ok(st) => out.push(st),
+            Err(_) => {
+                eprintln!("mprd-host: robot '{}': {}", r.robot, r.message);
+                failed.push(r.robot.clone());
+            }
+        }
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "{:<12} {:<7} {:<12} {:>12} {:>10} {:>8} {:>5} {:>8} {:>9}",
+            "robot", "role", "state", "offset [µs]", "± [µs]", "cycles", "late", "missing", "underruns"
+        );
+        for st in &out {
+            println!(
+                "{:<12} {:<7} {:<12} {:>12.1} {:>10.1} {:>8} {:>5} {:>8} {:>9}",
+                st.robot,
+                format!("{:?}", st.role).to_lowercase(),
+                st.state.name(),
+                st.clock_offset_us,
+                st.clock_uncertainty_us,
+                st.cycles,
+                st.late,
+                st.missing,
+                st.pt_underruns
+            );
+        }
+    }
+    if !failed.is_empty() {
+        bail!("no status from {}", failed.join(", "));
+    }
+    Ok(out)
+}
+
+/// The master's recorded drive data.
+pub async fn data(args: &FleetArgs) -> Result<DriveData> {
+    let s = open(args).await?;
+    let replies = s.get(keys::data(&args.fleet)).timeout(Duration::from_secs(10)).await.map_err(|e| anyhow!("{e}"))?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| anyhow!("fleet '{}': the master did not send drive data", args.fleet))?;
+    let sample = reply.result().map_err(|e| {
+        anyhow!("fleet '{}': error reply: {}", args.fleet, String::from_utf8_lossy(&e.payload().to_bytes()))
+    })?;
+    let data: DriveData = wire::decode(&sample.payload().to_bytes(), sample.key_expr().as_str())?;
+    let _ = s.close().await;
+    Ok(data)
+}
+
+/// Decodes any mprd payload as JSON, by its key.
+fn to_json(key: &str, bytes: &[u8]) -> String {
+    let parts: Vec<&str> = key.split('/').collect();
+    let kind = parts.get(2).copied().unwrap_or("");
+    let decoded = match kind {
+        "xi" => wire::decode::<CycleCommand>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
+        "state" => wire::decode::<RobotState>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
+        "clock" => wire::decode::<(f64, f64, f64)>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
+        "status" => Ok(String::from_utf8_lossy(bytes).into_owned()),
+        _ => Err(wire::WireError::Decode { key: key.to_string(), reason: "unknown mprd topic".into() }),
+    };
+    match decoded {
+        Ok(json) => format!("{{\"key\":{key:?},\"value\":{json}}}"),
+        Err(e) => format!("{{\"key\":{key:?},\"error\":{:?}}}", e.to_string()),
+    }
+}
+
+/// Prints every sample on `key` as a JSON line (at most `count`, for at most `duration`).
+pub async fn echo(args: &FleetArgs, key: &str, count: Option<u64>, duration: Option<f64>) -> Result<()> {
+    let s = open(args).await?;
+    let sub = s.declare_subscriber(key.to_string()).await.map_err(|e| anyhow!("cannot subscribe to '{key}': {e}"))?;
+    let deadline = duration.map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d.max(0.0)));
+    let mut n = 0u64;
+    loop {
+        let next = sub.recv_async();
+        let sample = match deadline {
+            Some(d) => match tokio::time::timeout_at(d, next).await {
+                Ok(s) => s,
+                Err(_) => break,
+            },
+            None => next.await,
+        };
+        let Ok(sample) = sample else { break };
+        println!("{}", to_json(sample.key_expr().as_str(), &sample.payload().to_bytes()));
+        n += 1;
+        if count.is_some_and(|c| n >= c) {
+            break;
+        }
+    }
+    let _ = s.close().await;
+    Ok(())
+}
+
+/// Prints the rate of samples on `key` once a second for `seconds`.
+pub async fn hz(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
+    let s = open(args).await?;
+    let sub = s.declare_subscriber(key.to_string()).await.map_err(|e| anyhow!("cannot subscribe to '{key}': {e}"))?;
+    let start = tokio::time::Instant::now();
+    let mut total = 0u64;
+    for second in 1..=seconds.max(1) {
+        let end = start + Duration::from_secs(second);
+        let mut n = 0u64;
+        while let Ok(Ok(_)) = tokio::time::timeout_at(end, sub.recv_async()).await {
+            n += 1;
+        }
+        total += n;
+        println!("{key}: {n} Hz (average {:.1} Hz over {second} s)", total as f64 / second as f64);
+    }
+    let _ = s.close().await;
+    Ok(())
+}

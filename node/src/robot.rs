@@ -1,0 +1,241 @@
+//! One robot's wheels: inverse kinematics from its ξ_i, the drive layer (simulated Elmo drives on
+//! an in-process bus, or SocketCAN), and forward kinematics from what the drives measure.
+
+use crate::clock::MasterTime;
+use mprd_common::forward::{forward, WheelMeasurement};
+use mprd_common::inverse::{IkConfig, InverseKinematics, SteeringState};
+use mprd_common::messages::WheelSample;
+use mprd_common::{RobotModel, Twist};
+use mprd_drive::client::DriveFault;
+use mprd_drive::driver::{DriverConfig, DriverError, WheelCellDriver, WheelCommand};
+use mprd_drive::sim::{spawn_axis, LightBarrier, SimAxisConfig, SimAxisHandle};
+#[cfg(target_os = "linux")]
+use mprd_drive::socketcan_bus::SocketCanBus;
+use mprd_drive::virtual_bus::{VirtualBus, VirtualEndpoint};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::time::Instant;
+
+/// Which drives a node commands.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DriveSpec {
+    /// Simulated Elmo drives on an in-process virtual CAN bus at 1 Mbit/s.
+    Sim,
+    /// A SocketCAN interface.
+    SocketCan(String),
+}
+
+impl DriveSpec {
+    /// Parses `sim` or `socketcan:IFACE`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s.split_once(':') {
+            None if s == "sim" => Ok(DriveSpec::Sim),
+            Some(("socketcan", iface)) if !iface.is_empty() => Ok(DriveSpec::SocketCan(iface.to_string())),
+            _ => Err(format!("--drive '{s}': expected 'sim' or 'socketcan:IFACE'")),
+        }
+    }
+}
+
+enum Driver {
+    Sim(Box<WheelCellDriver<VirtualEndpoint>>),
+    #[cfg(target_os = "linux")]
+    Can(Box<WheelCellDriver<SocketCanBus>>),
+}
+
+macro_rules! driver {
+    ($self:ident, $d:ident => $e:expr) => {
+        match &mut $self.driver {
+            Driver::Sim($d) => $e,
+            #[cfg(target_os = "linux")]
+            Driver::Can($d) => $e,
+        }
+    };
+}
+
+/// What one cycle did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// Rows the drives read before they were written.
+    pub underruns: u64,
+    /// Odometry twist of the robot (own frame).
+    pub odometry: Twist,
+}
+
+/// One robot's wheels.
+pub struct RobotDrive {
+    model: RobotModel,
+    ik: InverseKinematics,
+    state: SteeringState,
+    next: SteeringState,
+    driver: Driver,
+    sims: Vec<(SimAxisHandle, SimAxisHandle)>,
+    commands: Vec<WheelCommand>,
+    measured: Vec<WheelMeasurement>,
+    samples: Vec<WheelSample>,
+    dt: f64,
+    faults: Vec<String>,
+    _bus: Option<VirtualBus>,
+}
+
+impl RobotDrive {
+    /// The drives of `model` (every wheel needs drive and steering node ids) on `spec`, on the
+    /// master's time base.
+    pub fn new(
+        model: &RobotModel,
+        spec: &DriveSpec,
+        cycle: Duration,
+        time: Arc<MasterTime>,
+    ) -> Result<Self, DriverError> {
+        let mut cfg = DriverConfig::new(cycle);
+        cfg.reference_speed = 2.0;
+        // One row of margin against scheduling jitter of the node's process (one cycle more lag).
+        cfg.lead_rows = 1;
+        cfg.answer_timeout = Duration::from_millis(50);
+        let mut sims = Vec::new();
+        let (driver, bus) = match spec {
+            DriveSpec::Sim => {
+                let bus = VirtualBus::new(1_000_000);
+                let k = model.drive.steer_counts_per_rev / std::f64::consts::TAU;
+                for (i, w) in model.wheels.iter().enumerate() {
+                    let (Some(d), Some(s)) = (w.drive_node, w.steer_node) else {
+                        return Err(DriverError::Config(format!("wheel {} needs drive_node and steer_node", w.id)));
+                    };
+                    let mut drive = SimAxisConfig::new(d);
+                    drive.clock_offset_us = 150_000.0 * (i as f64 + 1.0);
+                    drive.clock_drift_ppm = 40.0;
+                    let mut steer = SimAxisConfig::new(s);
+                    steer.clock_offset_us = -120_000.0 * (i as f64 + 1.0);
+                    steer.clock_drift_ppm = -30.0;
+                    steer.light_barrier = Some(LightBarrier { at: (0.2 + 0.05 * i as f64) * k, width: 0.05 * k });
+                    sims.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
+                }
+                let mut d = WheelCellDriver::new(bus.endpoint(), model, cfg)?;
+                d.bus().set_time_base(time);
+                (Driver::Sim(Box::new(d)), Some(bus))
+            }
+            #[cfg(target_os = "linux")]
+            DriveSpec::SocketCan(iface) => {
+                let can = SocketCanBus::open(iface).map_err(|e| DriverError::Config(e.to_string()))?;
+                let mut d = WheelCellDriver::new(can, model, cfg)?;
+                d.bus().set_time_base(time);
+                (Driver::Can(Box::new(d)), None)
+            }
+            #[cfg(not(target_os = "linux"))]
+            DriveSpec::SocketCan(_) => return Err(DriverError::Config("SocketCAN needs Linux".into())),
+        };
+        let ik = InverseKinematics::new(model, IkConfig::default());
+        let state = ik.initial_state();
+        let n = model.wheels.len();
+        Ok(RobotDrive {
+            model: model.clone(),
+            next: state.clone(),
+            state,
+            ik,
+            driver,
+            sims,
+            commands: vec![WheelCommand::default(); n],
+            measured: vec![WheelMeasurement::default(); n],
+            samples: model.wheels.iter().map(|w| WheelSample { id: w.id, ..WheelSample::default() }).collect(),
+            dt: cycle.as_secs_f64(),
+            faults: Vec::new(),
+            _bus: bus,
+        })
+    }
+
+    /// The robot's model.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// Parameterises the drives and locks their clocks; returns a summary.
+    pub async fn init(&mut self) -> Result<String, DriverError> {
+        let report = driver!(self, d => d.init().await)?;
+        let worst = report.clocks.iter().map(|c| c.residual_us).fold(0.0, f64::max);
+        self.state = self.ik.initial_state();
+        Ok(format!("{} drives locked in {} pairs (residual ≤ {worst:.1} µs)", report.clocks.len(), report.pairs))
+    }
+
+    /// References every steering axis.
+    pub async fn reference(&mut self) -> Result<(), DriverError> {
+        driver!(self, d => d.reference().await)?;
+        self.state = self.ik.initial_state();
+        Ok(())
+    }
+
+    /// Arms the time-triggered begin at master µs `at_us`.
+    pub async fn arm(&mut self, at_us: u64) -> Result<(), DriverError> {
+        driver!(self, d => d.arm_start(at_us).await)
+    }
+
+    /// When cycle `k` after the armed begin runs.
+    pub fn cycle_instant(&mut self, k: u64) -> Option<Instant> {
+        driver!(self, d => d.cycle_instant(k))
+    }
+
+    /// One cycle: IK for `xi` (own frame; `None` holds), rolling only if `roll`, then the drives'
+    /// cycle and the odometry from what they measured.
+    pub async fn step(&mut self, xi: Option<Twist>, roll: bool) -> Result<Step, DriverError> {
+        let xi = xi.unwrap_or(Twist::ZERO);
+        let report = self.ik.solve(&self.state, xi, self.dt, &mut self.next);
+        if report.is_err() {
+            // Impossible for a finite twist and sized buffers; hold rather than fail.
+            self.next.clone_from(&self.state);
+        }
+        std::mem::swap(&mut self.state, &mut self.next);
+        for (c, s) in self.commands.iter_mut().zip(&self.state.wheels) {
+            *c = WheelCommand { drive_angle: s.drive_angle, omega: if roll { s.omega } else { 0.0 } };
+        }
+        let r = driver!(self, d => d.cycle(Some(&self.commands)).await)?;
+        let actuals = driver!(self, d => d.actuals().to_vec());
+        for ((sample, (m, s)), a) in
+            self.samples.iter_mut().zip(self.measured.iter_mut().zip(&self.state.wheels)).zip(&actuals)
+        {
+            *sample = WheelSample {
+                id: s.id,
+                beta_set: s.beta,
+                omega_set: if roll { s.omega } else { 0.0 },
+                beta_actual: a.beta,
+                omega_actual: a.omega,
+            };
+            *m = WheelMeasurement { beta: a.beta, omega: a.omega };
+        }
+        while let Some(f) = driver!(self, d => d.take_fault()) {
+            if self.faults.len() < 64 {
+                self.faults.push(describe(&f));
+            }
+        }
+        let odometry = forward(&self.model.wheels, &self.measured).map(|e| e.twist).unwrap_or(Twist::ZERO);
+        Ok(Step { underruns: r.underruns, odometry })
+    }
+
+    /// The wheel samples of the last cycle.
+    pub fn samples(&self) -> &[WheelSample] {
+        &self.samples
+    }
+
+    /// Faults reported so far.
+    pub fn faults(&self) -> &[String] {
+        &self.faults
+    }
+
+    /// Stops every motion and switches the motors off.
+    pub async fn stop(&mut self) -> Result<(), DriverError> {
+        driver!(self, d => d.stop().await)
+    }
+
+    /// The earliest instant at which a simulated drive began its table motion.
+    pub fn began_at(&self) -> Option<Instant> {
+        self.sims.iter().flat_map(|(d, s)| [d.observe().began_at, s.observe().began_at]).flatten().min()
+    }
+}
+
+fn describe(f: &DriveFault) -> String {
+    match f {
+        DriveFault::Emergency { node, emergency } => format!("node {node}: EMCY {:04X}", emergency.code),
+        DriveFault::State { node, state } => format!("node {node}: NMT state {state:?}"),
+        DriveFault::FollowingError { node, error_counts } => {
+            format!("node {node}: following error {error_counts} counts")
+        }
+        DriveFault::Underrun { node, missing_rows } => format!("node {node}: PT underrun, {missing_rows} rows"),
+    }
+}

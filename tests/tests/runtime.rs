@@ -1,0 +1,174 @@
+//! The distributed runtime with real processes on loopback: a master and two slaves with
+//! simulated drives and injected clock offsets (±500 ms) and drifts (±100 ppm) run the full
+//! command sequence for a short path at T_d = 10 ms; a slave killed mid-drive stops the formation.
+
+use mprd_tests::{example, port, run, Node};
+use serde_json::Value;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// The fleets of these tests share two cores: run them one at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn host(args: &[&str]) -> (bool, String) {
+    let out = run("mprd-host", args);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.success(), text)
+}
+
+fn status(endpoint: &str) -> Vec<Value> {
+    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", endpoint, "--json"]);
+    assert!(ok, "status failed: {text}");
+    serde_json::from_str::<Vec<Value>>(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
+}
+
+struct Fleet {
+    endpoint: String,
+    nodes: Vec<Node>,
+}
+
+fn start_fleet(salt: u16) -> Fleet {
+    let endpoint = format!("tcp/127.0.0.1:{}", port(salt));
+    let trio = example("trio.toml").display().to_string();
+    let robot2 = example("robot2.toml").display().to_string();
+    let master = Node::start("mprd-master", &["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let front = Node::start(
+        "mprd-slave",
+        &[
+            "--model",
+            &robot2,
+            "--robot",
+            "front",
+            "--fleet",
+            "trio",
+            "--connect",
+            &endpoint,
+            "--clock-offset-ms",
+            "500",
+            "--clock-drift-ppm",
+            "100",
+        ],
+    );
+    let rear = Node::start(
+        "mprd-slave",
+        &[
+            "--model",
+            &robot2,
+            "--robot",
+            "rear",
+            "--fleet",
+            "trio",
+            "--connect",
+            &endpoint,
+            "--clock-offset-ms",
+            "-500",
+            "--clock-drift-ppm",
+            "-100",
+        ],
+    );
+    let fleet = Fleet { endpoint, nodes: vec![master, front, rear] };
+    // Wait until the master answers and sees both slaves.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint]);
+        if ok && text.contains("front") && text.contains("rear") && !text.contains("inf") {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the fleet did not come up: {text}");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    fleet
+}
+
+fn sequence(f: &Fleet, steps: &[&str]) {
+    let settings = example("drive-short.toml").display().to_string();
+    for step in steps {
+        let (ok, text) = if *step == "settings" {
+            host(&["settings", &settings, "--fleet", "trio", "--connect", &f.endpoint])
+        } else {
+            host(&[step, "--fleet", "trio", "--connect", &f.endpoint])
+        };
+        assert!(ok, "{step} failed:\n{text}");
+    }
+}
+
+#[test]
+fn master_and_two_slaves_drive_in_step() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(1);
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    // The drive: 250 cycles after 30 align cycles, then the run-out. Asking for status starts a
+    // process; do not load the two cores while the fleet drives.
+    std::thread::sleep(Duration::from_millis(3500));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let statuses = loop {
+        let s = status(&f.endpoint);
+        if s.iter().all(|r| r["state"] == "stopped") {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
+        std::thread::sleep(Duration::from_millis(1000));
+    };
+    assert_eq!(statuses.len(), 3);
+    for s in &statuses {
+        assert_eq!(s["late"], 0, "late commands at {}: {s}", s["robot"]);
+        assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{s}");
+        let u = s["clock_uncertainty_us"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(u < 2000.0, "{s}");
+    }
+    // Every robot began within 1 ms of the others in true time.
+    let begins: Vec<f64> = statuses.iter().filter_map(|s| s["began_true_us"].as_f64()).collect();
+    assert_eq!(begins.len(), 3);
+    let skew =
+        begins.iter().copied().fold(f64::NEG_INFINITY, f64::max) - begins.iter().copied().fold(f64::INFINITY, f64::min);
+    eprintln!("start skew in true time: {skew:.0} µs");
+    assert!(skew <= 1000.0, "start skew {skew} µs");
+
+    // The recorded data has every cycle, in order, with the robots' states.
+    let out = std::env::temp_dir().join(format!("mprd-runtime-data-{}.json", std::process::id()));
+    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
+    assert!(ok, "{text}");
+    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
+    let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
+    let master_cycles = statuses[0]["cycles"].as_u64().unwrap_or(0) as usize;
+    assert_eq!(cycles.len(), master_cycles, "one record per cycle");
+    for (i, c) in cycles.iter().enumerate() {
+        assert_eq!(c["k"].as_u64(), Some(i as u64));
+    }
+    let with_all = cycles.iter().filter(|c| c["robots"].as_array().map_or(0, Vec::len) == 3).count();
+    assert!(with_all * 100 >= cycles.len() * 99, "{with_all} of {} cycles have all three robots", cycles.len());
+    // The formation moved forward and turned left, as planned.
+    let last = &cycles[cycles.len() - 1]["pose"];
+    assert!(last[0].as_f64().unwrap_or(0.0) > 0.3, "pose {last}");
+    assert!(last[2].as_f64().unwrap_or(0.0) > 0.2, "pose {last}");
+    let _ = std::fs::remove_file(&out);
+
+    // Commands out of order are refused with a reason.
+    let (ok, text) = host(&["start", "--fleet", "trio", "--connect", &f.endpoint]);
+    assert!(!ok && text.contains("start needs aligned"), "{text}");
+}
+
+#[test]
+fn a_slave_that_dies_stops_the_formation() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let mut f = start_fleet(3);
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    std::thread::sleep(Duration::from_millis(800));
+    f.nodes[2].kill();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+        // The master answers for itself; the dead slave is named in the reply.
+        if text.contains("\"state\": \"stopped\"") || text.contains("\"state\":\"stopped\"") {
+            break;
+        }
+        let _ = ok;
+        assert!(Instant::now() < deadline, "the master did not stop: {text}");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint]);
+    assert!(ok, "{text}");
+    assert!(text.contains("robot 'rear' left while driving: stopping the formation"), "{text}");
+    assert!(f.nodes[0].running(), "the master keeps running");
+}
