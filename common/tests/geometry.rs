@@ -114,23 +114,7 @@ fn messages_and_rounds_stay_within_their_bounds() {
 }
 
 fn diameter(file: &CellsFile) -> usize {
-    let adj: BTreeMap<u32, Vec<u32>> =
-        file.cells.iter().map(|c| (c.id, c.contacts.values().map(|(n, _)| *n).collect())).collect();
-    let mut best = 0;
-    for &start in adj.keys() {
-        let mut dist = BTreeMap::from([(start, 0usize)]);
-        let mut queue = std::collections::VecDeque::from([start]);
-        while let Some(u) = queue.pop_front() {
-            for &v in &adj[&u] {
-                if !dist.contains_key(&v) {
-                    dist.insert(v, dist[&u] + 1);
-                    queue.push_back(v);
-                }
-            }
-        }
-        best = best.max(dist.values().copied().max().unwrap_or(0));
-    }
-    best
+    mprd_common::geometry::shapes::hop_diameter(file)
 }
 
 fn file_err(text: &str) -> String {

@@ -278,3 +278,22 @@ async fn bad_cycle_times_are_refused() {
         assert!(matches!(r, Err(DriverError::Config(_))), "{td:?} accepted");
     }
 }
+
+#[tokio::test(start_paused = true)]
+async fn heartbeats_report_state_changes() {
+    let mut r = rig(1, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    let t = Duration::from_millis(50);
+    let bus = r.driver.bus();
+    bus.sdo_write(1, mprd_drive::canopen::HEARTBEAT_TIME, 0, 20, 2, t).await.expect("heartbeat on");
+    bus.watch_states = true;
+    bus.pump_for(Instant::now() + Duration::from_millis(100)).await.expect("pump");
+    assert_eq!(bus.node(1).state, Some(mprd_drive::canopen::NmtState::Operational));
+    bus.nmt(mprd_drive::canopen::NmtCommand::Stop, 1).await.expect("nmt");
+    bus.pump_for(Instant::now() + Duration::from_millis(100)).await.expect("pump");
+    let f = faults(&mut r);
+    assert!(
+        f.iter().any(|f| matches!(f, DriveFault::State { node: 1, state: mprd_drive::canopen::NmtState::Stopped })),
+        "{f:?}"
+    );
+}

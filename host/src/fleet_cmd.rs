@@ -167,6 +167,32 @@ pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
     Ok(out)
 }
 
+/// Every node's status straight from its status queryable (`mprd/<fleet>/status/*`), as the
+/// JSON documents the nodes serve — what `curl` gets through zenohd's REST plugin.
+pub async fn status_direct(args: &FleetArgs) -> Result<Vec<serde_json::Value>> {
+    let s = open(args).await?;
+    let replies = s
+        .get(format!("mprd/{}/status/*", args.fleet))
+        .timeout(Duration::from_secs(3))
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let mut out = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            match serde_json::from_slice::<serde_json::Value>(&sample.payload().to_bytes()) {
+                Ok(v) => out.push(v),
+                Err(e) => eprintln!("mprd-host: {}: not JSON: {e}", sample.key_expr()),
+            }
+        }
+    }
+    let _ = s.close().await;
+    if out.is_empty() {
+        bail!("no node of fleet '{}' answered on mprd/{}/status/*", args.fleet, args.fleet);
+    }
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(out)
+}
+
 /// The master's recorded drive data.
 pub async fn data(args: &FleetArgs) -> Result<DriveData> {
     let s = open(args).await?;

@@ -68,6 +68,9 @@ enum Command {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Ask every node's status queryable directly instead of the master (prints JSON).
+        #[arg(long)]
+        direct: bool,
     },
     /// Save settings (cycle time, lookahead, trajectory) on every node.
     Settings {
@@ -179,20 +182,11 @@ fn read(path: &Path) -> Result<String> {
 }
 
 fn load_model(path: &Path) -> Result<RobotModel> {
-    let text = read(path)?;
-    RobotModel::from_toml_str(&text, &path.display().to_string()).map_err(|e| anyhow!(e))
+    mprd_node::runtime::load_model(path).map_err(|e| anyhow!(e))
 }
 
 fn load_fleet(path: &Path) -> Result<Fleet> {
-    let text = read(path)?;
-    let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let mut loader = |relative: &str| -> Result<(String, String), String> {
-        let model_path = dir.join(relative);
-        std::fs::read_to_string(&model_path)
-            .map(|t| (t, model_path.display().to_string()))
-            .map_err(|e| format!("{}: {e}", model_path.display()))
-    };
-    Fleet::from_toml_str(&text, &path.display().to_string(), &mut loader).map_err(|e| anyhow!(e))
+    mprd_node::runtime::load_fleet(path).map_err(|e| anyhow!(e))
 }
 
 fn settings(args: &AnalysisArgs) -> AnalysisSettings {
@@ -207,7 +201,8 @@ fn print_json(value: &impl serde::Serialize) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     use mprd_common::messages::Command as C;
     match cli.command {
-        Command::Status { fleet, json } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
+        Command::Status { fleet, direct: true, .. } => block_on(fleet_cmd::status_direct(&fleet)).map(|_| ()),
+        Command::Status { fleet, json, direct: false } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
         Command::Settings { file, fleet } => {
             let settings = fleet_cmd::load_settings(&file)?;
             block_on(fleet_cmd::command(&fleet, C::Settings { settings, pose: [0.0; 3] }))

@@ -18,43 +18,18 @@ struct Cli {
     /// Fleet definition (TOML); the first robot is the master's own.
     #[arg(long)]
     fleet: PathBuf,
-    /// Zenoh configuration file (default: peer mode, multicast scouting off).
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable).
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Drive backend: `sim` (simulated drives) or `socketcan:IFACE`.
-    #[arg(long, default_value = "sim")]
-    drive: String,
-    /// Injected offset of this node's clock (ms), for simulation.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    clock_offset_ms: f64,
-    /// Injected drift of this node's clock (ppm), for simulation.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    clock_drift_ppm: f64,
-    /// Only check the arguments and the fleet, then exit.
-    #[arg(long)]
-    check: bool,
+    #[command(flatten)]
+    node: NodeArgs,
 }
 
 async fn run(cli: Cli) -> Result<()> {
-    let drive = DriveSpec::parse(&cli.drive).map_err(|e| anyhow!(e))?;
+    let drive = DriveSpec::parse(&cli.node.drive).map_err(|e| anyhow!(e))?;
     let fleet = runtime::load_fleet(&cli.fleet).map_err(|e| anyhow!(e))?;
     mprd_node::keys::check_fleet(&fleet.name).map_err(|e| anyhow!("{}: {e}", cli.fleet.display()))?;
-    let args = NodeArgs {
-        zenoh_config: cli.zenoh_config.clone(),
-        listen: cli.listen.clone(),
-        connect: cli.connect.clone(),
-        clock_offset_ms: cli.clock_offset_ms,
-        clock_drift_ppm: cli.clock_drift_ppm,
-    };
+    let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
     let own = fleet.robots[0].clone();
-    if cli.check {
+    if cli.node.check {
         println!(
             "mprd-master: fleet '{}' with {} robots is valid; own robot '{}'",
             fleet.name,

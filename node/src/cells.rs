@@ -241,19 +241,11 @@ impl ZenohCells {
         let err = |e: zenoh::Error| CellsError::Zenoh { cell: me, reason: e.to_string() };
         let key = keys::cell_link(&self.fleet, n, me);
         let tx = inbox.clone();
-        let sub = self
-            .session
-            .declare_subscriber(key.clone())
-            .callback(move |sample| {
-                match wire::decode::<CellMessage>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
-                    Ok(m) => {
-                        let _ = tx.send(m);
-                    }
-                    Err(e) => tracing::warn!("dropped: {e}"),
-                }
-            })
-            .await
-            .map_err(err)?;
+        let sub = crate::session::subscribe(&self.session, key.clone(), move |m: CellMessage| {
+            let _ = tx.send(m);
+        })
+        .await
+        .map_err(err)?;
         let publisher = self
             .session
             .declare_publisher(keys::cell_link(&self.fleet, me, n))

@@ -3,19 +3,30 @@
 use crate::clock::NodeClock;
 use crate::session::Endpoints;
 
-/// Zenoh and clock options common to every node, as the binaries parse them.
-#[derive(Debug, Clone, Default)]
+/// Zenoh, drive and clock options common to every node (flattened into each binary's CLI).
+#[derive(Debug, Clone, Default, clap::Args)]
 pub struct NodeArgs {
-    /// Zenoh configuration file.
+    /// Zenoh configuration file (default: peer mode, multicast scouting off).
+    #[arg(long)]
     pub zenoh_config: Option<std::path::PathBuf>,
-    /// Endpoints to listen on.
+    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
     pub listen: Vec<String>,
-    /// Endpoints to connect to.
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
     pub connect: Vec<String>,
-    /// Injected clock offset (ms).
+    /// Drive backend: `sim` (simulated drives) or `socketcan:IFACE`.
+    #[arg(long, default_value = "sim")]
+    pub drive: String,
+    /// Injected offset of this node's clock (ms), for simulation.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub clock_offset_ms: f64,
-    /// Injected clock drift (ppm).
+    /// Injected drift of this node's clock (ppm), for simulation.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub clock_drift_ppm: f64,
+    /// Only check the arguments and the definitions, then exit.
+    #[arg(long)]
+    pub check: bool,
 }
 
 impl NodeArgs {

@@ -555,7 +555,7 @@ impl Node {
     }
 
     fn event(&self, text: String) {
-        tracing::warn!("{text}");
+        tracing::info!("{text}");
         lock(&self.recorder).data.events.push(text);
     }
 }
@@ -652,23 +652,16 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     let n = node.clone();
     let _xi = if node.cfg.role == Role::Slave {
         Some(
-            session
-                .declare_subscriber(keys::xi(&fleet))
-                .callback(move |sample| {
-                    match wire::decode::<CycleCommand>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
-                        Ok(c) => {
-                            let consumed = *lock(&n.consumed);
-                            if consumed.is_some_and(|done| c.k <= done) {
-                                lock(&n.inner).counters.late += 1;
-                            } else {
-                                lock(&n.ring)[(c.k % RING as u64) as usize] = Some(c);
-                            }
-                        }
-                        Err(e) => tracing::warn!("dropped: {e}"),
-                    }
-                })
-                .await
-                .map_err(zerr)?,
+            crate::session::subscribe(&session, keys::xi(&fleet), move |c: CycleCommand| {
+                let consumed = *lock(&n.consumed);
+                if consumed.is_some_and(|done| c.k <= done) {
+                    lock(&n.inner).counters.late += 1;
+                } else {
+                    lock(&n.ring)[(c.k % RING as u64) as usize] = Some(c);
+                }
+            })
+            .await
+            .map_err(zerr)?,
         )
     } else {
         None
@@ -678,17 +671,13 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     let n = node.clone();
     let _states = if node.cfg.role == Role::Master {
         Some(
-            session
-                .declare_subscriber(keys::all_states(&fleet))
-                .callback(move |sample| {
-                    match wire::decode::<RobotState>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
-                        Ok(s) if s.robot != n.cfg.robot => n.record_state(s),
-                        Ok(_) => {}
-                        Err(e) => tracing::warn!("dropped: {e}"),
-                    }
-                })
-                .await
-                .map_err(zerr)?,
+            crate::session::subscribe(&session, keys::all_states(&fleet), move |s: RobotState| {
+                if s.robot != n.cfg.robot {
+                    n.record_state(s);
+                }
+            })
+            .await
+            .map_err(zerr)?,
         )
     } else {
         None
@@ -717,12 +706,20 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     // Liveliness: the master stops the formation when a slave leaves while moving; a slave stops
     // its wheels when the master leaves.
     let (gone_tx, mut gone_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let n = node.clone();
     let _alive = session
         .liveliness()
         .declare_subscriber(keys::all_alive(&fleet))
+        .history(true)
         .callback(move |sample| {
+            let who = keys::last_chunk(sample.key_expr().as_str()).to_string();
             if sample.kind() == zenoh::sample::SampleKind::Delete {
-                let _ = gone_tx.send(keys::last_chunk(sample.key_expr().as_str()).to_string());
+                if n.cfg.role == Role::Master {
+                    n.event(format!("robot '{who}' left"));
+                }
+                let _ = gone_tx.send(who);
+            } else if n.cfg.role == Role::Master && who != n.cfg.robot {
+                n.event(format!("robot '{who}' joined"));
             }
         })
         .await

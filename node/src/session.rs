@@ -77,3 +77,25 @@ pub async fn open(file: Option<&Path>, endpoints: &Endpoints) -> Result<zenoh::S
     let config = config(file, endpoints)?;
     zenoh::open(config).await.map_err(|e| SessionError::Open(e.to_string()))
 }
+
+/// Subscribes to `key` with a handler for every sample that decodes as `T`; samples that do not
+/// decode (another schema version, garbage) are logged with their key and dropped.
+pub async fn subscribe<T, F>(
+    session: &zenoh::Session,
+    key: String,
+    handler: F,
+) -> zenoh::Result<zenoh::pubsub::Subscriber<()>>
+where
+    T: serde::de::DeserializeOwned,
+    F: Fn(T) + Send + Sync + 'static,
+{
+    session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            match crate::wire::decode::<T>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
+                Ok(message) => handler(message),
+                Err(e) => tracing::warn!("dropped: {e}"),
+            }
+        })
+        .await
+}

@@ -16,52 +16,39 @@ use std::process::ExitCode;
 #[command(name = "mprd-slave", version, about)]
 struct Cli {
     /// Robot model definition (TOML).
+    #[arg(long, required_unless_present = "cells", conflicts_with = "cells")]
+    model: Option<PathBuf>,
+    /// The robot's contact tables (TOML): the model is worked out from them (SPEC §4).
     #[arg(long)]
-    model: PathBuf,
+    cells: Option<PathBuf>,
     /// The robot's name in the fleet (default: the model's name).
     #[arg(long)]
     robot: Option<String>,
     /// Fleet name (the key space prefix `mprd/<fleet>/`).
     #[arg(long)]
     fleet: String,
-    /// Zenoh configuration file (default: peer mode, multicast scouting off).
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// Zenoh endpoint to listen on (repeatable).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable), e.g. the master's tcp/127.0.0.1:7447.
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Drive backend: `sim` (simulated drives) or `socketcan:IFACE`.
-    #[arg(long, default_value = "sim")]
-    drive: String,
-    /// Injected offset of this node's clock (ms), for simulation.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    clock_offset_ms: f64,
-    /// Injected drift of this node's clock (ppm), for simulation.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    clock_drift_ppm: f64,
-    /// Only check the arguments and the model, then exit.
-    #[arg(long)]
-    check: bool,
+    #[command(flatten)]
+    node: NodeArgs,
 }
 
 async fn run(cli: Cli) -> Result<()> {
-    let drive = DriveSpec::parse(&cli.drive).map_err(|e| anyhow!(e))?;
+    let drive = DriveSpec::parse(&cli.node.drive).map_err(|e| anyhow!(e))?;
     mprd_node::keys::check_fleet(&cli.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
-    let model = runtime::load_model(&cli.model).map_err(|e| anyhow!(e))?;
+    let model = match (&cli.model, &cli.cells) {
+        (Some(path), _) => runtime::load_model(path).map_err(|e| anyhow!(e))?,
+        (None, Some(path)) => {
+            let text = std::fs::read_to_string(path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+            let file = mprd_common::geometry::table::CellsFile::from_toml_str(&text, &path.display().to_string())
+                .map_err(|e| anyhow!(e))?;
+            mprd_common::geometry::agent::simulate(&file, 0).map_err(|e| anyhow!("{}: {e}", path.display()))?.model
+        }
+        (None, None) => return Err(anyhow!("give --model or --cells")),
+    };
     let robot = cli.robot.clone().unwrap_or_else(|| model.name.clone());
     mprd_node::keys::check_fleet(&robot).map_err(|e| anyhow!("--robot: {e}"))?;
-    let args = NodeArgs {
-        zenoh_config: cli.zenoh_config.clone(),
-        listen: cli.listen.clone(),
-        connect: cli.connect.clone(),
-        clock_offset_ms: cli.clock_offset_ms,
-        clock_drift_ppm: cli.clock_drift_ppm,
-    };
+    let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
-    if cli.check {
+    if cli.node.check {
         println!("mprd-slave: robot '{robot}' ({} wheels) for fleet '{}' is valid", model.wheels.len(), cli.fleet);
         return Ok(());
     }

@@ -179,6 +179,10 @@ fn master_and_slave_check_their_arguments() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "a/b", "--check"]);
     assert!(!out.status.success());
+    let spec4 = mprd_tests::workspace_root().join("deploy/cells/spec4.toml").display().to_string();
+    let out = run("mprd-slave", &["--cells", &spec4, "--fleet", "pair", "--check"]);
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success() && text.contains("robot 'robot3' (3 wheels)"), "{text}");
     let out = run(
         "mprd-slave",
         &["--model", &path("robot2.toml"), "--fleet", "pair", "--clock-drift-ppm", "5000", "--check"],

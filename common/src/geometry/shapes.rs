@@ -3,7 +3,7 @@
 
 use super::table::{CellDef, CellKind, CellsFile, WheelParams, DEFAULT_RADIUS};
 use super::{Lattice, Side};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 
 /// The pose of a generated cell: lattice position and orientation (sixths of a turn), in a
 /// global frame.
@@ -57,4 +57,25 @@ pub fn random_shape(n: usize, seed: u64) -> (CellsFile, BTreeMap<u32, CellPose>)
         defs.push(CellDef { id, kind, master: id == 1, cockpit: id == 2, contacts, wheel });
     }
     (CellsFile { name: format!("shape{n}"), cells: defs }, poses)
+}
+
+/// The hop diameter of the cell graph of `file`: the largest number of links between two cells.
+pub fn hop_diameter(file: &CellsFile) -> usize {
+    let adj: BTreeMap<u32, Vec<u32>> =
+        file.cells.iter().map(|c| (c.id, c.contacts.values().map(|(n, _)| *n).collect())).collect();
+    let mut best = 0;
+    for &start in adj.keys() {
+        let mut dist = BTreeMap::from([(start, 0usize)]);
+        let mut queue = VecDeque::from([start]);
+        while let Some(u) = queue.pop_front() {
+            for v in adj.get(&u).into_iter().flatten() {
+                if !dist.contains_key(v) {
+                    dist.insert(*v, dist[&u] + 1);
+                    queue.push_back(*v);
+                }
+            }
+        }
+        best = best.max(dist.values().copied().max().unwrap_or(0));
+    }
+    best
 }

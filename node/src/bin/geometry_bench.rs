@@ -11,27 +11,10 @@ use mprd_common::geometry::shapes::random_shape;
 use mprd_common::geometry::table::CellsFile;
 use mprd_node::cells::{run_in_memory, ZenohCells};
 use mprd_node::session::{self, Endpoints};
-use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
 fn diameter(file: &CellsFile) -> usize {
-    let adj: BTreeMap<u32, Vec<u32>> =
-        file.cells.iter().map(|c| (c.id, c.contacts.values().map(|(n, _)| *n).collect())).collect();
-    let mut best = 0;
-    for &start in adj.keys() {
-        let mut dist = BTreeMap::from([(start, 0usize)]);
-        let mut queue = VecDeque::from([start]);
-        while let Some(u) = queue.pop_front() {
-            for &v in &adj[&u] {
-                if !dist.contains_key(&v) {
-                    dist.insert(v, dist[&u] + 1);
-                    queue.push_back(v);
-                }
-            }
-        }
-        best = best.max(dist.values().copied().max().unwrap_or(0));
-    }
-    best
+    mprd_common::geometry::shapes::hop_diameter(file)
 }
 
 fn shape(n: usize) -> CellsFile {
