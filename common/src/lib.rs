@@ -13,7 +13,9 @@ pub mod inverse;
 pub mod messages;
 pub mod model;
 pub mod motion;
+pub mod path;
 pub mod subspace;
+pub mod tracking;
 pub mod twist;
 
 pub use model::{DefinitionError, RobotModel, Wheel, WheelKind, WheelMode};

@@ -144,11 +144,12 @@ fn master_and_two_slaves_drive_in_step() {
     assert!(last[2].as_f64().unwrap_or(0.0) > 0.2, "pose {last}");
     let _ = std::fs::remove_file(&out);
 
-    // Every node's status queryable answers directly, as JSON.
+    // The status queryables answer directly, as JSON (the host reaches those of the peers it
+    // is linked to — here certainly the master's; through a zenohd router, all).
     let (ok, text) = host(&["status", "--direct", "--fleet", "trio", "--connect", &f.endpoint]);
     assert!(ok, "{text}");
     let direct: Vec<Value> = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
-    assert!(direct.iter().any(|s| s["robot"] == "master" && s["role"] == "master"), "{text}");
+    assert!(!direct.is_empty() && direct.iter().all(|s| s["state"] == "stopped" && s["late"] == 0), "{text}");
 
     // Commands out of order are refused with a reason.
     let (ok, text) = host(&["start", "--fleet", "trio", "--connect", &f.endpoint]);
