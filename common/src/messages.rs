@@ -58,6 +58,40 @@ pub struct Segment {
     pub cycles: u32,
 }
 
+/// A planned path for the formation centre p0,m (SPEC §7): the master samples it every cycle
+/// and tracks it with the chosen law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanSettings {
+    /// Start pose [x m, y m, heading rad] of the path in Σ_I.
+    pub start: [f64; 3],
+    /// Path pieces.
+    pub pieces: Vec<crate::path::Piece>,
+    /// Travel speed (m/s).
+    pub speed: f64,
+    /// Acceleration limit (m/s²).
+    pub accel: f64,
+    /// Deceleration limit (m/s²).
+    pub decel: f64,
+    /// How θ follows the path.
+    pub mode: crate::path::DriveMode,
+    /// The tracking law.
+    pub tracking: crate::tracking::TrackingMethod,
+}
+
+impl PlanSettings {
+    /// The path, checked.
+    pub fn path(&self) -> Result<crate::path::Path, String> {
+        let [x, y, t] = self.start;
+        crate::path::Path::new(
+            crate::twist::Pose2::new(x, y, t),
+            self.pieces.clone(),
+            self.speed,
+            self.accel,
+            self.decel,
+        )
+    }
+}
+
 /// The drive settings (SPEC §2 "save settings").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Settings {
@@ -71,8 +105,10 @@ pub struct Settings {
     pub max_uncertainty_us: f64,
     /// Cycles of pre-steering between align and start.
     pub align_cycles: u32,
-    /// The formation trajectory.
+    /// The formation trajectory as constant-ξ_m segments (used when `plan` is `None`).
     pub trajectory: Vec<Segment>,
+    /// A planned path with tracking (replaces `trajectory`).
+    pub plan: Option<PlanSettings>,
 }
 
 impl Settings {
@@ -90,7 +126,10 @@ impl Settings {
 
     /// Cycles of the drive.
     pub fn drive_cycles(&self) -> u64 {
-        self.trajectory.iter().map(|s| s.cycles as u64).sum()
+        match &self.plan {
+            Some(plan) => plan.path().map_or(0, |p| (p.duration() / (self.cycle_us as f64 * 1e-6)).ceil() as u64),
+            None => self.trajectory.iter().map(|s| s.cycles as u64).sum(),
+        }
     }
 }
 

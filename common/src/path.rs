@@ -21,11 +21,11 @@
 
 use crate::model::{DefinitionError, Source};
 use crate::twist::{wrap_angle, Pose2, Twist};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 /// One piece of path geometry, from the end of the previous one.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Piece {
     /// Straight, `length` m.
     Line {
@@ -74,7 +74,7 @@ impl Piece {
 }
 
 /// How the formation's orientation θ follows the path (SPEC §7).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum DriveMode {
     /// θ constant.
     FixedTheta(f64),

@@ -2,7 +2,11 @@
 //! start, data, stop, status, and the topic tools `echo` and `hz`.
 
 use anyhow::{anyhow, bail, Context, Result};
-use mprd_common::messages::{Command, CycleCommand, DriveData, Reply, RobotState, Segment, Settings, Status};
+use mprd_common::messages::{
+    Command, CycleCommand, DriveData, PlanSettings, Reply, RobotState, Segment, Settings, Status,
+};
+use mprd_common::path::{DriveMode, Path as PlannedPath};
+use mprd_common::tracking::TrackingMethod;
 use mprd_node::keys;
 use mprd_node::runtime::ask;
 use mprd_node::session::{self, Endpoints};
@@ -51,7 +55,17 @@ struct RawSettings {
     max_uncertainty_us: f64,
     #[serde(default = "default_align")]
     align_cycles: u32,
+    #[serde(default)]
     segment: Vec<RawSegment>,
+    /// A path file (relative to the settings file) instead of segments.
+    path: Option<String>,
+    /// fixed_theta | eye_catcher | tangent
+    mode: Option<String>,
+    theta: Option<f64>,
+    eye: Option<[f64; 2]>,
+    /// mprd | predecessor
+    tracking: Option<String>,
+    horizon_s: Option<f64>,
 }
 
 fn default_lookahead() -> u32 {
@@ -83,8 +97,42 @@ pub fn load_settings(path: &Path) -> Result<Settings> {
         }
         trajectory.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us).round().max(1.0) as u32 });
     }
-    if trajectory.is_empty() {
-        bail!("{}: no [[segment]]", path.display());
+    let plan = match &raw.path {
+        Some(file) => {
+            if !trajectory.is_empty() {
+                bail!("{}: give either path or [[segment]]s, not both", path.display());
+            }
+            let file = path.parent().map(|d| d.join(file)).unwrap_or_else(|| PathBuf::from(file));
+            let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
+            let p = PlannedPath::from_toml_str(&text, &file.display().to_string()).map_err(|e| anyhow!(e))?;
+            let mode = match raw.mode.as_deref().unwrap_or("fixed_theta") {
+                "fixed_theta" => DriveMode::FixedTheta(raw.theta.unwrap_or(0.0)),
+                "tangent" => DriveMode::Tangent,
+                "eye_catcher" => match raw.eye {
+                    Some([x, y]) => DriveMode::EyeCatcher(x, y),
+                    None => bail!("{}: mode eye_catcher needs eye = [x, y]", path.display()),
+                },
+                other => bail!("{}: mode '{other}': expected fixed_theta, eye_catcher or tangent", path.display()),
+            };
+            let tracking = match raw.tracking.as_deref().unwrap_or("mprd") {
+                "mprd" => TrackingMethod::Planned { horizon: raw.horizon_s.unwrap_or(0.3) },
+                "predecessor" => TrackingMethod::Predecessor,
+                other => bail!("{}: tracking '{other}': expected mprd or predecessor", path.display()),
+            };
+            Some(PlanSettings {
+                start: [p.start.x, p.start.y, p.start.theta],
+                pieces: p.pieces.clone(),
+                speed: p.speed,
+                accel: p.accel,
+                decel: p.decel,
+                mode,
+                tracking,
+            })
+        }
+        None => None,
+    };
+    if trajectory.is_empty() && plan.is_none() {
+        bail!("{}: no [[segment]] and no path", path.display());
     }
     Ok(Settings {
         cycle_us: cycle_us as u32,
@@ -93,6 +141,7 @@ pub fn load_settings(path: &Path) -> Result<Settings> {
         max_uncertainty_us: raw.max_uncertainty_us,
         align_cycles: raw.align_cycles,
         trajectory,
+        plan,
     })
 }
 

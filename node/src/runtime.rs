@@ -25,6 +25,7 @@ use mprd_common::messages::{
 use mprd_common::model::Wheel;
 use mprd_common::motion::MotionSpaces;
 use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
+use mprd_common::tracking::Tracker;
 use mprd_common::{Pose2, RobotModel, Twist, TwistShift};
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
@@ -39,6 +40,14 @@ pub const SLAVE_TIMEOUT: Duration = Duration::from_secs(15);
 const RING: usize = 64;
 /// Hold cycles after the last drive cycle before the drives are stopped.
 const RUN_OUT: u64 = 6;
+/// Cycles between a command and its effect in the fused odometry: the drives reach a row three
+/// cycles after it is written, plus the one lead row the nodes keep.
+const DRIVE_LAG: usize = 4;
+
+/// The master's plan: planned poses and the tracking law.
+struct Plan {
+    tracker: Tracker,
+}
 
 /// What a node needs to run.
 pub struct NodeConfig {
@@ -113,6 +122,8 @@ struct Node {
     stop: AtomicBool,
     running: Mutex<Option<tokio::task::JoinHandle<()>>>,
     recorder: StdMutex<Recorder>,
+    plan: StdMutex<Option<Plan>>,
+    issued: StdMutex<BTreeMap<u64, CycleCommand>>,
 }
 
 fn lock<T>(m: &StdMutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -190,9 +201,20 @@ impl Node {
                         ),
                     );
                 }
-                if settings.trajectory.is_empty() || settings.lookahead == 0 {
-                    return self.reply(false, "refused settings: empty trajectory or zero lookahead");
+                if (settings.trajectory.is_empty() && settings.plan.is_none()) || settings.lookahead == 0 {
+                    return self.reply(false, "refused settings: no trajectory or path, or zero lookahead");
                 }
+                let plan = match &settings.plan {
+                    Some(p) => match p.path() {
+                        Ok(path) => {
+                            let dt = us as f64 * 1e-6;
+                            let poses = path.sample(dt, p.mode);
+                            Some(Plan { tracker: Tracker::new(poses, dt, DRIVE_LAG, p.tracking) })
+                        }
+                        Err(e) => return self.reply(false, format!("refused settings: path: {e}")),
+                    },
+                    None => None,
+                };
                 if !pose.iter().all(|v| v.is_finite())
                     || !settings.trajectory.iter().all(|s| s.xi.iter().all(|v| v.is_finite()))
                 {
@@ -215,8 +237,11 @@ impl Node {
                     r.data.events.clear();
                     r.data.cycle_us = us;
                     r.pending.clear();
-                    r.pose = Pose2::IDENTITY;
+                    // Odometry starts where the plan starts (the formation stands there).
+                    r.pose = plan.as_ref().map_or(Pose2::IDENTITY, |p| p.tracker.planned(0));
                 }
+                lock(&self.issued).clear();
+                *lock(&self.plan) = plan;
                 self.reply(
                     true,
                     format!("T_d = {:.1} ms, {} drive cycles", us as f64 / 1000.0, settings.drive_cycles()),
@@ -353,17 +378,48 @@ impl Node {
 
     /// ξ_m and align flag of cycle k (counted from align), from the settings (master side).
     fn planned(&self, k: u64) -> Option<CycleCommand> {
-        let i = lock(&self.inner);
-        let s = i.settings.as_ref()?;
-        let align_at = i.align_at_us?;
-        let t_us = align_at + k * s.cycle_us as u64;
-        match i.start_k {
+        if let Some(c) = lock(&self.issued).get(&k) {
+            return Some(*c);
+        }
+        let (settings, align_at, start_k) = {
+            let i = lock(&self.inner);
+            (i.settings.clone()?, i.align_at_us?, i.start_k)
+        };
+        let t_us = align_at + k * settings.cycle_us as u64;
+        let drive_cycles = settings.drive_cycles();
+        let mut plan = lock(&self.plan);
+        match start_k {
             Some(start) if k >= start => {
                 let j = k - start;
-                let xi = s.xi(j).unwrap_or([0.0; 3]);
-                Some(CycleCommand { k, t_us, xi, align: false, last: j + 1 >= s.drive_cycles() })
+                let xi = match plan.as_mut() {
+                    Some(p) => {
+                        // The latest fused odometry, as a drive cycle index and pose.
+                        let odometry = lock(&self.recorder)
+                            .data
+                            .cycles
+                            .last()
+                            .filter(|c| c.k >= start)
+                            .map(|c| ((c.k - start) as usize, Pose2::new(c.pose[0], c.pose[1], c.pose[2])));
+                        arr(p.tracker.command(j as usize, odometry))
+                    }
+                    None => settings.xi(j).unwrap_or([0.0; 3]),
+                };
+                let c = CycleCommand { k, t_us, xi, align: false, last: j + 1 >= drive_cycles };
+                lock(&self.issued).insert(k, c);
+                Some(c)
             }
-            _ => Some(CycleCommand { k, t_us, xi: s.xi(0).unwrap_or([0.0; 3]), align: true, last: false }),
+            _ => {
+                // Pre-steer for the direction the drive starts in.
+                let xi = match plan.as_ref() {
+                    Some(p) => {
+                        let ahead = p.tracker.cycles().min(50);
+                        let dt = settings.cycle_us as f64 * 1e-6;
+                        arr(p.tracker.planned(0).twist_to(p.tracker.planned(ahead), dt * ahead.max(1) as f64))
+                    }
+                    None => settings.xi(0).unwrap_or([0.0; 3]),
+                };
+                Some(CycleCommand { k, t_us, xi, align: true, last: false })
+            }
         }
     }
 
@@ -633,6 +689,8 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
             pending: BTreeMap::new(),
             pose: Pose2::IDENTITY,
         }),
+        plan: StdMutex::new(None),
+        issued: StdMutex::new(BTreeMap::new()),
         cfg,
     });
     let _token = session.liveliness().declare_token(keys::alive(&fleet, &robot)).await.map_err(zerr)?;

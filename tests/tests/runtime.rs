@@ -82,7 +82,11 @@ fn start_fleet(salt: u16) -> Fleet {
 }
 
 fn sequence(f: &Fleet, steps: &[&str]) {
-    let settings = example("drive-short.toml").display().to_string();
+    sequence_with(f, "drive-short.toml", steps)
+}
+
+fn sequence_with(f: &Fleet, settings: &str, steps: &[&str]) {
+    let settings = example(settings).display().to_string();
     for step in steps {
         let (ok, text) = if *step == "settings" {
             host(&["settings", &settings, "--fleet", "trio", "--connect", &f.endpoint])
@@ -178,4 +182,46 @@ fn a_slave_that_dies_stops_the_formation() {
     assert!(ok, "{text}");
     assert!(text.contains("robot 'rear' left while driving: stopping the formation"), "{text}");
     assert!(f.nodes[0].running(), "the master keeps running");
+}
+
+#[test]
+fn the_formation_tracks_a_planned_path() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(5);
+    sequence_with(&f, "drive-path.toml", &["settings", "init", "reference", "align", "start"]);
+    // s-curve.toml: 2.05 m at 0.3 m/s with 0.3 m/s² ramps ≈ 7.8 s.
+    std::thread::sleep(Duration::from_secs(9));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let s = status(&f.endpoint);
+        if s.iter().all(|r| r["state"] == "stopped") {
+            assert!(s.iter().all(|r| r["late"] == 0), "{s:?}");
+            break;
+        }
+        assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
+        std::thread::sleep(Duration::from_millis(1000));
+    }
+    let out = std::env::temp_dir().join(format!("mprd-runtime-path-{}.json", std::process::id()));
+    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
+    assert!(ok, "{text}");
+    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
+    let _ = std::fs::remove_file(&out);
+    let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
+    let end = &cycles[cycles.len() - 1]["pose"];
+    let (x, y, theta) =
+        (end[0].as_f64().unwrap_or(0.0), end[1].as_f64().unwrap_or(0.0), end[2].as_f64().unwrap_or(9.0));
+    // The path ends at (0.4 + 2·0.6·sin 1 + 0.4·cos 0 …): computed by the planner itself.
+    let path = mprd_common::path::Path::from_toml_str(
+        &std::fs::read_to_string(example("s-curve.toml")).expect("path file"),
+        "s-curve.toml",
+    )
+    .expect("valid path");
+    let want = path.pose_at(path.length());
+    let error = (x - want.x).hypot(y - want.y);
+    eprintln!(
+        "end of the tracked path: ({x:.3}, {y:.3}, {theta:.3}) vs planned ({:.3}, {:.3}, 0): {error:.3} m",
+        want.x, want.y
+    );
+    assert!(error < 0.05, "ended {error} m from the planned end");
+    assert!(theta.abs() < 0.05, "θ {theta} rad (fixed θ = 0)");
 }
