@@ -27,8 +27,23 @@ pub struct NodeClock {
 impl NodeClock {
     /// A clock `offset_ms` ahead of true time that runs `drift_ppm` fast.
     pub fn new(offset_ms: f64, drift_ppm: f64) -> Self {
-        let anchor_true_us = true_now_us();
-        let anchor = Instant::now();
+        // Pair the system clock with the monotonic clock: read one between two reads of the
+        // other and keep the tightest of a few tries, so that a preemption between the reads
+        // cannot shift this node's idea of true time.
+        let mut best: Option<(Duration, Instant, f64)> = None;
+        for _ in 0..50 {
+            let a = Instant::now();
+            let t = true_now_us();
+            let b = Instant::now();
+            let gap = b.duration_since(a);
+            if best.is_none_or(|(g, _, _)| gap < g) {
+                best = Some((gap, a + gap / 2, t));
+            }
+            if gap < Duration::from_micros(5) {
+                break;
+            }
+        }
+        let (_, anchor, anchor_true_us) = best.unwrap_or_else(|| (Duration::ZERO, Instant::now(), true_now_us()));
         NodeClock {
             model: ClockModel { origin_true_us: anchor_true_us, offset_us: offset_ms * 1000.0, drift_ppm },
             anchor,
@@ -130,51 +145,81 @@ impl TimeBase for MasterTime {
     }
 }
 
-/// Serves the master's clock: a query carries nothing; the reply carries (t2, t3), the master
-/// times at which the query arrived and the reply left.
+/// Serves the master's clock over publish/subscribe, the same path in both directions so that
+/// the two legs of an exchange are alike: a ping on `mprd/<fleet>/time/ping/<robot>` carries the
+/// slave's t1; the pong on `mprd/<fleet>/time/pong/<robot>` carries (t1, t2, t3), the master
+/// times at which the ping arrived and the pong left.
 pub async fn serve_time(
     session: &zenoh::Session,
     fleet: &str,
     clock: NodeClock,
-) -> zenoh::Result<zenoh::query::Queryable<()>> {
+) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
+    let s = session.clone();
+    let fleet = fleet.to_string();
+    let publishers: Arc<Mutex<std::collections::BTreeMap<String, zenoh::pubsub::Publisher<'static>>>> = Arc::default();
     session
-        .declare_queryable(keys::time(fleet))
-        .callback(move |query| {
+        .declare_subscriber(keys::time_ping(&fleet, "*"))
+        .callback(move |sample| {
             let t2 = clock.local_now();
-            let t3 = clock.local_now();
-            if let Ok(bytes) = wire::encode(&(t2, t3)) {
-                let _ = zenoh::Wait::wait(query.reply(query.key_expr().clone(), bytes));
+            let key = sample.key_expr().as_str();
+            let Ok(t1) = wire::decode::<f64>(&sample.payload().to_bytes(), key) else { return };
+            let robot = keys::last_chunk(key).to_string();
+            let Ok(mut pubs) = publishers.lock() else { return };
+            if !pubs.contains_key(&robot) {
+                match zenoh::Wait::wait(s.declare_publisher(keys::time_pong(&fleet, &robot)).express(true)) {
+                    Ok(p) => {
+                        pubs.insert(robot.clone(), p);
+                    }
+                    Err(_) => return,
+                }
+            }
+            if let Some(p) = pubs.get(&robot) {
+                let t3 = clock.local_now();
+                if let Ok(bytes) = wire::encode(&(t1, t2, t3)) {
+                    let _ = zenoh::Wait::wait(p.put(bytes));
+                }
             }
         })
         .await
-}
-
-/// One two-way exchange with the master's time service.
-pub async fn exchange(session: &zenoh::Session, fleet: &str, clock: &NodeClock) -> Option<Exchange> {
-    let t1 = clock.local_now();
-    let replies = session.get(keys::time(fleet)).timeout(Duration::from_millis(500)).await.ok()?;
-    let reply = replies.recv_async().await.ok()?;
-    let t4 = clock.local_now();
-    let sample = reply.result().ok()?;
-    let (t2, t3): (f64, f64) = wire::decode(&sample.payload().to_bytes(), sample.key_expr().as_str()).ok()?;
-    Some(Exchange { t1, t2, t3, t4 })
 }
 
 /// Keeps the estimator fed: a burst of exchanges at start, then one every `period`.
 pub async fn follow_master(
     session: zenoh::Session,
     fleet: String,
+    robot: String,
     clock: NodeClock,
     estimator: Arc<Mutex<ClockEstimator>>,
     period: Duration,
 ) {
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(f64, f64, f64, f64)>();
+    let _pongs = session
+        .declare_subscriber(keys::time_pong(&fleet, &robot))
+        .callback(move |sample| {
+            let t4 = clock.local_now();
+            if let Ok((t1, t2, t3)) =
+                wire::decode::<(f64, f64, f64)>(&sample.payload().to_bytes(), sample.key_expr().as_str())
+            {
+                let _ = tx.send((t1, t2, t3, t4));
+            }
+        })
+        .await;
+    let Ok(ping) = session.declare_publisher(keys::time_ping(&fleet, &robot)).express(true).await else { return };
     let mut n = 0u32;
     loop {
-        if let Some(e) = exchange(&session, &fleet, &clock).await {
-            if let Ok(mut est) = estimator.lock() {
-                est.add(e);
+        let t1 = clock.local_now();
+        if let Ok(bytes) = wire::encode(&t1) {
+            let _ = ping.put(bytes).await;
+        }
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(500);
+        while let Ok(Some((a, t2, t3, t4))) = tokio::time::timeout_at(deadline, rx.recv()).await {
+            if a == t1 {
+                if let Ok(mut est) = estimator.lock() {
+                    est.add(Exchange { t1, t2, t3, t4 });
+                }
+                n += 1;
+                break;
             }
-            n += 1;
         }
         let wait = if n < 16 { Duration::from_millis(5) } else { period };
         tokio::time::sleep(wait).await;

@@ -13,9 +13,14 @@ pub fn cell_link(fleet: &str, from: u32, to: u32) -> String {
     format!("mprd/{fleet}/cell/{from}/to/{to}")
 }
 
-/// The master's time service (queryable): `mprd/<fleet>/time`.
-pub fn time(fleet: &str) -> String {
-    format!("mprd/{fleet}/time")
+/// Clock pings of a slave to the master: `mprd/<fleet>/time/ping/<robot>`.
+pub fn time_ping(fleet: &str, robot: &str) -> String {
+    format!("mprd/{fleet}/time/ping/{robot}")
+}
+
+/// The master's answers to them: `mprd/<fleet>/time/pong/<robot>`.
+pub fn time_pong(fleet: &str, robot: &str) -> String {
+    format!("mprd/{fleet}/time/pong/{robot}")
 }
 
 /// The master's command queryable, used by the host: `mprd/<fleet>/master/command`.

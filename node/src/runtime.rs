@@ -657,6 +657,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         tokio::spawn(follow_master(
             session.clone(),
             fleet.clone(),
+            robot.clone(),
             cfg.clock,
             estimator.clone(),
             Duration::from_millis(100),
@@ -880,7 +881,11 @@ impl Node {
             Command::Align { .. } => {
                 let lead = settings.as_ref().map_or(300_000, |s| s.schedule_lead_us as u64);
                 let now = self.time.master_now().unwrap_or(0.0) as u64;
-                Command::Align { at_us: now + lead }
+                // Midway between two ticks of the drives' 0.4 ms position loop (their clocks are
+                // locked to master time): clock errors below 200 µs cannot split the robots over
+                // two ticks. The cycle grid (T_d a multiple of 0.4 ms) keeps that phase.
+                let at = (now + lead).div_ceil(400) * 400 + 200;
+                Command::Align { at_us: at }
             }
             Command::Start { .. } => {
                 let (align_at, s) = {

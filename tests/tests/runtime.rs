@@ -68,15 +68,21 @@ fn start_fleet(salt: u16) -> Fleet {
         ],
     );
     let fleet = Fleet { endpoint, nodes: vec![master, front, rear] };
-    // Wait until the master answers and sees both slaves.
+    // Wait until the master answers for both slaves and their clock estimates have settled
+    // (uncertainty below 1 ms, as an operator would before a time-triggered start).
     let deadline = Instant::now() + Duration::from_secs(30);
+    std::thread::sleep(Duration::from_secs(2));
     loop {
-        let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint]);
-        if ok && text.contains("front") && text.contains("rear") && !text.contains("inf") {
+        let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint, "--json"]);
+        let settled = ok
+            && serde_json::from_str::<Vec<Value>>(&text).is_ok_and(|s| {
+                s.len() == 3 && s.iter().all(|r| r["clock_uncertainty_us"].as_f64().is_some_and(|u| u < 1000.0))
+            });
+        if settled {
             break;
         }
         assert!(Instant::now() < deadline, "the fleet did not come up: {text}");
-        std::thread::sleep(Duration::from_millis(300));
+        std::thread::sleep(Duration::from_millis(500));
     }
     fleet
 }
@@ -127,6 +133,12 @@ fn master_and_two_slaves_drive_in_step() {
     let skew =
         begins.iter().copied().fold(f64::NEG_INFINITY, f64::max) - begins.iter().copied().fold(f64::INFINITY, f64::min);
     eprintln!("start skew in true time: {skew:.0} µs");
+    for s in &statuses {
+        eprintln!(
+            "  {} began {} offset {} ± {}",
+            s["robot"], s["began_true_us"], s["clock_offset_us"], s["clock_uncertainty_us"]
+        );
+    }
     assert!(skew <= 1000.0, "start skew {skew} µs");
 
     // The recorded data has every cycle, in order, with the robots' states.

@@ -127,6 +127,7 @@ async fn clock_errors(master: &zenoh::Session, slave: &zenoh::Session) -> Vec<f6
     let task = tokio::spawn(follow_master(
         slave.clone(),
         "bench".into(),
+        "s".into(),
         sclock,
         estimator.clone(),
         Duration::from_millis(100),
