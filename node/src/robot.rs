@@ -186,9 +186,14 @@ impl RobotDrive {
             *c = WheelCommand { drive_angle: s.drive_angle, omega: if roll { s.omega } else { 0.0 } };
         }
         let r = driver!(self, d => d.cycle(Some(&self.commands)).await)?;
-        let actuals = driver!(self, d => d.actuals().to_vec());
+        // Borrow the driver's actual values in place (no per-cycle copy).
+        let actuals: &[mprd_drive::driver::WheelActual] = match &self.driver {
+            Driver::Sim(d) => d.actuals(),
+            #[cfg(target_os = "linux")]
+            Driver::Can(d) => d.actuals(),
+        };
         for ((sample, (m, s)), a) in
-            self.samples.iter_mut().zip(self.measured.iter_mut().zip(&self.state.wheels)).zip(&actuals)
+            self.samples.iter_mut().zip(self.measured.iter_mut().zip(&self.state.wheels)).zip(actuals)
         {
             *sample = WheelSample {
                 id: s.id,

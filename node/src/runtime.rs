@@ -99,9 +99,10 @@ struct Inner {
     counters: Counters,
     began_true_us: Option<f64>,
     last: Vec<mprd_common::messages::WheelSample>,
+    /// Faults of the cycle loop itself (failed cycles); the drives' own come from the drive.
     faults: Vec<String>,
-    spaces: BTreeMap<String, (Pose2, SpacesMessage)>,
-    dim_b: Option<usize>,
+    /// The drives' faults, as last copied from the drive.
+    drive_faults: Vec<String>,
 }
 
 struct Recorder {
@@ -162,7 +163,7 @@ impl Node {
             pt_underruns: i.counters.underruns,
             began_true_us: i.began_true_us,
             wheels: i.last.clone(),
-            faults: i.faults.clone(),
+            faults: i.drive_faults.iter().chain(&i.faults).cloned().collect(),
         }
     }
 
@@ -506,12 +507,17 @@ impl Node {
                 let Some(drive) = guard.as_mut() else { break };
                 let step = drive.step(xi_i, roll).await;
                 let began = drive.began_at().map(|b| self.time.clock().true_at(b));
-                let samples = drive.samples().to_vec();
-                let faults = drive.faults().to_vec();
                 let mut i = lock(&self.inner);
                 i.began_true_us = i.began_true_us.or(began);
-                i.last = samples;
-                i.faults = faults;
+                // Copy into the existing buffers; the fault list only when it grew.
+                if i.last.len() == drive.samples().len() {
+                    i.last.copy_from_slice(drive.samples());
+                } else {
+                    i.last = drive.samples().to_vec();
+                }
+                if i.drive_faults.len() != drive.faults().len() {
+                    i.drive_faults = drive.faults().to_vec();
+                }
                 step
             };
             let step = match step {
@@ -677,8 +683,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
             began_true_us: None,
             last: Vec::new(),
             faults: Vec::new(),
-            spaces: BTreeMap::new(),
-            dim_b: None,
+            drive_faults: Vec::new(),
         }),
         drive: Mutex::new(None),
         ring: StdMutex::new([None; RING]),
@@ -977,10 +982,8 @@ impl Node {
             let z = if spaces.z.is_empty() { Subspace::zero() } else { to_space(&spaces.z) };
             let s_bar = if spaces.s_bar.is_empty() { Subspace::zero() } else { to_space(&spaces.s_bar) };
             members.push((robot.name.clone(), robot.pose, MotionSpaces::from_z_s_bar(z, s_bar, DEFAULT_TOLERANCE)));
-            lock(&self.inner).spaces.insert(robot.name.clone(), (robot.pose, spaces.clone()));
         }
         let formation = Formation::new(&members, DEFAULT_TOLERANCE);
-        lock(&self.inner).dim_b = Some(formation.spaces.b.dim());
         format!(
             "B_m has dimension {}: {}",
             formation.spaces.b.dim(),
