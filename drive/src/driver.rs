@@ -247,6 +247,8 @@ pub struct WheelCellDriver<B: CanBus> {
     batch: Vec<(u8, Request)>,
     start_us: Option<u64>,
     initialised: bool,
+    /// Master time (µs) of the previous SYNC whose positions were read.
+    previous_sync_us: Option<u64>,
 }
 
 fn int(v: i32) -> Value {
@@ -287,6 +289,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             batch,
             start_us: None,
             initialised: false,
+            previous_sync_us: None,
         })
     }
 
@@ -366,6 +369,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 a.last_head = None;
                 a.last_value = 0.0;
                 a.previous_position = None;
+                self.previous_sync_us = None;
             }
         }
         self.initialised = true;
@@ -538,6 +542,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 a.last_value = px as f64;
                 a.history = [px as f64; 16];
                 a.previous_position = None;
+                self.previous_sync_us = None;
                 a.following_count = 0;
                 a.following_reported = false;
             }
@@ -642,7 +647,22 @@ impl<B: CanBus> WheelCellDriver<B> {
             }
             .into());
         }
-        let td = self.cfg.cycle.as_secs_f64();
+        // Speeds over the true interval between the two SYNCs whose positions were latched (in
+        // master time, to which the drives' clocks are locked), not over the nominal T_d: the
+        // node's cycle wakes with jitter, and robots must agree on what a speed means.
+        let td_nominal = self.cfg.cycle.as_secs_f64();
+        let now_us = self.bus.micros_at(sync_at);
+        let td = match self.previous_sync_us.replace(now_us) {
+            Some(prev) => {
+                let dt = now_us.saturating_sub(prev) as f64 * 1e-6;
+                if (0.25 * td_nominal..=4.0 * td_nominal).contains(&dt) {
+                    dt
+                } else {
+                    td_nominal
+                }
+            }
+            None => td_nominal,
+        };
         let mut underruns = 0;
         for (cell, actual) in self.cells.iter_mut().zip(self.actual.iter_mut()) {
             for axis in [&mut cell.steer, &mut cell.wheel] {

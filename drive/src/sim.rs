@@ -202,6 +202,8 @@ struct Axis {
     error_code: i32,
     fault: SimFault,
     last_tick: Instant,
+    /// Drive-clock time (µs, a multiple of 400) of the last loop tick.
+    last_tick_local: Option<f64>,
     obs: Arc<Mutex<SimObservation>>,
 }
 
@@ -327,17 +329,33 @@ impl Axis {
     /// Runs the position loop up to true time `t`. The loop ticks when the drive clock passes
     /// a multiple of 0.4 ms, so drives whose clocks are locked to one master tick together.
     fn advance_to(&mut self, t: Instant) {
+        // The loop runs on the drive clock's 0.4 ms grid: tick n happens when the clock reads
+        // n·400 µs. A phase correction of the clock therefore moves the motion with it: after a
+        // step forward the missed ticks run at once, after a step back the loop waits, so the
+        // table's segments stay locked to the corrected clock (as a disciplined drive's do).
         loop {
-            let local = self.clock.at(self.last_tick);
-            let next_local = ((local / 400.0).floor() + 1.0) * 400.0;
+            let now_local = self.clock.at(t);
             let rate = self.clock.rate * (1.0 + self.clock.correction);
-            let ahead = ((next_local - local) / rate).max(1.0);
-            let next = self.last_tick + Duration::from_nanos((ahead * 1000.0).ceil() as u64);
-            if next > t {
+            let elapsed = if t >= self.last_tick { t.duration_since(self.last_tick).as_secs_f64() * 1e6 } else { 0.0 };
+            let last = match self.last_tick_local {
+                // A clock jump of more than 100 ms (a coarse preset) restarts the grid; idle
+                // time without frames is caught up tick by tick.
+                Some(l) if (now_local - l - elapsed * rate).abs() <= 100_000.0 => l,
+                _ => {
+                    self.last_tick_local = Some((now_local / 400.0).floor() * 400.0);
+                    self.last_tick = t;
+                    break;
+                }
+            };
+            let next_local = last + 400.0;
+            if next_local > now_local {
                 break;
             }
-            self.last_tick = next;
-            self.tick(next);
+            let behind = Duration::from_nanos(((now_local - next_local) / rate * 1000.0).max(0.0) as u64);
+            let at = t.checked_sub(behind).unwrap_or(t).max(self.last_tick);
+            self.last_tick = at;
+            self.last_tick_local = Some(next_local);
+            self.tick(at);
         }
         let mut o = lock(&self.obs);
         o.position = self.x;
@@ -667,6 +685,7 @@ pub fn spawn_axis(bus: &VirtualBus, cfg: SimAxisConfig) -> SimAxisHandle {
         error_code: 0,
         fault: SimFault::None,
         last_tick: now,
+        last_tick_local: None,
         obs: obs.clone(),
     };
     tokio::spawn(run_axis(axis, endpoint, fault_rx, shared_clock.clone()));

@@ -297,3 +297,46 @@ async fn heartbeats_report_state_changes() {
         "{f:?}"
     );
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_start_after_a_silent_bus_begins_on_time_and_late_wakeups_stay_on_the_grid() {
+    // Drive clocks that drift: their phase is corrected at every SYNC pair.
+    let clock = |i: usize| (50_000.0 * (i as f64 + 1.0), if i.is_multiple_of(2) { 80.0 } else { -60.0 });
+    let mut r = rig(2, TD, clock);
+    r.driver.init().await.expect("init");
+    r.driver.reference().await.expect("referenced");
+    // Armed 300 ms ahead, then nothing on the bus until the first cycle.
+    let start_us = r.driver.bus().micros() + 300_000;
+    r.driver.arm_start(start_us).await.expect("armed");
+    let start_at = r.driver.bus().instant_of(start_us);
+    let model = r.model.clone();
+    let mut worst: f64 = 0.0;
+    let mut sent: Vec<Vec<WheelCommand>> = Vec::new();
+    for k in 0..300u64 {
+        // The node wakes up to 5 ms late (a busy machine), sometimes right at the next boundary.
+        let late = Duration::from_micros(k * 7919 % 5000);
+        tokio::time::sleep_until(r.driver.cycle_instant(k).expect("armed") + late).await;
+        let sp = profile(&model, k);
+        let report = r.driver.cycle(Some(&sp)).await.expect("cycle");
+        assert_eq!(report.underruns, 0, "cycle {k}");
+        sent.push(sp);
+        if k >= 50 {
+            for (w, a) in r.driver.actuals().iter().enumerate() {
+                worst = worst.max((a.omega - sent[k as usize - 3][w].omega).abs());
+            }
+        }
+    }
+    for (d, s) in &r.axes {
+        for a in [d, s] {
+            let o = a.observe();
+            assert_eq!(o.stale_rows, 0);
+            let began = o.began_at.expect("began");
+            let error = if began > start_at { began - start_at } else { start_at - began };
+            assert!(error <= Duration::from_micros(500), "began {error:?} off the armed start");
+        }
+    }
+    // Speeds are measured over the true SYNC interval, so a late wakeup only shifts the window
+    // (by up to 5 ms along the accelerating profile); over the nominal T_d the same jitter would
+    // read as up to 50 % of the speed.
+    assert!(worst < 0.3, "worst speed error {worst} rad/s");
+}
