@@ -2,6 +2,7 @@
 //! inverse and forward kinematics. No I/O, no networking, no async: every function's result
 //! depends only on its arguments.
 
+pub mod align;
 pub mod clock;
 pub mod constraints;
 pub mod describe;

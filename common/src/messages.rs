@@ -76,6 +76,9 @@ pub struct PlanSettings {
     pub mode: crate::path::DriveMode,
     /// The tracking law.
     pub tracking: crate::tracking::TrackingMethod,
+    /// Heading (rad, Σ_I) at which the formation stands before *align*; `None`: already at the
+    /// start heading. Align turns it to the start heading of the drive mode.
+    pub initial_heading: Option<f64>,
 }
 
 impl PlanSettings {
@@ -109,6 +112,34 @@ pub struct Settings {
     pub trajectory: Vec<Segment>,
     /// A planned path with tracking (replaces `trajectory`).
     pub plan: Option<PlanSettings>,
+    /// Teleoperation instead of a path or trajectory: ξ_m comes from [`TeleopCommand`]s.
+    pub teleop: Option<TeleopSettings>,
+}
+
+/// Limits of a teleoperated drive (SPEC §7 "gamepad" mode).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TeleopSettings {
+    /// Largest |ẋ|, |ẏ| (m/s) and |θ̇| (rad/s) of ξ_m.
+    pub max: [f64; 3],
+    /// Largest change per second of ẋ, ẏ (m/s²) and θ̇ (rad/s²).
+    pub accel: [f64; 3],
+    /// Without a new teleop command for this long (ms) the formation brakes to a stop.
+    pub timeout_ms: u32,
+}
+
+/// One operator input of a teleoperated drive (host → master on `mprd/<fleet>/teleop`). The
+/// master turns the newest into ξ_m of a cycle `lookahead` cycles ahead, so every robot executes
+/// it at the same master time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TeleopCommand {
+    /// Sequence number (increasing; older ones are ignored).
+    pub seq: u64,
+    /// The operator's clock (µs) when the input was read, for latency records.
+    pub sent_us: f64,
+    /// The wanted ξ_m (ẋ m/s, ẏ m/s, θ̇ rad/s) at p0,m in Σ_R,m.
+    pub xi: [f64; 3],
+    /// The operator ends the drive (the formation brakes to a stop, then the drive ends).
+    pub end: bool,
 }
 
 impl Settings {
@@ -124,8 +155,12 @@ impl Settings {
         None
     }
 
-    /// Cycles of the drive.
+    /// Cycles of the drive (`u64::MAX` for a teleoperated drive: it ends when the operator
+    /// ends it).
     pub fn drive_cycles(&self) -> u64 {
+        if self.teleop.is_some() {
+            return u64::MAX;
+        }
         match &self.plan {
             Some(plan) => plan.path().map_or(0, |p| (p.duration() / (self.cycle_us as f64 * 1e-6)).ceil() as u64),
             None => self.trajectory.iter().map(|s| s.cycles as u64).sum(),
@@ -133,7 +168,9 @@ impl Settings {
     }
 }
 
-/// A command to a node (host → master, master → slaves).
+/// A command to a node (host → master, master → slaves). A handful are sent per drive, so the
+/// size of the settings variant costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Command {
     /// Save settings; for a slave, with its pose [x, y, θ] in Σ_R,m.
@@ -211,10 +248,12 @@ pub struct CycleCommand {
     pub k: u64,
     /// Master time (µs) at which cycle k executes.
     pub t_us: u64,
-    /// ξ_m (ẋ, ẏ, θ̇) at p0,m in Σ_R,m; zero during align.
+    /// ξ_m (ẋ, ẏ, θ̇) at p0,m in Σ_R,m: the motion to execute, or to steer for.
     pub xi: [f64; 3],
-    /// Whether this is a pre-steering (align) cycle: steer for `xi`, do not roll.
+    /// Whether this is a cycle of the align sequence (before the drive starts).
     pub align: bool,
+    /// Whether the wheels roll (`false`: steer for `xi` only).
+    pub roll: bool,
     /// Whether this is the last cycle of the drive.
     pub last: bool,
 }
@@ -230,8 +269,11 @@ pub struct WheelSample {
     pub omega_set: f64,
     /// Measured steering angle β (rad).
     pub beta_actual: f64,
-    /// Measured wheel speed ω (rad/s).
+    /// Measured wheel speed ω (rad/s), the mean over the cycle.
     pub omega_actual: f64,
+    /// Mean measured steering angle over the cycle (rad): the direction the wheel rolled in
+    /// while it turned `omega_actual`, for odometry.
+    pub beta_mean: f64,
 }
 
 /// What a robot did in one cycle, published every cycle.
@@ -258,6 +300,11 @@ pub struct RobotState {
 pub struct Status {
     /// Robot name.
     pub robot: String,
+    /// The node's own clock (µs) when this status was taken.
+    pub local_us: f64,
+    /// This machine's clock (µs since the Unix epoch) at that moment: in a simulation on one
+    /// machine the true time, against which clock errors are measured.
+    pub true_us: f64,
     /// Role.
     pub role: Role,
     /// State.
@@ -274,6 +321,9 @@ pub struct Status {
     pub missing: u64,
     /// Underruns of the drives' position tables.
     pub pt_underruns: u64,
+    /// Largest CAN bus load (busy fraction) over ten-cycle windows of this drive; `None` where
+    /// the bus cannot be observed (a real bus).
+    pub bus_load_max: Option<f64>,
     /// True time (µs since the Unix epoch, read from this machine's clock) at which the drives
     /// began the time-triggered motion; for skew measurements.
     pub began_true_us: Option<f64>,
@@ -292,6 +342,8 @@ pub struct CycleRecord {
     pub t_us: u64,
     /// ξ_m commanded.
     pub xi_m: [f64; 3],
+    /// Whether the cycle belongs to the align sequence (before the drive started).
+    pub align: bool,
     /// Every robot's state in this cycle.
     pub robots: Vec<RobotState>,
     /// Odometry pose of the formation (x m, y m, θ rad) in the start frame.

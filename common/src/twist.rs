@@ -118,6 +118,20 @@ impl Pose2 {
         Pose2 { x, y, theta }
     }
 
+    /// This pose followed by `local` (a pose given in this pose's frame): the pose of `local`'s
+    /// frame in the frame this pose is given in.
+    pub fn compose(self, local: Pose2) -> Pose2 {
+        let (s, c) = self.theta.sin_cos();
+        Pose2::new(self.x + c * local.x - s * local.y, self.y + s * local.x + c * local.y, self.theta + local.theta)
+    }
+
+    /// The pose of `other` seen from this pose's frame (the inverse of [`Pose2::compose`]).
+    pub fn relative(self, other: Pose2) -> Pose2 {
+        let (s, c) = self.theta.sin_cos();
+        let (dx, dy) = (other.x - self.x, other.y - self.y);
+        Pose2::new(c * dx + s * dy, -s * dx + c * dy, wrap_angle(other.theta - self.theta))
+    }
+
     /// The global (Σ_I) twist ξ̇_I turned into this pose's local frame: ξ_R = R(θ)·ξ̇_I (SPEC §6).
     pub fn to_local(self, global: Twist) -> Twist {
         let (s, c) = self.theta.sin_cos();
@@ -227,6 +241,17 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-9
+    }
+
+    #[test]
+    fn relative_undoes_compose() {
+        let a = Pose2::new(1.0, -2.0, 0.7);
+        let b = Pose2::new(0.3, 0.4, -2.0);
+        let c = a.compose(b);
+        let back = a.relative(c);
+        assert!(close(back.x, b.x) && close(back.y, b.y) && close(back.theta, b.theta));
+        let d = Pose2::IDENTITY.compose(Pose2::new(0.0, 1.0, 0.0));
+        assert!(close(Pose2::new(0.0, 0.0, PI / 2.0).compose(Pose2::new(1.0, 0.0, 0.0)).y, 1.0) && close(d.y, 1.0));
     }
 
     #[test]

@@ -43,9 +43,10 @@ struct RawSegment {
     duration_s: f64,
 }
 
+/// The settings of a drive as written in a settings file or a scenario's `[drive]` table.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawSettings {
+pub struct RawSettings {
     cycle_ms: f64,
     #[serde(default = "default_lookahead")]
     lookahead: u32,
@@ -64,8 +65,10 @@ struct RawSettings {
     theta: Option<f64>,
     eye: Option<[f64; 2]>,
     /// mprd | predecessor
-    tracking: Option<String>,
+    pub(crate) tracking: Option<String>,
     horizon_s: Option<f64>,
+    /// Heading (rad) the formation stands at before align (default: the start heading).
+    initial_heading: Option<f64>,
 }
 
 fn default_lookahead() -> u32 {
@@ -85,7 +88,13 @@ fn default_align() -> u32 {
 /// constant ξ_m.
 pub fn load_settings(path: &Path) -> Result<Settings> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let raw: RawSettings = toml::from_str(&text).map_err(|e| anyhow!("{}: {}", path.display(), e.message()))?;
+    let raw: RawSettings = toml::from_str(&text).map_err(|e| anyhow!(crate::scenario::toml_error(path, &text, &e)))?;
+    settings_from(raw, path)
+}
+
+/// Checks raw settings and builds [`Settings`]; `path` names the file in errors, and files the
+/// settings name (the path) are relative to it.
+pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
     let cycle_us = (raw.cycle_ms * 1000.0).round();
     if !(raw.cycle_ms.is_finite() && (400.0..=102_400.0).contains(&cycle_us) && (cycle_us as u32).is_multiple_of(400)) {
         bail!("{}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", path.display(), raw.cycle_ms);
@@ -127,6 +136,7 @@ pub fn load_settings(path: &Path) -> Result<Settings> {
                 decel: p.decel,
                 mode,
                 tracking,
+                initial_heading: raw.initial_heading,
             })
         }
         None => None,
@@ -142,6 +152,7 @@ pub fn load_settings(path: &Path) -> Result<Settings> {
         align_cycles: raw.align_cycles,
         trajectory,
         plan,
+        teleop: None,
     })
 }
 

@@ -1,9 +1,14 @@
 //! `mprd-host`: the operator's command line. Offline analysis of robot models and fleets
-//! (`model`, `fleet`).
+//! (`model`, `fleet`, `geometry`), commands to a running fleet, and whole simulated test drives
+//! (`launch`).
 
 mod analysis;
 mod fleet_cmd;
 mod geometry;
+mod launch;
+mod report;
+mod scenario;
+mod svg;
 mod text;
 
 use analysis::{analyse_fleet, analyse_model, AnalysisSettings};
@@ -60,6 +65,20 @@ enum Command {
         /// Zenoh configuration file (default: peer mode, multicast scouting off).
         #[arg(long, requires = "zenoh")]
         zenoh_config: Option<PathBuf>,
+    },
+    /// Run a simulated test drive end to end: start the master and slave processes with
+    /// simulated drives, run settings → init → reference → align → start, wait for the end,
+    /// load the drive data, stop the nodes, write drive.csv, path.svg, steering.svg, speeds.svg
+    /// and summary.json to DIR and print a summary.
+    Launch {
+        /// Scenario file (TOML), e.g. deploy/scenarios/drive2-pair.toml.
+        scenario: PathBuf,
+        /// Directory for the results.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Override the scenario's tracking law: mprd or predecessor.
+        #[arg(long, value_parser = ["mprd", "predecessor"])]
+        tracking: Option<String>,
     },
     /// Every robot's state, clock offset and counters (via the master).
     Status {
@@ -201,6 +220,9 @@ fn print_json(value: &impl serde::Serialize) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     use mprd_common::messages::Command as C;
     match cli.command {
+        Command::Launch { scenario, out, tracking } => {
+            block_on(launch::launch(&scenario, &out, tracking.as_deref())).map(|_| ())
+        }
         Command::Status { fleet, direct: true, .. } => block_on(fleet_cmd::status_direct(&fleet)).map(|_| ()),
         Command::Status { fleet, json, direct: false } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
         Command::Settings { file, fleet } => {

@@ -28,6 +28,7 @@ async fn run(cli: Cli) -> Result<()> {
     mprd_node::keys::check_fleet(&fleet.name).map_err(|e| anyhow!("{}: {e}", cli.fleet.display()))?;
     let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
+    let impairment = args.impairment().map_err(|e| anyhow!(e))?;
     let own = fleet.robots[0].clone();
     if cli.node.check {
         println!(
@@ -47,6 +48,7 @@ async fn run(cli: Cli) -> Result<()> {
         drive,
         clock,
         fleet_def: Some(fleet),
+        impairment,
     };
     eprintln!("mprd-master: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

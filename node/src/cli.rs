@@ -1,6 +1,7 @@
 //! Command-line options shared by the node binaries.
 
 use crate::clock::NodeClock;
+use crate::impair::Impairment;
 use crate::session::Endpoints;
 
 /// Zenoh, drive and clock options common to every node (flattened into each binary's CLI).
@@ -24,6 +25,18 @@ pub struct NodeArgs {
     /// Injected drift of this node's clock (ppm), for simulation.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub clock_drift_ppm: f64,
+    /// Simulated network: delay (ms) added to every real-time message this node receives.
+    #[arg(long, default_value_t = 0.0)]
+    pub sim_delay_ms: f64,
+    /// Simulated network: extra delay, uniform in [0, J] ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub sim_jitter_ms: f64,
+    /// Simulated network: probability that a received real-time message is lost.
+    #[arg(long, default_value_t = 0.0)]
+    pub sim_loss: f64,
+    /// Seed of the simulated network's random draws.
+    #[arg(long, default_value_t = 1)]
+    pub sim_seed: u64,
     /// Only check the arguments and the definitions, then exit.
     #[arg(long)]
     pub check: bool,
@@ -33,6 +46,18 @@ impl NodeArgs {
     /// The endpoints.
     pub fn endpoints(&self) -> Endpoints {
         Endpoints { listen: self.listen.clone(), connect: self.connect.clone() }
+    }
+
+    /// The injected network impairment, checked.
+    pub fn impairment(&self) -> Result<Impairment, String> {
+        let i = Impairment {
+            delay_ms: self.sim_delay_ms,
+            jitter_ms: self.sim_jitter_ms,
+            loss: self.sim_loss,
+            seed: self.sim_seed,
+        };
+        i.check().map_err(|e| format!("--sim-*: {e}"))?;
+        Ok(i)
     }
 
     /// The node clock, after checking the injected values.

@@ -2,6 +2,7 @@
 //! drift), the master's time service (a queryable answering two-way exchanges), and the client
 //! that keeps estimating master − local from those exchanges.
 
+use crate::impair::Channel;
 use crate::keys;
 use crate::wire;
 use mprd_common::clock::{ClockEstimate, ClockEstimator, ClockModel, Exchange};
@@ -153,34 +154,48 @@ pub async fn serve_time(
     session: &zenoh::Session,
     fleet: &str,
     clock: NodeClock,
+    channel: Channel,
 ) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
     let s = session.clone();
     let fleet = fleet.to_string();
     let publishers: Arc<Mutex<std::collections::BTreeMap<String, zenoh::pubsub::Publisher<'static>>>> = Arc::default();
+    let channel = Arc::new(channel);
     session
         .declare_subscriber(keys::time_ping(&fleet, "*"))
         .callback(move |sample| {
-            let t2 = clock.local_now();
-            let key = sample.key_expr().as_str();
-            let Ok(t1) = wire::decode::<f64>(&sample.payload().to_bytes(), key) else { return };
-            let robot = keys::last_chunk(key).to_string();
-            let Ok(mut pubs) = publishers.lock() else { return };
-            if !pubs.contains_key(&robot) {
-                match zenoh::Wait::wait(s.declare_publisher(keys::time_pong(&fleet, &robot)).express(true)) {
-                    Ok(p) => {
-                        pubs.insert(robot.clone(), p);
-                    }
-                    Err(_) => return,
-                }
-            }
-            if let Some(p) = pubs.get(&robot) {
-                let t3 = clock.local_now();
-                if let Ok(bytes) = wire::encode(&(t1, t2, t3)) {
-                    let _ = zenoh::Wait::wait(p.put(bytes));
-                }
-            }
+            let (s, fleet, publishers) = (s.clone(), fleet.clone(), publishers.clone());
+            channel.deliver(move || answer_ping(&s, &fleet, &clock, &publishers, &sample));
         })
         .await
+}
+
+/// The master's side of one exchange: t2 on arrival, t3 when the pong leaves.
+fn answer_ping(
+    s: &zenoh::Session,
+    fleet: &str,
+    clock: &NodeClock,
+    publishers: &Mutex<std::collections::BTreeMap<String, zenoh::pubsub::Publisher<'static>>>,
+    sample: &zenoh::sample::Sample,
+) {
+    let t2 = clock.local_now();
+    let key = sample.key_expr().as_str();
+    let Ok(t1) = wire::decode::<f64>(&sample.payload().to_bytes(), key) else { return };
+    let robot = keys::last_chunk(key).to_string();
+    let Ok(mut pubs) = publishers.lock() else { return };
+    if !pubs.contains_key(&robot) {
+        match zenoh::Wait::wait(s.declare_publisher(keys::time_pong(fleet, &robot)).express(true)) {
+            Ok(p) => {
+                pubs.insert(robot.clone(), p);
+            }
+            Err(_) => return,
+        }
+    }
+    if let Some(p) = pubs.get(&robot) {
+        let t3 = clock.local_now();
+        if let Ok(bytes) = wire::encode(&(t1, t2, t3)) {
+            let _ = zenoh::Wait::wait(p.put(bytes));
+        }
+    }
 }
 
 /// Keeps the estimator fed: a burst of exchanges at start, then one every `period`.
@@ -191,17 +206,21 @@ pub async fn follow_master(
     clock: NodeClock,
     estimator: Arc<Mutex<ClockEstimator>>,
     period: Duration,
+    channel: Channel,
 ) {
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(f64, f64, f64, f64)>();
     let _pongs = session
         .declare_subscriber(keys::time_pong(&fleet, &robot))
         .callback(move |sample| {
-            let t4 = clock.local_now();
-            if let Ok((t1, t2, t3)) =
-                wire::decode::<(f64, f64, f64)>(&sample.payload().to_bytes(), sample.key_expr().as_str())
-            {
-                let _ = tx.send((t1, t2, t3, t4));
-            }
+            let tx = tx.clone();
+            channel.deliver(move || {
+                let t4 = clock.local_now();
+                if let Ok((t1, t2, t3)) =
+                    wire::decode::<(f64, f64, f64)>(&sample.payload().to_bytes(), sample.key_expr().as_str())
+                {
+                    let _ = tx.send((t1, t2, t3, t4));
+                }
+            });
         })
         .await;
     let Ok(ping) = session.declare_publisher(keys::time_ping(&fleet, &robot)).express(true).await else { return };

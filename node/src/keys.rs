@@ -77,3 +77,8 @@ pub fn all_alive(fleet: &str) -> String {
 pub fn last_chunk(key: &str) -> &str {
     key.rsplit('/').next().unwrap_or(key)
 }
+
+/// Operator inputs of a teleoperated drive (host → master): `mprd/<fleet>/teleop`.
+pub fn teleop(fleet: &str) -> String {
+    format!("mprd/{fleet}/teleop")
+}

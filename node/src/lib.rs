@@ -7,6 +7,7 @@
 pub mod cells;
 pub mod cli;
 pub mod clock;
+pub mod impair;
 pub mod keys;
 pub mod robot;
 pub mod runtime;

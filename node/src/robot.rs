@@ -5,6 +5,7 @@ use crate::clock::MasterTime;
 use mprd_common::forward::{forward, WheelMeasurement};
 use mprd_common::inverse::{IkConfig, InverseKinematics, SteeringState};
 use mprd_common::messages::WheelSample;
+use mprd_common::twist::wrap_angle;
 use mprd_common::{RobotModel, Twist};
 use mprd_drive::client::DriveFault;
 use mprd_drive::driver::{DriverConfig, DriverError, WheelCellDriver, WheelCommand};
@@ -74,7 +75,11 @@ pub struct RobotDrive {
     samples: Vec<WheelSample>,
     dt: f64,
     faults: Vec<String>,
-    _bus: Option<VirtualBus>,
+    bus: Option<VirtualBus>,
+    /// Whether `samples` hold a previous cycle's measurement.
+    sampled: bool,
+    /// Bus busy time at the last [`RobotDrive::bus_load`] reading.
+    busy_mark: Duration,
 }
 
 impl RobotDrive {
@@ -88,8 +93,9 @@ impl RobotDrive {
     ) -> Result<Self, DriverError> {
         let mut cfg = DriverConfig::new(cycle);
         cfg.reference_speed = 2.0;
-        // One row of margin against scheduling jitter of the node's process (one cycle more lag).
-        cfg.lead_rows = 1;
+        // Two rows of margin against scheduling stalls of the node's process (two cycles more
+        // lag, which the tracking law models): a cycle may run up to two cycles late.
+        cfg.lead_rows = 2;
         cfg.answer_timeout = Duration::from_millis(50);
         let mut sims = Vec::new();
         let (driver, bus) = match spec {
@@ -138,7 +144,9 @@ impl RobotDrive {
             samples: model.wheels.iter().map(|w| WheelSample { id: w.id, ..WheelSample::default() }).collect(),
             dt: cycle.as_secs_f64(),
             faults: Vec::new(),
-            _bus: bus,
+            bus,
+            sampled: false,
+            busy_mark: Duration::ZERO,
         })
     }
 
@@ -164,6 +172,7 @@ impl RobotDrive {
 
     /// Arms the time-triggered begin at master µs `at_us`.
     pub async fn arm(&mut self, at_us: u64) -> Result<(), DriverError> {
+        self.sampled = false;
         driver!(self, d => d.arm_start(at_us).await)
     }
 
@@ -192,17 +201,24 @@ impl RobotDrive {
             #[cfg(target_os = "linux")]
             Driver::Can(d) => d.actuals(),
         };
+        let sampled = self.sampled;
+        self.sampled = true;
         for ((sample, (m, s)), a) in
             self.samples.iter_mut().zip(self.measured.iter_mut().zip(&self.state.wheels)).zip(actuals)
         {
+            // The wheel rolled between the previous sample and this one: in the direction of
+            // the mean of the two steering angles.
+            let beta_mean =
+                if sampled { sample.beta_actual + 0.5 * wrap_angle(a.beta - sample.beta_actual) } else { a.beta };
             *sample = WheelSample {
                 id: s.id,
                 beta_set: s.beta,
                 omega_set: if roll { s.omega } else { 0.0 },
                 beta_actual: a.beta,
                 omega_actual: a.omega,
+                beta_mean,
             };
-            *m = WheelMeasurement { beta: a.beta, omega: a.omega };
+            *m = WheelMeasurement { beta: beta_mean, omega: a.omega };
         }
         while let Some(f) = driver!(self, d => d.take_fault()) {
             if self.faults.len() < 64 {
@@ -226,6 +242,15 @@ impl RobotDrive {
     /// Stops every motion and switches the motors off.
     pub async fn stop(&mut self) -> Result<(), DriverError> {
         driver!(self, d => d.stop().await)
+    }
+
+    /// The fraction of `interval` the (simulated) CAN bus was busy since the previous call;
+    /// `None` on a real bus, whose load the node cannot observe.
+    pub fn bus_load(&mut self, interval: Duration) -> Option<f64> {
+        let busy = self.bus.as_ref()?.stats().busy;
+        let load = busy.saturating_sub(self.busy_mark).as_secs_f64() / interval.as_secs_f64().max(1e-9);
+        self.busy_mark = busy;
+        Some(load)
     }
 
     /// The earliest instant at which a simulated drive began its table motion.

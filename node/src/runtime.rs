@@ -11,16 +11,19 @@
 //! - Every robot publishes its wheel states and odometry each cycle; the master records them
 //!   with ξ_m and the fused odometry pose of the formation.
 
-use crate::clock::{follow_master, serve_time, MasterTime, NodeClock};
+use crate::clock::{follow_master, serve_time, true_now_us, MasterTime, NodeClock};
+use crate::impair::{Channel, Impairment};
 use crate::keys;
 use crate::robot::{DriveSpec, RobotDrive};
 use crate::wire;
+use mprd_common::align::{AlignLimits, AlignPlan};
 use mprd_common::clock::ClockEstimator;
 use mprd_common::fleet::Fleet;
 use mprd_common::formation::Formation;
 use mprd_common::forward::{forward, WheelMeasurement};
 use mprd_common::messages::{
     Command, CycleCommand, CycleRecord, DriveData, NodeState, Reply, RobotState, Role, Settings, SpacesMessage, Status,
+    TeleopCommand, TeleopSettings,
 };
 use mprd_common::model::Wheel;
 use mprd_common::motion::MotionSpaces;
@@ -41,12 +44,38 @@ const RING: usize = 64;
 /// Hold cycles after the last drive cycle before the drives are stopped.
 const RUN_OUT: u64 = 6;
 /// Cycles between a command and its effect in the fused odometry: the drives reach a row three
-/// cycles after it is written, plus the one lead row the nodes keep.
-const DRIVE_LAG: usize = 4;
+/// cycles after it is written, plus the two lead rows the nodes keep.
+const DRIVE_LAG: usize = 5;
 
-/// The master's plan: planned poses and the tracking law.
+/// The master's plan of a drive: the align sequence, and the planned poses with the tracking
+/// law (none for a trajectory of segments or a teleoperated drive).
 struct Plan {
-    tracker: Tracker,
+    align: AlignPlan,
+    tracker: Option<Tracker>,
+    /// Where the formation stands before align (Σ_I): odometry starts here.
+    initial: Pose2,
+}
+
+/// Align limits for a fleet of these robots: the slowest steering decides how long pre-steering
+/// takes (a quarter turn with flips, plus the acceleration ramps and a margin); the turn rate
+/// keeps every wheel below half its speed limit.
+fn align_limits<'a>(models: impl Iterator<Item = (&'a RobotModel, Pose2)>) -> AlignLimits {
+    let mut limits = AlignLimits::default();
+    let mut steer_time: f64 = 0.3;
+    for (m, pose) in models {
+        let l = m.limits;
+        let t = std::f64::consts::FRAC_PI_2 / l.steer_rate.max(1e-3) + 2.0 * l.steer_rate / l.steer_accel.max(1e-3);
+        steer_time = steer_time.max(t + 0.3);
+        for w in &m.wheels {
+            let (s, c) = pose.theta.sin_cos();
+            let reach = (pose.x + c * w.x - s * w.y).hypot(pose.y + s * w.x + c * w.y);
+            if reach > 1e-6 {
+                limits.turn_rate = limits.turn_rate.min(0.5 * l.wheel_speed * w.radius / reach);
+            }
+        }
+    }
+    limits.steer_time = steer_time;
+    limits
 }
 
 /// What a node needs to run.
@@ -65,6 +94,8 @@ pub struct NodeConfig {
     pub clock: NodeClock,
     /// The fleet (master only): the robots and their poses; the first is the master's own.
     pub fleet_def: Option<Fleet>,
+    /// Simulated network impairment of the messages this node receives (off in deployment).
+    pub impairment: Impairment,
 }
 
 /// Errors that end a node.
@@ -88,6 +119,7 @@ struct Counters {
     late: u64,
     missing: u64,
     underruns: u64,
+    bus_load_max: Option<f64>,
 }
 
 struct Inner {
@@ -125,6 +157,8 @@ struct Node {
     recorder: StdMutex<Recorder>,
     plan: StdMutex<Option<Plan>>,
     issued: StdMutex<BTreeMap<u64, CycleCommand>>,
+    /// The newest operator input of a teleoperated drive and when it arrived.
+    teleop: StdMutex<Option<(TeleopCommand, tokio::time::Instant)>>,
 }
 
 fn lock<T>(m: &StdMutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -149,9 +183,12 @@ impl Node {
 
     fn status(&self) -> Status {
         let local = self.time.clock().local_now();
+        let true_us = true_now_us();
         let est = self.time.estimate(local);
         let i = lock(&self.inner);
         Status {
+            local_us: local,
+            true_us,
             robot: self.cfg.robot.clone(),
             role: self.cfg.role,
             state: i.state,
@@ -161,6 +198,7 @@ impl Node {
             late: i.counters.late,
             missing: i.counters.missing,
             pt_underruns: i.counters.underruns,
+            bus_load_max: i.counters.bus_load_max,
             began_true_us: i.began_true_us,
             wheels: i.last.clone(),
             faults: i.drive_faults.iter().chain(&i.faults).cloned().collect(),
@@ -202,19 +240,58 @@ impl Node {
                         ),
                     );
                 }
-                if (settings.trajectory.is_empty() && settings.plan.is_none()) || settings.lookahead == 0 {
-                    return self.reply(false, "refused settings: no trajectory or path, or zero lookahead");
+                if (settings.trajectory.is_empty() && settings.plan.is_none() && settings.teleop.is_none())
+                    || settings.lookahead == 0
+                {
+                    return self.reply(false, "refused settings: no trajectory, path or teleop, or zero lookahead");
                 }
-                let plan = match &settings.plan {
-                    Some(p) => match p.path() {
+                if let Some(t) = &settings.teleop {
+                    if let Err(why) = check_teleop(t) {
+                        return self.reply(false, format!("refused settings: teleop: {why}"));
+                    }
+                }
+                let dt = us as f64 * 1e-6;
+                let limits = match &self.cfg.fleet_def {
+                    Some(f) => align_limits(f.robots.iter().map(|r| (&r.model, r.pose))),
+                    None => align_limits(std::iter::once((&self.cfg.model, Pose2::IDENTITY))),
+                };
+                let plan = match (&settings.plan, &settings.teleop) {
+                    (Some(p), None) => match p.path() {
                         Ok(path) => {
-                            let dt = us as f64 * 1e-6;
                             let poses = path.sample(dt, p.mode);
-                            Some(Plan { tracker: Tracker::new(poses, dt, DRIVE_LAG, p.tracking) })
+                            let tracker = Tracker::new(poses, dt, DRIVE_LAG, p.tracking);
+                            let start = tracker.planned(0);
+                            let heading = p.initial_heading.unwrap_or(start.theta);
+                            if !heading.is_finite() {
+                                return self.reply(false, "refused settings: non-finite initial heading");
+                            }
+                            // Pre-steer for the first motion of the path.
+                            let ahead = tracker.cycles().clamp(1, 50);
+                            let first = start.twist_to(tracker.planned(ahead), dt * ahead as f64);
+                            Plan {
+                                align: AlignPlan::new(heading, start.theta, first, dt, limits),
+                                tracker: Some(tracker),
+                                initial: Pose2::new(start.x, start.y, heading),
+                            }
                         }
                         Err(e) => return self.reply(false, format!("refused settings: path: {e}")),
                     },
-                    None => None,
+                    (None, Some(_)) => Plan {
+                        align: AlignPlan::new(0.0, 0.0, Twist::new(1.0, 0.0, 0.0), dt, limits),
+                        tracker: None,
+                        initial: Pose2::IDENTITY,
+                    },
+                    (None, None) => {
+                        let [x, y, w] = settings.xi(0).unwrap_or([0.0; 3]);
+                        Plan {
+                            align: AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits),
+                            tracker: None,
+                            initial: Pose2::IDENTITY,
+                        }
+                    }
+                    (Some(_), Some(_)) => {
+                        return self.reply(false, "refused settings: give a path or teleop, not both")
+                    }
                 };
                 if !pose.iter().all(|v| v.is_finite())
                     || !settings.trajectory.iter().all(|s| s.xi.iter().all(|v| v.is_finite()))
@@ -238,15 +315,18 @@ impl Node {
                     r.data.events.clear();
                     r.data.cycle_us = us;
                     r.pending.clear();
-                    // Odometry starts where the plan starts (the formation stands there).
-                    r.pose = plan.as_ref().map_or(Pose2::IDENTITY, |p| p.tracker.planned(0));
+                    // Odometry starts where the formation stands.
+                    r.pose = plan.initial;
                 }
                 lock(&self.issued).clear();
-                *lock(&self.plan) = plan;
-                self.reply(
-                    true,
-                    format!("T_d = {:.1} ms, {} drive cycles", us as f64 / 1000.0, settings.drive_cycles()),
-                )
+                *lock(&self.teleop) = None;
+                let turn = if plan.align.turns() { ", align turns the formation" } else { "" };
+                let cycles = match settings.teleop {
+                    Some(_) => "teleoperated".to_string(),
+                    None => format!("{} drive cycles", settings.drive_cycles()),
+                };
+                *lock(&self.plan) = Some(plan);
+                self.reply(true, format!("T_d = {:.1} ms, {cycles}{turn}", us as f64 / 1000.0))
             }
             Command::Init => {
                 if let Err(r) =
@@ -377,7 +457,8 @@ impl Node {
         Ok(())
     }
 
-    /// ξ_m and align flag of cycle k (counted from align), from the settings (master side).
+    /// ξ_m of cycle k (counted from align), from the align sequence and then the path, the
+    /// trajectory or the operator (master side). A drive cycle's command is fixed once issued.
     fn planned(&self, k: u64) -> Option<CycleCommand> {
         if let Some(c) = lock(&self.issued).get(&k) {
             return Some(*c);
@@ -389,11 +470,13 @@ impl Node {
         let t_us = align_at + k * settings.cycle_us as u64;
         let drive_cycles = settings.drive_cycles();
         let mut plan = lock(&self.plan);
+        let plan = plan.as_mut()?;
         match start_k {
             Some(start) if k >= start => {
                 let j = k - start;
-                let xi = match plan.as_mut() {
-                    Some(p) => {
+                let (xi, last) = match (&settings.teleop, plan.tracker.as_mut()) {
+                    (Some(t), _) => self.teleop_xi(k, start, t, settings.cycle_us as f64 * 1e-6),
+                    (None, Some(tracker)) => {
                         // The latest fused odometry, as a drive cycle index and pose.
                         let odometry = lock(&self.recorder)
                             .data
@@ -401,27 +484,43 @@ impl Node {
                             .last()
                             .filter(|c| c.k >= start)
                             .map(|c| ((c.k - start) as usize, Pose2::new(c.pose[0], c.pose[1], c.pose[2])));
-                        arr(p.tracker.command(j as usize, odometry))
+                        (arr(tracker.command(j as usize, odometry)), j + 1 >= drive_cycles)
                     }
-                    None => settings.xi(j).unwrap_or([0.0; 3]),
+                    (None, None) => (settings.xi(j).unwrap_or([0.0; 3]), j + 1 >= drive_cycles),
                 };
-                let c = CycleCommand { k, t_us, xi, align: false, last: j + 1 >= drive_cycles };
-                lock(&self.issued).insert(k, c);
+                let c = CycleCommand { k, t_us, xi, align: false, roll: true, last };
+                let mut issued = lock(&self.issued);
+                issued.insert(k, c);
+                // Only the cycles still ahead (and a few behind, for teleop's ramps) are needed.
+                while issued.first_key_value().is_some_and(|(&old, _)| old + 2 * (RING as u64) < k) {
+                    issued.pop_first();
+                }
                 Some(c)
             }
             _ => {
-                // Pre-steer for the direction the drive starts in.
-                let xi = match plan.as_ref() {
-                    Some(p) => {
-                        let ahead = p.tracker.cycles().min(50);
-                        let dt = settings.cycle_us as f64 * 1e-6;
-                        arr(p.tracker.planned(0).twist_to(p.tracker.planned(ahead), dt * ahead.max(1) as f64))
-                    }
-                    None => settings.xi(0).unwrap_or([0.0; 3]),
-                };
-                Some(CycleCommand { k, t_us, xi, align: true, last: false })
+                let step = plan.align.step(k as usize);
+                Some(CycleCommand { k, t_us, xi: arr(step.xi), align: true, roll: step.roll, last: false })
             }
         }
+    }
+
+    /// ξ_m of teleoperated cycle `k`: the newest operator input (zero once it is older than the
+    /// timeout, or after the operator ended the drive), limited in size and in change per cycle.
+    /// The drive ends when the operator ended it and the formation stands.
+    fn teleop_xi(&self, k: u64, start: u64, t: &TeleopSettings, dt: f64) -> ([f64; 3], bool) {
+        let previous = if k > start { lock(&self.issued).get(&(k - 1)).map_or([0.0; 3], |c| c.xi) } else { [0.0; 3] };
+        let (input, ended) = match *lock(&self.teleop) {
+            Some((c, at)) if !c.end && at.elapsed() <= Duration::from_millis(t.timeout_ms as u64) => (c.xi, false),
+            Some((c, _)) => ([0.0; 3], c.end),
+            None => ([0.0; 3], false),
+        };
+        let mut xi = [0.0; 3];
+        for a in 0..3 {
+            let target = input[a].clamp(-t.max[a], t.max[a]);
+            let step = t.accel[a] * dt;
+            xi[a] = previous[a] + (target - previous[a]).clamp(-step, step);
+        }
+        (xi, ended && xi == [0.0; 3])
     }
 
     async fn cycle_loop(self: Arc<Self>) {
@@ -432,6 +531,7 @@ impl Node {
         let Some(settings) = settings else { return };
         let shift = TwistShift::formation_to_robot(pose);
         let lookahead = settings.lookahead as u64;
+        let cycle = Duration::from_micros(settings.cycle_us as u64);
         let xi_key = keys::xi(&self.cfg.fleet);
         let publisher = match self.cfg.role {
             Role::Master => self
@@ -487,7 +587,7 @@ impl Node {
                 lock(&self.inner).counters.missing += 1;
             }
             let (xi_m, roll) = match command {
-                Some(c) => (Twist::new(c.xi[0], c.xi[1], c.xi[2]), !c.align),
+                Some(c) => (Twist::new(c.xi[0], c.xi[1], c.xi[2]), c.roll),
                 None => (Twist::ZERO, false),
             };
             if let Some(c) = command {
@@ -507,7 +607,13 @@ impl Node {
                 let Some(drive) = guard.as_mut() else { break };
                 let step = drive.step(xi_i, roll).await;
                 let began = drive.began_at().map(|b| self.time.clock().true_at(b));
+                // Bus load over windows of ten cycles (a single cycle's frames may straddle the
+                // cycle boundary).
+                let load = if k % 10 == 9 { drive.bus_load(cycle * 10) } else { None };
                 let mut i = lock(&self.inner);
+                if let Some(load) = load.filter(|_| k >= 10) {
+                    i.counters.bus_load_max = Some(i.counters.bus_load_max.map_or(load, |m: f64| m.max(load)));
+                }
                 i.began_true_us = i.began_true_us.or(began);
                 // Copy into the existing buffers; the fault list only when it grew.
                 if i.last.len() == drive.samples().len() {
@@ -584,8 +690,19 @@ impl Node {
         {
             let mut r = lock(&self.recorder);
             let k = s.k;
+            // A state for a cycle already recorded (it arrived after the record was closed) is
+            // added to that record, not lost.
+            if r.data.cycles.last().is_some_and(|c| c.k >= k) {
+                if let Ok(i) = r.data.cycles.binary_search_by_key(&k, |c| c.k) {
+                    let record = &mut r.data.cycles[i];
+                    if !record.robots.iter().any(|x| x.robot == s.robot) {
+                        record.robots.push(s);
+                    }
+                }
+                return;
+            }
             let entry = r.pending.entry(k).or_insert_with(|| {
-                (CycleCommand { k, t_us: s.t_us, xi: [0.0; 3], align: true, last: false }, BTreeMap::new())
+                (CycleCommand { k, t_us: s.t_us, xi: [0.0; 3], align: true, roll: false, last: false }, BTreeMap::new())
             });
             entry.1.insert(s.robot.clone(), s);
         }
@@ -607,12 +724,19 @@ impl Node {
             }
             let Some((c, states)) = r.pending.remove(&k) else { break };
             let twist = fused_twist(fleet, &states);
-            if !c.align {
+            if c.roll {
                 r.pose = r.pose.integrate(twist, td);
             }
             let pose = r.pose;
             let robots: Vec<RobotState> = names.iter().filter_map(|n| states.get(n).cloned()).collect();
-            r.data.cycles.push(CycleRecord { k, t_us: c.t_us, xi_m: c.xi, robots, pose: [pose.x, pose.y, pose.theta] });
+            r.data.cycles.push(CycleRecord {
+                k,
+                t_us: c.t_us,
+                xi_m: c.xi,
+                align: c.align,
+                robots,
+                pose: [pose.x, pose.y, pose.theta],
+            });
         }
     }
 
@@ -638,7 +762,7 @@ fn fused_twist(fleet: &Fleet, states: &BTreeMap<String, RobotState>) -> Twist {
             moved.y = y;
             let alpha_m = if x.hypot(y) < 1e-12 { 0.0 } else { y.atan2(x) };
             // α_m + β_m = θ_i + α_i + β_i: the rolling direction seen in Σ_R,m.
-            let beta = p.theta + w.alpha() + sample.beta_actual - alpha_m;
+            let beta = p.theta + w.alpha() + sample.beta_mean - alpha_m;
             wheels.push(moved);
             measured.push(WheelMeasurement { beta, omega: sample.omega_actual });
         }
@@ -656,7 +780,9 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         Role::Slave => MasterTime::follower(cfg.clock, estimator.clone()),
     });
     let _time_service = match cfg.role {
-        Role::Master => Some(serve_time(&session, &fleet, cfg.clock).await.map_err(zerr)?),
+        Role::Master => {
+            Some(serve_time(&session, &fleet, cfg.clock, Channel::new(cfg.impairment, 1)).await.map_err(zerr)?)
+        }
         Role::Slave => None,
     };
     if cfg.role == Role::Slave {
@@ -667,6 +793,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
             cfg.clock,
             estimator.clone(),
             Duration::from_millis(100),
+            Channel::new(cfg.impairment, 2),
         ));
     }
     let robots = cfg.fleet_def.as_ref().map(|f| f.robots.iter().map(|r| r.name.clone()).collect()).unwrap_or_default();
@@ -697,6 +824,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         }),
         plan: StdMutex::new(None),
         issued: StdMutex::new(BTreeMap::new()),
+        teleop: StdMutex::new(None),
         cfg,
     });
     let _token = session.liveliness().declare_token(keys::alive(&fleet, &robot)).await.map_err(zerr)?;
@@ -714,15 +842,19 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
 
     // The ξ_m stream (slaves): into the ring, counting late commands.
     let n = node.clone();
+    let channel = Channel::new(node.cfg.impairment, 3);
     let _xi = if node.cfg.role == Role::Slave {
         Some(
             crate::session::subscribe(&session, keys::xi(&fleet), move |c: CycleCommand| {
-                let consumed = *lock(&n.consumed);
-                if consumed.is_some_and(|done| c.k <= done) {
-                    lock(&n.inner).counters.late += 1;
-                } else {
-                    lock(&n.ring)[(c.k % RING as u64) as usize] = Some(c);
-                }
+                let n = n.clone();
+                channel.deliver(move || {
+                    let consumed = *lock(&n.consumed);
+                    if consumed.is_some_and(|done| c.k <= done) {
+                        lock(&n.inner).counters.late += 1;
+                    } else {
+                        lock(&n.ring)[(c.k % RING as u64) as usize] = Some(c);
+                    }
+                });
             })
             .await
             .map_err(zerr)?,
@@ -733,12 +865,39 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
 
     // Robot states (master): into the recorder.
     let n = node.clone();
+    let channel = Channel::new(node.cfg.impairment, 4);
     let _states = if node.cfg.role == Role::Master {
         Some(
             crate::session::subscribe(&session, keys::all_states(&fleet), move |s: RobotState| {
                 if s.robot != n.cfg.robot {
-                    n.record_state(s);
+                    let n = n.clone();
+                    channel.deliver(move || n.record_state(s));
                 }
+            })
+            .await
+            .map_err(zerr)?,
+        )
+    } else {
+        None
+    };
+
+    // Operator inputs of a teleoperated drive (master): the newest one counts.
+    let n = node.clone();
+    let channel = Channel::new(node.cfg.impairment, 5);
+    let _teleop = if node.cfg.role == Role::Master {
+        Some(
+            crate::session::subscribe(&session, keys::teleop(&fleet), move |c: TeleopCommand| {
+                let n = n.clone();
+                channel.deliver(move || {
+                    if !c.xi.iter().all(|v| v.is_finite()) {
+                        tracing::warn!("teleop input {} dropped: non-finite twist", c.seq);
+                        return;
+                    }
+                    let mut t = lock(&n.teleop);
+                    if t.is_none_or(|(old, _)| c.seq > old.seq) {
+                        *t = Some((c, tokio::time::Instant::now()));
+                    }
+                });
             })
             .await
             .map_err(zerr)?,
@@ -902,7 +1061,9 @@ impl Node {
                         let now = self.time.master_now().unwrap_or(0.0) as u64;
                         let td = s.cycle_us as u64;
                         let earliest = now + s.schedule_lead_us as u64;
-                        let k = (earliest.saturating_sub(a)).div_ceil(td).max(s.align_cycles as u64);
+                        // Not before the align sequence has turned and pre-steered the formation.
+                        let needed = lock(&self.plan).as_ref().map_or(0, |p| p.align.cycles() as u64);
+                        let k = (earliest.saturating_sub(a)).div_ceil(td).max(s.align_cycles as u64).max(needed);
                         Command::Start { at_us: a + k * td }
                     }
                     _ => command.clone(),
@@ -990,6 +1151,21 @@ impl Node {
             mprd_common::describe::describe(&formation.spaces.b, &mprd_common::describe::FORMATION_FRAME)
         )
     }
+}
+
+/// Checks teleop limits: finite, positive.
+fn check_teleop(t: &TeleopSettings) -> Result<(), String> {
+    let ok = |v: &[f64; 3]| v.iter().all(|x| x.is_finite() && *x > 0.0);
+    if !ok(&t.max) {
+        return Err(format!("max {:?} must be finite and positive", t.max));
+    }
+    if !ok(&t.accel) {
+        return Err(format!("accel {:?} must be finite and positive", t.accel));
+    }
+    if t.timeout_ms == 0 {
+        return Err("timeout must be positive".into());
+    }
+    Ok(())
 }
 
 /// Loads a fleet file, resolving model paths relative to it.

@@ -48,12 +48,22 @@ async fn run(cli: Cli) -> Result<()> {
     mprd_node::keys::check_fleet(&robot).map_err(|e| anyhow!("--robot: {e}"))?;
     let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
+    let impairment = args.impairment().map_err(|e| anyhow!(e))?;
     if cli.node.check {
         println!("mprd-slave: robot '{robot}' ({} wheels) for fleet '{}' is valid", model.wheels.len(), cli.fleet);
         return Ok(());
     }
     let session = session::open(args.zenoh_config.as_deref(), &args.endpoints()).await?;
-    let cfg = NodeConfig { fleet: cli.fleet.clone(), robot, role: Role::Slave, model, drive, clock, fleet_def: None };
+    let cfg = NodeConfig {
+        fleet: cli.fleet.clone(),
+        robot,
+        role: Role::Slave,
+        model,
+        drive,
+        clock,
+        fleet_def: None,
+        impairment,
+    };
     eprintln!("mprd-slave: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;
     Ok(())

@@ -5,6 +5,7 @@
 
 use mprd_common::messages::CycleCommand;
 use mprd_node::clock::{follow_master, serve_time, MasterTime, NodeClock};
+use mprd_node::impair::{Channel, Impairment};
 use mprd_node::session::{self, Endpoints};
 use mprd_node::{keys, wire};
 use std::sync::{Arc, Mutex};
@@ -75,6 +76,7 @@ async fn fanout(master: &zenoh::Session, slaves: &[zenoh::Session], period: Dura
             t_us: (epoch.elapsed().as_secs_f64() * 1e6) as u64,
             xi: [0.1, 0.0, 0.2],
             align: false,
+            roll: true,
             last: false,
         };
         if let Ok(bytes) = wire::encode(&c) {
@@ -121,7 +123,7 @@ async fn ping_pong(a: &zenoh::Session, b: &zenoh::Session, count: usize) -> Vec<
 
 async fn clock_errors(master: &zenoh::Session, slave: &zenoh::Session) -> Vec<f64> {
     let mclock = NodeClock::new(0.0, 0.0);
-    let _service = serve_time(master, "bench", mclock).await;
+    let _service = serve_time(master, "bench", mclock, Channel::new(Impairment::default(), 0)).await;
     let sclock = NodeClock::new(250.0, 80.0);
     let estimator = Arc::new(Mutex::new(mprd_common::clock::ClockEstimator::new(64)));
     let task = tokio::spawn(follow_master(
@@ -131,6 +133,7 @@ async fn clock_errors(master: &zenoh::Session, slave: &zenoh::Session) -> Vec<f6
         sclock,
         estimator.clone(),
         Duration::from_millis(100),
+        Channel::new(Impairment::default(), 0),
     ));
     tokio::time::sleep(Duration::from_secs(3)).await;
     let time = MasterTime::follower(sclock, estimator);

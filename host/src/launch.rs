@@ -1,0 +1,445 @@
+//! `mprd-host launch SCENARIO --out DIR`: a whole simulated test drive on this machine. Starts
+//! the master and slave processes with simulated drives (and the scenario's clock and network
+//! errors), runs save settings → init → reference → align → start, shows progress until the
+//! drive ends, loads the drive data, stops the nodes, and writes `drive.csv`, `path.svg`,
+//! `steering.svg`, `speeds.svg` and `summary.json` to DIR.
+
+use crate::report::{self, RunFigures, Summary};
+use crate::scenario::Scenario;
+use anyhow::{anyhow, bail, Context, Result};
+use mprd_common::messages::{Command, DriveData, NodeState, Reply, Status};
+use mprd_node::keys;
+use mprd_node::runtime::ask;
+use mprd_node::session::{self, Endpoints};
+use mprd_node::wire;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+/// The node processes of one launch; dropped, it kills whatever still runs.
+struct Nodes {
+    children: Vec<(String, Child)>,
+}
+
+impl Nodes {
+    /// Asks every node to shut down (SIGINT: the nodes stop their drives and leave cleanly),
+    /// then kills those that have not left after `grace`.
+    fn shut_down(&mut self, grace: Duration) {
+        for (_, c) in &self.children {
+            let _ = std::process::Command::new("kill").arg("-INT").arg(c.id().to_string()).status();
+        }
+        let until = Instant::now() + grace;
+        for (name, c) in &mut self.children {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < until => std::thread::sleep(Duration::from_millis(50)),
+                    _ => {
+                        eprintln!("mprd-host: {name} did not stop in time: killed");
+                        let _ = c.kill();
+                        let _ = c.wait();
+                        break;
+                    }
+                }
+            }
+        }
+        self.children.clear();
+    }
+
+    /// A node that has exited, with its exit status.
+    fn exited(&mut self) -> Option<String> {
+        self.children.iter_mut().find_map(|(name, c)| match c.try_wait() {
+            Ok(Some(status)) => Some(format!("{name} exited ({status})")),
+            _ => None,
+        })
+    }
+}
+
+impl Drop for Nodes {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The directory of the node binaries: `MPRD_BIN_DIR`, else next to this executable.
+fn bin_dir() -> Result<PathBuf> {
+    if let Some(d) = std::env::var_os("MPRD_BIN_DIR") {
+        return Ok(PathBuf::from(d));
+    }
+    let exe = std::env::current_exe().context("cannot locate mprd-host")?;
+    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_default())
+}
+
+fn free_port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("cannot find a free TCP port")?;
+    Ok(l.local_addr()?.port())
+}
+
+/// Starts the master and the slaves; logs go to DIR/logs/<robot>.log.
+fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str) -> Result<Nodes> {
+    let bins = bin_dir()?;
+    let (master_bin, slave_bin) = (bins.join("mprd-master"), bins.join("mprd-slave"));
+    for b in [&master_bin, &slave_bin] {
+        if !b.is_file() {
+            bail!(
+                "{} not found: build the node binaries first (cargo build --release), or set MPRD_BIN_DIR",
+                b.display()
+            );
+        }
+    }
+    let logs = out.join("logs");
+    let models = out.join("models");
+    std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+    std::fs::create_dir_all(&models).with_context(|| format!("cannot create {}", models.display()))?;
+    let mut nodes = Nodes { children: Vec::new() };
+    let net = scenario.network;
+    for (i, robot) in scenario.fleet.robots.iter().enumerate() {
+        let clock = scenario.clock(&robot.name);
+        let log = std::fs::File::create(logs.join(format!("{}.log", robot.name)))
+            .with_context(|| format!("cannot create the log of {}", robot.name))?;
+        let mut cmd = if i == 0 {
+            let mut c = std::process::Command::new(&master_bin);
+            c.arg("--fleet").arg(&scenario.fleet_file).arg("--listen").arg(endpoint);
+            c
+        } else {
+            let model = models.join(format!("{}.toml", robot.name));
+            std::fs::write(&model, robot.model.to_toml())
+                .with_context(|| format!("cannot write {}", model.display()))?;
+            let mut c = std::process::Command::new(&slave_bin);
+            c.arg("--model").arg(&model).arg("--robot").arg(&robot.name);
+            c.arg("--fleet").arg(&scenario.fleet.name).arg("--connect").arg(endpoint);
+            c
+        };
+        cmd.arg(format!("--clock-offset-ms={}", clock.offset_ms))
+            .arg(format!("--clock-drift-ppm={}", clock.drift_ppm))
+            .arg(format!("--sim-delay-ms={}", net.delay_ms))
+            .arg(format!("--sim-jitter-ms={}", net.jitter_ms))
+            .arg(format!("--sim-loss={}", net.loss))
+            .arg(format!("--sim-seed={}", net.seed.wrapping_add(i as u64 * 7919)))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log);
+        let child = cmd.spawn().with_context(|| format!("cannot start the node of robot '{}'", robot.name))?;
+        nodes.children.push((robot.name.clone(), child));
+    }
+    Ok(nodes)
+}
+
+/// The statuses in a master's status reply (its own first).
+fn statuses(reply: &Reply) -> Vec<Status> {
+    std::iter::once(reply)
+        .chain(&reply.robots)
+        .filter_map(|r| serde_json::from_str::<Status>(&r.message).ok())
+        .collect()
+}
+
+/// Errors of the slaves' estimates of master time in one set of statuses (µs), from the master's
+/// own clock reading and its known drift (simulation: true time is this machine's clock).
+pub fn clock_errors(statuses: &[Status], master_drift_ppm: f64) -> Vec<f64> {
+    let Some(m) = statuses.first() else { return Vec::new() };
+    let master_offset = |true_us: f64| (m.local_us - m.true_us) + master_drift_ppm * 1e-6 * (true_us - m.true_us);
+    statuses
+        .iter()
+        .skip(1)
+        .filter(|s| s.clock_offset_us.is_finite())
+        .map(|s| (s.local_us + s.clock_offset_us) - (s.true_us + master_offset(s.true_us)))
+        .collect()
+}
+
+struct Fleet {
+    session: zenoh::Session,
+    key: String,
+    name: String,
+}
+
+impl Fleet {
+    async fn ask(&self, command: &Command) -> Result<Reply> {
+        ask(&self.session, &self.key, command).await.map_err(|e| anyhow!("master of fleet '{}': {e}", self.name))
+    }
+
+    /// Runs `command`; prints one line per robot; fails if any robot refused.
+    async fn step(&self, command: Command) -> Result<Reply> {
+        let name = command.name();
+        let reply = self.ask(&command).await?;
+        let all: Vec<&Reply> = std::iter::once(&reply).chain(&reply.robots).collect();
+        println!("  {name:<10} {}", if reply.ok { "ok" } else { "FAILED" });
+        for r in &all {
+            if !r.ok || matches!(command, Command::Settings { .. } | Command::Init) {
+                println!("    {:<10} {}", r.robot, r.message);
+            }
+        }
+        if !reply.ok {
+            bail!(
+                "{name} failed: {}",
+                all.iter()
+                    .filter(|r| !r.ok)
+                    .map(|r| format!("{}: {}", r.robot, r.message))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            );
+        }
+        Ok(reply)
+    }
+
+    async fn data(&self) -> Result<DriveData> {
+        let replies = self
+            .session
+            .get(keys::data(&self.name))
+            .timeout(Duration::from_secs(20))
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        let reply = replies.recv_async().await.map_err(|_| anyhow!("the master did not send the drive data"))?;
+        let sample =
+            reply.result().map_err(|e| anyhow!("drive data: {}", String::from_utf8_lossy(&e.payload().to_bytes())))?;
+        Ok(wire::decode(&sample.payload().to_bytes(), sample.key_expr().as_str())?)
+    }
+}
+
+/// Shows the drive's progress on stderr.
+struct Progress {
+    tty: bool,
+    last_line: Instant,
+}
+
+impl Progress {
+    fn show(&mut self, text: &str) {
+        if self.tty {
+            eprint!("\r  {text:<78}");
+            let _ = std::io::stderr().flush();
+        } else if self.last_line.elapsed() >= Duration::from_secs(2) {
+            eprintln!("  {text}");
+            self.last_line = Instant::now();
+        }
+    }
+
+    fn done(&mut self) {
+        if self.tty {
+            eprintln!();
+        }
+    }
+}
+
+/// Waits for the master and every slave to answer.
+async fn wait_ready(fleet: &Fleet, robots: usize, nodes: &mut Nodes) -> Result<()> {
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(gone) = nodes.exited() {
+            bail!("{gone} before the drive began; see its log");
+        }
+        if let Ok(r) = fleet.ask(&Command::Status).await {
+            if r.robots.len() + 1 == robots && r.robots.iter().all(|s| s.ok) {
+                return Ok(());
+            }
+        }
+        if Instant::now() > until {
+            bail!("the fleet did not come up within 60 s (see the logs)");
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Waits until every slave's clock estimate is certain enough for time-triggered commands
+/// (with a margin), so that align is not refused while the estimates still settle.
+async fn wait_for_clocks(fleet: &Fleet, allowed_us: f64) -> Result<()> {
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let st = statuses(&fleet.ask(&Command::Status).await?);
+        let worst = st.iter().map(|s| s.clock_uncertainty_us).fold(0.0, f64::max);
+        if worst <= 0.7 * allowed_us {
+            println!("  {:<10} ok: master time known to ±{worst:.0} µs on every robot", "clocks");
+            return Ok(());
+        }
+        if Instant::now() > until {
+            bail!("clock uncertainty still {worst:.0} µs after 30 s (allowed: {allowed_us:.0} µs)");
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+/// The command sequence and the wait for the end of the drive; returns the figures gathered.
+async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &mut RunFigures) -> Result<()> {
+    let robots = scenario.fleet.robots.len();
+    wait_ready(fleet, robots, nodes).await?;
+    fleet.step(Command::Settings { settings: scenario.settings.clone(), pose: [0.0; 3] }).await?;
+    // The slaves need a few clock exchanges before init can lock their drives to master time.
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let reply = fleet.ask(&Command::Init).await?;
+        let all: Vec<&Reply> = std::iter::once(&reply).chain(&reply.robots).collect();
+        let waiting = all.iter().any(|r| !r.ok && r.message.contains("no estimate"));
+        if reply.ok || !waiting || Instant::now() > until {
+            println!("  {:<10} {}", "init", if reply.ok { "ok" } else { "FAILED" });
+            for r in &all {
+                println!("    {:<10} {}", r.robot, r.message);
+            }
+            if !reply.ok {
+                bail!("init failed");
+            }
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    fleet.step(Command::Reference).await?;
+    wait_for_clocks(fleet, scenario.settings.max_uncertainty_us).await?;
+    fleet.step(Command::Align { at_us: 0 }).await?;
+    fleet.step(Command::Start { at_us: 0 }).await?;
+    let s = &scenario.settings;
+    let td = s.cycle_us as f64 * 1e-6;
+    let total = s.drive_cycles();
+    let timeout = Duration::from_secs_f64(total as f64 * td + 60.0);
+    let master_drift = scenario.clock(&scenario.fleet.robots[0].name).drift_ppm;
+    let begun = Instant::now();
+    let mut progress = Progress { tty: std::io::stderr().is_terminal(), last_line: Instant::now() };
+    loop {
+        tokio::time::sleep(Duration::from_millis(250)).await;
+        if let Some(gone) = nodes.exited() {
+            progress.done();
+            bail!("{gone} during the drive; see its log");
+        }
+        let Ok(reply) = fleet.ask(&Command::Status).await else { continue };
+        let st = statuses(&reply);
+        let Some(master) = st.first() else { continue };
+        if matches!(master.state, NodeState::Aligned | NodeState::Driving) && st.len() == robots {
+            figures.clock_errors_us.extend(clock_errors(&st, master_drift));
+        }
+        let late: u64 = st.iter().map(|s| s.late).sum();
+        let missing: u64 = st.iter().map(|s| s.missing).sum();
+        let underruns: u64 = st.iter().map(|s| s.pt_underruns).sum();
+        let share = (master.cycles as f64 / (total as f64 + 1.0)).min(1.0);
+        let bar: String = (0..20).map(|i| if (i as f64) < share * 20.0 { '#' } else { '.' }).collect();
+        progress.show(&format!(
+            "[{bar}] {:<8} cycle {:>5}  late {late}  missing {missing}  underruns {underruns}",
+            master.state.name(),
+            master.cycles
+        ));
+        if master.state == NodeState::Stopped && st.iter().all(|s| s.state == NodeState::Stopped) {
+            progress.done();
+            figures.statuses = st;
+            return Ok(());
+        }
+        if begun.elapsed() > timeout {
+            progress.done();
+            figures.statuses = st;
+            bail!("the drive did not end within {:.0} s", timeout.as_secs_f64());
+        }
+    }
+}
+
+/// Writes the report files; returns the summary.
+fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out: &Path) -> Result<Summary> {
+    let plan = scenario.settings.plan.as_ref().ok_or_else(|| anyhow!("the scenario has no path"))?;
+    let path = plan.path().map_err(|e| anyhow!(e))?;
+    let dt = scenario.settings.cycle_us as f64 * 1e-6;
+    let planned = path.sample(dt, plan.mode);
+    let initial = report::initial_pose(plan, &planned);
+    let tracks = report::tracks(data, &scenario.fleet, initial);
+    let summary = report::summarize(&scenario.name, plan, &planned, data, &scenario.fleet, &tracks, figures);
+    let title = format!("{} — tracking: {}", scenario.name, summary.tracking);
+    let files: [(&str, String); 5] = [
+        ("drive.csv", report::csv(data, &scenario.fleet, &tracks)),
+        ("path.svg", report::path_svg(&title, plan, &planned, &scenario.fleet, &tracks)),
+        ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, &scenario.fleet, &tracks)),
+        ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, &scenario.fleet, &tracks)),
+        ("summary.json", serde_json::to_string_pretty(&summary)? + "\n"),
+    ];
+    for (name, text) in files {
+        let p = out.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(summary)
+}
+
+/// Runs the scenario at `path`, writing the results to `out`; `tracking` overrides the law.
+pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<Summary> {
+    let scenario = Scenario::load(path, tracking)?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    println!(
+        "mprd-host launch: scenario '{}' ({} robots, {} drive cycles of {:.1} ms), results in {}",
+        scenario.name,
+        scenario.fleet.robots.len(),
+        scenario.settings.drive_cycles(),
+        scenario.settings.cycle_us as f64 / 1000.0,
+        out.display()
+    );
+    if !scenario.description.is_empty() {
+        println!("  {}", scenario.description.trim());
+    }
+    let mut nodes = start_nodes(&scenario, out, &endpoint)?;
+    let session = session::open(None, &Endpoints { listen: vec![], connect: vec![endpoint.clone()] }).await?;
+    let fleet = Fleet { session, key: keys::master_command(&scenario.fleet.name), name: scenario.fleet.name.clone() };
+    let mut figures = RunFigures::default();
+    let outcome = drive(&fleet, &scenario, &mut nodes, &mut figures).await;
+    // Whatever happened, the recorded data is fetched and written before the nodes go.
+    let data = fleet.data().await;
+    let _ = fleet.ask(&Command::Stop).await;
+    if figures.statuses.is_empty() {
+        if let Ok(reply) = fleet.ask(&Command::Status).await {
+            figures.statuses = statuses(&reply);
+        }
+    }
+    let _ = fleet.session.close().await;
+    nodes.shut_down(Duration::from_secs(5));
+    let data = match (data, &outcome) {
+        (Ok(d), _) => d,
+        (Err(e), Err(first)) => bail!("{first:#}; and no drive data: {e:#}"),
+        (Err(e), Ok(())) => return Err(e),
+    };
+    let raw = out.join("drive-data.json");
+    std::fs::write(&raw, serde_json::to_vec(&data)?).with_context(|| format!("cannot write {}", raw.display()))?;
+    if data.cycles.is_empty() {
+        outcome?;
+        bail!("the master recorded no cycles");
+    }
+    let summary = write_report(&scenario, &data, &figures, out)?;
+    println!("{}", report::table(&summary));
+    println!(
+        "  pictures: {0}/path.svg, {0}/steering.svg, {0}/speeds.svg; data: {0}/drive.csv, {0}/summary.json",
+        out.display()
+    );
+    outcome?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mprd_common::messages::Role;
+
+    fn status(robot: &str, local: f64, true_us: f64, offset: f64) -> Status {
+        Status {
+            robot: robot.into(),
+            local_us: local,
+            true_us,
+            role: Role::Slave,
+            state: NodeState::Driving,
+            clock_offset_us: offset,
+            clock_uncertainty_us: 10.0,
+            cycles: 0,
+            late: 0,
+            missing: 0,
+            pt_underruns: 0,
+            bus_load_max: None,
+            began_true_us: None,
+            wheels: vec![],
+            faults: vec![],
+        }
+    }
+
+    #[test]
+    fn clock_errors_compare_the_estimate_with_the_masters_true_clock() {
+        // Master: 1000 µs ahead of true time, 100 ppm fast. Slave: 5000 µs behind true time.
+        let master = status("m", 1_000_000.0 + 1000.0, 1_000_000.0, 0.0);
+        // 10 s later in true time the master is 1000 µs more ahead; a perfect estimate is
+        // master − local = (t + 2000) − (t − 5000) = 7000 µs; this one says 7030.
+        let t = 11_000_000.0;
+        let slave = status("s", t - 5000.0, t, 7030.0);
+        let e = clock_errors(&[master, slave], 100.0);
+        assert_eq!(e.len(), 1);
+        assert!((e[0] - 30.0).abs() < 1e-6, "{e:?}");
+    }
+}

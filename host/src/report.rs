@@ -1,0 +1,453 @@
+//! The report of one drive (SPEC §10): the tracks of p0,m and of every robot from the recorded
+//! data, the summary figures, `drive.csv`, and the plots `path.svg`, `steering.svg` and
+//! `speeds.svg`.
+//!
+//! - p0,m's track is the master's fused odometry of all wheels (in this slip-free simulation the
+//!   true motion of a rigid formation); each robot's own track integrates that robot's own
+//!   odometry (its turn rate taken from the formation where one wheel cannot observe it), so
+//!   robots that drift apart show it.
+//! - Tracking error: the distance of p0,m from the planned path (nearest point) over the drive
+//!   cycles, and the heading error against the plan's heading there.
+//! - Formation error: the largest distance of any robot from where the nominal formation puts it
+//!   relative to the master robot.
+
+use crate::svg::{self, Marker, Panel, Series, PALETTE};
+use mprd_common::fleet::Fleet;
+use mprd_common::messages::{DriveData, PlanSettings, Status};
+use mprd_common::path::DriveMode;
+use mprd_common::twist::wrap_angle;
+use mprd_common::{Pose2, Twist};
+use serde::Serialize;
+use std::fmt::Write;
+
+/// The figures of one drive (`summary.json`).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Tracking law: `mprd` or `predecessor`.
+    pub tracking: String,
+    /// Drive mode.
+    pub mode: String,
+    /// T_d (ms).
+    pub cycle_ms: f64,
+    /// Drive cycles recorded (after the start).
+    pub cycles: u64,
+    /// Align cycles recorded (turn and pre-steering).
+    pub align_cycles: u64,
+    /// Commands that reached a slave after their cycle had been executed.
+    pub late_commands: u64,
+    /// Cycles a robot executed without a command (held).
+    pub missing_commands: u64,
+    /// Underruns of the drives' position tables.
+    pub pt_underruns: u64,
+    /// RMS distance of p0,m from the planned path (m).
+    pub tracking_rms_m: f64,
+    /// Largest distance of p0,m from the planned path (m).
+    pub tracking_max_m: f64,
+    /// RMS heading error against the plan (rad).
+    pub heading_rms_rad: f64,
+    /// Largest heading error (rad).
+    pub heading_max_rad: f64,
+    /// Largest deviation of any robot from its place in the nominal formation (m).
+    pub formation_max_m: f64,
+    /// Distance of the final pose of p0,m from the end of the path (m).
+    pub end_error_m: f64,
+    /// True-time spread of the robots' start instants (µs).
+    pub start_skew_max_us: Option<f64>,
+    /// Largest error of a slave's estimate of master time seen during the drive (µs).
+    pub clock_offset_error_max_us: Option<f64>,
+    /// Largest CAN bus load of any robot (busy fraction, ten-cycle windows).
+    pub bus_load_max: Option<f64>,
+    /// Faults the robots reported.
+    pub faults: Vec<String>,
+    /// Events the master recorded.
+    pub events: Vec<String>,
+}
+
+/// Poses over time, from the recorded data.
+#[derive(Debug, Clone, Default)]
+pub struct Tracks {
+    /// Time (s) of each record, from the start of the drive (negative while aligning).
+    pub t: Vec<f64>,
+    /// Whether each record belongs to the align sequence.
+    pub align: Vec<bool>,
+    /// p0,m (fused odometry), Σ_I.
+    pub formation: Vec<Pose2>,
+    /// Each robot's own track (fleet order), Σ_I.
+    pub robots: Vec<Vec<Pose2>>,
+}
+
+/// Where the formation stands before align.
+pub fn initial_pose(plan: &PlanSettings, planned: &[Pose2]) -> Pose2 {
+    let start = planned.first().copied().unwrap_or(Pose2::new(plan.start[0], plan.start[1], plan.start[2]));
+    Pose2::new(start.x, start.y, plan.initial_heading.unwrap_or(start.theta))
+}
+
+/// The tracks of a drive that began at `initial`.
+pub fn tracks(data: &DriveData, fleet: &Fleet, initial: Pose2) -> Tracks {
+    let dt = data.cycle_us as f64 * 1e-6;
+    let mut records: Vec<&mprd_common::messages::CycleRecord> = data.cycles.iter().collect();
+    records.sort_by_key(|r| r.k);
+    let t0 = records.iter().find(|r| !r.align).or(records.last()).map_or(0, |r| r.t_us);
+    let mut out = Tracks::default();
+    let mut robot_pose: Vec<Pose2> = fleet.robots.iter().map(|r| initial.compose(r.pose)).collect();
+    out.robots = vec![Vec::with_capacity(records.len()); fleet.robots.len()];
+    let mut previous = initial;
+    for r in records {
+        let pose = Pose2::new(r.pose[0], r.pose[1], r.pose[2]);
+        let fused_omega = previous.twist_to(pose, dt).omega;
+        previous = pose;
+        out.t.push((r.t_us as f64 - t0 as f64) * 1e-6);
+        out.align.push(r.align);
+        out.formation.push(pose);
+        for (i, robot) in fleet.robots.iter().enumerate() {
+            let own = r.robots.iter().find(|s| s.robot == robot.name).map_or([0.0; 3], |s| s.odometry_twist);
+            let omega = if robot.model.wheels.len() < 2 { fused_omega } else { own[2] };
+            robot_pose[i] = robot_pose[i].integrate(Twist::new(own[0], own[1], omega), dt);
+            out.robots[i].push(robot_pose[i]);
+        }
+    }
+    out
+}
+
+/// Distance of `p` from the polyline `path`, and the path's heading at the nearest point.
+fn nearest(path: &[Pose2], p: Pose2) -> (f64, f64) {
+    let mut best = (f64::INFINITY, p.theta);
+    for w in path.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let (dx, dy) = (b.x - a.x, b.y - a.y);
+        let len2 = dx * dx + dy * dy;
+        let u = if len2 > 0.0 { (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let d = (p.x - a.x - u * dx).hypot(p.y - a.y - u * dy);
+        if d < best.0 {
+            best = (d, a.theta + u * wrap_angle(b.theta - a.theta));
+        }
+    }
+    if path.len() == 1 {
+        best = ((p.x - path[0].x).hypot(p.y - path[0].y), path[0].theta);
+    }
+    best
+}
+
+/// Run-time figures of the nodes, gathered while the drive ran.
+#[derive(Debug, Clone, Default)]
+pub struct RunFigures {
+    /// The final status of every robot.
+    pub statuses: Vec<Status>,
+    /// Errors of the slaves' master-time estimates sampled during the drive (µs).
+    pub clock_errors_us: Vec<f64>,
+}
+
+/// The summary of a drive.
+#[allow(clippy::too_many_arguments)]
+pub fn summarize(
+    scenario: &str,
+    plan: &PlanSettings,
+    planned: &[Pose2],
+    data: &DriveData,
+    fleet: &Fleet,
+    tracks: &Tracks,
+    run: &RunFigures,
+) -> Summary {
+    let (mut sum_d, mut max_d, mut sum_h, mut max_h, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0usize);
+    for (p, _) in tracks.formation.iter().zip(&tracks.align).filter(|(_, a)| !**a) {
+        let (d, heading) = nearest(planned, *p);
+        let h = wrap_angle(p.theta - heading).abs();
+        sum_d += d * d;
+        sum_h += h * h;
+        max_d = max_d.max(d);
+        max_h = max_h.max(h);
+        n += 1;
+    }
+    let rms = |s: f64| if n > 0 { (s / n as f64).sqrt() } else { 0.0 };
+    let mut formation_max: f64 = 0.0;
+    if let Some(first) = fleet.robots.first() {
+        for (i, robot) in fleet.robots.iter().enumerate().skip(1) {
+            let nominal = first.pose.relative(robot.pose);
+            for (lead, other) in tracks.robots[0].iter().zip(&tracks.robots[i]) {
+                let rel = lead.relative(*other);
+                formation_max = formation_max.max((rel.x - nominal.x).hypot(rel.y - nominal.y));
+            }
+        }
+    }
+    let end_error = match (tracks.formation.last(), planned.last()) {
+        (Some(a), Some(b)) => (a.x - b.x).hypot(a.y - b.y),
+        _ => f64::NAN,
+    };
+    let began: Vec<f64> = run.statuses.iter().filter_map(|s| s.began_true_us).collect();
+    let skew = (began.len() == run.statuses.len() && !began.is_empty()).then(|| {
+        began.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - began.iter().cloned().fold(f64::INFINITY, f64::min)
+    });
+    let loads: Vec<f64> = run.statuses.iter().filter_map(|s| s.bus_load_max).collect();
+    let tracking = match plan.tracking {
+        mprd_common::tracking::TrackingMethod::Predecessor => "predecessor".to_string(),
+        mprd_common::tracking::TrackingMethod::Planned { .. } => "mprd".to_string(),
+    };
+    Summary {
+        scenario: scenario.to_string(),
+        tracking,
+        mode: mode_name(plan.mode),
+        cycle_ms: data.cycle_us as f64 / 1000.0,
+        cycles: tracks.align.iter().filter(|a| !**a).count() as u64,
+        align_cycles: tracks.align.iter().filter(|a| **a).count() as u64,
+        late_commands: run.statuses.iter().map(|s| s.late).sum(),
+        missing_commands: run.statuses.iter().map(|s| s.missing).sum(),
+        pt_underruns: run.statuses.iter().map(|s| s.pt_underruns).sum(),
+        tracking_rms_m: rms(sum_d),
+        tracking_max_m: max_d,
+        heading_rms_rad: rms(sum_h),
+        heading_max_rad: max_h,
+        formation_max_m: formation_max,
+        end_error_m: end_error,
+        start_skew_max_us: skew,
+        clock_offset_error_max_us: run.clock_errors_us.iter().map(|e| e.abs()).reduce(f64::max),
+        bus_load_max: loads.into_iter().reduce(f64::max),
+        faults: run.statuses.iter().flat_map(|s| s.faults.iter().map(move |f| format!("{}: {f}", s.robot))).collect(),
+        events: data.events.clone(),
+    }
+}
+
+/// The drive mode's name.
+pub fn mode_name(mode: DriveMode) -> String {
+    match mode {
+        DriveMode::FixedTheta(t) => format!("fixed θ = {t:.3} rad"),
+        DriveMode::EyeCatcher(x, y) => format!("eye-catcher p_eye = ({x}, {y})"),
+        DriveMode::Tangent => "tangent".to_string(),
+    }
+}
+
+/// `drive.csv`: one row per cycle and wheel — time, phase, ξ_m, the pose of p0,m, the robot's own
+/// pose, and the wheel's set and actual steering angle (rad) and speed (rad/s).
+pub fn csv(data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
+    let mut out = String::from(
+        "k,t_s,phase,xi_x_mps,xi_y_mps,xi_theta_radps,x_m,y_m,theta_rad,robot,robot_x_m,robot_y_m,robot_theta_rad,\
+         wheel,beta_set_rad,beta_actual_rad,omega_set_radps,omega_actual_radps,held\n",
+    );
+    let mut records: Vec<&mprd_common::messages::CycleRecord> = data.cycles.iter().collect();
+    records.sort_by_key(|r| r.k);
+    for (n, r) in records.iter().enumerate() {
+        let p = tracks.formation[n];
+        for (i, robot) in fleet.robots.iter().enumerate() {
+            let Some(state) = r.robots.iter().find(|s| s.robot == robot.name) else { continue };
+            let q = tracks.robots[i][n];
+            for w in &state.wheels {
+                let _ = writeln!(
+                    out,
+                    "{},{:.4},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.5},{:.5},{}",
+                    r.k,
+                    tracks.t[n],
+                    if r.align { "align" } else { "drive" },
+                    r.xi_m[0],
+                    r.xi_m[1],
+                    r.xi_m[2],
+                    p.x,
+                    p.y,
+                    p.theta,
+                    robot.name,
+                    q.x,
+                    q.y,
+                    q.theta,
+                    w.id,
+                    w.beta_set,
+                    w.beta_actual,
+                    w.omega_set,
+                    w.omega_actual,
+                    state.held
+                );
+            }
+        }
+    }
+    out
+}
+
+/// `path.svg`: planned (dashed) and actual (solid) x–y paths of p0,m and of each robot.
+pub fn path_svg(title: &str, plan: &PlanSettings, planned: &[Pose2], fleet: &Fleet, tracks: &Tracks) -> String {
+    let xy = |poses: &[Pose2]| poses.iter().map(|p| (p.x, p.y)).collect::<Vec<_>>();
+    let mut series = vec![
+        Series::new("p0,m planned", xy(planned), "black", true),
+        Series::new("p0,m actual", xy(&tracks.formation), "black", false),
+    ];
+    if fleet.robots.len() > 1 {
+        for (i, robot) in fleet.robots.iter().enumerate() {
+            let colour = PALETTE[i % PALETTE.len()];
+            let planned_robot: Vec<Pose2> = planned.iter().map(|p| p.compose(robot.pose)).collect();
+            series.push(Series::new(format!("{} planned", robot.name), xy(&planned_robot), colour, true));
+            series.push(Series::new(format!("{} actual", robot.name), xy(&tracks.robots[i]), colour, false));
+        }
+    }
+    let mut markers = Vec::new();
+    if let Some(p) = planned.first() {
+        markers.push(Marker { label: "start".into(), at: (p.x, p.y) });
+    }
+    if let DriveMode::EyeCatcher(x, y) = plan.mode {
+        markers.push(Marker { label: "p_eye".into(), at: (x, y) });
+    }
+    let panel = Panel { title: "planned (dashed) vs. actual (solid)".into(), y_label: "y [m]".into(), series, markers };
+    svg::xy_plot(title, "x [m]", &panel)
+}
+
+/// One panel per wheel: set (dashed) and actual (solid) values over time.
+fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool) -> Vec<Panel> {
+    let mut records: Vec<&mprd_common::messages::CycleRecord> = data.cycles.iter().collect();
+    records.sort_by_key(|r| r.k);
+    let mut panels = Vec::new();
+    for robot in &fleet.robots {
+        for (j, wheel) in robot.model.wheels.iter().enumerate() {
+            let (mut set, mut actual) = (Vec::new(), Vec::new());
+            for (n, r) in records.iter().enumerate() {
+                let Some(w) = r.robots.iter().find(|s| s.robot == robot.name).and_then(|s| s.wheels.get(j)) else {
+                    continue;
+                };
+                let t = tracks.t[n];
+                if steering {
+                    set.push((t, w.beta_set.to_degrees()));
+                    actual.push((t, w.beta_actual.to_degrees()));
+                } else {
+                    set.push((t, w.omega_set));
+                    actual.push((t, w.omega_actual));
+                }
+            }
+            let colour = PALETTE[panels.len() % PALETTE.len()];
+            panels.push(Panel {
+                title: format!("robot {} · wheel {}", robot.name, wheel.id),
+                y_label: if steering { "β [°]".into() } else { "ω [rad/s]".into() },
+                series: vec![Series::new("set", set, "#555", true), Series::new("actual", actual, colour, false)],
+                markers: Vec::new(),
+            });
+        }
+    }
+    panels
+}
+
+/// `steering.svg`: every wheel's steering angle, set and actual, over time (align at t < 0).
+pub fn steering_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
+    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &wheel_panels(data, fleet, tracks, true))
+}
+
+/// `speeds.svg`: every wheel's speed, set and actual, over time.
+pub fn speeds_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
+    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &wheel_panels(data, fleet, tracks, false))
+}
+
+/// The summary as a table for the terminal.
+pub fn table(s: &Summary) -> String {
+    let opt = |v: Option<f64>, unit: &str, scale: f64, decimals: usize| {
+        v.map_or("n/a".to_string(), |v| format!("{:.decimals$} {unit}", v * scale))
+    };
+    let rows: Vec<(&str, String)> = vec![
+        ("scenario", s.scenario.clone()),
+        ("tracking", s.tracking.clone()),
+        ("mode", s.mode.clone()),
+        ("T_d", format!("{:.1} ms", s.cycle_ms)),
+        ("cycles (align + drive)", format!("{} + {}", s.align_cycles, s.cycles)),
+        ("late / missing commands", format!("{} / {}", s.late_commands, s.missing_commands)),
+        ("PT underruns", s.pt_underruns.to_string()),
+        ("tracking RMS / max", format!("{:.1} / {:.1} mm", s.tracking_rms_m * 1e3, s.tracking_max_m * 1e3)),
+        (
+            "heading RMS / max",
+            format!("{:.2} / {:.2} °", s.heading_rms_rad.to_degrees(), s.heading_max_rad.to_degrees()),
+        ),
+        ("formation max", format!("{:.1} mm", s.formation_max_m * 1e3)),
+        ("end error", format!("{:.1} mm", s.end_error_m * 1e3)),
+        ("start skew", opt(s.start_skew_max_us, "µs", 1.0, 0)),
+        ("clock offset error max", opt(s.clock_offset_error_max_us, "µs", 1.0, 0)),
+        ("bus load max", opt(s.bus_load_max, "%", 100.0, 1)),
+        ("faults", if s.faults.is_empty() { "none".into() } else { s.faults.join("; ") }),
+    ];
+    let mut out = String::new();
+    for (k, v) in rows {
+        let _ = writeln!(out, "  {k:<26} {v}");
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mprd_common::messages::{CycleRecord, RobotState, WheelSample};
+
+    fn fleet() -> Fleet {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples/distributed.toml");
+        mprd_node::runtime::load_fleet(&dir).expect("fleet")
+    }
+
+    /// Records of a formation moving straight along x at `v` m/s for `n` cycles, the right robot
+    /// rolling `slow` times as fast.
+    fn data(n: u64, v: f64, slow: f64) -> DriveData {
+        let mut cycles = Vec::new();
+        let dt = 0.01;
+        for k in 0..n {
+            let state = |name: &str, vx: f64| RobotState {
+                robot: name.into(),
+                k,
+                t_us: k * 10_000,
+                xi: [v, 0.0, 0.0],
+                held: false,
+                wheels: vec![WheelSample {
+                    id: 1,
+                    beta_set: 0.1,
+                    omega_set: 2.0,
+                    beta_actual: 0.1,
+                    omega_actual: 2.0,
+                    beta_mean: 0.1,
+                }],
+                odometry_twist: [vx, 0.0, 0.0],
+            };
+            cycles.push(CycleRecord {
+                k,
+                t_us: k * 10_000,
+                xi_m: [v, 0.0, 0.0],
+                align: k < 2,
+                robots: vec![state("left", v), state("right", v * slow)],
+                pose: [v * dt * (k + 1) as f64, 0.0, 0.0],
+            });
+        }
+        DriveData { cycle_us: 10_000, robots: vec!["left".into(), "right".into()], cycles, events: vec![] }
+    }
+
+    fn plan() -> PlanSettings {
+        PlanSettings {
+            start: [0.0, 0.0, 0.0],
+            pieces: vec![mprd_common::path::Piece::Line { length: 1.0 }],
+            speed: 0.5,
+            accel: 1.0,
+            decel: 1.0,
+            mode: DriveMode::FixedTheta(0.0),
+            tracking: mprd_common::tracking::TrackingMethod::Planned { horizon: 0.3 },
+            initial_heading: None,
+        }
+    }
+
+    #[test]
+    fn a_faithful_drive_has_no_errors_and_a_slow_robot_opens_a_gap() {
+        let fleet = fleet();
+        let planned: Vec<Pose2> = (0..=200).map(|k| Pose2::new(k as f64 * 0.005, 0.0, 0.0)).collect();
+        let d = data(100, 0.5, 1.0);
+        let t = tracks(&d, &fleet, Pose2::IDENTITY);
+        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default());
+        assert_eq!((s.cycles, s.align_cycles), (98, 2));
+        assert!(s.tracking_max_m < 1e-12 && s.formation_max_m < 1e-12, "{s:?}");
+        assert!((t.t[2] - 0.0).abs() < 1e-12 && t.t[0] < 0.0);
+        // The right robot rolls 2 % slower: after 1 s at 0.5 m/s it is 10 mm behind.
+        let d = data(100, 0.5, 0.98);
+        let t = tracks(&d, &fleet, Pose2::IDENTITY);
+        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default());
+        assert!((s.formation_max_m - 0.01).abs() < 1e-9, "{}", s.formation_max_m);
+        let csv = csv(&d, &fleet, &t);
+        assert_eq!(csv.lines().count(), 1 + 100 * 2);
+        assert!(csv.lines().nth(1).is_some_and(|l| l.contains(",align,") && l.contains(",left,")));
+        let svg = path_svg("p", &plan(), &planned, &fleet, &t);
+        assert_eq!(svg.matches("<polyline").count(), 6);
+        assert_eq!(steering_svg("s", &d, &fleet, &t).matches("<polyline").count(), 4);
+    }
+
+    #[test]
+    fn cross_track_distance_and_heading_of_the_nearest_point() {
+        let path = [Pose2::new(0.0, 0.0, 0.0), Pose2::new(1.0, 0.0, 0.0), Pose2::new(1.0, 1.0, 1.0)];
+        let (d, h) = nearest(&path, Pose2::new(0.5, 0.2, 0.0));
+        assert!((d - 0.2).abs() < 1e-12 && h.abs() < 1e-12);
+        let (d, h) = nearest(&path, Pose2::new(1.1, 0.5, 0.0));
+        assert!((d - 0.1).abs() < 1e-12 && (h - 0.5).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,229 @@
+//! Scenario files: one simulated test drive (fleet, drive settings with path, drive mode and
+//! tracking law, and the simulation's clock and network errors), as `mprd-host launch` runs it.
+//!
+//! ```toml
+//! name = "pair"
+//! fleet = "../examples/pair.toml"       # relative to the scenario file
+//!
+//! [drive]                                # as a settings file (see `mprd-host settings`)
+//! cycle_ms = 10.0
+//! path = "paths/test-drive.toml"
+//! mode = "fixed_theta"
+//! tracking = "mprd"
+//!
+//! [simulation]
+//! seed = 1
+//! delay_ms = 1.0                         # every received real-time message, each node
+//! jitter_ms = 4.0
+//! loss = 0.0
+//! [simulation.clock.slave]               # per robot; others run on true time
+//! offset_ms = 350.0
+//! drift_ppm = -80.0
+//! ```
+
+use crate::fleet_cmd::{settings_from, RawSettings};
+use anyhow::{anyhow, bail, Context, Result};
+use mprd_common::fleet::Fleet;
+use mprd_common::messages::Settings;
+use mprd_node::impair::Impairment;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// A TOML error as "file: line N: message".
+pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> String {
+    match e.span() {
+        Some(span) => {
+            let start = span.start.min(text.len());
+            let line = text[..start].matches('\n').count() + 1;
+            let source = text.lines().nth(line - 1).unwrap_or("").trim();
+            format!("{}: line {line}: `{source}`: {}", path.display(), e.message().trim())
+        }
+        None => format!("{}: {}", path.display(), e.message()),
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawClock {
+    #[serde(default)]
+    offset_ms: f64,
+    #[serde(default)]
+    drift_ppm: f64,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSimulation {
+    #[serde(default = "one")]
+    seed: u64,
+    #[serde(default)]
+    delay_ms: f64,
+    #[serde(default)]
+    jitter_ms: f64,
+    #[serde(default)]
+    loss: f64,
+    #[serde(default)]
+    clock: BTreeMap<String, RawClock>,
+}
+
+fn one() -> u64 {
+    1
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    name: String,
+    #[serde(default)]
+    description: String,
+    fleet: String,
+    drive: RawSettings,
+    #[serde(default)]
+    simulation: RawSimulation,
+}
+
+/// A robot's simulated clock error.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ClockError {
+    /// Offset from true time (ms).
+    pub offset_ms: f64,
+    /// Drift (ppm).
+    pub drift_ppm: f64,
+}
+
+/// A loaded, checked scenario.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// Scenario name.
+    pub name: String,
+    /// What it shows.
+    pub description: String,
+    /// The fleet file.
+    pub fleet_file: PathBuf,
+    /// The fleet.
+    pub fleet: Fleet,
+    /// The drive settings (path, mode, tracking, T_d, lookahead).
+    pub settings: Settings,
+    /// Network impairment of every node's received messages.
+    pub network: Impairment,
+    /// Clock error of each robot (robots not named run on true time).
+    pub clocks: BTreeMap<String, ClockError>,
+}
+
+impl Scenario {
+    /// Reads and checks a scenario file; `tracking` overrides the drive's tracking law.
+    pub fn load(path: &Path, tracking: Option<&str>) -> Result<Scenario> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read scenario {}", path.display()))?;
+        let mut raw: RawScenario = toml::from_str(&text).map_err(|e| anyhow!(toml_error(path, &text, &e)))?;
+        if let Some(t) = tracking {
+            raw.drive.tracking = Some(t.to_string());
+        }
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let fleet_file = dir.join(&raw.fleet);
+        let fleet =
+            mprd_node::runtime::load_fleet(&fleet_file).map_err(|e| anyhow!("{}: fleet: {e}", path.display()))?;
+        let settings = settings_from(raw.drive, path)?;
+        if settings.plan.is_none() {
+            bail!("{}: [drive] needs a path: a scenario drives a planned path", path.display());
+        }
+        let sim = raw.simulation;
+        let network = Impairment { delay_ms: sim.delay_ms, jitter_ms: sim.jitter_ms, loss: sim.loss, seed: sim.seed };
+        network.check().map_err(|e| anyhow!("{}: [simulation]: {e}", path.display()))?;
+        let mut clocks = BTreeMap::new();
+        for (robot, c) in sim.clock {
+            if !fleet.robots.iter().any(|r| r.name == robot) {
+                bail!("{}: [simulation.clock.{robot}]: the fleet has no robot '{robot}'", path.display());
+            }
+            if !(c.offset_ms.is_finite() && c.offset_ms.abs() <= 3_600_000.0) {
+                bail!(
+                    "{}: [simulation.clock.{robot}]: offset_ms {} must be within an hour",
+                    path.display(),
+                    c.offset_ms
+                );
+            }
+            if !(c.drift_ppm.is_finite() && c.drift_ppm.abs() <= 1000.0) {
+                bail!("{}: [simulation.clock.{robot}]: drift_ppm {} must be within ±1000", path.display(), c.drift_ppm);
+            }
+            clocks.insert(robot, ClockError { offset_ms: c.offset_ms, drift_ppm: c.drift_ppm });
+        }
+        Ok(Scenario { name: raw.name, description: raw.description, fleet_file, fleet, settings, network, clocks })
+    }
+
+    /// The clock error of `robot`.
+    pub fn clock(&self, robot: &str) -> ClockError {
+        self.clocks.get(robot).copied().unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).expect("write");
+        p
+    }
+
+    fn dir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("mprd-scenario-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).expect("dir");
+        let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples");
+        for f in ["pair.toml", "robot2.toml", "robot3.toml", "s-curve.toml"] {
+            std::fs::copy(examples.join(f), d.join(f)).expect("copy");
+        }
+        d
+    }
+
+    #[test]
+    fn a_scenario_loads_with_its_fleet_path_and_simulation() {
+        let d = dir("ok");
+        let p = write(
+            &d,
+            "s.toml",
+            "name = \"pair\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 10\npath = \"s-curve.toml\"\n\
+             [simulation]\njitter_ms = 3\n[simulation.clock.slave]\noffset_ms = 250\ndrift_ppm = -80\n",
+        );
+        let s = Scenario::load(&p, Some("predecessor")).expect("valid");
+        assert_eq!(s.fleet.robots.len(), 2);
+        assert_eq!(s.settings.cycle_us, 10_000);
+        assert_eq!(s.clock("slave"), ClockError { offset_ms: 250.0, drift_ppm: -80.0 });
+        assert_eq!(s.clock("master"), ClockError::default());
+        assert_eq!(s.network.jitter_ms, 3.0);
+        let plan = s.settings.plan.expect("plan");
+        assert_eq!(plan.tracking, mprd_common::tracking::TrackingMethod::Predecessor);
+    }
+
+    #[test]
+    fn bad_scenarios_name_file_line_and_field() {
+        let d = dir("bad");
+        let p = write(
+            &d,
+            "a.toml",
+            "name = \"x\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 10\npath = \"s-curve.toml\"\nspeed = 3\n",
+        );
+        let e = Scenario::load(&p, None).unwrap_err().to_string();
+        assert!(e.contains("a.toml: line 6") && e.contains("speed"), "{e}");
+        let p = write(
+            &d,
+            "b.toml",
+            "name = \"x\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 10\npath = \"s-curve.toml\"\n[simulation.clock.ghost]\noffset_ms = 1\n",
+        );
+        let e = Scenario::load(&p, None).unwrap_err().to_string();
+        assert!(e.contains("no robot 'ghost'"), "{e}");
+        let p = write(&d, "c.toml", "name = \"x\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 10\npath = \"s-curve.toml\"\n[simulation]\nloss = 2\n");
+        let e = Scenario::load(&p, None).unwrap_err().to_string();
+        assert!(e.contains("[simulation]") && e.contains("loss 2"), "{e}");
+        let p = write(
+            &d,
+            "d.toml",
+            "name = \"x\"\nfleet = \"missing.toml\"\n[drive]\ncycle_ms = 10\npath = \"s-curve.toml\"\n",
+        );
+        let e = Scenario::load(&p, None).unwrap_err().to_string();
+        assert!(e.contains("missing.toml"), "{e}");
+        let p = write(&d, "e.toml", "name = \"x\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 10\npath = \"s-curve.toml\"\ntracking = \"psychic\"\n");
+        let e = Scenario::load(&p, None).unwrap_err().to_string();
+        assert!(e.contains("psychic"), "{e}");
+    }
+}

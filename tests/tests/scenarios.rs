@@ -1,0 +1,126 @@
+//! The three test drives of SPEC §10, shortened (1.5 m instead of 5.3 m), run end to end by
+//! `mprd-host launch` with real node processes: settings → init → reference → align → start,
+//! drive data, report files. The bounds are the correctness bounds of this simulation (see the
+//! README's comparison table for the full drives): measured on this 2-core machine in debug
+//! builds, tracking stays below 3 mm RMS and 6 mm max and formations within 5 mm; the bounds
+//! leave about 2–3× margin for a busier CI machine while still failing on any real regression
+//! (a lagging heading, a lost cycle or a robot starting late all cost centimetres).
+
+use mprd_tests::{binary, run, workspace_root};
+use serde_json::Value;
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+/// Each drive runs three real-time processes on two cores: one drive at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn scenario(name: &str) -> PathBuf {
+    workspace_root().join("deploy").join("scenarios").join("ci").join(name)
+}
+
+/// Launches `name` (with `tracking`, if given) and returns summary.json and the output directory.
+fn launch(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // The node binaries must exist next to mprd-host.
+    let _ = binary("mprd-master");
+    let out = std::env::temp_dir().join(format!(
+        "mprd-scenario-{}-{}-{}",
+        name,
+        tracking.unwrap_or("default"),
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&out);
+    let path = scenario(name).display().to_string();
+    let out_s = out.display().to_string();
+    let mut args = vec!["launch", path.as_str(), "--out", out_s.as_str()];
+    if let Some(t) = tracking {
+        args.extend(["--tracking", t]);
+    }
+    let o = run("mprd-host", &args);
+    let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "launch {name} failed:\n{text}");
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary.json"))
+            .expect("summary is JSON");
+    eprintln!("{name} ({}): {summary}", tracking.unwrap_or("scenario's tracking"));
+    (summary, out)
+}
+
+fn f(s: &Value, key: &str) -> f64 {
+    s[key].as_f64().unwrap_or_else(|| panic!("summary has no number '{key}': {s}"))
+}
+
+/// What every drive must meet, and the report files every launch writes.
+fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
+    assert_eq!(s["late_commands"], 0, "{s}");
+    assert_eq!(s["missing_commands"], 0, "{s}");
+    assert_eq!(s["pt_underruns"], 0, "{s}");
+    assert!(s["faults"].as_array().is_some_and(|a| a.is_empty()), "{s}");
+    let cycles = s["cycles"].as_u64().unwrap_or(0);
+    // 1.5 m at 0.3 m/s with 0.4 m/s² ramps: 5.75 s = 288 cycles of 20 ms, plus the run-out.
+    assert!((288..=300).contains(&cycles), "{cycles} drive cycles");
+    assert!(f(s, "end_error_m") < 0.01, "{s}");
+    // The drives start within a fraction of a cycle of each other, on true time.
+    assert!(f(s, "start_skew_max_us") < 5000.0, "{s}");
+    assert!(f(s, "bus_load_max") > 0.0 && f(s, "bus_load_max") < 0.5, "{s}");
+    for file in ["path.svg", "steering.svg", "speeds.svg"] {
+        let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
+        assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");
+    }
+    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
+    let rows = csv.lines().count() as u64 - 1;
+    let records = s["cycles"].as_u64().unwrap_or(0) + s["align_cycles"].as_u64().unwrap_or(0);
+    // One row per cycle and wheel; telemetry may drop a robot's state now and then (it is sent
+    // with congestion control Drop), at most one cycle in a hundred.
+    let expected = records * wheels as u64;
+    assert!(rows <= expected && rows * 100 >= expected * 99, "{rows} rows for {records} cycles of {wheels} wheels");
+}
+
+#[test]
+fn drive1_five_wheels_fixed_theta() {
+    let (s, out) = launch("drive1-five-wheels.toml", None);
+    check_common(&s, &out, 5);
+    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
+    assert!(f(&s, "heading_max_rad") < 0.02, "{s}");
+    assert_eq!(f(&s, "formation_max_m"), 0.0, "one robot is its own formation");
+}
+
+#[test]
+fn drive2_pair_fixed_theta_keeps_the_formation() {
+    let (s, out) = launch("drive2-pair.toml", None);
+    check_common(&s, &out, 5);
+    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
+    assert!(f(&s, "formation_max_m") < 0.01, "the gap the predecessor opened: {s}");
+    assert!(f(&s, "clock_offset_error_max_us") < 3000.0, "{s}");
+}
+
+#[test]
+fn drive3_distributed_eye_catcher_beats_the_predecessor() {
+    let (s, out) = launch("drive3-distributed.toml", None);
+    check_common(&s, &out, 2);
+    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
+    assert!(f(&s, "heading_rms_rad") < 0.02, "{s}");
+    assert!(f(&s, "formation_max_m") < 0.01, "{s}");
+    // The same drive with the predecessor's law (θ from the lagging odometry, open loop).
+    let (old, _) = launch("drive3-distributed.toml", Some("predecessor"));
+    assert_eq!(old["tracking"], "predecessor");
+    assert!(
+        f(&s, "tracking_rms_m") < 0.5 * f(&old, "tracking_rms_m"),
+        "mprd {} m vs predecessor {} m",
+        f(&s, "tracking_rms_m"),
+        f(&old, "tracking_rms_m")
+    );
+}
+
+#[test]
+fn a_bad_scenario_is_refused_with_its_file_and_line() {
+    let dir = std::env::temp_dir().join(format!("mprd-bad-scenario-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "name = \"x\"\nfleet = \"nowhere.toml\"\n[drive]\ncycle_ms = 20\nlookahead = -1\n")
+        .expect("write");
+    let o = run("mprd-host", &["launch", &bad.display().to_string(), "--out", &dir.join("out").display().to_string()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("bad.toml: line 5") && err.contains("lookahead"), "{err}");
+}
