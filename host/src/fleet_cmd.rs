@@ -3,7 +3,7 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use mprd_common::messages::{
-    Command, CycleCommand, DriveData, PlanSettings, Reply, RobotState, Segment, Settings, Status,
+    Command, CycleCommand, DriveData, PlanSettings, Reply, RobotState, Segment, Settings, Status, TeleopSettings,
 };
 use mprd_common::path::{DriveMode, Path as PlannedPath};
 use mprd_common::tracking::TrackingMethod;
@@ -69,6 +69,22 @@ pub struct RawSettings {
     horizon_s: Option<f64>,
     /// Heading (rad) the formation stands at before align (default: the start heading).
     initial_heading: Option<f64>,
+    /// A teleoperated drive instead of segments or a path.
+    teleop: Option<RawTeleop>,
+}
+
+/// `teleop = { max = [vx, vy, ω], accel = [ax, ay, α], timeout_ms = 500 }`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTeleop {
+    max: [f64; 3],
+    accel: [f64; 3],
+    #[serde(default = "default_teleop_timeout")]
+    timeout_ms: u32,
+}
+
+fn default_teleop_timeout() -> u32 {
+    500
 }
 
 fn default_lookahead() -> u32 {
@@ -141,8 +157,21 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         }
         None => None,
     };
-    if trajectory.is_empty() && plan.is_none() {
-        bail!("{}: no [[segment]] and no path", path.display());
+    let teleop = match raw.teleop {
+        Some(t) => {
+            if !trajectory.is_empty() || plan.is_some() {
+                bail!("{}: teleop drives take no [[segment]]s and no path", path.display());
+            }
+            let positive = |v: &[f64; 3]| v.iter().all(|x| x.is_finite() && *x > 0.0);
+            if !positive(&t.max) || !positive(&t.accel) || t.timeout_ms == 0 {
+                bail!("{}: teleop: max, accel and timeout_ms must be positive and finite", path.display());
+            }
+            Some(TeleopSettings { max: t.max, accel: t.accel, timeout_ms: t.timeout_ms })
+        }
+        None => None,
+    };
+    if trajectory.is_empty() && plan.is_none() && teleop.is_none() {
+        bail!("{}: no [[segment]], no path and no teleop", path.display());
     }
     Ok(Settings {
         cycle_us: cycle_us as u32,
@@ -152,7 +181,7 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         align_cycles: raw.align_cycles,
         trajectory,
         plan,
-        teleop: None,
+        teleop,
     })
 }
 

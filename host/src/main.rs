@@ -9,6 +9,7 @@ mod launch;
 mod report;
 mod scenario;
 mod svg;
+mod teleop;
 mod text;
 
 use analysis::{analyse_fleet, analyse_model, AnalysisSettings};
@@ -80,6 +81,9 @@ enum Command {
         #[arg(long, value_parser = ["mprd", "predecessor"])]
         tracking: Option<String>,
     },
+    /// Drive a formation by hand: the keyboard (or a gamepad, or a script) sets ξ_m; the fleet
+    /// must be driving with teleop settings (`teleop = {…}` in the settings file).
+    Teleop(teleop::TeleopArgs),
     /// Every robot's state, clock offset and counters (via the master).
     Status {
         #[command(flatten)]
@@ -223,6 +227,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Launch { scenario, out, tracking } => {
             block_on(launch::launch(&scenario, &out, tracking.as_deref())).map(|_| ())
         }
+        Command::Teleop(args) => block_on(teleop::teleop(&args)),
         Command::Status { fleet, direct: true, .. } => block_on(fleet_cmd::status_direct(&fleet)).map(|_| ()),
         Command::Status { fleet, json, direct: false } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
         Command::Settings { file, fleet } => {

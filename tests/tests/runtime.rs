@@ -177,7 +177,12 @@ fn a_slave_that_dies_stops_the_formation() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let mut f = start_fleet(3);
     sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    std::thread::sleep(Duration::from_millis(800));
+    // Kill the slave once the formation rolls (after the align sequence's pre-steering).
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !status(&f.endpoint).iter().all(|r| r["state"] == "driving") {
+        assert!(Instant::now() < deadline, "the formation never started driving");
+        std::thread::sleep(Duration::from_millis(100));
+    }
     f.nodes[2].kill();
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
@@ -236,4 +241,37 @@ fn the_formation_tracks_a_planned_path() {
     );
     assert!(error < 0.05, "ended {error} m from the planned end");
     assert!(theta.abs() < 0.05, "θ {theta} rad (fixed θ = 0)");
+}
+
+#[test]
+fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(7);
+    sequence_with(&f, "teleop.toml", &["settings", "init", "reference", "align", "start"]);
+    let script = example("teleop-script.txt").display().to_string();
+    let (ok, text) = host(&["teleop", "--fleet", "trio", "--connect", &f.endpoint, "--script", &script]);
+    assert!(ok, "teleop failed:\n{text}");
+    let s = status(&f.endpoint);
+    assert!(s.iter().all(|r| r["state"] == "stopped" && r["late"] == 0), "{s:?}");
+    let out = std::env::temp_dir().join(format!("mprd-runtime-teleop-{}.json", std::process::id()));
+    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
+    assert!(ok, "{text}");
+    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
+    let _ = std::fs::remove_file(&out);
+    let drive: Vec<&Value> =
+        data["cycles"].as_array().map(|c| c.iter().filter(|r| r["align"] == false).collect()).unwrap_or_default();
+    let xi = |r: &Value, i: usize| r["xi_m"][i].as_f64().unwrap_or(f64::NAN);
+    // The operator's inputs, ramped by the limits: forward at 0.2 m/s, then a turn at 0.3 rad/s.
+    assert!(drive.iter().any(|r| (xi(r, 0) - 0.2).abs() < 1e-9), "never reached 0.2 m/s");
+    assert!(drive.iter().any(|r| (xi(r, 2) - 0.3).abs() < 1e-9 && xi(r, 0).abs() < 1e-9), "never turned alone");
+    assert!(drive.iter().all(|r| xi(r, 0).abs() <= 0.2 + 1e-9 && xi(r, 2).abs() <= 0.3 + 1e-9));
+    // Every robot executed every cycle's command (none held), and the drive ended standing.
+    let complete = drive.iter().filter(|r| r["robots"].as_array().is_some_and(|a| a.len() == 3)).count();
+    assert!(complete * 100 >= drive.len() * 99, "{complete} of {} cycles have all robots", drive.len());
+    assert!(drive.iter().all(|r| r["robots"].as_array().is_some_and(|a| a.iter().all(|s| s["held"] == false))));
+    let last = drive.last().expect("cycles");
+    assert!((0..3).all(|i| xi(last, i) == 0.0), "the drive ends standing: {last}");
+    let pose = &last["pose"];
+    let (x, theta) = (pose[0].as_f64().unwrap_or(0.0), pose[2].as_f64().unwrap_or(0.0));
+    assert!(x > 0.25 && theta > 0.3, "moved to x = {x} m, θ = {theta} rad");
 }
