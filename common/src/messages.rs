@@ -321,6 +321,8 @@ pub struct Status {
     pub missing: u64,
     /// Underruns of the drives' position tables.
     pub pt_underruns: u64,
+    /// Cycles whose ξ_m the master had to reconfigure onto B_m (master only).
+    pub reconfigured: u64,
     /// Largest CAN bus load (busy fraction) over ten-cycle windows of this drive; `None` where
     /// the bus cannot be observed (a real bus).
     pub bus_load_max: Option<f64>,

@@ -423,6 +423,7 @@ mod tests {
             late: 0,
             missing: 0,
             pt_underruns: 0,
+            reconfigured: 0,
             bus_load_max: None,
             began_true_us: None,
             wheels: vec![],

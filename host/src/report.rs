@@ -41,6 +41,8 @@ pub struct Summary {
     pub missing_commands: u64,
     /// Underruns of the drives' position tables.
     pub pt_underruns: u64,
+    /// Cycles whose ξ_m the master reconfigured onto B_m (infeasible for the formation).
+    pub reconfigured_commands: u64,
     /// RMS distance of p0,m from the planned path (m).
     pub tracking_rms_m: f64,
     /// Largest distance of p0,m from the planned path (m).
@@ -194,6 +196,7 @@ pub fn summarize(
         late_commands: run.statuses.iter().map(|s| s.late).sum(),
         missing_commands: run.statuses.iter().map(|s| s.missing).sum(),
         pt_underruns: run.statuses.iter().map(|s| s.pt_underruns).sum(),
+        reconfigured_commands: run.statuses.iter().map(|s| s.reconfigured).sum(),
         tracking_rms_m: rms(sum_d),
         tracking_max_m: max_d,
         heading_rms_rad: rms(sum_h),
@@ -343,6 +346,7 @@ pub fn table(s: &Summary) -> String {
         ("cycles (align + drive)", format!("{} + {}", s.align_cycles, s.cycles)),
         ("late / missing commands", format!("{} / {}", s.late_commands, s.missing_commands)),
         ("PT underruns", s.pt_underruns.to_string()),
+        ("reconfigured ξ_m", s.reconfigured_commands.to_string()),
         ("tracking RMS / max", format!("{:.1} / {:.1} mm", s.tracking_rms_m * 1e3, s.tracking_max_m * 1e3)),
         (
             "heading RMS / max",

@@ -26,7 +26,7 @@ use mprd_common::messages::{
     TeleopCommand, TeleopSettings,
 };
 use mprd_common::model::Wheel;
-use mprd_common::motion::MotionSpaces;
+use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
 use mprd_common::tracking::Tracker;
 use mprd_common::{Pose2, RobotModel, Twist, TwistShift};
@@ -159,6 +159,11 @@ struct Node {
     issued: StdMutex<BTreeMap<u64, CycleCommand>>,
     /// The newest operator input of a teleoperated drive and when it arrived.
     teleop: StdMutex<Option<(TeleopCommand, tokio::time::Instant)>>,
+    /// The formation's command space B_m (master, from init): every ξ_m is checked against it
+    /// and reconfigured when infeasible (SPEC §2, §5).
+    command_space: StdMutex<Option<CommandSpace>>,
+    /// Cycles whose ξ_m had to be reconfigured.
+    reconfigured: std::sync::atomic::AtomicU64,
 }
 
 fn lock<T>(m: &StdMutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -198,6 +203,7 @@ impl Node {
             late: i.counters.late,
             missing: i.counters.missing,
             pt_underruns: i.counters.underruns,
+            reconfigured: self.reconfigured.load(Ordering::SeqCst),
             bus_load_max: i.counters.bus_load_max,
             began_true_us: i.began_true_us,
             wheels: i.last.clone(),
@@ -488,6 +494,7 @@ impl Node {
                     }
                     (None, None) => (settings.xi(j).unwrap_or([0.0; 3]), j + 1 >= drive_cycles),
                 };
+                let xi = self.feasible(k, xi);
                 let c = CycleCommand { k, t_us, xi, align: false, roll: true, last };
                 let mut issued = lock(&self.issued);
                 issued.insert(k, c);
@@ -499,9 +506,29 @@ impl Node {
             }
             _ => {
                 let step = plan.align.step(k as usize);
-                Some(CycleCommand { k, t_us, xi: arr(step.xi), align: true, roll: step.roll, last: false })
+                let xi = self.feasible(k, arr(step.xi));
+                Some(CycleCommand { k, t_us, xi, align: true, roll: step.roll, last: false })
             }
         }
+    }
+
+    /// `xi` if the formation can execute it, else its reconfiguration onto B_m (the first one is
+    /// recorded as an event, all are counted).
+    fn feasible(&self, k: u64, xi: [f64; 3]) -> [f64; 3] {
+        let guard = lock(&self.command_space);
+        let Some(space) = guard.as_ref() else { return xi };
+        let check = space.check(Twist::new(xi[0], xi[1], xi[2]));
+        if check.feasible {
+            return xi;
+        }
+        drop(guard);
+        if self.reconfigured.fetch_add(1, Ordering::SeqCst) == 0 {
+            self.event(format!(
+                "cycle {k}: ξ_m ({:.3}, {:.3}, {:.3}) is not in B_m; executing ({:.3}, {:.3}, {:.3}) ({:?}); later ones are counted",
+                xi[0], xi[1], xi[2], check.executed.vx, check.executed.vy, check.executed.omega, check.change
+            ));
+        }
+        arr(check.executed)
     }
 
     /// ξ_m of teleoperated cycle `k`: the newest operator input (zero once it is older than the
@@ -825,6 +852,8 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         plan: StdMutex::new(None),
         issued: StdMutex::new(BTreeMap::new()),
         teleop: StdMutex::new(None),
+        command_space: StdMutex::new(None),
+        reconfigured: std::sync::atomic::AtomicU64::new(0),
         cfg,
     });
     let _token = session.liveliness().declare_token(keys::alive(&fleet, &robot)).await.map_err(zerr)?;
@@ -1145,6 +1174,8 @@ impl Node {
             members.push((robot.name.clone(), robot.pose, MotionSpaces::from_z_s_bar(z, s_bar, DEFAULT_TOLERANCE)));
         }
         let formation = Formation::new(&members, DEFAULT_TOLERANCE);
+        *lock(&self.command_space) = Some(CommandSpace::new(formation.spaces.b, DEFAULT_TOLERANCE, 0.5));
+        self.reconfigured.store(0, Ordering::SeqCst);
         format!(
             "B_m has dimension {}: {}",
             formation.spaces.b.dim(),

@@ -55,6 +55,7 @@ fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
     assert_eq!(s["late_commands"], 0, "{s}");
     assert_eq!(s["missing_commands"], 0, "{s}");
     assert_eq!(s["pt_underruns"], 0, "{s}");
+    assert_eq!(s["reconfigured_commands"], 0, "every example formation is omnidirectional: {s}");
     assert!(s["faults"].as_array().is_some_and(|a| a.is_empty()), "{s}");
     let cycles = s["cycles"].as_u64().unwrap_or(0);
     // 1.5 m at 0.3 m/s with 0.4 m/s² ramps: 5.75 s = 288 cycles of 20 ms, plus the run-out.
@@ -123,4 +124,55 @@ fn a_bad_scenario_is_refused_with_its_file_and_line() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(err.contains("bad.toml: line 5") && err.contains("lookahead"), "{err}");
+}
+
+/// A formation that cannot translate sideways: the slave's two wheels are steer-blocked rolling
+/// along x_R (a differential drive whose axle is 0.39 m ahead of p0,m). B_m is then
+/// {ξ : ẏ + 0.39·θ̇ = 0}; the master must execute every ξ_m of the path inside it.
+#[test]
+fn infeasible_commands_are_reconfigured_onto_b_m() {
+    let dir = std::env::temp_dir().join(format!("mprd-blocked-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let examples = workspace_root().join("deploy").join("examples");
+    std::fs::copy(examples.join("robot3.toml"), dir.join("robot3.toml")).expect("copy");
+    let robot2 = std::fs::read_to_string(examples.join("robot2.toml")).expect("robot2");
+    // Wheel 12 at α = 1.382 rad rolls along +x at β = π/2 − α; wheel 13 along −x at β = −(π/2 − α).
+    let blocked = robot2.replacen("mode = \"ok\"", "mode = \"steer_blocked\"\nbeta = 0.19012385027187362", 1).replacen(
+        "mode = \"ok\"",
+        "mode = \"steer_blocked\"\nbeta = -0.19012385027187362",
+        1,
+    );
+    assert_ne!(blocked, robot2);
+    std::fs::write(dir.join("blocked2.toml"), blocked).expect("write");
+    let fleet =
+        std::fs::read_to_string(examples.join("pair.toml")).expect("pair").replace("robot2.toml", "blocked2.toml");
+    std::fs::write(dir.join("pair.toml"), fleet).expect("write");
+    let short = scenario("../paths/short.toml").display().to_string();
+    std::fs::write(
+        dir.join("blocked.toml"),
+        format!("name = \"blocked\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 20\npath = {short:?}\nmode = \"fixed_theta\"\n"),
+    )
+    .expect("write");
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let out = dir.join("out");
+    let o = run(
+        "mprd-host",
+        &["launch", &dir.join("blocked.toml").display().to_string(), "--out", &out.display().to_string()],
+    );
+    let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{text}");
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("JSON");
+    let events = summary["events"].to_string();
+    assert!(events.contains("is not in B_m"), "{events}");
+    assert!(summary["reconfigured_commands"].as_u64().is_some_and(|n| n > 10), "{summary}");
+    // Every executed ξ_m (drive.csv columns 4–6) lies in B_m.
+    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
+    let mut checked = 0;
+    for line in csv.lines().skip(1) {
+        let c: Vec<f64> = line.split(',').skip(3).take(3).map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+        assert!((c[1] + 0.39 * c[2]).abs() < 1e-4, "ξ_m {c:?} is not in B_m: {line}");
+        checked += 1;
+    }
+    assert!(checked > 100);
 }
