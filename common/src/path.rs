@@ -384,6 +384,48 @@ mod tests {
     }
 
     #[test]
+    fn every_drive_mode_holds_along_a_sampled_path() {
+        let pieces = vec![
+            Piece::Line { length: 0.5 },
+            Piece::Arc { radius: 0.6, angle: FRAC_PI_2 },
+            Piece::Arc { radius: 0.5, angle: -std::f64::consts::PI },
+            Piece::Line { length: 0.3 },
+        ];
+        let p = Path::new(Pose2::IDENTITY, pieces, 0.3, 0.3, 0.3).expect("valid");
+        let dt = 0.02;
+        for mode in [DriveMode::FixedTheta(0.4), DriveMode::Tangent, DriveMode::EyeCatcher(1.0, -0.5)] {
+            let poses = p.sample(dt, mode);
+            for w in poses.windows(2) {
+                let (a, b) = (w[0], w[1]);
+                let moved = (b.x - a.x).hypot(b.y - a.y);
+                match mode {
+                    DriveMode::FixedTheta(t) => assert!((a.theta - t).abs() < 1e-12),
+                    DriveMode::Tangent if moved > 1e-6 => {
+                        // The heading is the path direction: the chord between two samples
+                        // differs from their mean heading by less than the turn over the chord
+                        // (curvature at most 1 / 0.5 m).
+                        let chord = (b.y - a.y).atan2(b.x - a.x);
+                        let turn = moved / 0.5;
+                        assert!(wrap_angle(chord - 0.5 * (a.theta + b.theta)).abs() <= turn, "{a:?} {b:?}");
+                    }
+                    DriveMode::EyeCatcher(ex, ey) => {
+                        let to_eye = (ey - a.y).atan2(ex - a.x);
+                        assert!(wrap_angle(to_eye - a.theta).abs() < 1e-12, "{a:?}");
+                    }
+                    _ => {}
+                }
+                // Consecutive planned poses give the command that reaches the next exactly.
+                let reached = a.integrate(a.twist_to(b, dt), dt);
+                assert!((reached.x - b.x).abs() < 1e-12 && (reached.y - b.y).abs() < 1e-12);
+                assert!(wrap_angle(reached.theta - b.theta).abs() < 1e-12);
+            }
+            let end = poses[poses.len() - 1];
+            let want = p.pose_at(p.length());
+            assert!((end.x - want.x).hypot(end.y - want.y) < 1e-9, "{mode:?} ends at {end:?}");
+        }
+    }
+
+    #[test]
     fn waypoints_are_blended() {
         let text =
             "speed = 0.3\naccel = 0.3\ndecel = 0.3\n[[segment]]\nwaypoints = [[1.0, 0.0], [1.0, 1.0]]\nblend = 0.2\n";

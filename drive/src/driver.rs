@@ -194,6 +194,8 @@ struct Axis {
     following_limit_counts: f64,
     /// Absolute row numbers (1-based, growing): rows written and rows the drive has read.
     written: u64,
+    /// The last row holding a setpoint of its own (the guard copy behind it only repeats it).
+    setpoint_row: u64,
     consumed: u64,
     last_head: Option<u16>,
     /// Value of each absolute row, by row number modulo 16 (for the following check).
@@ -213,6 +215,7 @@ impl Axis {
             counts_per_rad,
             following_limit_counts: limit_rad * counts_per_rad,
             written: 0,
+            setpoint_row: 0,
             consumed: 0,
             last_head: None,
             history: [0.0; 16],
@@ -365,6 +368,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         for c in &mut self.cells {
             for a in [&mut c.steer, &mut c.wheel] {
                 a.written = 0;
+                a.setpoint_row = 0;
                 a.consumed = 0;
                 a.last_head = None;
                 a.last_value = 0.0;
@@ -537,6 +541,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             for a in [&mut c.steer, &mut c.wheel] {
                 let px = held.iter().find(|(n, _)| *n == a.node).map_or(0, |h| h.1);
                 a.written = prefill as u64;
+                a.setpoint_row = prefill as u64;
                 a.consumed = 0;
                 a.last_head = None;
                 a.last_value = px as f64;
@@ -601,6 +606,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 axis.history[(row % 16) as usize] = value;
                 self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row), counts)));
                 axis.written = axis.written.max(row);
+                axis.setpoint_row = axis.setpoint_row.max(row);
                 if guard {
                     axis.history[((row + 1) % 16) as usize] = value;
                     self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row + 1), counts)));
@@ -684,6 +690,13 @@ impl<B: CanBus> WheelCellDriver<B> {
                     underruns += axis.consumed - axis.written;
                     let missing_rows = axis.consumed - axis.written;
                     self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
+                } else if axis.consumed > axis.setpoint_row {
+                    // The drive reached guard copies: it held position for those rows because the
+                    // writer was late (no old row was replayed, but the axis stood still).
+                    let missing_rows = axis.consumed - axis.setpoint_row;
+                    underruns += missing_rows;
+                    self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
+                    axis.setpoint_row = axis.consumed;
                 }
                 // Following error against the row the drive is interpolating from.
                 if axis.consumed >= ROWS_AT_BEGIN && axis.consumed <= axis.written + 1 {

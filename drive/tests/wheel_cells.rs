@@ -340,3 +340,26 @@ async fn a_start_after_a_silent_bus_begins_on_time_and_late_wakeups_stay_on_the_
     // read as up to 50 % of the speed.
     assert!(worst < 0.3, "worst speed error {worst} rad/s");
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_cycle_that_misses_its_write_is_counted_when_the_guard_row_holds() {
+    let mut r = rig(2, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    start(&mut r).await;
+    let model = r.model.clone();
+    let fast =
+        |_: u64| Some(model.wheels.iter().map(|w| WheelCommand { drive_angle: w.offset, omega: 10.0 }).collect());
+    assert_eq!(run(&mut r, 0..40, fast).await, 0);
+    // Cycle 40 reads but writes nothing (its process stalled): the drive meets the guard copy and
+    // stands for one row. No old row is replayed, but the hold is reported.
+    tokio::time::sleep_until(r.driver.cycle_instant(40).expect("armed")).await;
+    r.driver.read_actuals().await.expect("cycle");
+    let underruns = run(&mut r, 41..45, fast).await;
+    assert!(underruns >= 1, "the held row is counted");
+    assert!(faults(&mut r).iter().any(|f| matches!(f, DriveFault::Underrun { .. })));
+    for (d, s) in &r.axes {
+        assert_eq!(d.observe().stale_rows + s.observe().stale_rows, 0);
+    }
+    // Back in step, nothing more is counted.
+    assert_eq!(run(&mut r, 45..80, fast).await, 0);
+}

@@ -93,9 +93,9 @@ impl RobotDrive {
     ) -> Result<Self, DriverError> {
         let mut cfg = DriverConfig::new(cycle);
         cfg.reference_speed = 2.0;
-        // Two rows of margin against scheduling stalls of the node's process (two cycles more
-        // lag, which the tracking law models): a cycle may run up to two cycles late.
-        cfg.lead_rows = 2;
+        // Three rows of margin against scheduling stalls of the node's process (three cycles more
+        // lag, which the tracking law models): a cycle may run up to three cycles late.
+        cfg.lead_rows = 3;
         cfg.answer_timeout = Duration::from_millis(50);
         let mut sims = Vec::new();
         let (driver, bus) = match spec {

@@ -44,8 +44,8 @@ const RING: usize = 64;
 /// Hold cycles after the last drive cycle before the drives are stopped.
 const RUN_OUT: u64 = 6;
 /// Cycles between a command and its effect in the fused odometry: the drives reach a row three
-/// cycles after it is written, plus the two lead rows the nodes keep.
-const DRIVE_LAG: usize = 5;
+/// cycles after it is written, plus the three lead rows the nodes keep.
+const DRIVE_LAG: usize = 6;
 
 /// The master's plan of a drive: the align sequence, and the planned poses with the tracking
 /// law (none for a trajectory of segments or a teleoperated drive).

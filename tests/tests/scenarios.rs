@@ -50,6 +50,21 @@ fn f(s: &Value, key: &str) -> f64 {
     s[key].as_f64().unwrap_or_else(|| panic!("summary has no number '{key}': {s}"))
 }
 
+/// The numeric columns of the first drive-phase row of every wheel in drive.csv (non-numeric
+/// columns read as NaN).
+fn first_drive_rows(csv: &str) -> Vec<Vec<f64>> {
+    let mut seen = std::collections::BTreeSet::new();
+    let mut out = Vec::new();
+    for line in csv.lines().skip(1) {
+        let cells: Vec<&str> = line.split(',').collect();
+        if cells.get(2) == Some(&"drive") && seen.insert((cells[9].to_string(), cells[13].to_string())) {
+            out.push(cells.iter().map(|c| c.parse().unwrap_or(f64::NAN)).collect());
+        }
+    }
+    assert!(!out.is_empty(), "no drive rows");
+    out
+}
+
 /// What every drive must meet, and the report files every launch writes.
 fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
     assert_eq!(s["late_commands"], 0, "{s}");
@@ -69,6 +84,13 @@ fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
         assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");
     }
     let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
+    // Align pre-steered every wheel: at the first drive cycle each stands at its setpoint, so
+    // rolling starts at once (the predecessor waited up to 0.8 s here).
+    for row in first_drive_rows(&csv) {
+        let (set, actual) = (row[14], row[15]);
+        let error = (actual - set + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        assert!(error.abs() < 0.05, "a wheel is {error} rad off its steering setpoint at the start");
+    }
     let rows = csv.lines().count() as u64 - 1;
     let records = s["cycles"].as_u64().unwrap_or(0) + s["align_cycles"].as_u64().unwrap_or(0);
     // One row per cycle and wheel; telemetry may drop a robot's state now and then (it is sent
@@ -99,6 +121,10 @@ fn drive2_pair_fixed_theta_keeps_the_formation() {
 fn drive3_distributed_eye_catcher_beats_the_predecessor() {
     let (s, out) = launch("drive3-distributed.toml", None);
     check_common(&s, &out, 2);
+    // The formation stood at θ = 0; align turned it to face p_eye from the start point.
+    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
+    let theta = first_drive_rows(&csv)[0][8];
+    assert!((theta - (-0.5f64).atan2(1.0)).abs() < 0.01, "started at θ = {theta} rad");
     assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
     assert!(f(&s, "heading_rms_rad") < 0.02, "{s}");
     assert!(f(&s, "formation_max_m") < 0.01, "{s}");
