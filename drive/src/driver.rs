@@ -583,6 +583,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         let guard = self.cfg.guard_row;
         let lead = self.cfg.lead_rows;
         self.batch.clear();
+        let mut filled = 0u32;
         for (i, cell) in self.cells.iter_mut().enumerate() {
             let command = setpoints.map(|s| s[i]);
             for (axis, steering) in [(&mut cell.steer, true), (&mut cell.wheel, false)] {
@@ -593,6 +594,26 @@ impl<B: CanBus> WheelCellDriver<B> {
                     axis.last_value = axis.position as f64;
                     report.held = true;
                 }
+                // The row the drive reads at the next segment boundary (it overwrites the guard
+                // copy of the previous cycle), then this cycle's guard copy behind it.
+                let row = axis.consumed + 1 + lead;
+                // A writer late by two or more cycles would leave rows between the last one it
+                // wrote and this one untouched: the drive would replay them from the previous
+                // lap. Fill them, continuing the motion one row per cycle.
+                for gap in (axis.written + 1).max(axis.consumed + 1)..row {
+                    let fill = match command {
+                        Some(c) if steering => c.drive_angle * axis.counts_per_rad,
+                        Some(c) => axis.last_value + c.omega * td * axis.counts_per_rad,
+                        None => axis.last_value,
+                    };
+                    axis.last_value = fill;
+                    axis.history[(gap % 16) as usize] = fill;
+                    self.batch
+                        .push((axis.node, Request::set(elmo::QP, Axis::row_index(gap), int(fill.round() as i32))));
+                    axis.written = axis.written.max(gap);
+                    axis.setpoint_row = axis.setpoint_row.max(gap);
+                    filled += 1;
+                }
                 let value = match command {
                     Some(c) if steering => c.drive_angle * axis.counts_per_rad,
                     Some(c) => axis.last_value + c.omega * td * axis.counts_per_rad,
@@ -600,9 +621,6 @@ impl<B: CanBus> WheelCellDriver<B> {
                 };
                 axis.last_value = value;
                 let counts = int(value.round() as i32);
-                // The row the drive reads at the next segment boundary (it overwrites the guard
-                // copy of the previous cycle), then this cycle's guard copy behind it.
-                let row = axis.consumed + 1 + lead;
                 axis.history[(row % 16) as usize] = value;
                 self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row), counts)));
                 axis.written = axis.written.max(row);
@@ -613,6 +631,9 @@ impl<B: CanBus> WheelCellDriver<B> {
                     axis.written = axis.written.max(row + 1);
                 }
             }
+        }
+        if filled > 0 {
+            tracing::warn!("the setpoint writer ran late: {filled} skipped table rows filled");
         }
         let last_sent = self.bus.elmo_batch(&self.batch, self.cfg.answer_timeout).await?;
         // A row that reached the drive after it entered that segment was replayed.

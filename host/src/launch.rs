@@ -27,7 +27,8 @@ impl Nodes {
     /// then kills those that have not left after `grace`.
     fn shut_down(&mut self, grace: Duration) {
         for (_, c) in &self.children {
-            let _ = std::process::Command::new("kill").arg("-INT").arg(c.id().to_string()).status();
+            let _ =
+                std::process::Command::new("kill").arg("-INT").arg(c.id().to_string()).stderr(Stdio::null()).status();
         }
         let until = Instant::now() + grace;
         for (name, c) in &mut self.children {
@@ -263,7 +264,6 @@ async fn wait_for_clocks(fleet: &Fleet, allowed_us: f64) -> Result<()> {
 /// The command sequence and the wait for the end of the drive; returns the figures gathered.
 async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &mut RunFigures) -> Result<()> {
     let robots = scenario.fleet.robots.len();
-    wait_ready(fleet, robots, nodes).await?;
     fleet.step(Command::Settings { settings: scenario.settings.clone(), pose: [0.0; 3] }).await?;
     // The slaves need a few clock exchanges before init can lock their drives to master time.
     let until = Instant::now() + Duration::from_secs(20);
@@ -357,7 +357,6 @@ fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out
 pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<Summary> {
     let scenario = Scenario::load(path, tracking)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
     println!(
         "mprd-host launch: scenario '{}' ({} robots, {} drive cycles of {:.1} ms), results in {}",
         scenario.name,
@@ -369,9 +368,32 @@ pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<S
     if !scenario.description.is_empty() {
         println!("  {}", scenario.description.trim());
     }
-    let mut nodes = start_nodes(&scenario, out, &endpoint)?;
-    let session = session::open(None, &Endpoints { listen: vec![], connect: vec![endpoint.clone()] }).await?;
-    let fleet = Fleet { session, key: keys::master_command(&scenario.fleet.name), name: scenario.fleet.name.clone() };
+    // The free port is only free when it is picked: if another process takes it before the
+    // master binds it, start again on another.
+    let mut attempt = 0;
+    let (mut nodes, fleet) = loop {
+        attempt += 1;
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+        let mut nodes = start_nodes(&scenario, out, &endpoint)?;
+        let session = session::open(None, &Endpoints { listen: vec![], connect: vec![endpoint.clone()] }).await?;
+        let fleet =
+            Fleet { session, key: keys::master_command(&scenario.fleet.name), name: scenario.fleet.name.clone() };
+        match wait_ready(&fleet, scenario.fleet.robots.len(), &mut nodes).await {
+            Ok(()) => break (nodes, fleet),
+            Err(e) => {
+                let log =
+                    std::fs::read_to_string(out.join("logs").join(format!("{}.log", scenario.fleet.robots[0].name)))
+                        .unwrap_or_default();
+                let _ = fleet.session.close().await;
+                nodes.shut_down(Duration::from_secs(2));
+                if attempt < 3 && log.contains("Address already in use") {
+                    eprintln!("mprd-host: {endpoint} was taken meanwhile; starting again on another port");
+                    continue;
+                }
+                return Err(e);
+            }
+        }
+    };
     let mut figures = RunFigures::default();
     let outcome = drive(&fleet, &scenario, &mut nodes, &mut figures).await;
     // Whatever happened, the recorded data is fetched and written before the nodes go.

@@ -78,6 +78,8 @@ pub struct RobotDrive {
     bus: Option<VirtualBus>,
     /// Whether `samples` hold a previous cycle's measurement.
     sampled: bool,
+    /// Stale rows the simulated drives had replayed at the last check.
+    stale_seen: u64,
     /// Bus busy time at the last [`RobotDrive::bus_load`] reading.
     busy_mark: Duration,
 }
@@ -146,6 +148,7 @@ impl RobotDrive {
             faults: Vec::new(),
             bus,
             sampled: false,
+            stale_seen: 0,
             busy_mark: Duration::ZERO,
         })
     }
@@ -223,6 +226,15 @@ impl RobotDrive {
         while let Some(f) = driver!(self, d => d.take_fault()) {
             if self.faults.len() < 64 {
                 self.faults.push(describe(&f));
+            }
+        }
+        // The simulator knows what a real drive would not tell: rows it replayed from the
+        // previous lap (the driver's counters should have seen every one).
+        let stale: u64 = self.sims.iter().map(|(d, s)| d.observe().stale_rows + s.observe().stale_rows).sum();
+        if stale > self.stale_seen {
+            self.stale_seen = stale;
+            if self.faults.len() < 64 {
+                self.faults.push(format!("simulated drives replayed {stale} stale rows so far"));
             }
         }
         let odometry = forward(&self.model.wheels, &self.measured).map(|e| e.twist).unwrap_or(Twist::ZERO);
