@@ -599,34 +599,25 @@ impl<B: CanBus> WheelCellDriver<B> {
                 let row = axis.consumed + 1 + lead;
                 // A writer late by two or more cycles would leave rows between the last one it
                 // wrote and this one untouched: the drive would replay them from the previous
-                // lap. Fill them, continuing the motion one row per cycle.
-                for gap in (axis.written + 1).max(axis.consumed + 1)..row {
-                    let fill = match command {
+                // lap. Those are filled too, continuing the motion one row per cycle.
+                let first = (axis.written + 1).max(axis.consumed + 1).min(row);
+                let mut value = axis.last_value;
+                for r in first..=row {
+                    value = match command {
                         Some(c) if steering => c.drive_angle * axis.counts_per_rad,
                         Some(c) => axis.last_value + c.omega * td * axis.counts_per_rad,
                         None => axis.last_value,
                     };
-                    axis.last_value = fill;
-                    axis.history[(gap % 16) as usize] = fill;
-                    self.batch
-                        .push((axis.node, Request::set(elmo::QP, Axis::row_index(gap), int(fill.round() as i32))));
-                    axis.written = axis.written.max(gap);
-                    axis.setpoint_row = axis.setpoint_row.max(gap);
-                    filled += 1;
+                    axis.last_value = value;
+                    axis.history[(r % 16) as usize] = value;
+                    self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(r), int(value.round() as i32))));
+                    axis.written = axis.written.max(r);
+                    axis.setpoint_row = axis.setpoint_row.max(r);
                 }
-                let value = match command {
-                    Some(c) if steering => c.drive_angle * axis.counts_per_rad,
-                    Some(c) => axis.last_value + c.omega * td * axis.counts_per_rad,
-                    None => axis.last_value,
-                };
-                axis.last_value = value;
-                let counts = int(value.round() as i32);
-                axis.history[(row % 16) as usize] = value;
-                self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row), counts)));
-                axis.written = axis.written.max(row);
-                axis.setpoint_row = axis.setpoint_row.max(row);
+                filled += (row - first) as u32;
                 if guard {
                     axis.history[((row + 1) % 16) as usize] = value;
+                    let counts = int(value.round() as i32);
                     self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row + 1), counts)));
                     axis.written = axis.written.max(row + 1);
                 }
