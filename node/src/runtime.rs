@@ -54,6 +54,11 @@ struct Plan {
     tracker: Option<Tracker>,
     /// Where the formation stands before align (Σ_I): odometry starts here.
     initial: Pose2,
+    /// The drive's settings, kept here so that the per-cycle planning neither copies them nor
+    /// rebuilds the path.
+    settings: Settings,
+    /// Cycles of the drive.
+    drive_cycles: u64,
 }
 
 /// Align limits for a fleet of these robots: the slowest steering decides how long pre-steering
@@ -261,7 +266,7 @@ impl Node {
                     Some(f) => align_limits(f.robots.iter().map(|r| (&r.model, r.pose))),
                     None => align_limits(std::iter::once((&self.cfg.model, Pose2::IDENTITY))),
                 };
-                let plan = match (&settings.plan, &settings.teleop) {
+                let (align, tracker, initial) = match (&settings.plan, &settings.teleop) {
                     (Some(p), None) => match p.path() {
                         Ok(path) => {
                             let poses = path.sample(dt, p.mode);
@@ -274,26 +279,20 @@ impl Node {
                             // Pre-steer for the first motion of the path.
                             let ahead = tracker.cycles().clamp(1, 50);
                             let first = start.twist_to(tracker.planned(ahead), dt * ahead as f64);
-                            Plan {
-                                align: AlignPlan::new(heading, start.theta, first, dt, limits),
-                                tracker: Some(tracker),
-                                initial: Pose2::new(start.x, start.y, heading),
-                            }
+                            (
+                                AlignPlan::new(heading, start.theta, first, dt, limits),
+                                Some(tracker),
+                                Pose2::new(start.x, start.y, heading),
+                            )
                         }
                         Err(e) => return self.reply(false, format!("refused settings: path: {e}")),
                     },
-                    (None, Some(_)) => Plan {
-                        align: AlignPlan::new(0.0, 0.0, Twist::new(1.0, 0.0, 0.0), dt, limits),
-                        tracker: None,
-                        initial: Pose2::IDENTITY,
-                    },
+                    (None, Some(_)) => {
+                        (AlignPlan::new(0.0, 0.0, Twist::new(1.0, 0.0, 0.0), dt, limits), None, Pose2::IDENTITY)
+                    }
                     (None, None) => {
                         let [x, y, w] = settings.xi(0).unwrap_or([0.0; 3]);
-                        Plan {
-                            align: AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits),
-                            tracker: None,
-                            initial: Pose2::IDENTITY,
-                        }
+                        (AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits), None, Pose2::IDENTITY)
                     }
                     (Some(_), Some(_)) => {
                         return self.reply(false, "refused settings: give a path or teleop, not both")
@@ -304,6 +303,8 @@ impl Node {
                 {
                     return self.reply(false, "refused settings: non-finite pose or twist");
                 }
+                let plan =
+                    Plan { align, tracker, initial, drive_cycles: settings.drive_cycles(), settings: settings.clone() };
                 let mut i = lock(&self.inner);
                 i.settings = Some(settings.clone());
                 i.pose = Pose2::new(pose[0], pose[1], pose[2]);
@@ -469,14 +470,14 @@ impl Node {
         if let Some(c) = lock(&self.issued).get(&k) {
             return Some(*c);
         }
-        let (settings, align_at, start_k) = {
+        let (align_at, start_k) = {
             let i = lock(&self.inner);
-            (i.settings.clone()?, i.align_at_us?, i.start_k)
+            (i.align_at_us?, i.start_k)
         };
-        let t_us = align_at + k * settings.cycle_us as u64;
-        let drive_cycles = settings.drive_cycles();
         let mut plan = lock(&self.plan);
         let plan = plan.as_mut()?;
+        let (settings, drive_cycles) = (&plan.settings, plan.drive_cycles);
+        let t_us = align_at + k * settings.cycle_us as u64;
         match start_k {
             Some(start) if k >= start => {
                 let j = k - start;
@@ -874,16 +875,13 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     let channel = Channel::new(node.cfg.impairment, 3);
     let _xi = if node.cfg.role == Role::Slave {
         Some(
-            crate::session::subscribe(&session, keys::xi(&fleet), move |c: CycleCommand| {
-                let n = n.clone();
-                channel.deliver(move || {
-                    let consumed = *lock(&n.consumed);
-                    if consumed.is_some_and(|done| c.k <= done) {
-                        lock(&n.inner).counters.late += 1;
-                    } else {
-                        lock(&n.ring)[(c.k % RING as u64) as usize] = Some(c);
-                    }
-                });
+            crate::session::subscribe_impaired(&session, keys::xi(&fleet), channel, move |c: CycleCommand| {
+                let consumed = *lock(&n.consumed);
+                if consumed.is_some_and(|done| c.k <= done) {
+                    lock(&n.inner).counters.late += 1;
+                } else {
+                    lock(&n.ring)[(c.k % RING as u64) as usize] = Some(c);
+                }
             })
             .await
             .map_err(zerr)?,
@@ -897,10 +895,9 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     let channel = Channel::new(node.cfg.impairment, 4);
     let _states = if node.cfg.role == Role::Master {
         Some(
-            crate::session::subscribe(&session, keys::all_states(&fleet), move |s: RobotState| {
+            crate::session::subscribe_impaired(&session, keys::all_states(&fleet), channel, move |s: RobotState| {
                 if s.robot != n.cfg.robot {
-                    let n = n.clone();
-                    channel.deliver(move || n.record_state(s));
+                    n.record_state(s);
                 }
             })
             .await
@@ -915,18 +912,15 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     let channel = Channel::new(node.cfg.impairment, 5);
     let _teleop = if node.cfg.role == Role::Master {
         Some(
-            crate::session::subscribe(&session, keys::teleop(&fleet), move |c: TeleopCommand| {
-                let n = n.clone();
-                channel.deliver(move || {
-                    if !c.xi.iter().all(|v| v.is_finite()) {
-                        tracing::warn!("teleop input {} dropped: non-finite twist", c.seq);
-                        return;
-                    }
-                    let mut t = lock(&n.teleop);
-                    if t.is_none_or(|(old, _)| c.seq > old.seq) {
-                        *t = Some((c, tokio::time::Instant::now()));
-                    }
-                });
+            crate::session::subscribe_impaired(&session, keys::teleop(&fleet), channel, move |c: TeleopCommand| {
+                if !c.xi.iter().all(|v| v.is_finite()) {
+                    tracing::warn!("teleop input {} dropped: non-finite twist", c.seq);
+                    return;
+                }
+                let mut t = lock(&n.teleop);
+                if t.is_none_or(|(old, _)| c.seq > old.seq) {
+                    *t = Some((c, tokio::time::Instant::now()));
+                }
             })
             .await
             .map_err(zerr)?,

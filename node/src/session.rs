@@ -78,6 +78,27 @@ pub async fn open(file: Option<&Path>, endpoints: &Endpoints) -> Result<zenoh::S
     zenoh::open(config).await.map_err(|e| SessionError::Open(e.to_string()))
 }
 
+/// [`subscribe`] through a simulated network: every decoded message reaches `handler` after the
+/// channel's delay, or not at all when the channel loses it (a plain subscription when the
+/// channel's impairment is off).
+pub async fn subscribe_impaired<T, F>(
+    session: &zenoh::Session,
+    key: String,
+    channel: crate::impair::Channel,
+    handler: F,
+) -> zenoh::Result<zenoh::pubsub::Subscriber<()>>
+where
+    T: serde::de::DeserializeOwned + Send + 'static,
+    F: Fn(T) + Send + Sync + 'static,
+{
+    let handler = std::sync::Arc::new(handler);
+    subscribe(session, key, move |message: T| {
+        let handler = handler.clone();
+        channel.deliver(move || handler(message));
+    })
+    .await
+}
+
 /// Subscribes to `key` with a handler for every sample that decodes as `T`; samples that do not
 /// decode (another schema version, garbage) are logged with their key and dropped.
 pub async fn subscribe<T, F>(
