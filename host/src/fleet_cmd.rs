@@ -210,6 +210,37 @@ pub async fn command(args: &FleetArgs, command: Command) -> Result<()> {
     }
 }
 
+/// The statuses in a master's status reply (its own first), and the robots that answered with
+/// something else (their name and message).
+pub fn parse_statuses(reply: &Reply) -> (Vec<Status>, Vec<(String, String)>) {
+    let mut statuses = Vec::new();
+    let mut others = Vec::new();
+    for r in std::iter::once(reply).chain(&reply.robots) {
+        match serde_json::from_str::<Status>(&r.message) {
+            Ok(st) => statuses.push(st),
+            Err(_) => others.push((r.robot.clone(), r.message.clone())),
+        }
+    }
+    (statuses, others)
+}
+
+/// The master's own state, if it answers a status query on `session`.
+pub async fn master_state(session: &zenoh::Session, fleet: &str) -> Option<mprd_common::messages::NodeState> {
+    let reply = ask(session, &keys::master_command(fleet), &Command::Status).await.ok()?;
+    serde_json::from_str::<Status>(&reply.message).ok().map(|s| s.state)
+}
+
+/// The master's recorded drive data, over `session`.
+pub async fn fetch_data(session: &zenoh::Session, fleet: &str, timeout: Duration) -> Result<DriveData> {
+    let replies = session.get(keys::data(fleet)).timeout(timeout).await.map_err(|e| anyhow!("{e}"))?;
+    let reply =
+        replies.recv_async().await.map_err(|_| anyhow!("fleet '{fleet}': the master did not send drive data"))?;
+    let sample = reply
+        .result()
+        .map_err(|e| anyhow!("fleet '{fleet}': error reply: {}", String::from_utf8_lossy(&e.payload().to_bytes())))?;
+    Ok(wire::decode(&sample.payload().to_bytes(), sample.key_expr().as_str())?)
+}
+
 /// Every robot's status, via the master.
 pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
     let s = open(args).await?;
@@ -217,16 +248,11 @@ pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
         .await
         .map_err(|e| anyhow!("master of fleet '{}': no answer to status: {e}", args.fleet))?;
     let _ = s.close().await;
-    let mut out = Vec::new();
+    let (out, unanswered) = parse_statuses(&reply);
     let mut failed = Vec::new();
-    for r in std::iter::once(&reply).chain(&reply.robots) {
-        match serde_json::from_str::<Status>(&r.message) {
-            Ok(st) => out.push(st),
-            Err(_) => {
-                eprintln!("mprd-host: robot '{}': {}", r.robot, r.message);
-                failed.push(r.robot.clone());
-            }
-        }
+    for (robot, message) in unanswered {
+        eprintln!("mprd-host: robot '{robot}': {message}");
+        failed.push(robot);
     }
     if json {
         println!("{}", serde_json::to_string_pretty(&out)?);
@@ -285,17 +311,9 @@ pub async fn status_direct(args: &FleetArgs) -> Result<Vec<serde_json::Value>> {
 /// The master's recorded drive data.
 pub async fn data(args: &FleetArgs) -> Result<DriveData> {
     let s = open(args).await?;
-    let replies = s.get(keys::data(&args.fleet)).timeout(Duration::from_secs(10)).await.map_err(|e| anyhow!("{e}"))?;
-    let reply = replies
-        .recv_async()
-        .await
-        .map_err(|_| anyhow!("fleet '{}': the master did not send drive data", args.fleet))?;
-    let sample = reply.result().map_err(|e| {
-        anyhow!("fleet '{}': error reply: {}", args.fleet, String::from_utf8_lossy(&e.payload().to_bytes()))
-    })?;
-    let data: DriveData = wire::decode(&sample.payload().to_bytes(), sample.key_expr().as_str())?;
+    let data = fetch_data(&s, &args.fleet, Duration::from_secs(10)).await;
     let _ = s.close().await;
-    Ok(data)
+    data
 }
 
 /// Decodes any mprd payload as JSON, by its key.

@@ -11,7 +11,6 @@ use mprd_common::messages::{Command, DriveData, NodeState, Reply, Status};
 use mprd_node::keys;
 use mprd_node::runtime::ask;
 use mprd_node::session::{self, Endpoints};
-use mprd_node::wire;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
@@ -132,10 +131,7 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str) -> Result<Nodes>
 
 /// The statuses in a master's status reply (its own first).
 fn statuses(reply: &Reply) -> Vec<Status> {
-    std::iter::once(reply)
-        .chain(&reply.robots)
-        .filter_map(|r| serde_json::from_str::<Status>(&r.message).ok())
-        .collect()
+    crate::fleet_cmd::parse_statuses(reply).0
 }
 
 /// Errors of the slaves' estimates of master time in one set of statuses (µs), from the master's
@@ -187,16 +183,7 @@ impl Fleet {
     }
 
     async fn data(&self) -> Result<DriveData> {
-        let replies = self
-            .session
-            .get(keys::data(&self.name))
-            .timeout(Duration::from_secs(20))
-            .await
-            .map_err(|e| anyhow!("{e}"))?;
-        let reply = replies.recv_async().await.map_err(|_| anyhow!("the master did not send the drive data"))?;
-        let sample =
-            reply.result().map_err(|e| anyhow!("drive data: {}", String::from_utf8_lossy(&e.payload().to_bytes())))?;
-        Ok(wire::decode(&sample.payload().to_bytes(), sample.key_expr().as_str())?)
+        crate::fleet_cmd::fetch_data(&self.session, &self.name, Duration::from_secs(20)).await
     }
 }
 

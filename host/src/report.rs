@@ -13,7 +13,7 @@
 
 use crate::svg::{self, Marker, Panel, Series, PALETTE};
 use mprd_common::fleet::Fleet;
-use mprd_common::messages::{DriveData, PlanSettings, Status};
+use mprd_common::messages::{CycleRecord, DriveData, PlanSettings, Status};
 use mprd_common::path::DriveMode;
 use mprd_common::twist::wrap_angle;
 use mprd_common::{Pose2, Twist};
@@ -86,11 +86,17 @@ pub fn initial_pose(plan: &PlanSettings, planned: &[Pose2]) -> Pose2 {
     Pose2::new(start.x, start.y, plan.initial_heading.unwrap_or(start.theta))
 }
 
+/// The recorded cycles in cycle order: the order of every per-record vector of [`Tracks`].
+fn in_order(data: &DriveData) -> Vec<&CycleRecord> {
+    let mut records: Vec<&CycleRecord> = data.cycles.iter().collect();
+    records.sort_by_key(|r| r.k);
+    records
+}
+
 /// The tracks of a drive that began at `initial`.
 pub fn tracks(data: &DriveData, fleet: &Fleet, initial: Pose2) -> Tracks {
     let dt = data.cycle_us as f64 * 1e-6;
-    let mut records: Vec<&mprd_common::messages::CycleRecord> = data.cycles.iter().collect();
-    records.sort_by_key(|r| r.k);
+    let records = in_order(data);
     let t0 = records.iter().find(|r| !r.align).or(records.last()).map_or(0, |r| r.t_us);
     let mut out = Tracks::default();
     let mut robot_pose: Vec<Pose2> = fleet.robots.iter().map(|r| initial.compose(r.pose)).collect();
@@ -227,8 +233,7 @@ pub fn csv(data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
         "k,t_s,phase,xi_x_mps,xi_y_mps,xi_theta_radps,x_m,y_m,theta_rad,robot,robot_x_m,robot_y_m,robot_theta_rad,\
          wheel,beta_set_rad,beta_actual_rad,omega_set_radps,omega_actual_radps,held\n",
     );
-    let mut records: Vec<&mprd_common::messages::CycleRecord> = data.cycles.iter().collect();
-    records.sort_by_key(|r| r.k);
+    let records = in_order(data);
     for (n, r) in records.iter().enumerate() {
         let p = tracks.formation[n];
         for (i, robot) in fleet.robots.iter().enumerate() {
@@ -292,8 +297,7 @@ pub fn path_svg(title: &str, plan: &PlanSettings, planned: &[Pose2], fleet: &Fle
 
 /// One panel per wheel: set (dashed) and actual (solid) values over time.
 fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool) -> Vec<Panel> {
-    let mut records: Vec<&mprd_common::messages::CycleRecord> = data.cycles.iter().collect();
-    records.sort_by_key(|r| r.k);
+    let records = in_order(data);
     let mut panels = Vec::new();
     for robot in &fleet.robots {
         for (j, wheel) in robot.model.wheels.iter().enumerate() {

@@ -8,11 +8,10 @@
 //! Sources: the keyboard (a terminal in raw mode), a script of timed twists (`--script`), or a
 //! gamepad (`--gamepad`, with the cargo feature `gamepad`).
 
-use crate::fleet_cmd::FleetArgs;
+use crate::fleet_cmd::{master_state, FleetArgs};
 use anyhow::{anyhow, bail, Context, Result};
-use mprd_common::messages::{Command, NodeState, TeleopCommand};
+use mprd_common::messages::{NodeState, TeleopCommand};
 use mprd_node::keys;
-use mprd_node::runtime::ask;
 use mprd_node::session::{self, Endpoints};
 use mprd_node::wire;
 use std::io::Write;
@@ -215,7 +214,6 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
         &Endpoints { listen: vec![], connect: args.fleet.connect.clone() },
     )
     .await?;
-    let master = keys::master_command(&args.fleet.fleet);
     let publisher = s
         .declare_publisher(keys::teleop(&args.fleet.fleet))
         .priority(zenoh::qos::Priority::RealTime)
@@ -226,12 +224,7 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     // Inputs count from the instant the formation rolls (start is time-triggered, after align).
     let waited = Instant::now();
     loop {
-        let state = ask(&s, &master, &Command::Status)
-            .await
-            .ok()
-            .and_then(|r| serde_json::from_str::<mprd_common::messages::Status>(&r.message).ok())
-            .map(|st| st.state);
-        match state {
+        match master_state(&s, &args.fleet.fleet).await {
             Some(NodeState::Driving) => break,
             Some(NodeState::Stopped) => bail!("the fleet's drive has already ended"),
             _ if waited.elapsed() > Duration::from_secs(30) => {
@@ -296,12 +289,8 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
             let at = *ended_at.get_or_insert(tick);
             // Keep sending the end until the master reports the drive over.
             if at.elapsed() > Duration::from_millis(300) {
-                if let Ok(r) = ask(&s, &master, &Command::Status).await {
-                    let stopped = serde_json::from_str::<mprd_common::messages::Status>(&r.message)
-                        .is_ok_and(|st| st.state == NodeState::Stopped);
-                    if stopped {
-                        break;
-                    }
+                if master_state(&s, &args.fleet.fleet).await == Some(NodeState::Stopped) {
+                    break;
                 }
                 if at.elapsed() > Duration::from_secs(20) {
                     eprintln!();
