@@ -583,11 +583,15 @@ impl<B: CanBus> WheelCellDriver<B> {
         let guard = self.cfg.guard_row;
         let lead = self.cfg.lead_rows;
         self.batch.clear();
+        // Whether this cycle sets the next row for the first time (not again, as a cycle repeated
+        // before the drive moved on does): only then is a late write an underrun.
+        let first_setting = self.cells.first().is_some_and(|c| c.steer.consumed + 1 + lead > c.steer.setpoint_row);
         let mut filled = 0u32;
         for (i, cell) in self.cells.iter_mut().enumerate() {
             let command = setpoints.map(|s| s[i]);
             for (axis, steering) in [(&mut cell.steer, true), (&mut cell.wheel, false)] {
-                if axis.consumed > axis.written {
+                let resynchronised = axis.consumed > axis.written;
+                if resynchronised {
                     // The drive read rows that were never written (it replayed old ones):
                     // resynchronise and hold where the axis actually is.
                     axis.written = axis.consumed;
@@ -601,12 +605,21 @@ impl<B: CanBus> WheelCellDriver<B> {
                 // wrote and this one untouched: the drive would replay them from the previous
                 // lap. Those are filled too, continuing the motion one row per cycle.
                 let first = (axis.written + 1).max(axis.consumed + 1).min(row);
-                let mut value = axis.last_value;
+                // A wheel row continues from the row before it. That is the last setpoint unless
+                // this cycle rewrites a row already set — a cycle run again before the drive moved
+                // on, as a writer catching up after a stall does: then it continues from the row
+                // before, so that repeating a cycle never adds its step twice (the wheel would
+                // jump by every repeated step at once).
+                let mut value = if !resynchronised && first <= axis.setpoint_row {
+                    axis.history[((first - 1) % 16) as usize]
+                } else {
+                    axis.last_value
+                };
                 for r in first..=row {
                     value = match command {
                         Some(c) if steering => c.drive_angle * axis.counts_per_rad,
-                        Some(c) => axis.last_value + c.omega * td * axis.counts_per_rad,
-                        None => axis.last_value,
+                        Some(c) => value + c.omega * td * axis.counts_per_rad,
+                        None => value,
                     };
                     axis.last_value = value;
                     axis.history[(r % 16) as usize] = value;
@@ -629,7 +642,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         let last_sent = self.bus.elmo_batch(&self.batch, self.cfg.answer_timeout).await?;
         // A row that reached the drive after it entered that segment was replayed.
         let done_us = self.bus.micros_at(last_sent);
-        if let Some(c) = self.cells.first() {
+        if let Some(c) = self.cells.first().filter(|_| first_setting) {
             if let Some(deadline) = self.deadline_us(c.steer.consumed + 1 + self.cfg.lead_rows) {
                 if done_us > deadline {
                     report.underruns += 1;
@@ -682,13 +695,26 @@ impl<B: CanBus> WheelCellDriver<B> {
             None => td_nominal,
         };
         let mut underruns = 0;
+        // The rows a drive has read by now, from the time since the armed begin (its clock is
+        // locked to master time): the read pointer alone cannot tell laps of the table apart, and
+        // a writer held for a lap or more would otherwise count whole laps too few.
+        let cycle_us = self.cfg.cycle.as_micros().max(1) as u64;
+        let rows_by_time = self.start_us.map(|s| ROWS_AT_BEGIN + now_us.saturating_sub(s) / cycle_us);
         for (cell, actual) in self.cells.iter_mut().zip(self.actual.iter_mut()) {
             for axis in [&mut cell.steer, &mut cell.wheel] {
                 let Some((t, _)) = self.bus.node(axis.node).tpdo1 else { continue };
                 axis.previous_position = Some(axis.position);
                 axis.position = t.position;
                 match axis.last_head {
-                    Some(last) => axis.consumed += (t.head as i64 - last as i64).rem_euclid(TABLE_ROWS as i64) as u64,
+                    Some(last) => {
+                        axis.consumed += (t.head as i64 - last as i64).rem_euclid(TABLE_ROWS as i64) as u64;
+                        if let Some(by_time) = rows_by_time {
+                            let laps = (by_time as f64 - axis.consumed as f64) / TABLE_ROWS as f64;
+                            if laps >= 0.5 {
+                                axis.consumed += laps.round() as u64 * TABLE_ROWS;
+                            }
+                        }
+                    }
                     // The head leaves row 1 when the drive begins and has read rows 1 to 3.
                     None if t.head != 1 => {
                         axis.consumed = ROWS_AT_BEGIN + (t.head as u64 + TABLE_ROWS - 1 - ROWS_AT_BEGIN) % TABLE_ROWS

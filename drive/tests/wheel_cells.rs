@@ -363,3 +363,44 @@ async fn a_cycle_that_misses_its_write_is_counted_when_the_guard_row_holds() {
     // Back in step, nothing more is counted.
     assert_eq!(run(&mut r, 45..80, fast).await, 0);
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_writer_held_for_laps_of_the_table_catches_up_without_a_jump() {
+    let mut r = rig(2, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    start(&mut r).await;
+    let model = r.model.clone();
+    let fast =
+        |_: u64| Some(model.wheels.iter().map(|w| WheelCommand { drive_angle: w.offset, omega: 10.0 }).collect());
+    let wheel = |r: &Rig| r.axes[0].0.observe().position;
+    assert_eq!(run(&mut r, 0..40, fast).await, 0);
+    let a = wheel(&r);
+    assert_eq!(run(&mut r, 40..80, fast).await, 0);
+    let normal = wheel(&r) - a;
+    // The process is held for 35 cycles (three and a half laps of the 10-row table), then runs
+    // the cycles it missed back to back, as the node's loop does after a stall.
+    tokio::time::sleep_until(r.driver.cycle_instant(115).expect("armed")).await;
+    let mut underruns = 0;
+    for _ in 80..115 {
+        underruns += r.driver.cycle(fast(0).as_deref()).await.expect("cycle").underruns;
+    }
+    assert!(underruns > 0, "the stall is counted");
+    assert!(faults(&mut r).iter().any(|f| matches!(f, DriveFault::Underrun { .. })));
+    // Back in step: the driver knows which lap the drives are in (nothing more is counted or
+    // replayed), and the repeated cycles did not add their steps to the wheel at once.
+    let stale = r.axes[0].0.observe().stale_rows;
+    let b = wheel(&r);
+    let since = r.driver.bus().micros();
+    assert_eq!(run(&mut r, 115..155, fast).await, 0);
+    assert_eq!(run(&mut r, 155..195, fast).await, 0);
+    assert_eq!(r.axes[0].0.observe().stale_rows, stale, "no row replayed after the catch-up");
+    let after = wheel(&r) - b;
+    assert!(faults(&mut r).is_empty(), "no fault after the catch-up");
+    // The catch-up itself took a few cycles of bus time: compare at equal times.
+    let cycles = (r.driver.bus().micros() - since) as f64 / TD.as_micros() as f64;
+    let expected = normal / 40.0 * cycles;
+    assert!(
+        (after - expected).abs() < 0.05 * expected,
+        "{cycles:.1} cycles turned the wheel {after} counts, not {expected}"
+    );
+}
