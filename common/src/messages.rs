@@ -326,6 +326,13 @@ pub struct Status {
     /// Largest CAN bus load (busy fraction) over ten-cycle windows of this drive; `None` where
     /// the bus cannot be observed (a real bus).
     pub bus_load_max: Option<f64>,
+    /// The longest time (µs) the operating system did not run this node's process during the
+    /// drive's cycles (see `mprd_node::stall`); a real-time node should see a few ms at most.
+    pub stall_max_us: u64,
+    /// Cycles during which the process was held longer than one cycle time.
+    pub stalls: u64,
+    /// The latest the cycle loop woke after a cycle's instant (µs).
+    pub cycle_late_max_us: u64,
     /// True time (µs since the Unix epoch, read from this machine's clock) at which the drives
     /// began the time-triggered motion; for skew measurements.
     pub began_true_us: Option<f64>,

@@ -258,12 +258,12 @@ pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         println!(
-            "{:<12} {:<7} {:<12} {:>12} {:>10} {:>8} {:>5} {:>8} {:>9}",
-            "robot", "role", "state", "offset [µs]", "± [µs]", "cycles", "late", "missing", "underruns"
+            "{:<12} {:<7} {:<12} {:>12} {:>10} {:>8} {:>5} {:>8} {:>9} {:>10}",
+            "robot", "role", "state", "offset [µs]", "± [µs]", "cycles", "late", "missing", "underruns", "stall [ms]"
         );
         for st in &out {
             println!(
-                "{:<12} {:<7} {:<12} {:>12.1} {:>10.1} {:>8} {:>5} {:>8} {:>9}",
+                "{:<12} {:<7} {:<12} {:>12.1} {:>10.1} {:>8} {:>5} {:>8} {:>9} {:>10.1}",
                 st.robot,
                 format!("{:?}", st.role).to_lowercase(),
                 st.state.name(),
@@ -272,7 +272,8 @@ pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
                 st.cycles,
                 st.late,
                 st.missing,
-                st.pt_underruns
+                st.pt_underruns,
+                st.stall_max_us as f64 / 1000.0
             );
         }
     }

@@ -61,6 +61,14 @@ pub struct Summary {
     pub clock_offset_error_max_us: Option<f64>,
     /// Largest CAN bus load of any robot (busy fraction, ten-cycle windows).
     pub bus_load_max: Option<f64>,
+    /// The longest time (ms) the operating system held a node's process during the drive: a
+    /// drive with stalls longer than the drives' table lead (three cycles) measured the machine,
+    /// not mprd.
+    pub process_stall_max_ms: f64,
+    /// Cycles during which a node's process was held longer than one cycle time (all robots).
+    pub process_stalls: u64,
+    /// The latest any node's cycle loop woke after its cycle's instant (ms).
+    pub cycle_late_max_ms: f64,
     /// Faults the robots reported.
     pub faults: Vec<String>,
     /// Events the master recorded.
@@ -212,6 +220,9 @@ pub fn summarize(
         start_skew_max_us: skew,
         clock_offset_error_max_us: run.clock_errors_us.iter().map(|e| e.abs()).reduce(f64::max),
         bus_load_max: loads.into_iter().reduce(f64::max),
+        process_stall_max_ms: run.statuses.iter().map(|s| s.stall_max_us).max().unwrap_or(0) as f64 / 1000.0,
+        process_stalls: run.statuses.iter().map(|s| s.stalls).sum(),
+        cycle_late_max_ms: run.statuses.iter().map(|s| s.cycle_late_max_us).max().unwrap_or(0) as f64 / 1000.0,
         faults: run.statuses.iter().flat_map(|s| s.faults.iter().map(move |f| format!("{}: {f}", s.robot))).collect(),
         events: data.events.clone(),
     }
@@ -361,6 +372,13 @@ pub fn table(s: &Summary) -> String {
         ("start skew", opt(s.start_skew_max_us, "µs", 1.0, 0)),
         ("clock offset error max", opt(s.clock_offset_error_max_us, "µs", 1.0, 0)),
         ("bus load max", opt(s.bus_load_max, "%", 100.0, 1)),
+        (
+            "process stalls",
+            format!(
+                "{} cycles, longest {:.1} ms (cycle loop at most {:.1} ms late)",
+                s.process_stalls, s.process_stall_max_ms, s.cycle_late_max_ms
+            ),
+        ),
         ("faults", if s.faults.is_empty() { "none".into() } else { s.faults.join("; ") }),
     ];
     let mut out = String::new();

@@ -12,4 +12,5 @@ pub mod keys;
 pub mod robot;
 pub mod runtime;
 pub mod session;
+pub mod stall;
 pub mod wire;

@@ -15,6 +15,7 @@ use crate::clock::{follow_master, serve_time, true_now_us, MasterTime, NodeClock
 use crate::impair::{Channel, Impairment};
 use crate::keys;
 use crate::robot::{DriveSpec, RobotDrive};
+use crate::stall::StallWatch;
 use crate::wire;
 use mprd_common::align::{AlignLimits, AlignPlan};
 use mprd_common::clock::ClockEstimator;
@@ -125,6 +126,9 @@ struct Counters {
     missing: u64,
     underruns: u64,
     bus_load_max: Option<f64>,
+    stall_max_us: u64,
+    stalls: u64,
+    cycle_late_max_us: u64,
 }
 
 struct Inner {
@@ -169,6 +173,8 @@ struct Node {
     command_space: StdMutex<Option<CommandSpace>>,
     /// Cycles whose ξ_m had to be reconfigured.
     reconfigured: std::sync::atomic::AtomicU64,
+    /// The watch on this process's scheduling (`None` if its thread could not be started).
+    stall: Option<Arc<StallWatch>>,
 }
 
 fn lock<T>(m: &StdMutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -210,6 +216,9 @@ impl Node {
             pt_underruns: i.counters.underruns,
             reconfigured: self.reconfigured.load(Ordering::SeqCst),
             bus_load_max: i.counters.bus_load_max,
+            stall_max_us: i.counters.stall_max_us,
+            stalls: i.counters.stalls,
+            cycle_late_max_us: i.counters.cycle_late_max_us,
             began_true_us: i.began_true_us,
             wheels: i.last.clone(),
             faults: i.drive_faults.iter().chain(&i.faults).cloned().collect(),
@@ -313,6 +322,10 @@ impl Node {
                 i.start_k = None;
                 i.counters = Counters::default();
                 drop(i);
+                // Stalls count from the settings of this drive on.
+                if let Some(w) = &self.stall {
+                    w.take_longest();
+                }
                 // Commands of an earlier drive must not be taken for this one's.
                 *lock(&self.consumed) = None;
                 *lock(&self.ring) = [None; RING];
@@ -602,6 +615,7 @@ impl Node {
             };
             let Some(at) = at else { break };
             tokio::time::sleep_until(at).await;
+            let woke_late_us = tokio::time::Instant::now().saturating_duration_since(at).as_micros() as u64;
             // The command for this cycle.
             let command = match self.cfg.role {
                 Role::Master => self.planned(k),
@@ -674,6 +688,17 @@ impl Node {
                 let mut i = lock(&self.inner);
                 i.counters.cycles += 1;
                 i.counters.underruns += step.underruns;
+                i.counters.cycle_late_max_us = i.counters.cycle_late_max_us.max(woke_late_us);
+                let held_us = self.stall.as_ref().map_or(0, |w| w.take_longest());
+                i.counters.stall_max_us = i.counters.stall_max_us.max(held_us);
+                if held_us > cycle.as_micros() as u64 {
+                    i.counters.stalls += 1;
+                    tracing::warn!(
+                        "{}: cycle {k}: this process was not run for {:.1} ms (operating system)",
+                        self.cfg.robot,
+                        held_us as f64 / 1000.0
+                    );
+                }
                 RobotState {
                     robot: self.cfg.robot.clone(),
                     k,
@@ -855,6 +880,13 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         teleop: StdMutex::new(None),
         command_space: StdMutex::new(None),
         reconfigured: std::sync::atomic::AtomicU64::new(0),
+        stall: match StallWatch::spawn() {
+            Ok(w) => Some(w),
+            Err(e) => {
+                tracing::warn!("no stall watch (cannot start its thread: {e}); stalls go unreported");
+                None
+            }
+        },
         cfg,
     });
     let _token = session.liveliness().declare_token(keys::alive(&fleet, &robot)).await.map_err(zerr)?;

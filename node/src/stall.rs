@@ -1,0 +1,61 @@
+//! A watch on the node's own process: a thread that wakes every [`PERIOD`] and records by how
+//! much it woke late. When the operating system (or a hypervisor) does not run the process for a
+//! while, every thread of it stops, this one included, and the gap shows the stall — without
+//! anything in the cycle loop to measure it, which is what the stall delays.
+//!
+//! A node held longer than its drives' table lead underruns them, and a slave held longer than
+//! the master's lookahead receives commands late: the cycle loop reads the longest gap once per
+//! cycle ([`StallWatch::take_longest`]) so that such effects can be told apart from faults of
+//! mprd's own (reported in the node's status, and by the drive's summary).
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// How often the watch thread wakes.
+pub const PERIOD: Duration = Duration::from_millis(2);
+
+/// The longest scheduling gap of this process since it was last taken.
+#[derive(Debug, Default)]
+pub struct StallWatch {
+    longest_us: AtomicU64,
+}
+
+impl StallWatch {
+    /// Starts the watch thread of this process (it runs as long as the process does).
+    pub fn spawn() -> std::io::Result<Arc<StallWatch>> {
+        let watch = Arc::new(StallWatch::default());
+        let w = watch.clone();
+        std::thread::Builder::new().name("mprd-stall-watch".into()).spawn(move || loop {
+            let before = Instant::now();
+            std::thread::sleep(PERIOD);
+            w.note(before.elapsed().saturating_sub(PERIOD));
+        })?;
+        Ok(watch)
+    }
+
+    /// Records a gap (the time the watch thread woke after it was due).
+    pub fn note(&self, gap: Duration) {
+        self.longest_us.fetch_max(gap.as_micros().min(u64::MAX as u128) as u64, Ordering::Relaxed);
+    }
+
+    /// The longest gap (µs) since the previous call, and starts a new interval.
+    pub fn take_longest(&self) -> u64 {
+        self.longest_us.swap(0, Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_longest_gap_is_taken_once() {
+        let w = StallWatch::default();
+        w.note(Duration::from_micros(300));
+        w.note(Duration::from_millis(70));
+        w.note(Duration::from_micros(100));
+        assert_eq!(w.take_longest(), 70_000);
+        assert_eq!(w.take_longest(), 0);
+    }
+}
