@@ -122,6 +122,19 @@ impl Node {
     pub fn running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))
     }
+
+    /// Holds the process for `d` (SIGSTOP, then SIGCONT), as a machine that stops running it
+    /// would: every thread stops, the simulated drives inside it included.
+    pub fn hold(&self, d: std::time::Duration) {
+        let Ok(pid) = libc::pid_t::try_from(self.child.id()) else { panic!("pid {} out of range", self.child.id()) };
+        // SAFETY: kill(2) with a pid this test started and still owns (not yet waited for).
+        let stopped = unsafe { libc::kill(pid, libc::SIGSTOP) };
+        assert_eq!(stopped, 0, "cannot stop {}", self.name);
+        std::thread::sleep(d);
+        // SAFETY: as above.
+        let resumed = unsafe { libc::kill(pid, libc::SIGCONT) };
+        assert_eq!(resumed, 0, "cannot resume {}", self.name);
+    }
 }
 
 impl Drop for Node {
@@ -130,7 +143,7 @@ impl Drop for Node {
     }
 }
 
-/// A TCP port for a test's Zenoh listener, different per test process and `salt`.
+/// A TCP port for a test's Zenoh listener, different per test process and `salt` (below 40).
 pub fn port(salt: u16) -> u16 {
-    20_000 + ((std::process::id() % 2000) as u16) * 8 + salt
+    20_000 + ((std::process::id() % 1000) as u16) * 40 + salt % 40
 }

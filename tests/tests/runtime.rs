@@ -103,23 +103,51 @@ fn sequence_with(f: &Fleet, settings: &str, steps: &[&str]) {
     }
 }
 
-#[test]
-fn master_and_two_slaves_drive_in_step() {
-    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let f = start_fleet(1);
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    // The drive: 250 cycles after 30 align cycles, then the run-out. Asking for status starts a
-    // process; do not load the two cores while the fleet drives.
-    std::thread::sleep(Duration::from_millis(3500));
+/// The simulated drives run inside the node processes: when the machine does not run a process
+/// for a while, its "hardware" stops too, which real drives never do. A drive during which a
+/// node's process was held for this long (two cycles; normally 3–8 ms here) measured the
+/// machine, not mprd, and is run again.
+const STALL_LIMIT_US: u64 = 20_000;
+
+/// Starts a fleet (port `salt`), runs the sequence with `settings`, and `drive` to the end of
+/// the drive, which returns the final statuses; on a fresh fleet again while the machine held a
+/// node's process for [`STALL_LIMIT_US`] or more (three runs at most; the last is judged
+/// whatever happened).
+fn unstalled_drive(salt: u16, settings: &str, drive: impl Fn(&Fleet) -> Vec<Value>) -> (Fleet, Vec<Value>) {
+    let mut attempt = 0;
+    loop {
+        let f = start_fleet(salt + 10 * attempt);
+        sequence_with(&f, settings, &["settings", "init", "reference", "align", "start"]);
+        let statuses = drive(&f);
+        let held = statuses.iter().filter_map(|s| s["stall_max_us"].as_u64()).max().unwrap_or(0);
+        if held < STALL_LIMIT_US || attempt == 2 {
+            return (f, statuses);
+        }
+        eprintln!("the machine held a node's process for {} ms (run {}): running it again", held / 1000, attempt + 1);
+        attempt += 1;
+    }
+}
+
+/// Waits until every robot has stopped (the drive and its run-out ended) and returns the statuses.
+fn until_stopped(f: &Fleet, first_look: Duration) -> Vec<Value> {
+    // Asking for status starts a process; do not load the two cores while the fleet drives.
+    std::thread::sleep(first_look);
     let deadline = Instant::now() + Duration::from_secs(30);
-    let statuses = loop {
+    loop {
         let s = status(&f.endpoint);
         if s.iter().all(|r| r["state"] == "stopped") {
-            break s;
+            return s;
         }
         assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
         std::thread::sleep(Duration::from_millis(1000));
-    };
+    }
+}
+
+#[test]
+fn master_and_two_slaves_drive_in_step() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // The drive: 250 cycles after 30 align cycles, then the run-out.
+    let (f, statuses) = unstalled_drive(1, "drive-short.toml", |f| until_stopped(f, Duration::from_millis(3500)));
     assert_eq!(statuses.len(), 3);
     for s in &statuses {
         assert_eq!(s["late"], 0, "late commands at {}: {s}", s["robot"]);
@@ -204,20 +232,9 @@ fn a_slave_that_dies_stops_the_formation() {
 #[test]
 fn the_formation_tracks_a_planned_path() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let f = start_fleet(5);
-    sequence_with(&f, "drive-path.toml", &["settings", "init", "reference", "align", "start"]);
     // s-curve.toml: 2.05 m at 0.3 m/s with 0.3 m/s² ramps ≈ 7.8 s.
-    std::thread::sleep(Duration::from_secs(9));
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let s = status(&f.endpoint);
-        if s.iter().all(|r| r["state"] == "stopped") {
-            assert!(s.iter().all(|r| r["late"] == 0), "{s:?}");
-            break;
-        }
-        assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
-        std::thread::sleep(Duration::from_millis(1000));
-    }
+    let (f, s) = unstalled_drive(5, "drive-path.toml", |f| until_stopped(f, Duration::from_secs(9)));
+    assert!(s.iter().all(|r| r["late"] == 0), "{s:?}");
     let out = std::env::temp_dir().join(format!("mprd-runtime-path-{}.json", std::process::id()));
     let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
     assert!(ok, "{text}");
@@ -246,12 +263,12 @@ fn the_formation_tracks_a_planned_path() {
 #[test]
 fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let f = start_fleet(7);
-    sequence_with(&f, "teleop.toml", &["settings", "init", "reference", "align", "start"]);
-    let script = example("teleop-script.txt").display().to_string();
-    let (ok, text) = host(&["teleop", "--fleet", "trio", "--connect", &f.endpoint, "--script", &script]);
-    assert!(ok, "teleop failed:\n{text}");
-    let s = status(&f.endpoint);
+    let (f, s) = unstalled_drive(7, "teleop.toml", |f| {
+        let script = example("teleop-script.txt").display().to_string();
+        let (ok, text) = host(&["teleop", "--fleet", "trio", "--connect", &f.endpoint, "--script", &script]);
+        assert!(ok, "teleop failed:\n{text}");
+        status(&f.endpoint)
+    });
     assert!(s.iter().all(|r| r["state"] == "stopped" && r["late"] == 0), "{s:?}");
     let out = std::env::temp_dir().join(format!("mprd-runtime-teleop-{}.json", std::process::id()));
     let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
@@ -274,4 +291,55 @@ fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
     let pose = &last["pose"];
     let (x, theta) = (pose[0].as_f64().unwrap_or(0.0), pose[2].as_f64().unwrap_or(0.0));
     assert!(x > 0.25 && theta > 0.3, "moved to x = {x} m, θ = {theta} rad");
+}
+
+#[test]
+fn a_held_slave_reports_the_stall_and_the_drive_completes() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(9);
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !status(&f.endpoint).iter().all(|r| r["state"] == "driving") {
+        assert!(Instant::now() < deadline, "the formation never started driving");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // Thirty cycles of 10 ms: longer than the drives' table lead and the master's lookahead.
+    f.nodes[2].hold(Duration::from_millis(300));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let statuses = loop {
+        let s = status(&f.endpoint);
+        if s.iter().all(|r| r["state"] == "stopped") {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("no rear: {statuses:?}"));
+    eprintln!("the held slave: {rear}");
+    let n = |key: &str| rear[key].as_u64().unwrap_or_else(|| panic!("no number '{key}': {rear}"));
+    // The slave measured its own stall and names what it did to the drives and the commands.
+    assert!(n("stall_max_us") >= 280_000, "{rear}");
+    assert!(n("stalls") >= 1, "{rear}");
+    assert!(n("cycle_late_max_us") >= 200_000, "{rear}");
+    assert!(n("pt_underruns") > 0, "{rear}");
+    assert!(
+        rear["faults"]
+            .as_array()
+            .is_some_and(|f| f.iter().any(|f| f.as_str().is_some_and(|f| f.contains("PT underrun")))),
+        "{rear}"
+    );
+    // Its drives underran for the rows of the stall only (four axes, thirty rows and the lead),
+    // not on: the driver found the table's lap again.
+    assert!(n("pt_underruns") <= 4 * 40, "{rear}");
+    // The drive ran to its end, and every cycle is recorded, in order.
+    let out = std::env::temp_dir().join(format!("mprd-runtime-held-{}.json", std::process::id()));
+    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
+    assert!(ok, "{text}");
+    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
+    let _ = std::fs::remove_file(&out);
+    let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
+    let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
+    assert_eq!(cycles.len() as u64, master["cycles"].as_u64().unwrap_or(0), "one record per cycle");
+    assert!(cycles.iter().enumerate().all(|(i, c)| c["k"].as_u64() == Some(i as u64)));
+    assert!(cycles.last().is_some_and(|c| c["xi_m"] == serde_json::json!([0.0, 0.0, 0.0])), "the drive ends standing");
 }

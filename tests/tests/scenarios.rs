@@ -5,6 +5,12 @@
 //! builds, tracking stays below 0.6 mm RMS and 1.3 mm max and formations mostly within 1.5 mm;
 //! the bounds leave room for a busier CI machine and its stalls while still failing on a lagging
 //! heading (the predecessor's law misses the 1.5 m eye-catcher path by 40–70 mm).
+//!
+//! The simulated drives run inside the node processes: when the machine does not run a process
+//! for a while, its "hardware" stops too, which real drives never do. Every node watches for that
+//! (`mprd_node::stall`), and a drive during which a process was held for two cycles or more is
+//! run again (three runs at most; the last is judged whatever happened): such a run measured the
+//! machine, not mprd. Here processes are held for 3–8 ms normally.
 
 use mprd_tests::{binary, run, workspace_root};
 use serde_json::Value;
@@ -25,9 +31,24 @@ fn scenario(name: &str) -> PathBuf {
     workspace_root().join("deploy").join("scenarios").join("ci").join(name)
 }
 
-/// Launches `name` (with `tracking`, if given) and returns summary.json and the output directory.
+/// Launches `name` (with `tracking`, if given) and returns summary.json and the output directory;
+/// again if the machine held a node's process for two cycles or more.
 fn launch(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let mut attempt = 1;
+    loop {
+        let (summary, out) = launch_once(name, tracking);
+        let held = f(&summary, "process_stall_max_ms");
+        if held < 2.0 * f(&summary, "cycle_ms") || attempt == 3 {
+            return (summary, out);
+        }
+        eprintln!("{name}: the machine held a node's process for {held:.0} ms (run {attempt}): running it again");
+        attempt += 1;
+    }
+}
+
+/// One launch of `name`.
+fn launch_once(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
     // The node binaries must exist next to mprd-host.
     let _ = binary("mprd-master");
     let out = std::env::temp_dir().join(format!(
