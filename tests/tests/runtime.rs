@@ -143,6 +143,16 @@ fn until_stopped(f: &Fleet, first_look: Duration) -> Vec<Value> {
     }
 }
 
+/// The master's recording of the drive (`mprd-host data`), as JSON.
+fn drive_data(f: &Fleet, name: &str) -> Value {
+    let out = std::env::temp_dir().join(format!("mprd-runtime-{name}-{}.json", std::process::id()));
+    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
+    assert!(ok, "{text}");
+    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
+    let _ = std::fs::remove_file(&out);
+    data
+}
+
 #[test]
 fn master_and_two_slaves_drive_in_step() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
@@ -170,10 +180,7 @@ fn master_and_two_slaves_drive_in_step() {
     assert!(skew <= 1000.0, "start skew {skew} µs");
 
     // The recorded data has every cycle, in order, with the robots' states.
-    let out = std::env::temp_dir().join(format!("mprd-runtime-data-{}.json", std::process::id()));
-    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
-    assert!(ok, "{text}");
-    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
+    let data = drive_data(&f, "data");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master_cycles = statuses[0]["cycles"].as_u64().unwrap_or(0) as usize;
     assert_eq!(cycles.len(), master_cycles, "one record per cycle");
@@ -186,7 +193,6 @@ fn master_and_two_slaves_drive_in_step() {
     let last = &cycles[cycles.len() - 1]["pose"];
     assert!(last[0].as_f64().unwrap_or(0.0) > 0.3, "pose {last}");
     assert!(last[2].as_f64().unwrap_or(0.0) > 0.2, "pose {last}");
-    let _ = std::fs::remove_file(&out);
 
     // The status queryables answer directly, as JSON (the host reaches those of the peers it
     // is linked to — here certainly the master's; through a zenohd router, all).
@@ -235,11 +241,7 @@ fn the_formation_tracks_a_planned_path() {
     // s-curve.toml: 2.05 m at 0.3 m/s with 0.3 m/s² ramps ≈ 7.8 s.
     let (f, s) = unstalled_drive(5, "drive-path.toml", |f| until_stopped(f, Duration::from_secs(9)));
     assert!(s.iter().all(|r| r["late"] == 0), "{s:?}");
-    let out = std::env::temp_dir().join(format!("mprd-runtime-path-{}.json", std::process::id()));
-    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
-    assert!(ok, "{text}");
-    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
-    let _ = std::fs::remove_file(&out);
+    let data = drive_data(&f, "path");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let end = &cycles[cycles.len() - 1]["pose"];
     let (x, y, theta) =
@@ -270,11 +272,7 @@ fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
         status(&f.endpoint)
     });
     assert!(s.iter().all(|r| r["state"] == "stopped" && r["late"] == 0), "{s:?}");
-    let out = std::env::temp_dir().join(format!("mprd-runtime-teleop-{}.json", std::process::id()));
-    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
-    assert!(ok, "{text}");
-    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
-    let _ = std::fs::remove_file(&out);
+    let data = drive_data(&f, "teleop");
     let drive: Vec<&Value> =
         data["cycles"].as_array().map(|c| c.iter().filter(|r| r["align"] == false).collect()).unwrap_or_default();
     let xi = |r: &Value, i: usize| r["xi_m"][i].as_f64().unwrap_or(f64::NAN);
@@ -332,11 +330,7 @@ fn a_held_slave_reports_the_stall_and_the_drive_completes() {
     // not on: the driver found the table's lap again.
     assert!(n("pt_underruns") <= 4 * 40, "{rear}");
     // The drive ran to its end, and every cycle is recorded, in order.
-    let out = std::env::temp_dir().join(format!("mprd-runtime-held-{}.json", std::process::id()));
-    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
-    assert!(ok, "{text}");
-    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
-    let _ = std::fs::remove_file(&out);
+    let data = drive_data(&f, "held");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
     assert_eq!(cycles.len() as u64, master["cycles"].as_u64().unwrap_or(0), "one record per cycle");
