@@ -114,6 +114,10 @@ pub struct Settings {
     pub plan: Option<PlanSettings>,
     /// Teleoperation instead of a path or trajectory: ξ_m comes from [`TeleopCommand`]s.
     pub teleop: Option<TeleopSettings>,
+    /// The master stops the formation when a robot has lost more than this many cycles of
+    /// motion in the drive (its drives held or replayed table rows, e.g. because its node was not
+    /// run in time): it no longer stands where the formation needs it. 0: never.
+    pub max_rows_behind: u32,
 }
 
 /// Limits of a teleoperated drive (SPEC §7 "gamepad" mode).
@@ -293,6 +297,8 @@ pub struct RobotState {
     pub wheels: Vec<WheelSample>,
     /// Odometry twist (own frame) from the measured wheels.
     pub odometry_twist: [f64; 3],
+    /// Cycles of motion this robot has lost in the drive so far (see `Settings::max_rows_behind`).
+    pub rows_behind: u64,
 }
 
 /// The status a node serves as JSON on its status queryable.
@@ -321,6 +327,8 @@ pub struct Status {
     pub missing: u64,
     /// Underruns of the drives' position tables.
     pub pt_underruns: u64,
+    /// Cycles of motion the robot lost to them (the most rows of any one axis, summed over cycles).
+    pub rows_behind: u64,
     /// Cycles whose ξ_m the master had to reconfigure onto B_m (master only).
     pub reconfigured: u64,
     /// Largest CAN bus load (busy fraction) over ten-cycle windows of this drive; `None` where

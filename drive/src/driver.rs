@@ -183,6 +183,9 @@ pub struct CycleReport {
     pub wrote: bool,
     /// Rows the drives read that were not (yet) written, summed over all axes, this cycle.
     pub underruns: u64,
+    /// The most such rows of any one axis this cycle: the cycles of motion the robot lost (its
+    /// wheels held or replayed old rows instead of following the commands).
+    pub rows_lost: u64,
     /// Whether position was held (setpoints missing or an underrun).
     pub held: bool,
 }
@@ -646,6 +649,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             if let Some(deadline) = self.deadline_us(c.steer.consumed + 1 + self.cfg.lead_rows) {
                 if done_us > deadline {
                     report.underruns += 1;
+                    report.rows_lost = report.rows_lost.max(1);
                     report.held = true;
                     self.bus.report(DriveFault::Underrun { node: c.steer.node, missing_rows: 1 });
                 }
@@ -695,6 +699,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             None => td_nominal,
         };
         let mut underruns = 0;
+        let mut rows_lost = 0;
         // The rows a drive has read by now, from the time since the armed begin (its clock is
         // locked to master time): the read pointer alone cannot tell laps of the table apart, and
         // a writer held for a lap or more would otherwise count whole laps too few.
@@ -725,14 +730,16 @@ impl<B: CanBus> WheelCellDriver<B> {
                     axis.last_head = Some(t.head);
                 }
                 if axis.consumed > axis.written {
-                    underruns += axis.consumed - axis.written;
                     let missing_rows = axis.consumed - axis.written;
+                    underruns += missing_rows;
+                    rows_lost = rows_lost.max(missing_rows);
                     self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
                 } else if axis.consumed > axis.setpoint_row {
                     // The drive reached guard copies: it held position for those rows because the
                     // writer was late (no old row was replayed, but the axis stood still).
                     let missing_rows = axis.consumed - axis.setpoint_row;
                     underruns += missing_rows;
+                    rows_lost = rows_lost.max(missing_rows);
                     self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
                     axis.setpoint_row = axis.consumed;
                 }
@@ -762,7 +769,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 None => 0.0,
             };
         }
-        Ok(CycleReport { sync_at, wrote: false, underruns, held: underruns > 0 })
+        Ok(CycleReport { sync_at, wrote: false, underruns, rows_lost, held: underruns > 0 })
     }
 
     /// Motor on (true) or off (false) for every axis.

@@ -71,6 +71,14 @@ pub struct RawSettings {
     initial_heading: Option<f64>,
     /// A teleoperated drive instead of segments or a path.
     teleop: Option<RawTeleop>,
+    /// Stop the formation when a robot has lost more cycles of motion than this (0: never).
+    #[serde(default = "default_rows_behind")]
+    max_rows_behind: u32,
+}
+
+/// Five cycles: 30 mm of formation error at 0.3 m/s and T_d = 20 ms.
+fn default_rows_behind() -> u32 {
+    5
 }
 
 /// `teleop = { max = [vx, vy, ω], accel = [ax, ay, α], timeout_ms = 500 }`.
@@ -182,6 +190,7 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         trajectory,
         plan,
         teleop,
+        max_rows_behind: raw.max_rows_behind,
     })
 }
 

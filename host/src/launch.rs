@@ -432,6 +432,7 @@ mod tests {
             late: 0,
             missing: 0,
             pt_underruns: 0,
+            rows_behind: 0,
             reconfigured: 0,
             bus_load_max: None,
             stall_max_us: 0,

@@ -410,6 +410,7 @@ mod tests {
                 t_us: k * 10_000,
                 xi: [v, 0.0, 0.0],
                 held: false,
+                rows_behind: 0,
                 wheels: vec![WheelSample {
                     id: 1,
                     beta_set: 0.1,

@@ -58,6 +58,8 @@ macro_rules! driver {
 pub struct Step {
     /// Rows the drives read before they were written.
     pub underruns: u64,
+    /// Cycles of motion the robot lost this cycle (the most rows any one axis held or replayed).
+    pub rows_lost: u64,
     /// Odometry twist of the robot (own frame).
     pub odometry: Twist,
 }
@@ -238,7 +240,7 @@ impl RobotDrive {
             }
         }
         let odometry = forward(&self.model.wheels, &self.measured).map(|e| e.twist).unwrap_or(Twist::ZERO);
-        Ok(Step { underruns: r.underruns, odometry })
+        Ok(Step { underruns: r.underruns, rows_lost: r.rows_lost, odometry })
     }
 
     /// The wheel samples of the last cycle.

@@ -129,6 +129,7 @@ struct Counters {
     stall_max_us: u64,
     stalls: u64,
     cycle_late_max_us: u64,
+    rows_behind: u64,
 }
 
 struct Inner {
@@ -175,6 +176,18 @@ struct Node {
     reconfigured: std::sync::atomic::AtomicU64,
     /// The watch on this process's scheduling (`None` if its thread could not be started).
     stall: Option<Arc<StallWatch>>,
+    /// Why the master must stop the formation (handled by one task; see [`Halt`]).
+    halt: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<Halt>>,
+    /// Whether this drive's formation has been stopped for a robot that fell behind.
+    halted_behind: AtomicBool,
+}
+
+/// Why the master stops a moving formation.
+enum Halt {
+    /// The robot's node left (its liveliness token went away).
+    Left(String),
+    /// The robot lost this many cycles of motion (more than `Settings::max_rows_behind`).
+    Behind(String, u64),
 }
 
 fn lock<T>(m: &StdMutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -214,6 +227,7 @@ impl Node {
             late: i.counters.late,
             missing: i.counters.missing,
             pt_underruns: i.counters.underruns,
+            rows_behind: i.counters.rows_behind,
             reconfigured: self.reconfigured.load(Ordering::SeqCst),
             bus_load_max: i.counters.bus_load_max,
             stall_max_us: i.counters.stall_max_us,
@@ -326,6 +340,7 @@ impl Node {
                 if let Some(w) = &self.stall {
                     w.take_longest();
                 }
+                self.halted_behind.store(false, Ordering::SeqCst);
                 // Commands of an earlier drive must not be taken for this one's.
                 *lock(&self.consumed) = None;
                 *lock(&self.ring) = [None; RING];
@@ -688,6 +703,7 @@ impl Node {
                 let mut i = lock(&self.inner);
                 i.counters.cycles += 1;
                 i.counters.underruns += step.underruns;
+                i.counters.rows_behind += step.rows_lost;
                 i.counters.cycle_late_max_us = i.counters.cycle_late_max_us.max(woke_late_us);
                 let held_us = self.stall.as_ref().map_or(0, |w| w.take_longest());
                 i.counters.stall_max_us = i.counters.stall_max_us.max(held_us);
@@ -707,6 +723,7 @@ impl Node {
                     held: command.is_none(),
                     wheels: i.last.clone(),
                     odometry_twist: arr(step.odometry),
+                    rows_behind: i.counters.rows_behind,
                 }
             };
             if let Some(p) = &state_pub {
@@ -740,6 +757,12 @@ impl Node {
     }
 
     fn record_state(&self, s: RobotState) {
+        let limit = lock(&self.inner).settings.as_ref().map_or(0, |st| st.max_rows_behind) as u64;
+        if limit > 0 && s.rows_behind > limit && !self.halted_behind.swap(true, Ordering::SeqCst) {
+            if let Some(tx) = self.halt.get() {
+                let _ = tx.send(Halt::Behind(s.robot.clone(), s.rows_behind));
+            }
+        }
         {
             let mut r = lock(&self.recorder);
             let k = s.k;
@@ -880,6 +903,8 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         teleop: StdMutex::new(None),
         command_space: StdMutex::new(None),
         reconfigured: std::sync::atomic::AtomicU64::new(0),
+        halt: std::sync::OnceLock::new(),
+        halted_behind: AtomicBool::new(false),
         stall: match StallWatch::spawn() {
             Ok(w) => Some(w),
             Err(e) => {
@@ -983,7 +1008,8 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
 
     // Liveliness: the master stops the formation when a slave leaves while moving; a slave stops
     // its wheels when the master leaves.
-    let (gone_tx, mut gone_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let (gone_tx, mut gone_rx) = tokio::sync::mpsc::unbounded_channel::<Halt>();
+    let _ = node.halt.set(gone_tx.clone());
     let n = node.clone();
     let _alive = session
         .liveliness()
@@ -995,7 +1021,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
                 if n.cfg.role == Role::Master {
                     n.event(format!("robot '{who}' left"));
                 }
-                let _ = gone_tx.send(who);
+                let _ = gone_tx.send(Halt::Left(who));
             } else if n.cfg.role == Role::Master && who != n.cfg.robot {
                 n.event(format!("robot '{who}' joined"));
             }
@@ -1004,22 +1030,36 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         .map_err(zerr)?;
     let n = node.clone();
     tokio::spawn(async move {
-        while let Some(who) = gone_rx.recv().await {
+        while let Some(halt) = gone_rx.recv().await {
             let state = lock(&n.inner).state;
             let moving = matches!(state, NodeState::Aligned | NodeState::Driving);
+            let (who, reason, gone) = match halt {
+                Halt::Left(who) => {
+                    let reason = format!("robot '{who}' left while {}", state.name());
+                    (who, reason, true)
+                }
+                Halt::Behind(who, rows) => {
+                    let limit = lock(&n.inner).settings.as_ref().map_or(0, |s| s.max_rows_behind);
+                    let reason = format!(
+                        "robot '{who}' fell {rows} cycles behind its commands (its drives held or replayed table \
+                         rows; at most {limit} allowed)"
+                    );
+                    (who, reason, false)
+                }
+            };
             match n.cfg.role {
                 Role::Master
                     if moving && n.cfg.fleet_def.as_ref().is_some_and(|f| f.robots.iter().any(|r| r.name == who)) =>
                 {
-                    n.event(format!("robot '{who}' left while {}: stopping the formation", state.name()));
+                    n.event(format!("{reason}: stopping the formation"));
                     let _ = n.local(&Command::Stop).await;
                     for slave in slaves(&n) {
-                        if slave != who {
+                        if !(gone && slave == who) {
                             let _ = ask(&n.session, &keys::node_command(&n.cfg.fleet, &slave), &Command::Stop).await;
                         }
                     }
                 }
-                Role::Slave if moving => {
+                Role::Slave if moving && gone => {
                     tracing::warn!("{}: lost the master ({who}): stopping", n.cfg.robot);
                     let _ = n.local(&Command::Stop).await;
                 }

@@ -92,7 +92,11 @@ fn sequence(f: &Fleet, steps: &[&str]) {
 }
 
 fn sequence_with(f: &Fleet, settings: &str, steps: &[&str]) {
-    let settings = example(settings).display().to_string();
+    sequence_with_file(f, &example(settings), steps)
+}
+
+fn sequence_with_file(f: &Fleet, settings: &std::path::Path, steps: &[&str]) {
+    let settings = settings.display().to_string();
     for step in steps {
         let (ok, text) = if *step == "settings" {
             host(&["settings", &settings, "--fleet", "trio", "--connect", &f.endpoint])
@@ -291,35 +295,40 @@ fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
     assert!(x > 0.25 && theta > 0.3, "moved to x = {x} m, θ = {theta} rad");
 }
 
-#[test]
-fn a_held_slave_reports_the_stall_and_the_drive_completes() {
-    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let f = start_fleet(9);
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+/// Waits until every robot drives, then holds the process of robot `i` (SIGSTOP) for `d`.
+fn hold_while_driving(f: &Fleet, i: usize, d: Duration) {
     let deadline = Instant::now() + Duration::from_secs(20);
     while !status(&f.endpoint).iter().all(|r| r["state"] == "driving") {
         assert!(Instant::now() < deadline, "the formation never started driving");
         std::thread::sleep(Duration::from_millis(100));
     }
+    f.nodes[i].hold(d);
+}
+
+#[test]
+fn a_held_slave_reports_the_stall_and_catches_up_or_stops_the_formation() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(9);
+    // First with the formation stop switched off: the held robot catches up and the drive ends.
+    let dir = std::env::temp_dir().join(format!("mprd-runtime-held-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let tolerant = dir.join("drive-short-tolerant.toml");
+    let short = std::fs::read_to_string(example("drive-short.toml")).expect("settings");
+    let off = short.replacen("max_rows_behind = 5", "max_rows_behind = 0", 1);
+    assert_ne!(off, short, "drive-short.toml sets max_rows_behind = 5");
+    std::fs::write(&tolerant, off).expect("write");
+    sequence_with_file(&f, &tolerant, &["settings", "init", "reference", "align", "start"]);
     // Thirty cycles of 10 ms: longer than the drives' table lead and the master's lookahead.
-    f.nodes[2].hold(Duration::from_millis(300));
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let statuses = loop {
-        let s = status(&f.endpoint);
-        if s.iter().all(|r| r["state"] == "stopped") {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
-        std::thread::sleep(Duration::from_millis(500));
-    };
+    hold_while_driving(&f, 2, Duration::from_millis(300));
+    let statuses = until_stopped(&f, Duration::from_secs(1));
     let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("no rear: {statuses:?}"));
     eprintln!("the held slave: {rear}");
     let n = |key: &str| rear[key].as_u64().unwrap_or_else(|| panic!("no number '{key}': {rear}"));
-    // The slave measured its own stall and names what it did to the drives and the commands.
+    // The slave measured its own stall and names what it did to the drives.
     assert!(n("stall_max_us") >= 280_000, "{rear}");
     assert!(n("stalls") >= 1, "{rear}");
     assert!(n("cycle_late_max_us") >= 200_000, "{rear}");
-    assert!(n("pt_underruns") > 0, "{rear}");
+    assert!(n("pt_underruns") > 0 && n("rows_behind") >= 20, "{rear}");
     assert!(
         rear["faults"]
             .as_array()
@@ -328,12 +337,29 @@ fn a_held_slave_reports_the_stall_and_the_drive_completes() {
     );
     // Its drives underran for the rows of the stall only (four axes, thirty rows and the lead),
     // not on: the driver found the table's lap again.
-    assert!(n("pt_underruns") <= 4 * 40, "{rear}");
+    assert!(n("pt_underruns") <= 4 * 40 && n("rows_behind") <= 40, "{rear}");
     // The drive ran to its end, and every cycle is recorded, in order.
     let data = drive_data(&f, "held");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
-    assert_eq!(cycles.len() as u64, master["cycles"].as_u64().unwrap_or(0), "one record per cycle");
+    let full = master["cycles"].as_u64().unwrap_or(0);
+    assert_eq!(cycles.len() as u64, full, "one record per cycle");
     assert!(cycles.iter().enumerate().all(|(i, c)| c["k"].as_u64() == Some(i as u64)));
     assert!(cycles.last().is_some_and(|c| c["xi_m"] == serde_json::json!([0.0, 0.0, 0.0])), "the drive ends standing");
+    assert!(!data["events"].to_string().contains("fell"), "{}", data["events"]);
+
+    // Then with the default limit (five cycles): the master stops the formation.
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    hold_while_driving(&f, 2, Duration::from_millis(300));
+    let statuses = until_stopped(&f, Duration::from_secs(1));
+    let data = drive_data(&f, "halted");
+    let events = data["events"].to_string();
+    eprintln!("events of the halted drive: {events}");
+    assert!(events.contains("robot 'rear' fell") && events.contains("stopping the formation"), "{events}");
+    let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
+    let stopped_at = master["cycles"].as_u64().unwrap_or(0);
+    assert!(stopped_at + 50 < full, "stopped after {stopped_at} of {full} cycles");
+    let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
+    assert_eq!(cycles.len() as u64, stopped_at, "every cycle up to the stop is recorded");
+    let _ = std::fs::remove_dir_all(&dir);
 }
