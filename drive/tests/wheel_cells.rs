@@ -4,6 +4,7 @@
 
 mod support;
 
+use mprd_common::RobotModel;
 use mprd_drive::client::{CanOpenError, DriveFault};
 use mprd_drive::driver::{DriverError, WheelCommand};
 use mprd_drive::elmo::{self, Request, Value};
@@ -40,6 +41,19 @@ async fn run(
         underruns += report.underruns;
     }
     underruns
+}
+
+/// Two wheel cells with perfect clocks, initialised and armed to start.
+async fn started() -> Rig {
+    let mut r = rig(2, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    start(&mut r).await;
+    r
+}
+
+/// Every wheel of `model` straight ahead at 10 rad/s, in every cycle.
+fn straight(model: &RobotModel) -> impl Fn(u64) -> Option<Vec<WheelCommand>> + Copy + '_ {
+    move |_| Some(model.wheels.iter().map(|w| WheelCommand { drive_angle: w.offset, omega: 10.0 }).collect())
 }
 
 fn faults(r: &mut Rig) -> Vec<DriveFault> {
@@ -128,12 +142,9 @@ async fn a_thousand_cycles_follow_with_three_cycles_lag() {
 
 #[tokio::test(start_paused = true)]
 async fn a_starved_table_is_detected_and_held() {
-    let mut r = rig(2, TD, perfect_clock);
-    r.driver.init().await.expect("init");
-    start(&mut r).await;
+    let mut r = started().await;
     let model = r.model.clone();
-    let fast =
-        |_: u64| Some(model.wheels.iter().map(|w| WheelCommand { drive_angle: w.offset, omega: 10.0 }).collect());
+    let fast = straight(&model);
     assert_eq!(run(&mut r, 0..50, fast).await, 0);
 
     // The source misses cycles: the driver holds, nothing is replayed.
@@ -343,12 +354,9 @@ async fn a_start_after_a_silent_bus_begins_on_time_and_late_wakeups_stay_on_the_
 
 #[tokio::test(start_paused = true)]
 async fn a_cycle_that_misses_its_write_is_counted_when_the_guard_row_holds() {
-    let mut r = rig(2, TD, perfect_clock);
-    r.driver.init().await.expect("init");
-    start(&mut r).await;
+    let mut r = started().await;
     let model = r.model.clone();
-    let fast =
-        |_: u64| Some(model.wheels.iter().map(|w| WheelCommand { drive_angle: w.offset, omega: 10.0 }).collect());
+    let fast = straight(&model);
     assert_eq!(run(&mut r, 0..40, fast).await, 0);
     // Cycle 40 reads but writes nothing (its process stalled): the drive meets the guard copy and
     // stands for one row. No old row is replayed, but the hold is reported.
@@ -366,12 +374,9 @@ async fn a_cycle_that_misses_its_write_is_counted_when_the_guard_row_holds() {
 
 #[tokio::test(start_paused = true)]
 async fn a_writer_held_for_laps_of_the_table_catches_up_without_a_jump() {
-    let mut r = rig(2, TD, perfect_clock);
-    r.driver.init().await.expect("init");
-    start(&mut r).await;
+    let mut r = started().await;
     let model = r.model.clone();
-    let fast =
-        |_: u64| Some(model.wheels.iter().map(|w| WheelCommand { drive_angle: w.offset, omega: 10.0 }).collect());
+    let fast = straight(&model);
     let wheel = |r: &Rig| r.axes[0].0.observe().position;
     assert_eq!(run(&mut r, 0..40, fast).await, 0);
     let a = wheel(&r);
