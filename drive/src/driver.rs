@@ -206,7 +206,10 @@ struct Axis {
     /// The value of the last row written (counts, unrounded).
     last_value: f64,
     position: i32,
-    previous_position: Option<i32>,
+    /// Master time (µs) of the SYNC at which `position` was latched.
+    position_at_us: u64,
+    /// The position before, and the master time (µs) of its SYNC.
+    previous_position: Option<(i32, u64)>,
     following_count: u32,
     following_reported: bool,
 }
@@ -224,6 +227,7 @@ impl Axis {
             history: [0.0; 16],
             last_value: 0.0,
             position: 0,
+            position_at_us: 0,
             previous_position: None,
             following_count: 0,
             following_reported: false,
@@ -253,9 +257,13 @@ pub struct WheelCellDriver<B: CanBus> {
     batch: Vec<(u8, Request)>,
     start_us: Option<u64>,
     initialised: bool,
-    /// Master time (µs) of the previous SYNC whose positions were read.
-    previous_sync_us: Option<u64>,
+    /// Consecutive cycles in which some TPDO1 missed its deadline.
+    late_actuals: u32,
 }
+
+/// Consecutive cycles a drive's actual values may miss their deadline (its rows are written on
+/// from the time-triggered schedule meanwhile) before the cycle fails naming it.
+const LATE_ACTUALS_LIMIT: u32 = 3;
 
 fn int(v: i32) -> Value {
     Value::Int(v)
@@ -295,7 +303,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             batch,
             start_us: None,
             initialised: false,
-            previous_sync_us: None,
+            late_actuals: 0,
         })
     }
 
@@ -376,7 +384,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 a.last_head = None;
                 a.last_value = 0.0;
                 a.previous_position = None;
-                self.previous_sync_us = None;
+                self.late_actuals = 0;
             }
         }
         self.initialised = true;
@@ -550,7 +558,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 a.last_value = px as f64;
                 a.history = [px as f64; 16];
                 a.previous_position = None;
-                self.previous_sync_us = None;
+                self.late_actuals = 0;
                 a.following_count = 0;
                 a.following_reported = false;
             }
@@ -673,30 +681,39 @@ impl<B: CanBus> WheelCellDriver<B> {
                 cells.iter().flat_map(|c| [c.steer.node, c.wheel.node]).filter(|&n| fresh(b, n)).count() == expected
             })
             .await?;
-        if !complete {
+        if complete {
+            self.late_actuals = 0;
+        } else {
+            // Once the table motion runs, a late answer must not stop the rows: the drives follow
+            // the time-triggered schedule, so the rows they have read are known without it. The
+            // late axes keep their last values this cycle; a drive silent for several cycles fails.
             let missing = self.nodes().find(|&n| !fresh(&self.bus, n)).unwrap_or(0);
-            return Err(CanOpenError::Timeout {
-                node: missing,
-                what: "TPDO1 after SYNC".into(),
-                timeout: self.cfg.cycle / 2,
+            self.late_actuals += 1;
+            if self.start_us.is_none() || self.late_actuals >= LATE_ACTUALS_LIMIT {
+                return Err(CanOpenError::Timeout {
+                    node: missing,
+                    what: "TPDO1 after SYNC".into(),
+                    timeout: self.cfg.cycle / 2,
+                }
+                .into());
             }
-            .into());
+            tracing::warn!(
+                "node {missing}: no TPDO1 within {:?} of the SYNC; its last values stand",
+                self.cfg.cycle / 2
+            );
         }
         // Speeds over the true interval between the two SYNCs whose positions were latched (in
         // master time, to which the drives' clocks are locked), not over the nominal T_d: the
         // node's cycle wakes with jitter, and robots must agree on what a speed means.
         let td_nominal = self.cfg.cycle.as_secs_f64();
         let now_us = self.bus.micros_at(sync_at);
-        let td = match self.previous_sync_us.replace(now_us) {
-            Some(prev) => {
-                let dt = now_us.saturating_sub(prev) as f64 * 1e-6;
-                if (0.25 * td_nominal..=4.0 * td_nominal).contains(&dt) {
-                    dt
-                } else {
-                    td_nominal
-                }
+        let interval = |since_us: u64| {
+            let dt = now_us.saturating_sub(since_us) as f64 * 1e-6;
+            if (0.25 * td_nominal..=4.0 * td_nominal).contains(&dt) {
+                dt
+            } else {
+                td_nominal
             }
-            None => td_nominal,
         };
         let mut underruns = 0;
         let mut rows_lost = 0;
@@ -707,9 +724,21 @@ impl<B: CanBus> WheelCellDriver<B> {
         let rows_by_time = self.start_us.map(|s| ROWS_AT_BEGIN + now_us.saturating_sub(s) / cycle_us);
         for (cell, actual) in self.cells.iter_mut().zip(self.actual.iter_mut()) {
             for axis in [&mut cell.steer, &mut cell.wheel] {
-                let Some((t, _)) = self.bus.node(axis.node).tpdo1 else { continue };
-                axis.previous_position = Some(axis.position);
+                let Some((t, at)) = self.bus.node(axis.node).tpdo1 else { continue };
+                if at < sync_at {
+                    // Late: the rows it has read follow from the schedule (the head it would
+                    // have reported goes with them, so that the next answer is counted from there).
+                    if let (Some(by_time), Some(_)) = (rows_by_time, axis.last_head) {
+                        if by_time > axis.consumed {
+                            axis.consumed = by_time;
+                            axis.last_head = Some((by_time % TABLE_ROWS + 1) as u16);
+                        }
+                    }
+                    continue;
+                }
+                axis.previous_position = Some((axis.position, axis.position_at_us));
                 axis.position = t.position;
+                axis.position_at_us = now_us;
                 match axis.last_head {
                     Some(last) => {
                         axis.consumed += (t.head as i64 - last as i64).rem_euclid(TABLE_ROWS as i64) as u64;
@@ -764,10 +793,13 @@ impl<B: CanBus> WheelCellDriver<B> {
             actual.drive_angle = cell.steer.position as f64 / k_s;
             actual.beta = actual.drive_angle - cell.offset;
             actual.wheel_angle = cell.wheel.position as f64 / k_w;
-            actual.omega = match cell.wheel.previous_position {
-                Some(p) => cell.wheel.position.wrapping_sub(p) as f64 / k_w / td,
-                None => 0.0,
-            };
+            // Only from a fresh position (a late one keeps the last speed).
+            if cell.wheel.position_at_us == now_us {
+                actual.omega = match cell.wheel.previous_position {
+                    Some((p, at)) => cell.wheel.position.wrapping_sub(p) as f64 / k_w / interval(at),
+                    None => 0.0,
+                };
+            }
         }
         Ok(CycleReport { sync_at, wrote: false, underruns, rows_lost, held: underruns > 0 })
     }

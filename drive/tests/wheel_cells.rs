@@ -9,6 +9,7 @@ use mprd_drive::client::{CanOpenError, DriveFault};
 use mprd_drive::driver::{DriverError, WheelCommand};
 use mprd_drive::elmo::{self, Request, Value};
 use mprd_drive::sim::SimFault;
+use mprd_drive::virtual_bus::{FaultAction, FaultRule};
 use std::time::Duration;
 use support::{perfect_clock, profile, rig, steer_counts_per_rad, Rig};
 use tokio::time::Instant;
@@ -408,4 +409,41 @@ async fn a_writer_held_for_laps_of_the_table_catches_up_without_a_jump() {
         (after - expected).abs() < 0.05 * expected,
         "{cycles:.1} cycles turned the wheel {after} counts, not {expected}"
     );
+}
+
+#[tokio::test(start_paused = true)]
+async fn late_actual_values_do_not_stop_the_rows_and_a_silent_drive_fails() {
+    let mut r = started().await;
+    let model = r.model.clone();
+    let fast = straight(&model);
+    assert_eq!(run(&mut r, 0..40, fast).await, 0);
+    // (The steering axes swing to the wheels' offsets first, past the following limit.)
+    faults(&mut r);
+    assert_eq!(run(&mut r, 40..60, fast).await, 0);
+    assert!(faults(&mut r).is_empty());
+    let tpdo1 = |n: u16| mprd_drive::canopen::TPDO1_BASE + n;
+    let lose = |count: u32| FaultRule {
+        ids: tpdo1(2)..=tpdo1(2),
+        action: FaultAction::Drop,
+        probability: 1.0,
+        remaining: Some(count),
+    };
+    // Two cycles without node 2's actual values: the rows go on from the schedule, nothing is
+    // held, counted or replayed.
+    r.bus.add_fault(lose(2));
+    assert_eq!(run(&mut r, 60..100, fast).await, 0);
+    let f = faults(&mut r);
+    assert!(f.is_empty(), "{f:?}");
+    for (d, s) in &r.axes {
+        assert_eq!(d.observe().stale_rows + s.observe().stale_rows, 0);
+    }
+    // A drive silent for three cycles fails the cycle, naming it.
+    r.bus.clear_faults();
+    r.bus.add_fault(lose(3));
+    let mut result = Ok(0);
+    for k in 100..103 {
+        tokio::time::sleep_until(r.driver.cycle_instant(k).expect("armed")).await;
+        result = r.driver.cycle(fast(k).as_deref()).await.map(|c| c.underruns);
+    }
+    assert!(matches!(result, Err(DriverError::CanOpen(CanOpenError::Timeout { node: 2, .. }))), "{result:?}");
 }

@@ -411,6 +411,14 @@ pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<S
         out.display()
     );
     outcome?;
+    let planned = scenario.settings.drive_cycles();
+    if summary.cycles < planned {
+        bail!(
+            "the drive ended after {} of its {planned} cycles (the report has what was recorded): {}",
+            summary.cycles,
+            if summary.events.is_empty() { "no event recorded".to_string() } else { summary.events.join("; ") }
+        );
+    }
     Ok(summary)
 }
 

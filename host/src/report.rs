@@ -380,6 +380,7 @@ pub fn table(s: &Summary) -> String {
             ),
         ),
         ("faults", if s.faults.is_empty() { "none".into() } else { s.faults.join("; ") }),
+        ("events", if s.events.is_empty() { "none".into() } else { s.events.join("; ") }),
     ];
     let mut out = String::new();
     for (k, v) in rows {

@@ -32,23 +32,29 @@ fn scenario(name: &str) -> PathBuf {
 }
 
 /// Launches `name` (with `tracking`, if given) and returns summary.json and the output directory;
-/// again if the machine held a node's process for two cycles or more.
+/// again if the machine held a node's process for two cycles or more (whether or not the launch
+/// succeeded: a held robot may have made the master stop the formation).
 fn launch(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let mut attempt = 1;
     loop {
-        let (summary, out) = launch_once(name, tracking);
-        let held = f(&summary, "process_stall_max_ms");
-        if held < 2.0 * f(&summary, "cycle_ms") || attempt == 3 {
-            return (summary, out);
+        let (ok, text, summary, out) = launch_once(name, tracking);
+        let held = summary.as_ref().map_or(0.0, |s| f(s, "process_stall_max_ms"));
+        let limit = summary.as_ref().map_or(f64::INFINITY, |s| 2.0 * f(s, "cycle_ms"));
+        if held >= limit && attempt < 3 {
+            eprintln!("{name}: the machine held a node's process for {held:.0} ms (run {attempt}): running it again");
+            attempt += 1;
+            continue;
         }
-        eprintln!("{name}: the machine held a node's process for {held:.0} ms (run {attempt}): running it again");
-        attempt += 1;
+        assert!(ok, "launch {name} failed:\n{text}");
+        let summary = summary.unwrap_or_else(|| panic!("launch {name} wrote no summary.json:\n{text}"));
+        return (summary, out);
     }
 }
 
-/// One launch of `name`.
-fn launch_once(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
+/// One launch of `name`: whether it succeeded, its output, summary.json if it wrote one, and the
+/// output directory.
+fn launch_once(name: &str, tracking: Option<&str>) -> (bool, String, Option<Value>, PathBuf) {
     // The node binaries must exist next to mprd-host.
     let _ = binary("mprd-master");
     let out = std::env::temp_dir().join(format!(
@@ -66,12 +72,13 @@ fn launch_once(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
     }
     let o = run("mprd-host", &args);
     let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    assert!(o.status.success(), "launch {name} failed:\n{text}");
-    let summary: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary.json"))
-            .expect("summary is JSON");
-    eprintln!("{name} ({}): {summary}", tracking.unwrap_or("scenario's tracking"));
-    (summary, out)
+    let summary = std::fs::read_to_string(out.join("summary.json")).ok().map(|t| {
+        serde_json::from_str::<Value>(&t).unwrap_or_else(|e| panic!("summary.json of {name} is not JSON ({e}): {t}"))
+    });
+    if let Some(s) = &summary {
+        eprintln!("{name} ({}): {s}", tracking.unwrap_or("scenario's tracking"));
+    }
+    (o.status.success(), text, summary, out)
 }
 
 fn f(s: &Value, key: &str) -> f64 {
