@@ -936,6 +936,12 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
                 let consumed = *lock(&n.consumed);
                 if consumed.is_some_and(|done| c.k <= done) {
                     lock(&n.inner).counters.late += 1;
+                    let late_ms = n.time.master_now().map_or(f64::NAN, |now| (now - c.t_us as f64) / 1000.0);
+                    tracing::warn!(
+                        "{}: ξ_m of cycle {} arrived {late_ms:.1} ms after its execution time",
+                        n.cfg.robot,
+                        c.k
+                    );
                 } else {
                     lock(&n.ring)[(c.k % RING as u64) as usize] = Some(c);
                 }

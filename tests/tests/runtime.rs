@@ -164,6 +164,10 @@ fn master_and_two_slaves_drive_in_step() {
     let (f, statuses) = unstalled_drive(1, "drive-short.toml", |f| until_stopped(f, Duration::from_millis(3500)));
     assert_eq!(statuses.len(), 3);
     for s in &statuses {
+        let figures = ["late", "missing", "stall_max_us", "cycle_late_max_us"].map(|k| format!("{k} {}", s[k]));
+        eprintln!("{}: {}", s["robot"], figures.join(", "));
+    }
+    for s in &statuses {
         assert_eq!(s["late"], 0, "late commands at {}: {s}", s["robot"]);
         assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{s}");
         let u = s["clock_uncertainty_us"].as_f64().unwrap_or(f64::INFINITY);
