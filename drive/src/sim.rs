@@ -62,6 +62,8 @@ pub struct LightBarrier {
     pub at: f64,
     /// Width of the dark zone (counts).
     pub width: f64,
+    /// Counts per turn of the steering cage: the barrier comes round again every turn.
+    pub period: f64,
 }
 
 /// Configuration of a simulated axis.
@@ -367,7 +369,10 @@ impl Axis {
     }
 
     fn barrier_dark(&self) -> bool {
-        self.cfg.light_barrier.is_some_and(|b| self.x >= b.at && self.x <= b.at + b.width)
+        self.cfg.light_barrier.is_some_and(|b| {
+            let from_edge = if b.period > 0.0 { (self.x - b.at).rem_euclid(b.period) } else { self.x - b.at };
+            (0.0..=b.width).contains(&from_edge)
+        })
     }
 
     fn status(&self) -> i32 {

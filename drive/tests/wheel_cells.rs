@@ -447,3 +447,29 @@ async fn late_actual_values_do_not_stop_the_rows_and_a_silent_drive_fails() {
     }
     assert!(matches!(result, Err(DriverError::CanOpen(CanOpenError::Timeout { node: 2, .. }))), "{result:?}");
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_reference_search_held_past_the_barrier_searches_on() {
+    let mut r = rig(1, TD, perfect_clock);
+    r.driver.init().await.expect("init");
+    let k = steer_counts_per_rad(&r.model);
+    let offset = r.model.wheels[0].offset;
+    let steer = r.axes[0].1.clone();
+    {
+        let mut search = Box::pin(r.driver.reference());
+        // Searching at 0.5 rad/s, the axis meets its barrier (0.3 rad ahead, 0.02 rad wide)
+        // after about 0.6 s. The process is not run from 0.5 s to 0.8 s: the barrier passes
+        // unseen. The search covers one and a half turns of the cage and meets it again.
+        tokio::select! {
+            done = &mut search => panic!("the search ended before the barrier: {done:?}"),
+            _ = tokio::time::sleep(Duration::from_millis(500)) => {}
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        search.await.expect("referenced one turn later");
+    }
+    let o = steer.observe();
+    // Referenced on the barrier one turn on, then turned to β = 0.
+    assert!((o.reported as f64 - offset * k).abs() < 0.01 * k, "reported {} want {}", o.reported, offset * k);
+    let barrier = (0.3 + std::f64::consts::TAU) * k;
+    assert!((o.position - (barrier + offset * k)).abs() < 0.01 * k, "at {} want {}", o.position, barrier + offset * k);
+}

@@ -116,7 +116,11 @@ impl RobotDrive {
                     let mut steer = SimAxisConfig::new(s);
                     steer.clock_offset_us = -120_000.0 * (i as f64 + 1.0);
                     steer.clock_drift_ppm = -30.0;
-                    steer.light_barrier = Some(LightBarrier { at: (0.2 + 0.05 * i as f64) * k, width: 0.05 * k });
+                    steer.light_barrier = Some(LightBarrier {
+                        at: (0.2 + 0.05 * i as f64) * k,
+                        width: 0.05 * k,
+                        period: model.drive.steer_counts_per_rev,
+                    });
                     sims.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
                 }
                 let mut d = WheelCellDriver::new(bus.endpoint(), model, cfg)?;

@@ -51,7 +51,8 @@ pub fn rig(n: usize, cycle: Duration, clock: impl Fn(usize) -> (f64, f64)) -> Ri
         let mut steer = SimAxisConfig::new(w.steer_node.expect("node"));
         steer.clock_offset_us = offset;
         steer.clock_drift_ppm = drift;
-        steer.light_barrier = Some(LightBarrier { at: (0.3 + 0.7 * i as f64) * k, width: 0.02 * k });
+        steer.light_barrier =
+            Some(LightBarrier { at: (0.3 + 0.7 * i as f64) * k, width: 0.02 * k, period: std::f64::consts::TAU * k });
         axes.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
     }
     let driver = WheelCellDriver::new(bus.endpoint(), &model, DriverConfig::new(cycle)).expect("driver");
