@@ -109,7 +109,7 @@ fn sequence_with_file(f: &Fleet, settings: &std::path::Path, steps: &[&str]) {
 
 /// The simulated drives run inside the node processes: when the machine does not run a process
 /// for a while, its "hardware" stops too, which real drives never do. A drive during which a
-/// node's process was held for this long (two cycles; normally 3–8 ms here) measured the
+/// node's process was held for this long (two cycles; normally 2–10 ms here) measured the
 /// machine, not mprd, and is run again.
 const STALL_LIMIT_US: u64 = 20_000;
 

@@ -10,7 +10,7 @@
 //! for a while, its "hardware" stops too, which real drives never do. Every node watches for that
 //! (`mprd_node::stall`), and a drive during which a process was held for two cycles or more is
 //! run again (three runs at most; the last is judged whatever happened): such a run measured the
-//! machine, not mprd. Here processes are held for 3–8 ms normally.
+//! machine, not mprd. Here processes are held for 2–10 ms normally.
 
 use mprd_tests::{binary, run, workspace_root};
 use serde_json::Value;
