@@ -757,10 +757,13 @@ impl Node {
     }
 
     fn record_state(&self, s: RobotState) {
-        let limit = lock(&self.inner).settings.as_ref().map_or(0, |st| st.max_rows_behind) as u64;
-        if limit > 0 && s.rows_behind > limit && !self.halted_behind.swap(true, Ordering::SeqCst) {
-            if let Some(tx) = self.halt.get() {
-                let _ = tx.send(Halt::Behind(s.robot.clone(), s.rows_behind));
+        // Only a robot that lost motion costs a look at the limit (no lock on every state).
+        if s.rows_behind > 0 {
+            let limit = lock(&self.inner).settings.as_ref().map_or(0, |st| st.max_rows_behind) as u64;
+            if limit > 0 && s.rows_behind > limit && !self.halted_behind.swap(true, Ordering::SeqCst) {
+                if let Some(tx) = self.halt.get() {
+                    let _ = tx.send(Halt::Behind(s.robot.clone(), s.rows_behind));
+                }
             }
         }
         {
@@ -1012,10 +1015,11 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         None
     };
 
-    // Liveliness: the master stops the formation when a slave leaves while moving; a slave stops
-    // its wheels when the master leaves.
-    let (gone_tx, mut gone_rx) = tokio::sync::mpsc::unbounded_channel::<Halt>();
-    let _ = node.halt.set(gone_tx.clone());
+    // Liveliness and falling behind: the master stops the formation when a slave leaves while
+    // moving or a robot lost more than `max_rows_behind` cycles; a slave stops its wheels when the
+    // master leaves.
+    let (halt_tx, mut halt_rx) = tokio::sync::mpsc::unbounded_channel::<Halt>();
+    let _ = node.halt.set(halt_tx.clone());
     let n = node.clone();
     let _alive = session
         .liveliness()
@@ -1027,7 +1031,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
                 if n.cfg.role == Role::Master {
                     n.event(format!("robot '{who}' left"));
                 }
-                let _ = gone_tx.send(Halt::Left(who));
+                let _ = halt_tx.send(Halt::Left(who));
             } else if n.cfg.role == Role::Master && who != n.cfg.robot {
                 n.event(format!("robot '{who}' joined"));
             }
@@ -1036,7 +1040,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         .map_err(zerr)?;
     let n = node.clone();
     tokio::spawn(async move {
-        while let Some(halt) = gone_rx.recv().await {
+        while let Some(halt) = halt_rx.recv().await {
             let state = lock(&n.inner).state;
             let moving = matches!(state, NodeState::Aligned | NodeState::Driving);
             let (who, reason, gone) = match halt {

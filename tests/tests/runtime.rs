@@ -109,8 +109,8 @@ fn sequence_with_file(f: &Fleet, settings: &std::path::Path, steps: &[&str]) {
 
 /// The simulated drives run inside the node processes: when the machine does not run a process
 /// for a while, its "hardware" stops too, which real drives never do. A drive during which a
-/// node's process was held for this long (two cycles; normally 2–10 ms here) measured the
-/// machine, not mprd, and is run again.
+/// node's process was held for this long (two cycles of the 10 ms drives, one of the 20 ms teleop
+/// drive; normally 2–10 ms here) measured the machine, not mprd, and is run again.
 const STALL_LIMIT_US: u64 = 20_000;
 
 /// Starts a fleet (port `salt`), runs the sequence with `settings`, and `drive` to the end of
