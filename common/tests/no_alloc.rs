@@ -1,6 +1,7 @@
-//! The per-cycle path (feasibility + reconfiguration, distribution, IK, FK, pose integration)
-//! must not allocate. A counting global allocator proves it: it counts allocations made by the
-//! measuring thread while the flag is set.
+//! The per-cycle path (feasibility + reconfiguration, distribution, IK, FK, pose integration,
+//! tracking, the align sequence, the virtual shift) must not allocate. A counting global
+//! allocator proves it: each thread counts its own allocations while its flag is set, so a test
+//! running on another thread at the same time cannot add to the count.
 
 mod support;
 
@@ -10,52 +11,60 @@ use mprd_common::inverse::{IkConfig, InverseKinematics};
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::DEFAULT_TOLERANCE as TOL;
 use mprd_common::{Pose2, Twist, WheelKind, WheelMode};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use support::{robot, wheel, wheel_as};
 
-struct Counting;
+mod counting_alloc;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-thread_local! {
-    static MEASURING: Cell<bool> = const { Cell::new(false) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if MEASURING.with(|m| m.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if MEASURING.with(|m| m.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use counting_alloc::{count, Counting};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
-    MEASURING.with(|m| m.set(true));
-    let r = f();
-    MEASURING.with(|m| m.set(false));
-    (r, ALLOCATIONS.load(Ordering::SeqCst) - before)
-}
 
 #[test]
 fn the_counter_sees_allocations() {
     let (v, n) = count(|| vec![1u8; 16]);
     assert_eq!(v.len(), 16);
     assert!(n >= 1, "the counting allocator must notice a Vec");
+}
+
+#[test]
+fn another_threads_allocations_are_not_counted() {
+    let (n, mine) = count(|| {
+        let other = std::thread::spawn(|| (0..100).map(|i| vec![i as u8; 64]).map(|v| v.len()).sum::<usize>());
+        // Joining only reads the result; the other thread's Vecs are its own.
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        other
+    });
+    let sum = n.join().unwrap_or(0);
+    assert_eq!(sum, 6400);
+    // Spawning a thread allocates on this one (its handle); the hundred Vecs do not count here.
+    assert!(mine < 100, "counted {mine} allocations, the other thread's included");
+}
+
+#[test]
+fn tracking_align_and_shift_do_not_allocate() {
+    use mprd_common::align::{AlignLimits, AlignPlan};
+    use mprd_common::tracking::{Tracker, TrackingMethod};
+    use mprd_common::TwistShift;
+    let plan: Vec<Pose2> = (0..400).map(|k| Pose2::new(0.01 * k as f64, 0.002 * k as f64, 0.001 * k as f64)).collect();
+    let mut tracker = Tracker::new(plan.clone(), 0.01, 4, TrackingMethod::Planned { horizon: 0.3 });
+    let mut predecessor = Tracker::new(plan, 0.01, 4, TrackingMethod::Predecessor);
+    let align = AlignPlan::new(0.0, 1.0, Twist::new(0.2, 0.0, 0.0), 0.01, AlignLimits::default());
+    let shift = TwistShift::formation_to_robot(Pose2::new(0.3, -0.2, 0.4));
+    let (checksum, allocations) = count(|| {
+        let mut checksum = 0.0;
+        for k in 0..390usize {
+            let odometry = Some((k.saturating_sub(4), Pose2::new(0.01 * k as f64, 0.0, 0.0)));
+            let a = tracker.command(k, odometry);
+            let b = predecessor.command(k, odometry);
+            let step = align.step(k);
+            let moved = shift.apply(a);
+            checksum += a.vx + b.vy + step.xi.omega + moved.vy;
+        }
+        checksum
+    });
+    assert!(checksum.is_finite());
+    assert_eq!(allocations, 0, "tracking, align or the shift allocated {allocations} times");
 }
 
 #[test]
