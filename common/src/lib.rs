@@ -16,6 +16,7 @@ pub mod model;
 pub mod motion;
 pub mod path;
 pub mod subspace;
+pub mod timing;
 pub mod tracking;
 pub mod twist;
 

@@ -10,9 +10,9 @@
 use crate::frame::CanFrame;
 
 /// Step of the drive's position loop and PT interpolation (µs).
-pub const STEP_US: f64 = 400.0;
+pub const STEP_US: f64 = mprd_common::timing::PT_TICK_US as f64;
 /// Largest T_d (µs): 256 interpolation steps.
-pub const MAX_CYCLE_US: f64 = 256.0 * STEP_US;
+pub const MAX_CYCLE_US: f64 = mprd_common::timing::MAX_CYCLE_US as f64;
 
 /// The bus load of one cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]

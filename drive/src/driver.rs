@@ -12,7 +12,8 @@
 //!   of every axis, written exactly when the drive needs it (three cycles before it is reached)
 //!   plus a guard copy behind it, so a late or missing cycle holds position instead of replaying
 //!   a row of the previous lap. Underruns (rows the drive read before they were written) and
-//!   following errors are reported as [`DriveFault`]s.
+//!   following errors are reported as [`DriveFault`]s. The row accounting is a pure value per
+//!   axis, [`crate::ledger::RowLedger`].
 //!
 //! Positions on the drive: steering counts = drive angle (β + β_os) × steer counts per rad, zero
 //! at the light barrier; wheel counts integrate speed, inc_k = inc_{k−1} + ω·T_d × counts per rad.
@@ -29,8 +30,7 @@ use tokio::time::Instant;
 
 /// Rows of the cyclic PT table (MP[1] = 1 … MP[2] = 10).
 pub const TABLE_ROWS: u64 = 10;
-/// Rows the drive reads when it begins (the segment 1→2 and its look-ahead row 3).
-const ROWS_AT_BEGIN: u64 = 3;
+use crate::ledger::{RowCommand, RowLedger, ROWS_AT_BEGIN};
 
 /// Settings of the driver.
 #[derive(Debug, Clone, PartialEq)]
@@ -89,14 +89,14 @@ impl DriverConfig {
 
     /// Interpolation steps per row, N = T_d / 0.4 ms.
     pub fn steps_per_row(&self) -> Result<u32, DriverError> {
-        let us = self.cycle.as_micros();
-        if us == 0 || !us.is_multiple_of(400) || us / 400 > 256 {
-            return Err(DriverError::Config(format!(
-                "cycle time {:?} must be a whole number of 0.4 ms steps, at most 102.4 ms",
-                self.cycle
-            )));
-        }
-        Ok((us / 400) as u32)
+        let us = self.cycle.as_micros().min(u64::MAX as u128) as u64;
+        mprd_common::timing::steps_per_row(us).map_err(|e| DriverError::Config(e.to_string()))
+    }
+
+    /// Cycles between the cycle a row is written for and the drive standing at it (the
+    /// interpolation's three cycles plus the lead rows): the delay every tracking law models.
+    pub fn drive_lag_cycles(&self) -> usize {
+        mprd_common::timing::drive_lag_cycles(self.lead_rows)
     }
 }
 
@@ -195,16 +195,8 @@ struct Axis {
     node: u8,
     counts_per_rad: f64,
     following_limit_counts: f64,
-    /// Absolute row numbers (1-based, growing): rows written and rows the drive has read.
-    written: u64,
-    /// The last row holding a setpoint of its own (the guard copy behind it only repeats it).
-    setpoint_row: u64,
-    consumed: u64,
-    last_head: Option<u16>,
-    /// Value of each absolute row, by row number modulo 16 (for the following check).
-    history: [f64; 16],
-    /// The value of the last row written (counts, unrounded).
-    last_value: f64,
+    /// Which table rows are written and read (see [`RowLedger`]).
+    rows: RowLedger,
     position: i32,
     /// Master time (µs) of the SYNC at which `position` was latched.
     position_at_us: u64,
@@ -220,22 +212,13 @@ impl Axis {
             node,
             counts_per_rad,
             following_limit_counts: limit_rad * counts_per_rad,
-            written: 0,
-            setpoint_row: 0,
-            consumed: 0,
-            last_head: None,
-            history: [0.0; 16],
-            last_value: 0.0,
+            rows: RowLedger::default(),
             position: 0,
             position_at_us: 0,
             previous_position: None,
             following_count: 0,
             following_reported: false,
         }
-    }
-
-    fn row_index(abs: u64) -> u16 {
-        ((abs - 1) % TABLE_ROWS + 1) as u16
     }
 }
 
@@ -378,11 +361,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         let report = self.lock_clocks(&nodes).await?;
         for c in &mut self.cells {
             for a in [&mut c.steer, &mut c.wheel] {
-                a.written = 0;
-                a.setpoint_row = 0;
-                a.consumed = 0;
-                a.last_head = None;
-                a.last_value = 0.0;
+                a.rows = RowLedger::default();
                 a.previous_position = None;
                 self.late_actuals = 0;
             }
@@ -551,12 +530,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         for c in &mut self.cells {
             for a in [&mut c.steer, &mut c.wheel] {
                 let px = held.iter().find(|(n, _)| *n == a.node).map_or(0, |h| h.1);
-                a.written = prefill as u64;
-                a.setpoint_row = prefill as u64;
-                a.consumed = 0;
-                a.last_head = None;
-                a.last_value = px as f64;
-                a.history = [px as f64; 16];
+                a.rows.arm(prefill as u64, px as f64);
                 a.previous_position = None;
                 self.late_actuals = 0;
                 a.following_count = 0;
@@ -596,55 +570,23 @@ impl<B: CanBus> WheelCellDriver<B> {
         self.batch.clear();
         // Whether this cycle sets the next row for the first time (not again, as a cycle repeated
         // before the drive moved on does): only then is a late write an underrun.
-        let first_setting = self.cells.first().is_some_and(|c| c.steer.consumed + 1 + lead > c.steer.setpoint_row);
-        let mut filled = 0u32;
+        let first_setting = self.cells.first().is_some_and(|c| c.steer.rows.first_setting(lead));
+        let mut filled = 0u64;
         for (i, cell) in self.cells.iter_mut().enumerate() {
             let command = setpoints.map(|s| s[i]);
             for (axis, steering) in [(&mut cell.steer, true), (&mut cell.wheel, false)] {
-                let resynchronised = axis.consumed > axis.written;
-                if resynchronised {
-                    // The drive read rows that were never written (it replayed old ones):
-                    // resynchronise and hold where the axis actually is.
-                    axis.written = axis.consumed;
-                    axis.last_value = axis.position as f64;
-                    report.held = true;
-                }
-                // The row the drive reads at the next segment boundary (it overwrites the guard
-                // copy of the previous cycle), then this cycle's guard copy behind it.
-                let row = axis.consumed + 1 + lead;
-                // A writer late by two or more cycles would leave rows between the last one it
-                // wrote and this one untouched: the drive would replay them from the previous
-                // lap. Those are filled too, continuing the motion one row per cycle.
-                let first = (axis.written + 1).max(axis.consumed + 1).min(row);
-                // A wheel row continues from the row before it. That is the last setpoint unless
-                // this cycle rewrites a row already set — a cycle run again before the drive moved
-                // on, as a writer catching up after a stall does: then it continues from the row
-                // before, so that repeating a cycle never adds its step twice (the wheel would
-                // jump by every repeated step at once).
-                let mut value = if !resynchronised && first <= axis.setpoint_row {
-                    axis.history[((first - 1) % 16) as usize]
-                } else {
-                    axis.last_value
+                let row_command = match command {
+                    Some(c) if steering => RowCommand::Position(c.drive_angle * axis.counts_per_rad),
+                    Some(c) => RowCommand::Step(c.omega * td * axis.counts_per_rad),
+                    None => RowCommand::Hold,
                 };
-                for r in first..=row {
-                    value = match command {
-                        Some(c) if steering => c.drive_angle * axis.counts_per_rad,
-                        Some(c) => value + c.omega * td * axis.counts_per_rad,
-                        None => value,
-                    };
-                    axis.last_value = value;
-                    axis.history[(r % 16) as usize] = value;
-                    self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(r), int(value.round() as i32))));
-                    axis.written = axis.written.max(r);
-                    axis.setpoint_row = axis.setpoint_row.max(r);
-                }
-                filled += (row - first) as u32;
-                if guard {
-                    axis.history[((row + 1) % 16) as usize] = value;
-                    let counts = int(value.round() as i32);
-                    self.batch.push((axis.node, Request::set(elmo::QP, Axis::row_index(row + 1), counts)));
-                    axis.written = axis.written.max(row + 1);
-                }
+                let node = axis.node;
+                let batch = &mut self.batch;
+                let written = axis.rows.write(row_command, lead, guard, axis.position, |row, value| {
+                    batch.push((node, Request::set(elmo::QP, row, int(value.round() as i32))));
+                });
+                report.held |= written.resynchronised;
+                filled += written.filled;
             }
         }
         if filled > 0 {
@@ -654,7 +596,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         // A row that reached the drive after it entered that segment was replayed.
         let done_us = self.bus.micros_at(last_sent);
         if let Some(c) = self.cells.first().filter(|_| first_setting) {
-            if let Some(deadline) = self.deadline_us(c.steer.consumed + 1 + self.cfg.lead_rows) {
+            if let Some(deadline) = self.deadline_us(c.steer.rows.next_row(self.cfg.lead_rows)) {
                 if done_us > deadline {
                     report.underruns += 1;
                     report.rows_lost = report.rows_lost.max(1);
@@ -726,55 +668,21 @@ impl<B: CanBus> WheelCellDriver<B> {
             for axis in [&mut cell.steer, &mut cell.wheel] {
                 let Some((t, at)) = self.bus.node(axis.node).tpdo1 else { continue };
                 if at < sync_at {
-                    // Late: the rows it has read follow from the schedule (the head it would
-                    // have reported goes with them, so that the next answer is counted from there).
-                    if let (Some(by_time), Some(_)) = (rows_by_time, axis.last_head) {
-                        if by_time > axis.consumed {
-                            axis.consumed = by_time;
-                            axis.last_head = Some((by_time % TABLE_ROWS + 1) as u16);
-                        }
-                    }
+                    // Late: the rows it has read follow from the schedule.
+                    axis.rows.observe_late(rows_by_time);
                     continue;
                 }
                 axis.previous_position = Some((axis.position, axis.position_at_us));
                 axis.position = t.position;
                 axis.position_at_us = now_us;
-                match axis.last_head {
-                    Some(last) => {
-                        axis.consumed += (t.head as i64 - last as i64).rem_euclid(TABLE_ROWS as i64) as u64;
-                        if let Some(by_time) = rows_by_time {
-                            let laps = (by_time as f64 - axis.consumed as f64) / TABLE_ROWS as f64;
-                            if laps >= 0.5 {
-                                axis.consumed += laps.round() as u64 * TABLE_ROWS;
-                            }
-                        }
-                    }
-                    // The head leaves row 1 when the drive begins and has read rows 1 to 3.
-                    None if t.head != 1 => {
-                        axis.consumed = ROWS_AT_BEGIN + (t.head as u64 + TABLE_ROWS - 1 - ROWS_AT_BEGIN) % TABLE_ROWS
-                    }
-                    None => {}
-                }
-                if axis.consumed > 0 {
-                    axis.last_head = Some(t.head);
-                }
-                if axis.consumed > axis.written {
-                    let missing_rows = axis.consumed - axis.written;
+                if let Some(missed) = axis.rows.observe_head(t.head, rows_by_time) {
+                    let missing_rows = missed.rows();
                     underruns += missing_rows;
                     rows_lost = rows_lost.max(missing_rows);
                     self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
-                } else if axis.consumed > axis.setpoint_row {
-                    // The drive reached guard copies: it held position for those rows because the
-                    // writer was late (no old row was replayed, but the axis stood still).
-                    let missing_rows = axis.consumed - axis.setpoint_row;
-                    underruns += missing_rows;
-                    rows_lost = rows_lost.max(missing_rows);
-                    self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
-                    axis.setpoint_row = axis.consumed;
                 }
                 // Following error against the row the drive is interpolating from.
-                if axis.consumed >= ROWS_AT_BEGIN && axis.consumed <= axis.written + 1 {
-                    let expected = axis.history[((axis.consumed - 2) % 16) as usize];
+                if let Some(expected) = axis.rows.interpolating_from() {
                     let error = (t.position as f64 - expected).abs();
                     if error > axis.following_limit_counts {
                         axis.following_count += 1;

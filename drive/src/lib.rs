@@ -9,6 +9,7 @@ pub mod client;
 pub mod driver;
 pub mod elmo;
 pub mod frame;
+pub mod ledger;
 pub mod sim;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;

@@ -20,19 +20,33 @@
 //! - A motor: position loop with feed-forward and a first-order lag, speed and acceleration
 //!   limits, integer encoder counts. A light barrier at a configurable position.
 //! - Fault injection: blocked axis, free-rolling axis, drive fault (EMCY, motor off), no answer.
+//!
+//! Modules along the same seams: `clock` (the drifting drive clock), `table` (the cyclic PT
+//! table and its interpolation), `motor` (the position loop's tick and the motor), and
+//! `interpreter` (binary interpreter and SDO server); this file holds the axis, its CAN frame
+//! handling and the task that runs it.
+
+mod clock;
+mod interpreter;
+mod motor;
+mod table;
 
 use crate::bus::{CanBus, TimedFrame};
 use crate::canopen::{self, CobKind, Emergency, NmtCommand, NmtState, SdoRequest, Tpdo1};
 use crate::elmo::{self, Answer, Request, Value};
 use crate::frame::CanFrame;
 use crate::virtual_bus::{VirtualBus, VirtualEndpoint};
+use clock::Clock;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
+use table::{Motion, TableRun};
 use tokio::sync::watch;
 use tokio::time::Instant;
 
 /// Position loop period of the drive (s).
-pub const LOOP_PERIOD: f64 = 0.0004;
+pub const LOOP_PERIOD: f64 = mprd_common::timing::PT_TICK_US as f64 * 1e-6;
+/// The position loop period (µs of the drive clock).
+const TICK_US: f64 = mprd_common::timing::PT_TICK_US as f64;
 /// Largest PT row index the simulator supports.
 pub const MAX_ROWS: usize = 63;
 
@@ -136,46 +150,6 @@ pub struct SimObservation {
     pub operational: bool,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Clock {
-    anchor: Instant,
-    anchor_local: f64,
-    rate: f64,
-    correction: f64,
-    last_pair_local: Option<f64>,
-}
-
-impl Clock {
-    fn at(&self, t: Instant) -> f64 {
-        let dt = if t >= self.anchor {
-            t.duration_since(self.anchor).as_secs_f64() * 1e6
-        } else {
-            -(self.anchor.duration_since(t).as_secs_f64() * 1e6)
-        };
-        self.anchor_local + dt * self.rate * (1.0 + self.correction)
-    }
-
-    fn set(&mut self, t: Instant, local: f64) {
-        self.anchor = t;
-        self.anchor_local = local;
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Motion {
-    Hold,
-    Jog { speed: f64 },
-    PointToPoint { target: f64, speed: f64 },
-    Table,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct TableRun {
-    row: usize,
-    step: u32,
-    p: [f64; 4],
-}
-
 struct Axis {
     cfg: SimAxisConfig,
     state: NmtState,
@@ -214,120 +188,6 @@ fn lock(m: &Mutex<SimObservation>) -> MutexGuard<'_, SimObservation> {
 }
 
 impl Axis {
-    fn next_row(&self, r: usize) -> usize {
-        let (first, last) = (self.mp[1].max(1) as usize, (self.mp[2].max(1) as usize).min(MAX_ROWS));
-        if r >= last || r < first {
-            first
-        } else {
-            r + 1
-        }
-    }
-
-    fn read_row(&mut self, r: usize) -> f64 {
-        let mut o = lock(&self.obs);
-        o.rows_read += 1;
-        if !self.fresh[r] {
-            o.stale_rows += 1;
-        }
-        self.fresh[r] = false;
-        self.rows[r] as f64
-    }
-
-    fn head(&self) -> usize {
-        match self.table {
-            Some(t) => self.next_row(self.next_row(self.next_row(t.row))),
-            None => self.start_row,
-        }
-    }
-
-    fn begin(&mut self, t: Instant) {
-        let Some(motion) = self.pending.take() else { return };
-        if !self.motor_on {
-            return;
-        }
-        self.motion = motion;
-        if motion == Motion::Table {
-            let k = self.start_row.clamp(1, MAX_ROWS);
-            let p0 = self.read_row(k);
-            let k1 = self.next_row(k);
-            let p1 = self.read_row(k1);
-            let k2 = self.next_row(k1);
-            let p2 = self.read_row(k2);
-            self.table = Some(TableRun { row: k, step: 0, p: [p0, p0, p1, p2] });
-            let mut o = lock(&self.obs);
-            o.began_at = Some(t);
-            o.pt_running = true;
-        }
-    }
-
-    fn tick(&mut self, t: Instant) {
-        if let Some(at) = self.begin_at {
-            if canopen::wrapping_diff_us(self.clock.at(t) as i64 as u32, at) >= 0 {
-                self.begin_at = None;
-                self.begin(t);
-            }
-        }
-        let previous = self.reference;
-        match self.motion {
-            Motion::Hold => {}
-            Motion::Jog { speed } => self.reference += speed * LOOP_PERIOD,
-            Motion::PointToPoint { target, speed } => {
-                let step = speed.abs() * LOOP_PERIOD;
-                let d = target - self.reference;
-                if d.abs() <= step {
-                    self.reference = target;
-                    self.motion = Motion::Hold;
-                } else {
-                    self.reference += step * d.signum();
-                }
-            }
-            Motion::Table => {
-                if let Some(mut run) = self.table {
-                    let n = self.mp[4].max(1) as u32;
-                    let u = run.step as f64 / n as f64;
-                    let [pm, p0, p1, p2] = run.p;
-                    let r = 0.5
-                        * (2.0 * p0
-                            + (p1 - pm) * u
-                            + (2.0 * pm - 5.0 * p0 + 4.0 * p1 - p2) * u * u
-                            + (-pm + 3.0 * p0 - 3.0 * p1 + p2) * u * u * u);
-                    self.reference = r - self.px_offset;
-                    run.step += 1;
-                    if run.step >= n {
-                        run.step = 0;
-                        run.row = self.next_row(run.row);
-                        let ahead = self.next_row(self.next_row(run.row));
-                        let p3 = self.read_row(ahead);
-                        run.p = [p0, p1, p2, p3];
-                    }
-                    self.table = Some(run);
-                }
-            }
-        }
-        // Motor: feed-forward plus a first-order lag, limited in speed and acceleration.
-        let m = self.cfg.motor;
-        match self.fault {
-            SimFault::Blocked => self.v = 0.0,
-            SimFault::FreeRolling => {
-                self.v *= 0.995;
-                self.x += self.v * LOOP_PERIOD;
-            }
-            _ if !self.motor_on => self.v = 0.0,
-            _ => {
-                // Feed-forward of the reference speed plus a proportional correction, the latter
-                // no faster than the axis can still brake from within the remaining error.
-                let feed_forward = (self.reference - previous) / LOOP_PERIOD;
-                let error = self.reference - self.x;
-                let braking = (2.0 * m.max_accel * error.abs()).sqrt();
-                let correction = (error / m.time_constant).clamp(-braking, braking);
-                let wanted = (feed_forward + correction).clamp(-m.max_speed, m.max_speed);
-                let dv = (wanted - self.v).clamp(-m.max_accel * LOOP_PERIOD, m.max_accel * LOOP_PERIOD);
-                self.v += dv;
-                self.x += self.v * LOOP_PERIOD;
-            }
-        }
-    }
-
     /// Runs the position loop up to true time `t`. The loop ticks when the drive clock passes
     /// a multiple of 0.4 ms, so drives whose clocks are locked to one master tick together.
     fn advance_to(&mut self, t: Instant) {
@@ -344,12 +204,12 @@ impl Axis {
                 // time without frames is caught up tick by tick.
                 Some(l) if (now_local - l - elapsed * rate).abs() <= 100_000.0 => l,
                 _ => {
-                    self.last_tick_local = Some((now_local / 400.0).floor() * 400.0);
+                    self.last_tick_local = Some((now_local / TICK_US).floor() * TICK_US);
                     self.last_tick = t;
                     break;
                 }
             };
-            let next_local = last + 400.0;
+            let next_local = last + TICK_US;
             if next_local > now_local {
                 break;
             }
@@ -373,180 +233,6 @@ impl Axis {
             let from_edge = if b.period > 0.0 { (self.x - b.at).rem_euclid(b.period) } else { self.x - b.at };
             (0.0..=b.width).contains(&from_edge)
         })
-    }
-
-    fn status(&self) -> i32 {
-        let mut sr = 0;
-        if self.motor_on {
-            sr |= elmo::SR_MOTOR_ON;
-        }
-        if self.motion != Motion::Hold || self.begin_at.is_some() {
-            sr |= elmo::SR_MOVING;
-        }
-        if matches!(self.fault, SimFault::DriveFault(_)) {
-            sr |= elmo::SR_FAULT;
-        }
-        sr
-    }
-
-    fn refuse(&mut self, r: &Request, code: i32) -> Answer {
-        self.error_code = code;
-        Answer { mnemonic: r.mnemonic, index: r.index, value: Value::Int(code), error: true }
-    }
-
-    /// Executes one binary-interpreter request at true time `t`.
-    fn interpret(&mut self, r: &Request, t: Instant) -> Answer {
-        let ok = |value: Value| Answer { mnemonic: r.mnemonic, index: r.index, value, error: false };
-        let echo = r.value.unwrap_or(Value::Int(0));
-        let int = r.value.map(Value::as_int);
-        let idx = r.index as usize;
-        match (r.mnemonic, int) {
-            (elmo::MO, Some(on)) => {
-                if on != 0 && matches!(self.fault, SimFault::DriveFault(_)) {
-                    return self.refuse(r, elmo::EC_MOTOR_OFF);
-                }
-                self.motor_on = on != 0;
-                self.motion = Motion::Hold;
-                self.table = None;
-                self.reference = self.x;
-                lock(&self.obs).pt_running = false;
-                ok(echo)
-            }
-            (elmo::MO, None) => ok(Value::Int(self.motor_on as i32)),
-            (elmo::PX, Some(p)) => {
-                self.px_offset = p as f64 - self.x.floor();
-                ok(echo)
-            }
-            (elmo::PX, None) => ok(Value::Int(self.reported() as i32)),
-            (elmo::UM, Some(m)) => {
-                if self.motor_on {
-                    return self.refuse(r, elmo::EC_MOTOR_ON);
-                }
-                self.unit_mode = m;
-                ok(echo)
-            }
-            (elmo::UM, None) => ok(Value::Int(self.unit_mode)),
-            (elmo::MP, Some(v)) => {
-                let valid = match idx {
-                    1 | 2 => (1..=MAX_ROWS as i32).contains(&v),
-                    3 => v == 0 || v == 1,
-                    4 => (1..=256).contains(&v),
-                    _ => return self.refuse(r, elmo::EC_BAD_INDEX),
-                };
-                if !valid {
-                    return self.refuse(r, elmo::EC_RANGE);
-                }
-                if self.table.is_some() {
-                    return self.refuse(r, elmo::EC_MOTOR_ON);
-                }
-                self.mp[idx] = v;
-                ok(echo)
-            }
-            (elmo::MP, None) if (1..=4).contains(&idx) => ok(Value::Int(self.mp[idx])),
-            (elmo::QP, Some(v)) if (1..=MAX_ROWS).contains(&idx) => {
-                self.rows[idx] = v;
-                self.fresh[idx] = true;
-                self.tail = self.next_row(idx);
-                ok(echo)
-            }
-            (elmo::QP, None) if (1..=MAX_ROWS).contains(&idx) => ok(Value::Int(self.rows[idx])),
-            (elmo::QP, _) => self.refuse(r, elmo::EC_BAD_INDEX),
-            (elmo::PT, Some(row)) => {
-                if !(1..=MAX_ROWS as i32).contains(&row) {
-                    return self.refuse(r, elmo::EC_RANGE);
-                }
-                self.start_row = row as usize;
-                self.pending = Some(Motion::Table);
-                ok(echo)
-            }
-            (elmo::JV, Some(v)) => {
-                self.jog_speed = v as f64;
-                self.pending = Some(Motion::Jog { speed: v as f64 });
-                ok(echo)
-            }
-            (elmo::SP, Some(v)) => {
-                self.ptp_speed = v as f64;
-                ok(echo)
-            }
-            (elmo::PA, Some(p)) => {
-                self.pending = Some(Motion::PointToPoint { target: p as f64 - self.px_offset, speed: self.ptp_speed });
-                ok(echo)
-            }
-            (elmo::BG, _) => {
-                if !self.motor_on {
-                    return self.refuse(r, elmo::EC_MOTOR_OFF);
-                }
-                self.reference = self.x;
-                self.begin(t);
-                ok(echo)
-            }
-            (elmo::BT, Some(at)) => {
-                if !self.motor_on {
-                    return self.refuse(r, elmo::EC_MOTOR_OFF);
-                }
-                self.reference = self.x;
-                self.begin_at = Some(at as u32);
-                ok(echo)
-            }
-            (elmo::ST, _) => {
-                self.motion = Motion::Hold;
-                self.table = None;
-                self.pending = None;
-                self.begin_at = None;
-                lock(&self.obs).pt_running = false;
-                ok(echo)
-            }
-            (elmo::SR, None) => ok(Value::Int(self.status())),
-            (elmo::EC, None) => ok(Value::Int(self.error_code)),
-            (elmo::IP, None) => ok(Value::Int(if self.barrier_dark() { elmo::IP_LIGHT_BARRIER } else { 0 })),
-            (elmo::TM, Some(v)) if idx == 0 => {
-                self.clock.set(t, v as u32 as f64);
-                ok(echo)
-            }
-            (elmo::TM, None) if idx == 0 => ok(Value::Int(self.clock.at(t) as i64 as u32 as i32)),
-            (elmo::TM, None) if idx == 1 => match self.latched {
-                Some(l) => ok(Value::Int(l as i64 as u32 as i32)),
-                None => self.refuse(r, elmo::EC_RANGE),
-            },
-            _ => self.refuse(r, elmo::EC_BAD_COMMAND),
-        }
-    }
-
-    fn sdo(&mut self, req: SdoRequest) -> CanFrame {
-        let node = self.cfg.node;
-        match req {
-            SdoRequest::Download { index, sub, value } => {
-                let slot = match (index, sub) {
-                    (canopen::TPDO1_MAPPING, 0..=3) => &mut self.mapping[sub as usize],
-                    (canopen::TPDO1_COMM, 2) => &mut self.transmission,
-                    (canopen::HEARTBEAT_TIME, 0) => &mut self.heartbeat_ms,
-                    (canopen::TPDO1_MAPPING | canopen::TPDO1_COMM, _) => {
-                        return canopen::sdo_abort(node, index, sub, canopen::ABORT_NO_SUBINDEX)
-                    }
-                    _ => return canopen::sdo_abort(node, index, sub, canopen::ABORT_NO_OBJECT),
-                };
-                *slot = value;
-                canopen::sdo_download_ok(node, index, sub)
-            }
-            SdoRequest::Upload { index, sub } => {
-                let value = match (index, sub) {
-                    (0x1000, 0) => 0x0002_0192, // device type: DS402 servo drive
-                    (canopen::TPDO1_MAPPING, 0..=3) => self.mapping[sub as usize],
-                    (canopen::TPDO1_COMM, 2) => self.transmission,
-                    (canopen::HEARTBEAT_TIME, 0) => self.heartbeat_ms,
-                    (0x6064, 0) => self.reported() as i32 as u32,
-                    _ => return canopen::sdo_abort(node, index, sub, canopen::ABORT_NO_OBJECT),
-                };
-                canopen::sdo_upload_ok(node, index, sub, value)
-            }
-        }
-    }
-
-    fn tpdo_enabled(&self) -> bool {
-        self.state == NmtState::Operational
-            && self.transmission == 1
-            && self.mapping[0] == 3
-            && self.mapping[1..] == [canopen::MAP_POSITION_ACTUAL, canopen::MAP_PT_HEAD, canopen::MAP_PT_TAIL]
     }
 
     /// Handles one received frame; returns the frames to send in reply.
