@@ -107,6 +107,13 @@ impl ClockEstimator {
 
     /// The estimate at local time `at_local_us`, once there are at least four exchanges.
     pub fn estimate(&self, at_local_us: f64) -> Option<ClockEstimate> {
+        self.fit().map(|f| f.at(at_local_us))
+    }
+
+    /// The current fit of offset and drift, once there are at least four exchanges: a plain
+    /// value that answers for any local time without the window (and without allocating), so
+    /// that a node can hand it to its cycle loop.
+    pub fn fit(&self) -> Option<ClockFit> {
         if self.window.len() < 4 {
             return None;
         }
@@ -140,17 +147,49 @@ impl ClockEstimator {
         };
         let residual = (best.iter().map(|s| (s.1 - o_mean - slope * (s.0 - t_mean)).powi(2)).sum::<f64>() / n).sqrt();
         let min_delay = best.iter().map(|s| s.2).fold(f64::INFINITY, f64::min);
-        let last = self.window.back().map_or(at_local_us, |s| s.0);
-        let age = (at_local_us - last).max(0.0);
-        // Half the shortest round trip bounds the asymmetry; add the scatter of the fit and what
-        // an unknown drift of 100 ppm could add since the last exchange when none is fitted yet.
-        let drift_margin = if slope == 0.0 { 100e-6 * age } else { 0.1 * slope.abs() * age };
-        Some(ClockEstimate {
-            offset_us: o_mean + slope * (at_local_us - t_mean),
-            drift_ppm: slope * 1e6,
-            uncertainty_us: min_delay / 2.0 + 2.0 * residual + drift_margin,
+        let last_us = self.window.back().map_or(t_mean, |s| s.0);
+        Some(ClockFit {
+            t_mean_us: t_mean,
+            offset_mean_us: o_mean,
+            slope,
+            // Half the shortest round trip bounds the asymmetry; add the scatter of the fit.
+            base_uncertainty_us: min_delay / 2.0 + 2.0 * residual,
+            last_us,
             samples: best.len(),
         })
+    }
+}
+
+/// A fit of master − local as a line in local time, from [`ClockEstimator::fit`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockFit {
+    /// Mean local time (µs) of the exchanges fitted.
+    pub t_mean_us: f64,
+    /// Mean offset master − local (µs) at that time.
+    pub offset_mean_us: f64,
+    /// Drift as a slope (µs of offset per µs of local time).
+    pub slope: f64,
+    /// Uncertainty (µs) of the offset at the last exchange.
+    pub base_uncertainty_us: f64,
+    /// Local time (µs) of the last exchange.
+    pub last_us: f64,
+    /// Exchanges used.
+    pub samples: usize,
+}
+
+impl ClockFit {
+    /// The estimate at local time `at_local_us`; the uncertainty grows with the time since the
+    /// last exchange by what an unknown drift of 100 ppm (none fitted yet) or a tenth of the
+    /// fitted drift could add.
+    pub fn at(&self, at_local_us: f64) -> ClockEstimate {
+        let age = (at_local_us - self.last_us).max(0.0);
+        let drift_margin = if self.slope == 0.0 { 100e-6 * age } else { 0.1 * self.slope.abs() * age };
+        ClockEstimate {
+            offset_us: self.offset_mean_us + self.slope * (at_local_us - self.t_mean_us),
+            drift_ppm: self.slope * 1e6,
+            uncertainty_us: self.base_uncertainty_us + drift_margin,
+            samples: self.samples,
+        }
     }
 }
 

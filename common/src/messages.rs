@@ -95,12 +95,33 @@ impl PlanSettings {
     }
 }
 
+/// Commands kept for the cycles ahead on every node (a ring indexed by the cycle number).
+pub const COMMAND_RING: usize = 64;
+/// The most cycles ahead the master may publish ξ_m: every command from the cycle executing now
+/// to the newest one published must fit the ring at once, with room for late arrivals.
+pub const MAX_LOOKAHEAD: u32 = (COMMAND_RING / 2) as u32;
+/// The most cycles one drive may have (a path, segments or align): about 11.6 days at 1 ms.
+pub const MAX_DRIVE_CYCLES: u64 = 1_000_000_000;
+
+/// Where a drive's ξ_m come from: exactly one source, so that contradictory settings cannot be
+/// represented.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum CommandSource {
+    /// Constant-ξ_m segments, one after the other.
+    Segments(Vec<Segment>),
+    /// A planned path with tracking.
+    Path(PlanSettings),
+    /// Teleoperation: ξ_m comes from [`TeleopCommand`]s.
+    Teleop(TeleopSettings),
+}
+
 /// The drive settings (SPEC §2 "save settings").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Settings {
     /// Cycle time T_d (µs): a multiple of 400 µs, at most 102 400 µs.
     pub cycle_us: u32,
-    /// How many cycles ahead of its execution time the master publishes ξ_m.
+    /// How many cycles ahead of its execution time the master publishes ξ_m (1 to
+    /// [`MAX_LOOKAHEAD`]).
     pub lookahead: u32,
     /// How far ahead (µs) the master schedules time-triggered commands.
     pub schedule_lead_us: u32,
@@ -108,16 +129,38 @@ pub struct Settings {
     pub max_uncertainty_us: f64,
     /// Cycles of pre-steering between align and start.
     pub align_cycles: u32,
-    /// The formation trajectory as constant-ξ_m segments (used when `plan` is `None`).
-    pub trajectory: Vec<Segment>,
-    /// A planned path with tracking (replaces `trajectory`).
-    pub plan: Option<PlanSettings>,
-    /// Teleoperation instead of a path or trajectory: ξ_m comes from [`TeleopCommand`]s.
-    pub teleop: Option<TeleopSettings>,
+    /// Where ξ_m comes from.
+    pub source: CommandSource,
     /// The master stops the formation when a robot has lost more than this many cycles of
     /// motion in the drive (its drives held or replayed table rows, e.g. because its node was not
     /// run in time): it no longer stands where the formation needs it. 0: never.
     pub max_rows_behind: u32,
+    /// During align and the drive, the master stops the formation when a robot's state has been
+    /// missing for more than this many cycles, and a slave stops its wheels when ξ_m has been
+    /// missing for more than this many cycles (at least 1).
+    pub state_timeout_cycles: u32,
+    /// Position-table rows every driver writes ahead of the row its drives read next (0 to
+    /// [`MAX_LEAD_ROWS`]): each is one cycle of tolerance for a late cycle and one cycle of delay,
+    /// which the tracking law models. Every robot of a formation uses the same.
+    pub lead_rows: u32,
+}
+
+/// The most lead rows: the 10-row table must hold the rows being interpolated, the lead rows
+/// and the guard copy.
+pub const MAX_LEAD_ROWS: u32 = 5;
+
+/// Settings that cannot be driven, naming the field.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct SettingsError {
+    /// The field (as in a settings file).
+    pub field: &'static str,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+fn refuse(field: &'static str, reason: impl Into<String>) -> SettingsError {
+    SettingsError { field, reason: reason.into() }
 }
 
 /// Limits of a teleoperated drive (SPEC §7 "gamepad" mode).
@@ -136,7 +179,9 @@ pub struct TeleopSettings {
 /// it at the same master time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TeleopCommand {
-    /// Sequence number (increasing; older ones are ignored).
+    /// The operator session (random per `mprd-host teleop` run): sequence numbers count within it.
+    pub session: u64,
+    /// Sequence number within the session (increasing; older ones of the session are ignored).
     pub seq: u64,
     /// The operator's clock (µs) when the input was read, for latency records.
     pub sent_us: f64,
@@ -147,10 +192,34 @@ pub struct TeleopCommand {
 }
 
 impl Settings {
-    /// ξ_m of cycle `k` of the drive, or `None` past the end.
+    /// The constant-ξ_m segments, if that is the source.
+    pub fn segments(&self) -> Option<&[Segment]> {
+        match &self.source {
+            CommandSource::Segments(s) => Some(s),
+            _ => None,
+        }
+    }
+
+    /// The planned path, if that is the source.
+    pub fn plan(&self) -> Option<&PlanSettings> {
+        match &self.source {
+            CommandSource::Path(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// The teleop limits, if that is the source.
+    pub fn teleop(&self) -> Option<&TeleopSettings> {
+        match &self.source {
+            CommandSource::Teleop(t) => Some(t),
+            _ => None,
+        }
+    }
+
+    /// ξ_m of cycle `k` of a drive of segments, or `None` past the end (or for another source).
     pub fn xi(&self, k: u64) -> Option<[f64; 3]> {
         let mut left = k;
-        for s in &self.trajectory {
+        for s in self.segments()? {
             if left < s.cycles as u64 {
                 return Some(s.xi);
             }
@@ -162,13 +231,91 @@ impl Settings {
     /// Cycles of the drive (`u64::MAX` for a teleoperated drive: it ends when the operator
     /// ends it).
     pub fn drive_cycles(&self) -> u64 {
-        if self.teleop.is_some() {
-            return u64::MAX;
+        match &self.source {
+            CommandSource::Teleop(_) => u64::MAX,
+            CommandSource::Path(plan) => {
+                plan.path().map_or(0, |p| (p.duration() / (self.cycle_us as f64 * 1e-6)).ceil() as u64)
+            }
+            CommandSource::Segments(s) => s.iter().map(|s| s.cycles as u64).sum(),
         }
-        match &self.plan {
-            Some(plan) => plan.path().map_or(0, |p| (p.duration() / (self.cycle_us as f64 * 1e-6)).ceil() as u64),
-            None => self.trajectory.iter().map(|s| s.cycles as u64).sum(),
+    }
+
+    /// Checks everything a node relies on: the cycle time on the drives' grid, a lookahead that
+    /// fits the command ring, positive finite limits, a drive of bounded length, a valid path or
+    /// teleop limits. Host and nodes use this one check.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        crate::timing::steps_per_row(self.cycle_us as u64).map_err(|e| refuse("cycle_ms", e.to_string()))?;
+        if self.lookahead == 0 || self.lookahead > MAX_LOOKAHEAD {
+            return Err(refuse(
+                "lookahead",
+                format!(
+                    "{} cycles: must be 1 to {MAX_LOOKAHEAD} (commands are kept in a ring of {COMMAND_RING})",
+                    self.lookahead
+                ),
+            ));
         }
+        if self.schedule_lead_us == 0 || self.schedule_lead_us > 60_000_000 {
+            return Err(refuse(
+                "schedule_lead_ms",
+                format!("{} µs: must be above 0 and at most 60 s", self.schedule_lead_us),
+            ));
+        }
+        if !(self.max_uncertainty_us.is_finite() && self.max_uncertainty_us > 0.0) {
+            return Err(refuse(
+                "max_uncertainty_us",
+                format!("{}: must be positive and finite", self.max_uncertainty_us),
+            ));
+        }
+        if self.align_cycles as u64 > MAX_DRIVE_CYCLES {
+            return Err(refuse("align_cycles", format!("{}: at most {MAX_DRIVE_CYCLES}", self.align_cycles)));
+        }
+        if self.state_timeout_cycles == 0 || self.state_timeout_cycles > MAX_LOOKAHEAD {
+            return Err(refuse(
+                "state_timeout_cycles",
+                format!("{}: must be 1 to {MAX_LOOKAHEAD}", self.state_timeout_cycles),
+            ));
+        }
+        if self.lead_rows > MAX_LEAD_ROWS {
+            return Err(refuse("lead_rows", format!("{}: must be 0 to {MAX_LEAD_ROWS}", self.lead_rows)));
+        }
+        match &self.source {
+            CommandSource::Segments(segments) => {
+                if segments.is_empty() {
+                    return Err(refuse("segment", "a drive of segments needs at least one"));
+                }
+                for (i, s) in segments.iter().enumerate() {
+                    if !s.xi.iter().all(|v| v.is_finite()) || s.cycles == 0 {
+                        return Err(refuse(
+                            "segment",
+                            format!("segment {}: xi must be finite and its duration positive", i + 1),
+                        ));
+                    }
+                }
+            }
+            CommandSource::Path(plan) => {
+                plan.path().map_err(|e| refuse("path", e))?;
+                if plan.initial_heading.is_some_and(|h| !h.is_finite()) {
+                    return Err(refuse("initial_heading", "must be finite"));
+                }
+            }
+            CommandSource::Teleop(t) => {
+                let positive = |v: &[f64; 3]| v.iter().all(|x| x.is_finite() && *x > 0.0);
+                if !positive(&t.max) {
+                    return Err(refuse("teleop.max", format!("{:?}: must be positive and finite", t.max)));
+                }
+                if !positive(&t.accel) {
+                    return Err(refuse("teleop.accel", format!("{:?}: must be positive and finite", t.accel)));
+                }
+                if t.timeout_ms == 0 || t.timeout_ms > 60_000 {
+                    return Err(refuse("teleop.timeout_ms", format!("{}: must be 1 to 60 000", t.timeout_ms)));
+                }
+            }
+        }
+        let cycles = self.drive_cycles();
+        if self.teleop().is_none() && (cycles == 0 || cycles > MAX_DRIVE_CYCLES) {
+            return Err(refuse("path", format!("the drive has {cycles} cycles: must be 1 to {MAX_DRIVE_CYCLES}")));
+        }
+        Ok(())
     }
 }
 
@@ -228,25 +375,120 @@ pub struct SpacesMessage {
     pub s_bar: Vec<[f64; 3]>,
 }
 
+/// Why a node refused a command, or could not carry it out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Refusal {
+    /// The command does not fit the node's state.
+    WrongState {
+        /// The command's name.
+        command: String,
+        /// The node's state.
+        state: NodeState,
+        /// The states in which the command is allowed.
+        needs: Vec<NodeState>,
+    },
+    /// The settings are unusable (the field and what is wrong).
+    Settings(String),
+    /// The node has no estimate of the master clock yet (init and time-triggered commands wait
+    /// for one).
+    NoClockEstimate,
+    /// A time-triggered command whose deadline the clock uncertainty makes unsafe.
+    Deadline(String),
+    /// Another command is still being carried out.
+    Busy {
+        /// The command in progress.
+        running: String,
+    },
+    /// The drives failed to carry the command out.
+    Failed(String),
+    /// A robot did not answer.
+    NoAnswer(String),
+    /// The request could not be read.
+    BadRequest(String),
+    /// A time-triggered command that a robot refused; the formation was stopped.
+    RefusedByRobot {
+        /// The command's name.
+        command: String,
+    },
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refusal::WrongState { command, state, needs } => {
+                let names: Vec<&str> = needs.iter().map(|s| s.name()).collect();
+                write!(f, "refused {command}: the node is {}, {command} needs {}", state.name(), names.join(" or "))
+            }
+            Refusal::Settings(why) => write!(f, "refused settings: {why}"),
+            Refusal::NoClockEstimate => write!(f, "refused: no estimate of the master clock yet"),
+            Refusal::Deadline(why) => write!(f, "refused: {why}"),
+            Refusal::Busy { running } => write!(f, "refused: {running} is still in progress"),
+            Refusal::Failed(why) => write!(f, "failed: {why}"),
+            Refusal::NoAnswer(why) => write!(f, "no answer: {why}"),
+            Refusal::BadRequest(why) => write!(f, "refused: {why}"),
+            Refusal::RefusedByRobot { command } => {
+                write!(f, "{command} refused by a robot; the formation was stopped")
+            }
+        }
+    }
+}
+
+/// What became of a command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Outcome {
+    /// Carried out; what happened, for people.
+    Done(String),
+    /// Refused or failed, and why.
+    Refused(Refusal),
+}
+
 /// A node's answer to a command.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Reply {
     /// Robot name.
     pub robot: String,
-    /// Whether the command was carried out.
-    pub ok: bool,
     /// The node's state afterwards.
     pub state: NodeState,
-    /// What happened, or why it was refused.
-    pub message: String,
+    /// Whether and how the command was carried out.
+    pub outcome: Outcome,
     /// Motion spaces, after init.
     pub spaces: Option<SpacesMessage>,
+    /// The node's status, in the answer to `status`.
+    pub status: Option<Box<Status>>,
     /// The slaves' replies (master only).
     pub robots: Vec<Reply>,
 }
 
-/// ξ_m for one cycle, published by the master `lookahead` cycles ahead.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+impl Reply {
+    /// A reply of robot `robot` in `state`.
+    pub fn new(robot: &str, state: NodeState, outcome: Outcome) -> Self {
+        Reply { robot: robot.to_string(), state, outcome, spaces: None, status: None, robots: Vec::new() }
+    }
+
+    /// Whether the command was carried out.
+    pub fn ok(&self) -> bool {
+        matches!(self.outcome, Outcome::Done(_))
+    }
+
+    /// The refusal, if the command was refused.
+    pub fn refusal(&self) -> Option<&Refusal> {
+        match &self.outcome {
+            Outcome::Refused(r) => Some(r),
+            Outcome::Done(_) => None,
+        }
+    }
+
+    /// What happened or why not, for people.
+    pub fn message(&self) -> String {
+        match &self.outcome {
+            Outcome::Done(text) => text.clone(),
+            Outcome::Refused(r) => r.to_string(),
+        }
+    }
+}
+
+/// ξ_m for one cycle, published by the master `lookahead` cycles ahead (in an [`XiWindow`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct CycleCommand {
     /// Cycle number counted from align (drive cycles follow the align cycles).
     pub k: u64,
@@ -260,6 +502,16 @@ pub struct CycleCommand {
     pub roll: bool,
     /// Whether this is the last cycle of the drive.
     pub last: bool,
+}
+
+/// What the master publishes every cycle on `mprd/<fleet>/xi`: ξ_m of every cycle from the
+/// next one to the newest (`lookahead` cycles ahead), oldest first. Each command is thus sent
+/// `lookahead` times: a lost or late message costs a slave nothing as long as one of the
+/// following ones arrives before the cycle runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct XiWindow {
+    /// The commands, by increasing cycle.
+    pub commands: Vec<CycleCommand>,
 }
 
 /// One wheel's set and actual values in a cycle.
@@ -341,6 +593,13 @@ pub struct Status {
     pub stalls: u64,
     /// The latest the cycle loop woke after a cycle's instant (µs).
     pub cycle_late_max_us: u64,
+    /// The largest part of a cycle's lateness that the process's own stalls do not explain
+    /// (µs): the cycle loop held up by something inside the process. Should stay within 2 ms.
+    pub cycle_blocked_max_us: u64,
+    /// Whether the cycle loop runs under real-time scheduling (`SCHED_FIFO`), and how.
+    pub realtime: String,
+    /// Why the node stopped its drive, if it stopped on its own (a timeout, a lost robot).
+    pub stop_reason: Option<String>,
     /// True time (µs since the Unix epoch, read from this machine's clock) at which the drives
     /// began the time-triggered motion; for skew measurements.
     pub began_true_us: Option<f64>,

@@ -1,14 +1,15 @@
 //! The operator's commands to a running fleet (SPEC §2): settings, init, reference, align,
 //! start, data, stop, status, and the topic tools `echo` and `hz`.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use mprd_common::messages::{
-    Command, CycleCommand, DriveData, PlanSettings, Reply, RobotState, Segment, Settings, Status, TeleopSettings,
+    Command, CommandSource, DriveData, PlanSettings, Reply, RobotState, Segment, Settings, Status, TeleopSettings,
+    XiWindow,
 };
 use mprd_common::path::{DriveMode, Path as PlannedPath};
 use mprd_common::tracking::TrackingMethod;
+use mprd_node::client::ask;
 use mprd_node::keys;
-use mprd_node::runtime::ask;
 use mprd_node::session::{self, Endpoints};
 use mprd_node::wire;
 use serde::Deserialize;
@@ -74,6 +75,22 @@ pub struct RawSettings {
     /// Stop the formation when a robot has lost more cycles of motion than this (0: never).
     #[serde(default = "default_rows_behind")]
     max_rows_behind: u32,
+    /// Stop the formation (master) or the robot's wheels (slave) when a robot's state or ξ_m
+    /// has been missing for more than this many cycles.
+    #[serde(default = "default_state_timeout")]
+    state_timeout_cycles: u32,
+    /// Position-table rows written ahead of the one the drives read next.
+    #[serde(default = "default_lead_rows")]
+    lead_rows: u32,
+}
+
+/// One lead row: enough for a node whose cycle runs real-time (README, "Real-time scheduling").
+fn default_lead_rows() -> u32 {
+    1
+}
+
+fn default_state_timeout() -> u32 {
+    3
 }
 
 /// Five cycles: 30 mm of formation error at 0.3 m/s and T_d = 20 ms.
@@ -111,7 +128,7 @@ fn default_align() -> u32 {
 /// Reads a settings file (TOML): cycle time, lookahead, and the trajectory as segments of
 /// constant ξ_m.
 pub fn load_settings(path: &Path) -> Result<Settings> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = mprd_node::files::read_text(path).map_err(|e| anyhow!(e))?;
     let raw: RawSettings = toml::from_str(&text).map_err(|e| anyhow!(crate::scenario::toml_error(path, &text, &e)))?;
     settings_from(raw, path)
 }
@@ -120,23 +137,24 @@ pub fn load_settings(path: &Path) -> Result<Settings> {
 /// settings name (the path) are relative to it.
 pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
     let cycle_us = (raw.cycle_ms * 1000.0).round();
-    if !(raw.cycle_ms.is_finite() && (400.0..=102_400.0).contains(&cycle_us) && (cycle_us as u32).is_multiple_of(400)) {
+    if !(raw.cycle_ms.is_finite() && (0.0..=u32::MAX as f64).contains(&cycle_us)) {
         bail!("{}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", path.display(), raw.cycle_ms);
     }
-    let mut trajectory = Vec::new();
+    if !(raw.schedule_lead_ms.is_finite() && (0.0..=60_000.0).contains(&raw.schedule_lead_ms)) {
+        bail!("{}: schedule_lead_ms {} must be from 0 to 60 000", path.display(), raw.schedule_lead_ms);
+    }
+    let mut segments = Vec::new();
     for (i, s) in raw.segment.iter().enumerate() {
-        if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.xi.iter().all(|v| v.is_finite())) {
+        if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.duration_s < 1e7 && s.xi.iter().all(|v| v.is_finite()))
+        {
             bail!("{}: segment {}: xi must be finite and duration_s positive", path.display(), i + 1);
         }
-        trajectory.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us).round().max(1.0) as u32 });
+        segments.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us.max(1.0)).round().max(1.0) as u32 });
     }
     let plan = match &raw.path {
         Some(file) => {
-            if !trajectory.is_empty() {
-                bail!("{}: give either path or [[segment]]s, not both", path.display());
-            }
             let file = path.parent().map(|d| d.join(file)).unwrap_or_else(|| PathBuf::from(file));
-            let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
+            let text = mprd_node::files::read_text(&file).map_err(|e| anyhow!(e))?;
             let p = PlannedPath::from_toml_str(&text, &file.display().to_string()).map_err(|e| anyhow!(e))?;
             let mode = match raw.mode.as_deref().unwrap_or("fixed_theta") {
                 "fixed_theta" => DriveMode::FixedTheta(raw.theta.unwrap_or(0.0)),
@@ -165,38 +183,33 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         }
         None => None,
     };
-    let teleop = match raw.teleop {
-        Some(t) => {
-            if !trajectory.is_empty() || plan.is_some() {
-                bail!("{}: teleop drives take no [[segment]]s and no path", path.display());
-            }
-            let positive = |v: &[f64; 3]| v.iter().all(|x| x.is_finite() && *x > 0.0);
-            if !positive(&t.max) || !positive(&t.accel) || t.timeout_ms == 0 {
-                bail!("{}: teleop: max, accel and timeout_ms must be positive and finite", path.display());
-            }
-            Some(TeleopSettings { max: t.max, accel: t.accel, timeout_ms: t.timeout_ms })
-        }
-        None => None,
+    let teleop = raw.teleop.map(|t| TeleopSettings { max: t.max, accel: t.accel, timeout_ms: t.timeout_ms });
+    let source = match (segments.is_empty(), plan, teleop) {
+        (false, None, None) => CommandSource::Segments(segments),
+        (true, Some(plan), None) => CommandSource::Path(plan),
+        (true, None, Some(teleop)) => CommandSource::Teleop(teleop),
+        (true, None, None) => bail!("{}: no [[segment]], no path and no teleop", path.display()),
+        _ => bail!("{}: give exactly one of [[segment]]s, path and teleop", path.display()),
     };
-    if trajectory.is_empty() && plan.is_none() && teleop.is_none() {
-        bail!("{}: no [[segment]], no path and no teleop", path.display());
-    }
-    Ok(Settings {
+    let settings = Settings {
         cycle_us: cycle_us as u32,
-        lookahead: raw.lookahead.max(1),
-        schedule_lead_us: (raw.schedule_lead_ms * 1000.0).round().max(0.0) as u32,
+        lookahead: raw.lookahead,
+        schedule_lead_us: (raw.schedule_lead_ms * 1000.0).round() as u32,
         max_uncertainty_us: raw.max_uncertainty_us,
         align_cycles: raw.align_cycles,
-        trajectory,
-        plan,
-        teleop,
+        source,
         max_rows_behind: raw.max_rows_behind,
-    })
+        state_timeout_cycles: raw.state_timeout_cycles,
+        lead_rows: raw.lead_rows,
+    };
+    // The one check the nodes make too.
+    settings.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(settings)
 }
 
 fn print_reply(r: &Reply) -> bool {
-    let mut ok = r.ok;
-    println!("{:<12} {:<4} {:<12} {}", r.robot, if r.ok { "ok" } else { "FAIL" }, r.state.name(), r.message);
+    let mut ok = r.ok();
+    outln!("{:<12} {:<4} {:<12} {}", r.robot, if r.ok() { "ok" } else { "FAIL" }, r.state.name(), r.message());
     for s in &r.robots {
         ok &= print_reply(s);
     }
@@ -225,9 +238,9 @@ pub fn parse_statuses(reply: &Reply) -> (Vec<Status>, Vec<(String, String)>) {
     let mut statuses = Vec::new();
     let mut others = Vec::new();
     for r in std::iter::once(reply).chain(&reply.robots) {
-        match serde_json::from_str::<Status>(&r.message) {
-            Ok(st) => statuses.push(st),
-            Err(_) => others.push((r.robot.clone(), r.message.clone())),
+        match &r.status {
+            Some(st) => statuses.push((**st).clone()),
+            None => others.push((r.robot.clone(), r.message())),
         }
     }
     (statuses, others)
@@ -236,7 +249,7 @@ pub fn parse_statuses(reply: &Reply) -> (Vec<Status>, Vec<(String, String)>) {
 /// The master's own state, if it answers a status query on `session`.
 pub async fn master_state(session: &zenoh::Session, fleet: &str) -> Option<mprd_common::messages::NodeState> {
     let reply = ask(session, &keys::master_command(fleet), &Command::Status).await.ok()?;
-    serde_json::from_str::<Status>(&reply.message).ok().map(|s| s.state)
+    reply.status.map(|s| s.state)
 }
 
 /// The master's recorded drive data, over `session`.
@@ -264,14 +277,23 @@ pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
         failed.push(robot);
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        outln!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!(
+        outln!(
             "{:<12} {:<7} {:<12} {:>12} {:>10} {:>8} {:>5} {:>8} {:>9} {:>10}",
-            "robot", "role", "state", "offset [µs]", "± [µs]", "cycles", "late", "missing", "underruns", "stall [ms]"
+            "robot",
+            "role",
+            "state",
+            "offset [µs]",
+            "± [µs]",
+            "cycles",
+            "late",
+            "missing",
+            "underruns",
+            "stall [ms]"
         );
         for st in &out {
-            println!(
+            outln!(
                 "{:<12} {:<7} {:<12} {:>12.1} {:>10.1} {:>8} {:>5} {:>8} {:>9} {:>10.1}",
                 st.robot,
                 format!("{:?}", st.role).to_lowercase(),
@@ -297,7 +319,9 @@ pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
 pub async fn status_direct(args: &FleetArgs) -> Result<Vec<serde_json::Value>> {
     let s = open(args).await?;
     let replies = s
-        .get(format!("mprd/{}/status/*", args.fleet))
+        .get(keys::all_statuses(&args.fleet))
+        // Every node replies under its own key: keep them all.
+        .consolidation(zenoh::query::ConsolidationMode::None)
         .timeout(Duration::from_secs(3))
         .await
         .map_err(|e| anyhow!("{e}"))?;
@@ -314,7 +338,7 @@ pub async fn status_direct(args: &FleetArgs) -> Result<Vec<serde_json::Value>> {
     if out.is_empty() {
         bail!("no node of fleet '{}' answered on mprd/{}/status/*", args.fleet, args.fleet);
     }
-    println!("{}", serde_json::to_string_pretty(&out)?);
+    outln!("{}", serde_json::to_string_pretty(&out)?);
     Ok(out)
 }
 
@@ -331,7 +355,7 @@ fn to_json(key: &str, bytes: &[u8]) -> String {
     let parts: Vec<&str> = key.split('/').collect();
     let kind = parts.get(2).copied().unwrap_or("");
     let decoded = match kind {
-        "xi" => wire::decode::<CycleCommand>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
+        "xi" => wire::decode::<XiWindow>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
         "state" => wire::decode::<RobotState>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
         "clock" => wire::decode::<(f64, f64, f64)>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
         "status" => Ok(String::from_utf8_lossy(bytes).into_owned()),
@@ -359,7 +383,7 @@ pub async fn echo(args: &FleetArgs, key: &str, count: Option<u64>, duration: Opt
             None => next.await,
         };
         let Ok(sample) = sample else { break };
-        println!("{}", to_json(sample.key_expr().as_str(), &sample.payload().to_bytes()));
+        outln!("{}", to_json(sample.key_expr().as_str(), &sample.payload().to_bytes()));
         n += 1;
         if count.is_some_and(|c| n >= c) {
             break;
@@ -382,7 +406,7 @@ pub async fn hz(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
             n += 1;
         }
         total += n;
-        println!("{key}: {n} Hz (average {:.1} Hz over {second} s)", total as f64 / second as f64);
+        outln!("{key}: {n} Hz (average {:.1} Hz over {second} s)", total as f64 / second as f64);
     }
     let _ = s.close().await;
     Ok(())

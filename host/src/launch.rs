@@ -8,8 +8,8 @@ use crate::report::{self, RunFigures, Summary};
 use crate::scenario::Scenario;
 use anyhow::{anyhow, bail, Context, Result};
 use mprd_common::messages::{Command, DriveData, NodeState, Reply, Status};
+use mprd_node::client::ask;
 use mprd_node::keys;
-use mprd_node::runtime::ask;
 use mprd_node::session::{self, Endpoints};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -163,18 +163,18 @@ impl Fleet {
         let name = command.name();
         let reply = self.ask(&command).await?;
         let all: Vec<&Reply> = std::iter::once(&reply).chain(&reply.robots).collect();
-        println!("  {name:<10} {}", if reply.ok { "ok" } else { "FAILED" });
+        progress!("  {name:<10} {}", if reply.ok() { "ok" } else { "FAILED" });
         for r in &all {
-            if !r.ok || matches!(command, Command::Settings { .. } | Command::Init) {
-                println!("    {:<10} {}", r.robot, r.message);
+            if !r.ok() || matches!(command, Command::Settings { .. } | Command::Init) {
+                progress!("    {:<10} {}", r.robot, r.message());
             }
         }
-        if !reply.ok {
+        if !reply.ok() {
             bail!(
                 "{name} failed: {}",
                 all.iter()
-                    .filter(|r| !r.ok)
-                    .map(|r| format!("{}: {}", r.robot, r.message))
+                    .filter(|r| !r.ok())
+                    .map(|r| format!("{}: {}", r.robot, r.message()))
                     .collect::<Vec<_>>()
                     .join("; ")
             );
@@ -219,7 +219,7 @@ async fn wait_ready(fleet: &Fleet, robots: usize, nodes: &mut Nodes) -> Result<(
             bail!("{gone} before the drive began; see its log");
         }
         if let Ok(r) = fleet.ask(&Command::Status).await {
-            if r.robots.len() + 1 == robots && r.robots.iter().all(|s| s.ok) {
+            if r.robots.len() + 1 == robots && r.robots.iter().all(|s| s.ok()) {
                 return Ok(());
             }
         }
@@ -238,7 +238,7 @@ async fn wait_for_clocks(fleet: &Fleet, allowed_us: f64) -> Result<()> {
         let st = statuses(&fleet.ask(&Command::Status).await?);
         let worst = st.iter().map(|s| s.clock_uncertainty_us).fold(0.0, f64::max);
         if worst <= 0.7 * allowed_us {
-            println!("  {:<10} ok: master time known to ±{worst:.0} µs on every robot", "clocks");
+            progress!("  {:<10} ok: master time known to ±{worst:.0} µs on every robot", "clocks");
             return Ok(());
         }
         if Instant::now() > until {
@@ -257,13 +257,14 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
     loop {
         let reply = fleet.ask(&Command::Init).await?;
         let all: Vec<&Reply> = std::iter::once(&reply).chain(&reply.robots).collect();
-        let waiting = all.iter().any(|r| !r.ok && r.message.contains("no estimate"));
-        if reply.ok || !waiting || Instant::now() > until {
-            println!("  {:<10} {}", "init", if reply.ok { "ok" } else { "FAILED" });
+        let waiting =
+            all.iter().any(|r| !r.ok() && matches!(r.refusal(), Some(mprd_common::messages::Refusal::NoClockEstimate)));
+        if reply.ok() || !waiting || Instant::now() > until {
+            progress!("  {:<10} {}", "init", if reply.ok() { "ok" } else { "FAILED" });
             for r in &all {
-                println!("    {:<10} {}", r.robot, r.message);
+                progress!("    {:<10} {}", r.robot, r.message());
             }
-            if !reply.ok {
+            if !reply.ok() {
                 bail!("init failed");
             }
             break;
@@ -318,7 +319,7 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
 
 /// Writes the report files; returns the summary.
 fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out: &Path) -> Result<Summary> {
-    let plan = scenario.settings.plan.as_ref().ok_or_else(|| anyhow!("the scenario has no path"))?;
+    let plan = scenario.settings.plan().ok_or_else(|| anyhow!("the scenario has no path"))?;
     let path = plan.path().map_err(|e| anyhow!(e))?;
     let dt = scenario.settings.cycle_us as f64 * 1e-6;
     let planned = path.sample(dt, plan.mode);
@@ -344,7 +345,7 @@ fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out
 pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<Summary> {
     let scenario = Scenario::load(path, tracking)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    println!(
+    progress!(
         "mprd-host launch: scenario '{}' ({} robots, {} drive cycles of {:.1} ms), results in {}",
         scenario.name,
         scenario.fleet.robots.len(),
@@ -353,7 +354,7 @@ pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<S
         out.display()
     );
     if !scenario.description.is_empty() {
-        println!("  {}", scenario.description.trim());
+        progress!("  {}", scenario.description.trim());
     }
     // The free port is only free when it is picked: if another process takes it before the
     // master binds it, start again on another.
@@ -405,8 +406,8 @@ pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<S
         bail!("the master recorded no cycles");
     }
     let summary = write_report(&scenario, &data, &figures, out)?;
-    println!("{}", report::table(&summary));
-    println!(
+    progress!("{}", report::table(&summary));
+    progress!(
         "  pictures: {0}/path.svg, {0}/steering.svg, {0}/speeds.svg; data: {0}/drive.csv, {0}/summary.json",
         out.display()
     );
@@ -446,6 +447,9 @@ mod tests {
             stall_max_us: 0,
             stalls: 0,
             cycle_late_max_us: 0,
+            cycle_blocked_max_us: 0,
+            realtime: String::new(),
+            stop_reason: None,
             began_true_us: None,
             wheels: vec![],
             faults: vec![],

@@ -2,6 +2,8 @@
 //! (`model`, `fleet`, `geometry`), commands to a running fleet, and whole simulated test drives
 //! (`launch`).
 
+#[macro_use]
+mod out;
 mod analysis;
 mod fleet_cmd;
 mod geometry;
@@ -201,15 +203,15 @@ fn parse_twist(s: &str) -> Result<Twist, String> {
 }
 
 fn read(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
+    mprd_node::files::read_text(path).map_err(|e| anyhow!(e))
 }
 
 fn load_model(path: &Path) -> Result<RobotModel> {
-    mprd_node::runtime::load_model(path).map_err(|e| anyhow!(e))
+    mprd_node::files::load_model(path).map_err(|e| anyhow!(e))
 }
 
 fn load_fleet(path: &Path) -> Result<Fleet> {
-    mprd_node::runtime::load_fleet(path).map_err(|e| anyhow!(e))
+    mprd_node::files::load_fleet(path).map_err(|e| anyhow!(e))
 }
 
 fn settings(args: &AnalysisArgs) -> AnalysisSettings {
@@ -217,7 +219,7 @@ fn settings(args: &AnalysisArgs) -> AnalysisSettings {
 }
 
 fn print_json(value: &impl serde::Serialize) -> Result<()> {
-    println!("{}", serde_json::to_string_pretty(value)?);
+    outln!("{}", serde_json::to_string_pretty(value)?);
     Ok(())
 }
 
@@ -241,7 +243,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Stop { fleet } => block_on(fleet_cmd::command(&fleet, C::Stop)),
         Command::Data { fleet, out } => {
             let data = block_on(fleet_cmd::data(&fleet))?;
-            println!(
+            outln!(
                 "fleet '{}': {} cycles of {} robots ({} ms cycle), {} events",
                 fleet.fleet,
                 data.cycles.len(),
@@ -250,12 +252,12 @@ fn run(cli: Cli) -> Result<()> {
                 data.events.len()
             );
             for e in &data.events {
-                println!("  event: {e}");
+                outln!("  event: {e}");
             }
             if let Some(out) = out {
                 std::fs::write(&out, serde_json::to_string(&data)?)
                     .with_context(|| format!("cannot write {}", out.display()))?;
-                println!("written to {}", out.display());
+                outln!("written to {}", out.display());
             }
             Ok(())
         }
@@ -272,7 +274,7 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 print_json(&geometry::json(&outcome, &file, zenoh))
             } else {
-                print!("{}", geometry::text(&outcome, &file, zenoh));
+                out!("{}", geometry::text(&outcome, &file, zenoh));
                 Ok(())
             }
         }
@@ -281,7 +283,7 @@ fn run(cli: Cli) -> Result<()> {
             if common.json {
                 print_json(&report)
             } else {
-                print!("{}", text::model(&report));
+                out!("{}", text::model(&report));
                 Ok(())
             }
         }
@@ -290,7 +292,7 @@ fn run(cli: Cli) -> Result<()> {
             if common.json {
                 print_json(&report)
             } else {
-                print!("{}", text::fleet(&report));
+                out!("{}", text::fleet(&report));
                 Ok(())
             }
         }

@@ -69,6 +69,11 @@ pub struct Summary {
     pub process_stalls: u64,
     /// The latest any node's cycle loop woke after its cycle's instant (ms).
     pub cycle_late_max_ms: f64,
+    /// The largest lateness of a cycle loop that its process's stalls do not explain (ms):
+    /// something inside the node held the loop up. Stays within 2 ms.
+    pub cycle_blocked_max_ms: f64,
+    /// How each node's cycle thread was scheduled ("robot: SCHED_FIFO 50, memory locked").
+    pub realtime: Vec<String>,
     /// Faults the robots reported.
     pub faults: Vec<String>,
     /// Events the master recorded.
@@ -223,6 +228,8 @@ pub fn summarize(
         process_stall_max_ms: run.statuses.iter().map(|s| s.stall_max_us).max().unwrap_or(0) as f64 / 1000.0,
         process_stalls: run.statuses.iter().map(|s| s.stalls).sum(),
         cycle_late_max_ms: run.statuses.iter().map(|s| s.cycle_late_max_us).max().unwrap_or(0) as f64 / 1000.0,
+        cycle_blocked_max_ms: run.statuses.iter().map(|s| s.cycle_blocked_max_us).max().unwrap_or(0) as f64 / 1000.0,
+        realtime: run.statuses.iter().map(|s| format!("{}: {}", s.robot, s.realtime)).collect(),
         faults: run.statuses.iter().flat_map(|s| s.faults.iter().map(move |f| format!("{}: {f}", s.robot))).collect(),
         events: data.events.clone(),
     }
@@ -375,10 +382,11 @@ pub fn table(s: &Summary) -> String {
         (
             "process stalls",
             format!(
-                "{} cycles, longest {:.1} ms (cycle loop at most {:.1} ms late)",
-                s.process_stalls, s.process_stall_max_ms, s.cycle_late_max_ms
+                "{} cycles, longest {:.1} ms (cycle loop at most {:.1} ms late, {:.1} ms of it blocked)",
+                s.process_stalls, s.process_stall_max_ms, s.cycle_late_max_ms, s.cycle_blocked_max_ms
             ),
         ),
+        ("scheduling", s.realtime.join("; ")),
         ("faults", if s.faults.is_empty() { "none".into() } else { s.faults.join("; ") }),
         ("events", if s.events.is_empty() { "none".into() } else { s.events.join("; ") }),
     ];
@@ -396,7 +404,7 @@ mod tests {
 
     fn fleet() -> Fleet {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples/distributed.toml");
-        mprd_node::runtime::load_fleet(&dir).expect("fleet")
+        mprd_node::files::load_fleet(&dir).expect("fleet")
     }
 
     /// Records of a formation moving straight along x at `v` m/s for `n` cycles, the right robot

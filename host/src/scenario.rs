@@ -22,7 +22,7 @@
 //! ```
 
 use crate::fleet_cmd::{settings_from, RawSettings};
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use mprd_common::fleet::Fleet;
 use mprd_common::messages::Settings;
 use mprd_node::impair::Impairment;
@@ -114,17 +114,16 @@ pub struct Scenario {
 impl Scenario {
     /// Reads and checks a scenario file; `tracking` overrides the drive's tracking law.
     pub fn load(path: &Path, tracking: Option<&str>) -> Result<Scenario> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read scenario {}", path.display()))?;
+        let text = mprd_node::files::read_text(path).map_err(|e| anyhow!("scenario: {e}"))?;
         let mut raw: RawScenario = toml::from_str(&text).map_err(|e| anyhow!(toml_error(path, &text, &e)))?;
         if let Some(t) = tracking {
             raw.drive.tracking = Some(t.to_string());
         }
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let fleet_file = dir.join(&raw.fleet);
-        let fleet =
-            mprd_node::runtime::load_fleet(&fleet_file).map_err(|e| anyhow!("{}: fleet: {e}", path.display()))?;
+        let fleet = mprd_node::files::load_fleet(&fleet_file).map_err(|e| anyhow!("{}: fleet: {e}", path.display()))?;
         let settings = settings_from(raw.drive, path)?;
-        if settings.plan.is_none() {
+        if settings.plan().is_none() {
             bail!("{}: [drive] needs a path: a scenario drives a planned path", path.display());
         }
         let sim = raw.simulation;
@@ -191,7 +190,7 @@ mod tests {
         assert_eq!(s.clock("slave"), ClockError { offset_ms: 250.0, drift_ppm: -80.0 });
         assert_eq!(s.clock("master"), ClockError::default());
         assert_eq!(s.network.jitter_ms, 3.0);
-        let plan = s.settings.plan.expect("plan");
+        let plan = s.settings.plan().cloned().expect("plan");
         assert_eq!(plan.tracking, mprd_common::tracking::TrackingMethod::Predecessor);
     }
 

@@ -199,7 +199,7 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     }
     let mut source = match &args.script {
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            let text = mprd_node::files::read_text(p).map_err(|e| anyhow!(e))?;
             Source::Script(parse_script(&text, &p.display().to_string())?)
         }
         #[cfg(feature = "gamepad")]
@@ -242,6 +242,9 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     };
     let began = Instant::now();
     let (mut xi, mut scale, mut ended, mut seq) = ([0.0f64; 3], 1.0f64, false, 0u64);
+    // This operator session's id: sequence numbers count within it, so a restarted teleop (or
+    // another operator) is not shut out by an old session's numbers.
+    let session_id = operator_session_id();
     let mut ended_at: Option<Instant> = None;
     loop {
         let tick = Instant::now();
@@ -273,7 +276,8 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
         }
         seq += 1;
         let sent_us = mprd_node::clock::true_now_us();
-        let input = TeleopCommand { seq, sent_us, xi: if ended { [0.0; 3] } else { xi }, end: ended };
+        let input =
+            TeleopCommand { session: session_id, seq, sent_us, xi: if ended { [0.0; 3] } else { xi }, end: ended };
         if let Ok(bytes) = wire::encode(&input) {
             let _ = publisher.put(bytes).await;
         }
@@ -303,6 +307,15 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     eprintln!("\r\nteleop: the drive ended; load it with `mprd-host data`");
     let _ = s.close().await;
     Ok(())
+}
+
+/// A random id for one operator session (time and process id, mixed).
+fn operator_session_id() -> u64 {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    let mut z = t ^ ((std::process::id() as u64) << 32);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 #[cfg(test)]

@@ -24,7 +24,7 @@ struct Cli {
 
 async fn run(cli: Cli) -> Result<()> {
     let drive = DriveSpec::parse(&cli.node.drive).map_err(|e| anyhow!(e))?;
-    let fleet = runtime::load_fleet(&cli.fleet).map_err(|e| anyhow!(e))?;
+    let fleet = mprd_node::files::load_fleet(&cli.fleet).map_err(|e| anyhow!(e))?;
     mprd_node::keys::check_fleet(&fleet.name).map_err(|e| anyhow!("{}: {e}", cli.fleet.display()))?;
     let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
@@ -49,6 +49,7 @@ async fn run(cli: Cli) -> Result<()> {
         clock,
         fleet_def: Some(fleet),
         impairment,
+        rt_priority: args.rt_priority,
     };
     eprintln!("mprd-master: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

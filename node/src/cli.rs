@@ -37,6 +37,10 @@ pub struct NodeArgs {
     /// Seed of the simulated network's random draws.
     #[arg(long, default_value_t = 1)]
     pub sim_seed: u64,
+    /// `SCHED_FIFO` priority of the cycle thread (1–99; 0: normal scheduling). Where real-time
+    /// scheduling or locking memory is not permitted, the node warns once and runs normally.
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(0..=99))]
+    pub rt_priority: i32,
     /// Only check the arguments and the definitions, then exit.
     #[arg(long)]
     pub check: bool,

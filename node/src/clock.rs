@@ -5,9 +5,10 @@
 use crate::impair::Channel;
 use crate::keys;
 use crate::wire;
-use mprd_common::clock::{ClockEstimate, ClockEstimator, ClockModel, Exchange};
+use arc_swap::ArcSwapOption;
+use mprd_common::clock::{ClockEstimate, ClockEstimator, ClockFit, ClockModel, Exchange};
 use mprd_drive::client::TimeBase;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::time::Instant;
 
@@ -84,23 +85,27 @@ impl NodeClock {
     }
 }
 
+/// The newest clock fit of a slave, shared without locks: the exchange task stores a new one
+/// after every exchange, the cycle loop reads it (a load neither blocks nor allocates).
+pub type SharedClockFit = Arc<ArcSwapOption<ClockFit>>;
+
 /// The master's view of time for this node: its own clock plus the current estimate of
 /// master − local (zero on the master itself).
 #[derive(Clone)]
 pub struct MasterTime {
     clock: NodeClock,
-    estimator: Option<Arc<Mutex<ClockEstimator>>>,
+    fit: Option<SharedClockFit>,
 }
 
 impl MasterTime {
     /// On the master: master time is the local clock.
     pub fn master(clock: NodeClock) -> Self {
-        MasterTime { clock, estimator: None }
+        MasterTime { clock, fit: None }
     }
 
-    /// On a slave: local clock corrected by the estimator.
-    pub fn follower(clock: NodeClock, estimator: Arc<Mutex<ClockEstimator>>) -> Self {
-        MasterTime { clock, estimator: Some(estimator) }
+    /// On a slave: local clock corrected by the newest fit.
+    pub fn follower(clock: NodeClock, fit: SharedClockFit) -> Self {
+        MasterTime { clock, fit: Some(fit) }
     }
 
     /// The node's own clock.
@@ -110,9 +115,9 @@ impl MasterTime {
 
     /// The estimate at local time `local_us` (exact zero offset on the master).
     pub fn estimate(&self, local_us: f64) -> Option<ClockEstimate> {
-        match &self.estimator {
+        match &self.fit {
             None => Some(ClockEstimate { offset_us: 0.0, drift_ppm: 0.0, uncertainty_us: 0.0, samples: 0 }),
-            Some(e) => e.lock().ok().and_then(|e| e.estimate(local_us)),
+            Some(f) => f.load().as_ref().map(|fit| fit.at(local_us)),
         }
     }
 
@@ -149,66 +154,65 @@ impl TimeBase for MasterTime {
 /// Serves the master's clock over publish/subscribe, the same path in both directions so that
 /// the two legs of an exchange are alike: a ping on `mprd/<fleet>/time/ping/<robot>` carries the
 /// slave's t1; the pong on `mprd/<fleet>/time/pong/<robot>` carries (t1, t2, t3), the master
-/// times at which the ping arrived and the pong left.
+/// times at which the ping arrived and the pong left. Only the `robots` named are answered (one
+/// publisher each, declared here): pings in any other name cost nothing that stays.
 pub async fn serve_time(
     session: &zenoh::Session,
     fleet: &str,
+    robots: &[String],
     clock: NodeClock,
     channel: Channel,
 ) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
-    let s = session.clone();
-    let fleet = fleet.to_string();
-    let publishers: Arc<Mutex<std::collections::BTreeMap<String, zenoh::pubsub::Publisher<'static>>>> = Arc::default();
+    let mut publishers = std::collections::BTreeMap::new();
+    for robot in robots {
+        let p = session
+            .declare_publisher(keys::time_pong(fleet, robot))
+            .express(true)
+            .priority(zenoh::qos::Priority::RealTime)
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .await?;
+        publishers.insert(robot.clone(), p);
+    }
+    let publishers = Arc::new(publishers);
     let channel = Arc::new(channel);
     session
-        .declare_subscriber(keys::time_ping(&fleet, "*"))
+        .declare_subscriber(keys::time_ping(fleet, "*"))
         .callback(move |sample| {
-            let (s, fleet, publishers) = (s.clone(), fleet.clone(), publishers.clone());
-            channel.deliver(move || answer_ping(&s, &fleet, &clock, &publishers, &sample));
+            let publishers = publishers.clone();
+            channel.deliver(move || answer_ping(&clock, &publishers, &sample));
         })
         .await
 }
 
 /// The master's side of one exchange: t2 on arrival, t3 when the pong leaves.
 fn answer_ping(
-    s: &zenoh::Session,
-    fleet: &str,
     clock: &NodeClock,
-    publishers: &Mutex<std::collections::BTreeMap<String, zenoh::pubsub::Publisher<'static>>>,
+    publishers: &std::collections::BTreeMap<String, zenoh::pubsub::Publisher<'static>>,
     sample: &zenoh::sample::Sample,
 ) {
     let t2 = clock.local_now();
     let key = sample.key_expr().as_str();
+    let Some(p) = publishers.get(keys::last_chunk(key)) else { return };
     let Ok(t1) = wire::decode::<f64>(&sample.payload().to_bytes(), key) else { return };
-    let robot = keys::last_chunk(key).to_string();
-    let Ok(mut pubs) = publishers.lock() else { return };
-    if !pubs.contains_key(&robot) {
-        match zenoh::Wait::wait(s.declare_publisher(keys::time_pong(fleet, &robot)).express(true)) {
-            Ok(p) => {
-                pubs.insert(robot.clone(), p);
-            }
-            Err(_) => return,
-        }
-    }
-    if let Some(p) = pubs.get(&robot) {
-        let t3 = clock.local_now();
-        if let Ok(bytes) = wire::encode(&(t1, t2, t3)) {
-            let _ = zenoh::Wait::wait(p.put(bytes));
-        }
+    let t3 = clock.local_now();
+    if let Ok(bytes) = wire::encode(&(t1, t2, t3)) {
+        let _ = zenoh::Wait::wait(p.put(bytes));
     }
 }
 
-/// Keeps the estimator fed: a burst of exchanges at start, then one every `period`.
+/// Keeps the clock fit fed: a burst of exchanges at start, then one every `period`. This task
+/// owns the estimator; the cycle loop reads only the fit it stores. Once a second it publishes
+/// the estimate on `mprd/<fleet>/clock/<robot>` for tools.
 pub async fn follow_master(
     session: zenoh::Session,
     fleet: String,
     robot: String,
     clock: NodeClock,
-    estimator: Arc<Mutex<ClockEstimator>>,
+    fit: SharedClockFit,
     period: Duration,
     channel: Channel,
 ) {
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(f64, f64, f64, f64)>();
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<(f64, f64, f64, f64)>(16);
     let _pongs = session
         .declare_subscriber(keys::time_pong(&fleet, &robot))
         .callback(move |sample| {
@@ -218,14 +222,30 @@ pub async fn follow_master(
                 if let Ok((t1, t2, t3)) =
                     wire::decode::<(f64, f64, f64)>(&sample.payload().to_bytes(), sample.key_expr().as_str())
                 {
-                    let _ = tx.send((t1, t2, t3, t4));
+                    let _ = tx.try_send((t1, t2, t3, t4));
                 }
             });
         })
         .await;
     let Ok(ping) = session.declare_publisher(keys::time_ping(&fleet, &robot)).express(true).await else { return };
+    // The estimate for tools, once a second: (offset µs, uncertainty µs, drift ppm).
+    let report = session
+        .declare_publisher(keys::clock(&fleet, &robot))
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .await
+        .ok();
+    let mut reported_at = tokio::time::Instant::now();
+    let mut estimator = ClockEstimator::new(64);
     let mut n = 0u32;
     loop {
+        if reported_at.elapsed() >= Duration::from_secs(1) {
+            reported_at = tokio::time::Instant::now();
+            if let (Some(p), Some(e)) = (&report, estimator.estimate(clock.local_now())) {
+                if let Ok(bytes) = wire::encode(&(e.offset_us, e.uncertainty_us, e.drift_ppm)) {
+                    let _ = p.put(bytes).await;
+                }
+            }
+        }
         let t1 = clock.local_now();
         if let Ok(bytes) = wire::encode(&t1) {
             let _ = ping.put(bytes).await;
@@ -233,8 +253,9 @@ pub async fn follow_master(
         let deadline = tokio::time::Instant::now() + Duration::from_millis(500);
         while let Ok(Some((a, t2, t3, t4))) = tokio::time::timeout_at(deadline, rx.recv()).await {
             if a == t1 {
-                if let Ok(mut est) = estimator.lock() {
-                    est.add(Exchange { t1, t2, t3, t4 });
+                estimator.add(Exchange { t1, t2, t3, t4 });
+                if let Some(f) = estimator.fit() {
+                    fit.store(Some(Arc::new(f)));
                 }
                 n += 1;
                 break;

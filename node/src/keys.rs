@@ -58,6 +58,11 @@ pub fn status(fleet: &str, robot: &str) -> String {
     format!("mprd/{fleet}/status/{robot}")
 }
 
+/// Every node's status queryable: `mprd/<fleet>/status/*`.
+pub fn all_statuses(fleet: &str) -> String {
+    format!("mprd/{fleet}/status/*")
+}
+
 /// The master's recorded drive data (queryable): `mprd/<fleet>/data`.
 pub fn data(fleet: &str) -> String {
     format!("mprd/{fleet}/data")

@@ -6,9 +6,13 @@
 
 pub mod cells;
 pub mod cli;
+pub mod client;
 pub mod clock;
+pub mod files;
 pub mod impair;
 pub mod keys;
+pub mod quiet;
+pub mod realtime;
 pub mod robot;
 pub mod runtime;
 pub mod session;

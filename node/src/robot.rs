@@ -53,6 +53,22 @@ macro_rules! driver {
     };
 }
 
+/// The driver configuration a node uses for cycle time `cycle`, writing `lead_rows` rows
+/// ahead of the one the drive reads next (`Settings::lead_rows`).
+pub fn driver_config(cycle: Duration, lead_rows: u32) -> DriverConfig {
+    let mut cfg = DriverConfig::new(cycle);
+    cfg.reference_speed = 2.0;
+    cfg.lead_rows = lead_rows as u64;
+    cfg.answer_timeout = Duration::from_millis(50);
+    cfg
+}
+
+/// Cycles between the cycle a command is issued for and its effect in the measured wheel
+/// motion, for a driver with `lead_rows` lead rows: derived from the driver's configuration.
+pub fn drive_lag_cycles(lead_rows: u32) -> usize {
+    driver_config(Duration::from_millis(10), lead_rows).drive_lag_cycles()
+}
+
 /// What one cycle did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Step {
@@ -62,6 +78,45 @@ pub struct Step {
     pub rows_lost: u64,
     /// Odometry twist of the robot (own frame).
     pub odometry: Twist,
+}
+
+/// The simulated drives' own thread: a single-threaded tokio runtime on which the virtual bus
+/// and the simulated axes tick, real-time one priority below the cycle thread (which preempts
+/// it: real drives never share its CPU). Ends when dropped.
+struct SimThread {
+    handle: tokio::runtime::Handle,
+    _stop: tokio::sync::oneshot::Sender<()>,
+}
+
+impl SimThread {
+    fn spawn(rt_priority: i32) -> Result<Self, DriverError> {
+        let (handle_tx, handle_rx) = std::sync::mpsc::channel();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        std::thread::Builder::new()
+            .name("mprd-sim-drives".into())
+            .spawn(move || {
+                // One below the cycle thread: the cycle preempts the simulation, as it would never
+                // share a CPU with real drives.
+                let _ = crate::realtime::make_thread_realtime((rt_priority - 1).max(0));
+                match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+                    Ok(rt) => {
+                        let _ = handle_tx.send(Ok(rt.handle().clone()));
+                        rt.block_on(async move {
+                            let _ = stop_rx.await;
+                        });
+                    }
+                    Err(e) => {
+                        let _ = handle_tx.send(Err(e.to_string()));
+                    }
+                }
+            })
+            .map_err(|e| DriverError::Config(format!("cannot start the simulated drives' thread: {e}")))?;
+        let handle = handle_rx
+            .recv()
+            .map_err(|_| DriverError::Config("the simulated drives' thread did not start".into()))?
+            .map_err(|e| DriverError::Config(format!("the simulated drives' runtime: {e}")))?;
+        Ok(SimThread { handle, _stop: stop_tx })
+    }
 }
 
 /// One robot's wheels.
@@ -84,26 +139,30 @@ pub struct RobotDrive {
     stale_seen: u64,
     /// Bus busy time at the last [`RobotDrive::bus_load`] reading.
     busy_mark: Duration,
+    /// Where the simulated drives run (declared last: dropped after the handles above).
+    _sim_thread: Option<SimThread>,
 }
 
 impl RobotDrive {
     /// The drives of `model` (every wheel needs drive and steering node ids) on `spec`, on the
-    /// master's time base.
+    /// master's time base, `lead_rows` table rows ahead; simulated drives tick on a thread of
+    /// their own under `SCHED_FIFO` at `rt_priority` (0: normal scheduling).
     pub fn new(
         model: &RobotModel,
         spec: &DriveSpec,
         cycle: Duration,
+        lead_rows: u32,
         time: Arc<MasterTime>,
+        rt_priority: i32,
     ) -> Result<Self, DriverError> {
-        let mut cfg = DriverConfig::new(cycle);
-        cfg.reference_speed = 2.0;
-        // Three rows of margin against scheduling stalls of the node's process (three cycles more
-        // lag, which the tracking law models): a cycle may run up to three cycles late.
-        cfg.lead_rows = 3;
-        cfg.answer_timeout = Duration::from_millis(50);
+        let cfg = driver_config(cycle, lead_rows);
         let mut sims = Vec::new();
+        let mut sim_thread = None;
         let (driver, bus) = match spec {
             DriveSpec::Sim => {
+                let thread = sim_thread.insert(SimThread::spawn(rt_priority)?);
+                // The bus's scheduler and every axis are spawned on the simulation's thread.
+                let _on_sim_thread = thread.handle.enter();
                 let bus = VirtualBus::new(1_000_000);
                 let k = model.drive.steer_counts_per_rev / std::f64::consts::TAU;
                 for (i, w) in model.wheels.iter().enumerate() {
@@ -156,6 +215,7 @@ impl RobotDrive {
             sampled: false,
             stale_seen: 0,
             busy_mark: Duration::ZERO,
+            _sim_thread: sim_thread,
         })
     }
 

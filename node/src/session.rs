@@ -110,12 +110,16 @@ where
     T: serde::de::DeserializeOwned,
     F: Fn(T) + Send + Sync + 'static,
 {
+    // One warning line per key and interval, however many samples are bad.
+    let warn = crate::quiet::RateLimited::default();
     session
         .declare_subscriber(key)
         .callback(move |sample| {
             match crate::wire::decode::<T>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
                 Ok(message) => handler(message),
-                Err(e) => tracing::warn!("dropped: {e}"),
+                Err(e) => {
+                    warn.warn(|| format!("dropped: {e}"));
+                }
             }
         })
         .await

@@ -1,5 +1,5 @@
-//! A watch on the node's own process: a thread that wakes every [`PERIOD`] and records by how
-//! much it woke late. When the operating system (or a hypervisor) does not run the process for a
+//! A watch on the node's own process: a thread per CPU that wakes every [`PERIOD`] and records
+//! by how much it woke late. When the operating system (or a hypervisor) does not run the process for a
 //! while, every thread of it stops, this one included, and the gap shows the stall — without
 //! anything in the cycle loop to measure it, which is what the stall delays.
 //!
@@ -22,15 +22,23 @@ pub struct StallWatch {
 }
 
 impl StallWatch {
-    /// Starts the watch thread of this process (it runs as long as the process does).
+    /// Starts the watch threads of this process (they run as long as the process does): one per
+    /// CPU, each pinned to its CPU where the system permits, so that a CPU the machine did not
+    /// run (a virtual machine's vCPU held by its host) shows even while the other CPUs ran.
     pub fn spawn() -> std::io::Result<Arc<StallWatch>> {
         let watch = Arc::new(StallWatch::default());
-        let w = watch.clone();
-        std::thread::Builder::new().name("mprd-stall-watch".into()).spawn(move || loop {
-            let before = Instant::now();
-            std::thread::sleep(PERIOD);
-            w.note(before.elapsed().saturating_sub(PERIOD));
-        })?;
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()).min(64);
+        for cpu in 0..cpus {
+            let w = watch.clone();
+            std::thread::Builder::new().name(format!("mprd-stall-watch-{cpu}")).spawn(move || {
+                pin_to_cpu(cpu);
+                loop {
+                    let before = Instant::now();
+                    std::thread::sleep(PERIOD);
+                    w.note(before.elapsed().saturating_sub(PERIOD));
+                }
+            })?;
+        }
         Ok(watch)
     }
 
@@ -43,6 +51,22 @@ impl StallWatch {
     pub fn take_longest(&self) -> u64 {
         self.longest_us.swap(0, Ordering::Relaxed)
     }
+}
+
+/// Pins the calling thread to `cpu` (best effort: unpinned where not permitted).
+fn pin_to_cpu(cpu: usize) {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET stays within its bounds (cpu < 64
+        // < CPU_SETSIZE); sched_setaffinity(0, …) applies to the calling thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            let _ = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cpu;
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// Schema version of all mprd messages on the wire.
-pub const SCHEMA_VERSION: u16 = 3;
+pub const SCHEMA_VERSION: u16 = 4;
 
 /// A payload that cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

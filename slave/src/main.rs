@@ -35,9 +35,9 @@ async fn run(cli: Cli) -> Result<()> {
     let drive = DriveSpec::parse(&cli.node.drive).map_err(|e| anyhow!(e))?;
     mprd_node::keys::check_fleet(&cli.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
     let model = match (&cli.model, &cli.cells) {
-        (Some(path), _) => runtime::load_model(path).map_err(|e| anyhow!(e))?,
+        (Some(path), _) => mprd_node::files::load_model(path).map_err(|e| anyhow!(e))?,
         (None, Some(path)) => {
-            let text = std::fs::read_to_string(path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+            let text = mprd_node::files::read_text(path).map_err(|e| anyhow!(e))?;
             let file = mprd_common::geometry::table::CellsFile::from_toml_str(&text, &path.display().to_string())
                 .map_err(|e| anyhow!(e))?;
             mprd_common::geometry::agent::simulate(&file, 0).map_err(|e| anyhow!("{}: {e}", path.display()))?.model
@@ -63,6 +63,7 @@ async fn run(cli: Cli) -> Result<()> {
         clock,
         fleet_def: None,
         impairment,
+        rt_priority: args.rt_priority,
     };
     eprintln!("mprd-slave: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

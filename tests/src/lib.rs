@@ -137,9 +137,129 @@ impl Node {
     }
 }
 
+impl Node {
+    /// Sends SIGTERM (what `systemctl stop` sends) and waits up to `within` for the process to
+    /// exit; its exit status, or `None` if it did not exit in time.
+    pub fn terminate(&mut self, within: std::time::Duration) -> Option<std::process::ExitStatus> {
+        let Ok(pid) = libc::pid_t::try_from(self.child.id()) else { panic!("pid {} out of range", self.child.id()) };
+        // SAFETY: kill(2) with a pid this test started and still owns (not yet waited for).
+        let sent = unsafe { libc::kill(pid, libc::SIGTERM) };
+        assert_eq!(sent, 0, "cannot send SIGTERM to {}", self.name);
+        let deadline = std::time::Instant::now() + within;
+        while std::time::Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        None
+    }
+
+    /// Stops the process (SIGSTOP) until [`Node::resume`] or its drop: a frozen node, or a peer
+    /// that stops reading its socket.
+    pub fn freeze(&self) {
+        let Ok(pid) = libc::pid_t::try_from(self.child.id()) else { panic!("pid {} out of range", self.child.id()) };
+        // SAFETY: as in `hold`.
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0, "cannot stop {}", self.name);
+    }
+
+    /// Resumes a frozen process (SIGCONT).
+    pub fn resume(&self) {
+        let Ok(pid) = libc::pid_t::try_from(self.child.id()) else { panic!("pid {} out of range", self.child.id()) };
+        // SAFETY: as in `hold`.
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGCONT) }, 0, "cannot resume {}", self.name);
+    }
+}
+
 impl Drop for Node {
     fn drop(&mut self) {
+        // A frozen process cannot die of SIGKILL until it runs again on some systems' tooling;
+        // resume it first (harmless when it runs).
+        if let Ok(pid) = libc::pid_t::try_from(self.child.id()) {
+            // SAFETY: as in `hold`.
+            unsafe { libc::kill(pid, libc::SIGCONT) };
+        }
         self.kill();
+    }
+}
+
+/// A TCP proxy on loopback between a node and the endpoint it connects to, that can cut the
+/// link (both directions stop moving, as in a network partition) and restore it: fault
+/// injection in user space, for machines without `tc netem`.
+pub struct LinkCut {
+    /// The port to connect to instead of the target's.
+    pub port: u16,
+    cut: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    done: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl LinkCut {
+    /// A proxy listening on 127.0.0.1:`port` that forwards every connection to `target`
+    /// (`host:port`).
+    pub fn new(port: u16, target: &str) -> LinkCut {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        let listener =
+            std::net::TcpListener::bind(("127.0.0.1", port)).unwrap_or_else(|e| panic!("proxy port {port}: {e}"));
+        let _ = listener.set_nonblocking(true);
+        let cut = Arc::new(AtomicBool::new(false));
+        let done = Arc::new(AtomicBool::new(false));
+        let (c, d, target) = (cut.clone(), done.clone(), target.to_string());
+        std::thread::spawn(move || {
+            while !d.load(Ordering::SeqCst) {
+                match listener.accept() {
+                    Ok((inbound, _)) => {
+                        let _ = inbound.set_nonblocking(false);
+                        let Ok(outbound) = std::net::TcpStream::connect(&target) else { continue };
+                        for (from, to) in
+                            [(inbound.try_clone(), outbound.try_clone()), (outbound.try_clone(), inbound.try_clone())]
+                        {
+                            let (Ok(mut from), Ok(mut to)) = (from, to) else { continue };
+                            let (c, d) = (c.clone(), d.clone());
+                            let _ = from.set_read_timeout(Some(std::time::Duration::from_millis(5)));
+                            std::thread::spawn(move || {
+                                use std::io::{Read, Write};
+                                let mut buf = [0u8; 16 * 1024];
+                                while !d.load(Ordering::SeqCst) {
+                                    if c.load(Ordering::SeqCst) {
+                                        std::thread::sleep(std::time::Duration::from_millis(5));
+                                        continue;
+                                    }
+                                    match from.read(&mut buf) {
+                                        Ok(0) => break,
+                                        Ok(n) => {
+                                            if to.write_all(&buf[..n]).is_err() {
+                                                break;
+                                            }
+                                        }
+                                        Err(e)
+                                            if matches!(
+                                                e.kind(),
+                                                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                                            ) => {}
+                                        Err(_) => break,
+                                    }
+                                }
+                                let _ = to.shutdown(std::net::Shutdown::Both);
+                            });
+                        }
+                    }
+                    Err(_) => std::thread::sleep(std::time::Duration::from_millis(5)),
+                }
+            }
+        });
+        LinkCut { port, cut, done }
+    }
+
+    /// Cuts the link (nothing moves either way) or restores it.
+    pub fn set_cut(&self, cut: bool) {
+        self.cut.store(cut, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+impl Drop for LinkCut {
+    fn drop(&mut self) {
+        self.done.store(true, std::sync::atomic::Ordering::SeqCst);
     }
 }
 

@@ -1,6 +1,8 @@
 //! The distributed runtime with real processes on loopback: a master and two slaves with
 //! simulated drives and injected clock offsets (±500 ms) and drifts (±100 ppm) run the full
-//! command sequence for a short path at T_d = 10 ms; a slave killed mid-drive stops the formation.
+//! command sequence for a short path at T_d = 10 ms. Faults end the drive with the reason
+//! recorded: a slave killed, frozen (SIGSTOP), cut off by a proxy, or stopped by SIGTERM; a peer
+//! that stops reading does not hold the master up; `stop` is answered while the nodes are busy.
 
 use mprd_tests::{example, port, run, Node};
 use serde_json::Value;
@@ -28,6 +30,12 @@ struct Fleet {
 }
 
 fn start_fleet(salt: u16) -> Fleet {
+    start_fleet_with(salt, &format!("tcp/127.0.0.1:{}", port(salt)))
+}
+
+/// A fleet whose master listens on port `salt` and whose rear slave connects to `rear_connect`
+/// (the master's endpoint, or a proxy in front of it).
+fn start_fleet_with(salt: u16, rear_connect: &str) -> Fleet {
     let endpoint = format!("tcp/127.0.0.1:{}", port(salt));
     let trio = example("trio.toml").display().to_string();
     let robot2 = example("robot2.toml").display().to_string();
@@ -60,7 +68,7 @@ fn start_fleet(salt: u16) -> Fleet {
             "--fleet",
             "trio",
             "--connect",
-            &endpoint,
+            rear_connect,
             "--clock-offset-ms",
             "-500",
             "--clock-drift-ppm",
@@ -169,6 +177,7 @@ fn master_and_two_slaves_drive_in_step() {
     }
     for s in &statuses {
         assert_eq!(s["late"], 0, "late commands at {}: {s}", s["robot"]);
+        assert!(s["cycle_blocked_max_us"].as_u64().unwrap_or(u64::MAX) <= 2000, "{s}");
         assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{s}");
         let u = s["clock_uncertainty_us"].as_f64().unwrap_or(f64::INFINITY);
         assert!(u < 2000.0, "{s}");
@@ -220,11 +229,7 @@ fn a_slave_that_dies_stops_the_formation() {
     let mut f = start_fleet(3);
     sequence(&f, &["settings", "init", "reference", "align", "start"]);
     // Kill the slave once the formation rolls (after the align sequence's pre-steering).
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !status(&f.endpoint).iter().all(|r| r["state"] == "driving") {
-        assert!(Instant::now() < deadline, "the formation never started driving");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_driving(&f);
     f.nodes[2].kill();
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
@@ -239,7 +244,8 @@ fn a_slave_that_dies_stops_the_formation() {
     }
     let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint]);
     assert!(ok, "{text}");
-    assert!(text.contains("robot 'rear' left while driving: stopping the formation"), "{text}");
+    // Whichever the master noticed first: the token gone, or the states missing.
+    assert!(text.contains("robot 'rear'") && text.contains("stopping the formation"), "{text}");
     assert!(f.nodes[0].running(), "the master keeps running");
 }
 
@@ -299,71 +305,201 @@ fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
     assert!(x > 0.25 && theta > 0.3, "moved to x = {x} m, θ = {theta} rad");
 }
 
-/// Waits until every robot drives, then holds the process of robot `i` (SIGSTOP) for `d`.
-fn hold_while_driving(f: &Fleet, i: usize, d: Duration) {
+/// Waits until every robot drives (the align sequence's pre-steering is over).
+fn until_driving(f: &Fleet) {
     let deadline = Instant::now() + Duration::from_secs(20);
     while !status(&f.endpoint).iter().all(|r| r["state"] == "driving") {
         assert!(Instant::now() < deadline, "the formation never started driving");
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// Waits until every robot drives, then holds the process of robot `i` (SIGSTOP) for `d`.
+fn hold_while_driving(f: &Fleet, i: usize, d: Duration) {
+    until_driving(f);
     f.nodes[i].hold(d);
 }
 
+/// `drive-short.toml` with `replace` applied to its text (each pair must match), in `dir`.
+fn settings_variant(dir: &std::path::Path, name: &str, replace: &[(&str, &str)]) -> std::path::PathBuf {
+    std::fs::create_dir_all(dir).expect("dir");
+    let mut text = std::fs::read_to_string(example("drive-short.toml")).expect("settings");
+    for (from, to) in replace {
+        let changed = text.replacen(from, to, 1);
+        assert_ne!(changed, text, "drive-short.toml has no '{from}'");
+        text = changed;
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).expect("write");
+    path
+}
+
+fn events_of(f: &Fleet, name: &str) -> String {
+    drive_data(f, name)["events"].to_string()
+}
+
 #[test]
-fn a_held_slave_reports_the_stall_and_catches_up_or_stops_the_formation() {
+fn a_briefly_held_slave_reports_the_stall_and_catches_up() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let f = start_fleet(9);
-    // First with the formation stop switched off: the held robot catches up and the drive ends.
+    // With the formation stop for lost motion off and the longest state timeout (32 cycles),
+    // a slave held for 20 cycles catches up and the drive ends.
     let dir = std::env::temp_dir().join(format!("mprd-runtime-held-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
-    let tolerant = dir.join("drive-short-tolerant.toml");
-    let short = std::fs::read_to_string(example("drive-short.toml")).expect("settings");
-    let off = short.replacen("max_rows_behind = 5", "max_rows_behind = 0", 1);
-    assert_ne!(off, short, "drive-short.toml sets max_rows_behind = 5");
-    std::fs::write(&tolerant, off).expect("write");
+    let tolerant = settings_variant(
+        &dir,
+        "drive-short-tolerant.toml",
+        &[("max_rows_behind = 5", "max_rows_behind = 0"), ("state_timeout_cycles = 3", "state_timeout_cycles = 32")],
+    );
     sequence_with_file(&f, &tolerant, &["settings", "init", "reference", "align", "start"]);
-    // Thirty cycles of 10 ms: longer than the drives' table lead and the master's lookahead.
-    hold_while_driving(&f, 2, Duration::from_millis(300));
+    // Twenty cycles of 10 ms: longer than the drives' table lead and the master's lookahead.
+    hold_while_driving(&f, 2, Duration::from_millis(200));
     let statuses = until_stopped(&f, Duration::from_secs(1));
     let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("no rear: {statuses:?}"));
     eprintln!("the held slave: {rear}");
     let n = |key: &str| rear[key].as_u64().unwrap_or_else(|| panic!("no number '{key}': {rear}"));
     // The slave measured its own stall and names what it did to the drives.
-    assert!(n("stall_max_us") >= 280_000, "{rear}");
+    assert!(n("stall_max_us") >= 180_000, "{rear}");
     assert!(n("stalls") >= 1, "{rear}");
-    assert!(n("cycle_late_max_us") >= 200_000, "{rear}");
-    assert!(n("pt_underruns") > 0 && n("rows_behind") >= 20, "{rear}");
+    assert!(n("cycle_late_max_us") >= 150_000, "{rear}");
+    assert!(n("pt_underruns") > 0 && n("rows_behind") >= 10, "{rear}");
     assert!(
         rear["faults"]
             .as_array()
             .is_some_and(|f| f.iter().any(|f| f.as_str().is_some_and(|f| f.contains("PT underrun")))),
         "{rear}"
     );
-    // Its drives underran for the rows of the stall only (four axes, thirty rows and the lead),
+    // Its drives underran for the rows of the stall only (four axes, twenty rows and the lead),
     // not on: the driver found the table's lap again.
-    assert!(n("pt_underruns") <= 4 * 40 && n("rows_behind") <= 40, "{rear}");
+    assert!(n("pt_underruns") <= 4 * 30 && n("rows_behind") <= 30, "{rear}");
     // The drive ran to its end, and every cycle is recorded, in order.
     let data = drive_data(&f, "held");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
     let full = master["cycles"].as_u64().unwrap_or(0);
+    assert!(full >= 280, "the drive ran to its end: {master}");
     assert_eq!(cycles.len() as u64, full, "one record per cycle");
     assert!(cycles.iter().enumerate().all(|(i, c)| c["k"].as_u64() == Some(i as u64)));
     assert!(cycles.last().is_some_and(|c| c["xi_m"] == serde_json::json!([0.0, 0.0, 0.0])), "the drive ends standing");
-    assert!(!data["events"].to_string().contains("fell"), "{}", data["events"]);
-
-    // Then with the default limit (five cycles): the master stops the formation.
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    hold_while_driving(&f, 2, Duration::from_millis(300));
-    let statuses = until_stopped(&f, Duration::from_secs(1));
-    let data = drive_data(&f, "halted");
-    let events = data["events"].to_string();
-    eprintln!("events of the halted drive: {events}");
-    assert!(events.contains("robot 'rear' fell") && events.contains("stopping the formation"), "{events}");
-    let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
-    let stopped_at = master["cycles"].as_u64().unwrap_or(0);
-    assert!(stopped_at + 50 < full, "stopped after {stopped_at} of {full} cycles");
-    let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
-    assert_eq!(cycles.len() as u64, stopped_at, "every cycle up to the stop is recorded");
+    assert!(!data["events"].to_string().contains("stopping"), "{}", data["events"]);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The cycles named in the master's "sent no state for N cycles" event.
+fn silent_cycles(events: &str, robot: &str) -> u64 {
+    let marker = format!("robot '{robot}' sent no state for ");
+    let Some(at) = events.find(&marker) else { panic!("no silence of '{robot}' in {events}") };
+    let rest = &events[at + marker.len()..];
+    rest.split(' ').next().and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("{events}"))
+}
+
+#[test]
+fn a_frozen_slave_stops_the_formation_within_the_state_timeout() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(11);
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    // Frozen for 2 s (SIGSTOP): far longer than the liveliness lease would need to notice…
+    let held = Instant::now();
+    hold_while_driving(&f, 2, Duration::from_millis(2000));
+    let statuses = until_stopped(&f, Duration::from_millis(200));
+    let events = events_of(&f, "frozen");
+    eprintln!("events: {events}");
+    // …but the master stopped the formation after state_timeout_cycles = 3 silent cycles.
+    assert!(events.contains("stopping the formation"), "{events}");
+    let silent = silent_cycles(&events, "rear");
+    assert!((4..=8).contains(&silent), "stopped after {silent} silent cycles");
+    let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
+    assert!(master["stop_reason"].as_str().is_some_and(|r| r.contains("rear")), "{master}");
+    // The frozen slave, once it runs again, has no ξ_m and stops its own wheels too.
+    let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("{statuses:?}"));
+    assert_eq!(rear["state"], "stopped", "{rear}");
+    assert!(held.elapsed() < Duration::from_secs(20));
+}
+
+#[test]
+fn a_cut_link_stops_the_slave_and_the_formation() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // The rear slave reaches the master through a proxy that can cut the link.
+    let endpoint_port = port(13);
+    let proxy = mprd_tests::LinkCut::new(port(14), &format!("127.0.0.1:{endpoint_port}"));
+    let f = start_fleet_with(13, &format!("tcp/127.0.0.1:{}", proxy.port));
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    until_driving(&f);
+    proxy.set_cut(true);
+    std::thread::sleep(Duration::from_secs(3));
+    // While cut, the master has stopped the formation; the slave stopped its wheels itself.
+    let (_, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+    assert!(text.contains("stopped"), "{text}");
+    proxy.set_cut(false);
+    let statuses = until_stopped(&f, Duration::from_millis(500));
+    let events = events_of(&f, "cut");
+    eprintln!("events: {events}");
+    let silent = silent_cycles(&events, "rear");
+    assert!((4..=8).contains(&silent), "stopped after {silent} silent cycles");
+    let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("{statuses:?}"));
+    let reason = rear["stop_reason"].as_str().unwrap_or_default();
+    assert!(reason.contains("no ξ_m for") && reason.contains("wheels stopped"), "{rear}");
+}
+
+#[test]
+fn a_subscriber_that_stops_reading_does_not_hold_the_master() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let (f, statuses) = unstalled_drive(15, "drive-path.toml", |f| {
+        // A peer that subscribes to everything and then stops reading (frozen) for the drive.
+        let reader = Node::start("mprd-host", &["echo", "mprd/trio/**", "--fleet", "trio", "--connect", &f.endpoint]);
+        std::thread::sleep(Duration::from_millis(500));
+        reader.freeze();
+        let s = until_stopped(f, Duration::from_secs(9));
+        reader.resume();
+        s
+    });
+    for s in &statuses {
+        assert_eq!(s["missing"], 0, "{s}");
+        assert_eq!(s["late"], 0, "{s}");
+        assert!(s["cycle_blocked_max_us"].as_u64().unwrap_or(u64::MAX) <= 2000, "{s}");
+    }
+    let events = events_of(&f, "reader");
+    assert!(!events.contains("stopping"), "{events}");
+}
+
+#[test]
+fn a_slave_that_stops_on_its_own_stops_the_formation_and_sigterm_stops_its_drives() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let mut f = start_fleet(17);
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    until_driving(&f);
+    // What `systemctl stop` does: the slave stops its drives and exits cleanly.
+    let exit = f.nodes[1].terminate(Duration::from_secs(10));
+    assert!(exit.is_some_and(|e| e.success()), "the slave did not exit cleanly on SIGTERM: {exit:?}");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let (_, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+        if text.contains("\"state\": \"stopped\"") || text.contains("\"state\":\"stopped\"") {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the master did not stop: {text}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let events = events_of(&f, "sigterm");
+    assert!(events.contains("robot 'front'") && events.contains("stopping the formation"), "{events}");
+}
+
+#[test]
+fn stop_and_status_are_answered_while_the_master_is_busy() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(19);
+    sequence(&f, &["settings"]);
+    // Init keeps every node's cycle thread busy locking the drive clocks for a while.
+    let endpoint = f.endpoint.clone();
+    let init = std::thread::spawn(move || host(&["init", "--fleet", "trio", "--connect", &endpoint]));
+    std::thread::sleep(Duration::from_millis(150));
+    let t = Instant::now();
+    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+    assert!(ok, "{text}");
+    let (ok, text) = host(&["stop", "--fleet", "trio", "--connect", &f.endpoint]);
+    assert!(ok, "stop was not answered: {text}");
+    // Two host processes (each opens a Zenoh session) in well under the 15 s a slave may take.
+    assert!(t.elapsed() < Duration::from_secs(8), "{:?}", t.elapsed());
+    let _ = init.join();
+    let s = status(&f.endpoint);
+    assert!(s.iter().all(|r| r["state"] == "stopped"), "{s:?}");
 }

@@ -114,6 +114,9 @@ fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
     // The drives start within a fraction of a cycle of each other, on true time.
     assert!(f(s, "start_skew_max_us") < 5000.0, "{s}");
     assert!(f(s, "bus_load_max") > 0.0 && f(s, "bus_load_max") < 0.5, "{s}");
+    // Nothing inside a node held its cycle loop up (lateness its process's stalls do not
+    // explain), and every node's cycle thread ran real-time where this machine permits it.
+    assert!(f(s, "cycle_blocked_max_ms") <= 2.0, "{s}");
     for file in ["path.svg", "steering.svg", "speeds.svg"] {
         let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
         assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");

@@ -33,9 +33,6 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use std::f64::consts::FRAC_PI_2;
 
-/// Version of the cell message schema.
-pub const SCHEMA_VERSION: u16 = 1;
-
 /// What a cell says about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellInfo {
@@ -96,11 +93,10 @@ pub enum Payload {
     Wheel(WheelReport),
 }
 
-/// A message from one cell to a docked neighbour.
+/// A message from one cell to a docked neighbour. On the network it travels in the node's wire
+/// format, whose one schema version covers every mprd payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellMessage {
-    /// Schema version ([`SCHEMA_VERSION`]).
-    pub schema: u16,
     /// Generation of the computation.
     pub generation: u64,
     /// Sender.
@@ -167,16 +163,6 @@ pub enum GeometryError {
     CockpitAtCentre {
         /// The cockpit.
         cockpit: u32,
-    },
-    /// A message of another schema version.
-    #[error("cell {at}: message from cell {from} has schema version {version}, expected {SCHEMA_VERSION}")]
-    Schema {
-        /// Receiver.
-        at: u32,
-        /// Sender.
-        from: u32,
-        /// Its version.
-        version: u16,
     },
     /// A wheel cell's report disagrees with the master's own view.
     #[error("master cell {master}: the report of wheel cell {wheel} disagrees with its own view")]
@@ -325,7 +311,6 @@ impl CellAgent {
         }
         self.sent += 1;
         out.push(CellMessage {
-            schema: SCHEMA_VERSION,
             generation: self.generation,
             from: self.def.id,
             to,
@@ -375,10 +360,6 @@ impl CellAgent {
 
     /// Handles one message from a neighbour, appending the messages to send to `out`.
     pub fn receive(&mut self, msg: &CellMessage, out: &mut Vec<CellMessage>) {
-        if msg.schema != SCHEMA_VERSION {
-            self.errors.push(GeometryError::Schema { at: self.def.id, from: msg.from, version: msg.schema });
-            return;
-        }
         if msg.generation < self.generation || msg.to != self.def.id {
             return;
         }

@@ -123,9 +123,10 @@ async fn ping_pong(a: &zenoh::Session, b: &zenoh::Session, count: usize) -> Vec<
 
 async fn clock_errors(master: &zenoh::Session, slave: &zenoh::Session) -> Vec<f64> {
     let mclock = NodeClock::new(0.0, 0.0);
-    let _service = serve_time(master, "bench", mclock, Channel::new(Impairment::default(), 0)).await;
+    let _service =
+        serve_time(master, "bench", &["s".to_string()], mclock, Channel::new(Impairment::default(), 0)).await;
     let sclock = NodeClock::new(250.0, 80.0);
-    let estimator = Arc::new(Mutex::new(mprd_common::clock::ClockEstimator::new(64)));
+    let estimator: mprd_node::clock::SharedClockFit = Arc::default();
     let task = tokio::spawn(follow_master(
         slave.clone(),
         "bench".into(),

@@ -1,0 +1,872 @@
+//! The node's actor: one task owns the node's state and handles a closed set of events —
+//! command queries, status and data queries, robot states, liveliness changes, the cycle
+//! thread's reports, the results of drive operations and of the master's fan-out, and shutdown.
+//! Zenoh callbacks only decode and forward; nothing here waits on the network (replies and the
+//! master's questions to the slaves run in tasks of their own that post their results back as
+//! events), so `stop` and `status` are answered whatever the drives or the network are doing.
+
+use super::cycle::{Counters, CycleEvent, CycleHandle, CycleRequest, Inbound};
+use super::machine;
+use super::planner::{align_limits, Planner};
+use super::recorder::Recorder;
+use super::watch::{FormationWatch, HaltReason};
+use crate::client::{ask, ask_within, SLAVE_TIMEOUT, STATUS_TIMEOUT};
+use crate::clock::{true_now_us, MasterTime};
+use crate::keys;
+use crate::wire;
+use mprd_common::fleet::Fleet;
+use mprd_common::formation::Formation;
+use mprd_common::messages::{
+    Command, NodeState, Outcome, Refusal, Reply, RobotState, Role, Settings, SpacesMessage, Status, WheelSample,
+};
+use mprd_common::motion::{CommandSpace, MotionSpaces};
+use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
+use mprd_common::{Pose2, RobotModel};
+use nalgebra::Vector3;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot};
+use zenoh::query::Query;
+
+/// How long `stop` and shutdown wait for the cycle thread to confirm before answering anyway.
+const STOP_CONFIRM: Duration = Duration::from_secs(2);
+
+/// Everything that can happen to a node's state.
+pub enum Event {
+    /// A command query (host → master, master → slave).
+    Command(Query),
+    /// A status query (JSON, for tools).
+    StatusQuery(Query),
+    /// The master's drive data query.
+    DataQuery(Query),
+    /// Another robot's state of one cycle (master).
+    RobotState(Box<RobotState>),
+    /// A robot's liveliness token appeared or went away.
+    Liveliness {
+        /// Robot.
+        robot: String,
+        /// Whether it is alive now.
+        alive: bool,
+    },
+    /// A drive operation (init, reference, align) on the cycle thread finished.
+    DriveDone {
+        /// Which.
+        op: DriveOp,
+        /// Its result (a summary, or why it failed).
+        result: Result<String, String>,
+        /// Where the node's reply goes.
+        reply: oneshot::Sender<Reply>,
+    },
+    /// The master's fan-out of a command to the slaves finished.
+    FanoutDone {
+        /// The command as sent.
+        command: Box<Command>,
+        /// The master's own reply.
+        own: Box<Reply>,
+        /// The slaves' replies.
+        robots: Vec<Reply>,
+        /// The host's query, to answer.
+        query: Query,
+    },
+    /// SIGTERM or SIGINT: stop the drives, then end.
+    Shutdown,
+}
+
+/// The drive operations that run on the cycle thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveOp {
+    /// Parameterise the drives, lock their clocks.
+    Init,
+    /// Home the steering.
+    Reference,
+    /// Arm the time-triggered begin (align at master µs).
+    Align(u64),
+}
+
+impl DriveOp {
+    fn name(self) -> &'static str {
+        match self {
+            DriveOp::Init => "init",
+            DriveOp::Reference => "reference",
+            DriveOp::Align(_) => "align",
+        }
+    }
+}
+
+/// A node's own answer: now, or once a drive operation finished.
+enum Local {
+    Now(Reply),
+    Later(oneshot::Receiver<Reply>),
+}
+
+/// What the actor is configured with.
+pub struct ActorConfig {
+    /// Fleet name.
+    pub fleet: String,
+    /// This robot.
+    pub robot: String,
+    /// Role.
+    pub role: Role,
+    /// This robot's model.
+    pub model: RobotModel,
+    /// The fleet (master).
+    pub fleet_def: Option<Arc<Fleet>>,
+    /// Cycles from a command to its effect in the odometry (the drives' lag), for a number of
+    /// lead rows.
+    pub drive_lag: fn(u32) -> usize,
+    /// How the cycle thread is scheduled, for the status.
+    pub realtime: String,
+}
+
+/// The node's state, owned by [`NodeActor::run`].
+pub struct NodeActor {
+    cfg: ActorConfig,
+    session: zenoh::Session,
+    time: Arc<MasterTime>,
+    cycle: CycleHandle,
+    events: mpsc::Sender<Event>,
+    state: NodeState,
+    settings: Option<Settings>,
+    pose: Pose2,
+    align_at_us: Option<u64>,
+    start_k: Option<u64>,
+    align_cycles_needed: u64,
+    /// A drive operation in progress.
+    busy: Option<&'static str>,
+    /// A master fan-out in progress.
+    fanning_out: Option<&'static str>,
+    /// A stop came while the drive operation in progress ran.
+    stopped_during_op: bool,
+    counters: Counters,
+    began_true_us: Option<f64>,
+    wheels: Vec<WheelSample>,
+    drive_faults: Vec<String>,
+    faults: Vec<String>,
+    stop_reason: Option<String>,
+    recorder: Option<Recorder>,
+    watch: Option<FormationWatch>,
+}
+
+impl NodeActor {
+    /// The actor of a node whose cycle thread is `cycle`; `events` is the sending end of its
+    /// own queue (tasks post their results there).
+    pub fn new(
+        cfg: ActorConfig,
+        session: zenoh::Session,
+        time: Arc<MasterTime>,
+        cycle: CycleHandle,
+        events: mpsc::Sender<Event>,
+    ) -> Self {
+        let recorder = cfg.fleet_def.clone().map(Recorder::new);
+        NodeActor {
+            cfg,
+            session,
+            time,
+            cycle,
+            events,
+            state: NodeState::Idle,
+            settings: None,
+            pose: Pose2::IDENTITY,
+            align_at_us: None,
+            start_k: None,
+            align_cycles_needed: 0,
+            busy: None,
+            fanning_out: None,
+            stopped_during_op: false,
+            counters: Counters::default(),
+            began_true_us: None,
+            wheels: Vec::new(),
+            drive_faults: Vec::new(),
+            faults: Vec::new(),
+            stop_reason: None,
+            recorder,
+            watch: None,
+        }
+    }
+
+    /// Handles events until shutdown (or until every sender is gone).
+    pub async fn run(mut self, mut events: mpsc::Receiver<Event>, mut cycle_events: mpsc::Receiver<CycleEvent>) {
+        loop {
+            tokio::select! {
+                e = events.recv() => match e {
+                    Some(Event::Shutdown) | None => break,
+                    Some(e) => self.handle(e),
+                },
+                Some(c) = cycle_events.recv() => self.on_cycle_event(c),
+            }
+        }
+        self.stop_drive(None);
+        let (tx, rx) = oneshot::channel();
+        if self.cycle.requests.try_send(CycleRequest::Stop(Some(tx))).is_ok() {
+            let _ = tokio::time::timeout(STOP_CONFIRM, rx).await;
+        }
+    }
+
+    fn handle(&mut self, event: Event) {
+        match event {
+            Event::Command(query) => self.on_command(query),
+            Event::StatusQuery(query) => {
+                let json = serde_json::to_vec(&self.status()).unwrap_or_default();
+                let key = keys::status(&self.cfg.fleet, &self.cfg.robot);
+                tokio::spawn(async move {
+                    let _ = query.reply(key, json).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).await;
+                });
+            }
+            Event::DataQuery(query) => {
+                let Some(recorder) = self.recorder.as_mut() else { return };
+                recorder.flush(false);
+                match wire::encode(recorder.data()) {
+                    Ok(bytes) => {
+                        let key = keys::data(&self.cfg.fleet);
+                        tokio::spawn(async move {
+                            let _ = query.reply(key, bytes).await;
+                        });
+                    }
+                    Err(e) => tracing::error!("cannot encode the drive data: {e}"),
+                }
+            }
+            Event::RobotState(s) => self.on_robot_state(*s),
+            Event::Liveliness { robot, alive } => self.on_liveliness(robot, alive),
+            Event::DriveDone { op, result, reply } => {
+                let r = self.on_drive_done(op, result);
+                let _ = reply.send(r);
+            }
+            Event::FanoutDone { command, own, robots, query } => self.on_fanout_done(*command, *own, robots, query),
+            Event::Shutdown => {}
+        }
+    }
+
+    fn reply(&self, outcome: Outcome) -> Reply {
+        Reply::new(&self.cfg.robot, self.state, outcome)
+    }
+
+    fn refuse(&self, refusal: Refusal) -> Reply {
+        self.reply(Outcome::Refused(refusal))
+    }
+
+    fn done(&self, text: impl Into<String>) -> Reply {
+        self.reply(Outcome::Done(text.into()))
+    }
+
+    /// The node's status now.
+    pub fn status(&self) -> Status {
+        let local = self.time.clock().local_now();
+        let est = self.time.estimate(local);
+        let c = &self.counters;
+        Status {
+            local_us: local,
+            true_us: true_now_us(),
+            robot: self.cfg.robot.clone(),
+            role: self.cfg.role,
+            state: self.state,
+            clock_offset_us: est.map_or(f64::NAN, |e| e.offset_us),
+            clock_uncertainty_us: est.map_or(f64::INFINITY, |e| e.uncertainty_us),
+            cycles: c.cycles,
+            late: c.late,
+            missing: c.missing,
+            pt_underruns: c.underruns,
+            rows_behind: c.rows_behind,
+            reconfigured: c.reconfigured,
+            bus_load_max: c.bus_load_max,
+            stall_max_us: c.stall_max_us,
+            stalls: c.stalls,
+            cycle_late_max_us: c.cycle_late_max_us,
+            cycle_blocked_max_us: c.cycle_blocked_max_us,
+            realtime: self.cfg.realtime.clone(),
+            stop_reason: self.stop_reason.clone(),
+            began_true_us: self.began_true_us,
+            wheels: self.wheels.clone(),
+            faults: self.drive_faults.iter().chain(&self.faults).cloned().collect(),
+        }
+    }
+
+    fn answer(query: Query, reply: &Reply) {
+        match wire::encode(reply) {
+            Ok(bytes) => {
+                let key = query.key_expr().clone();
+                tokio::spawn(async move {
+                    let _ = query.reply(key, bytes).await;
+                });
+            }
+            Err(e) => tracing::error!("cannot encode a reply: {e}"),
+        }
+    }
+
+    fn on_command(&mut self, query: Query) {
+        let decoded = match query.payload().map(|p| p.to_bytes()) {
+            Some(bytes) => wire::decode::<Command>(&bytes, query.key_expr().as_str()).map_err(|e| e.to_string()),
+            None => Err("a command query needs a payload".to_string()),
+        };
+        let command = match decoded {
+            Ok(c) => c,
+            Err(why) => return Self::answer(query, &self.refuse(Refusal::BadRequest(why))),
+        };
+        match self.cfg.role {
+            Role::Slave => match self.local(command) {
+                Local::Now(r) => Self::answer(query, &r),
+                Local::Later(rx) => {
+                    let robot = self.cfg.robot.clone();
+                    tokio::spawn(async move {
+                        let r = rx.await.unwrap_or_else(|_| {
+                            Reply::new(
+                                &robot,
+                                NodeState::Stopped,
+                                Outcome::Refused(Refusal::Failed("node ended".into())),
+                            )
+                        });
+                        Self::answer(query, &r);
+                    });
+                }
+            },
+            Role::Master => self.master_command(command, query),
+        }
+    }
+
+    /// Carries out `command` on this node only.
+    fn local(&mut self, command: Command) -> Local {
+        if matches!(command, Command::Status) {
+            let mut r = self.done("status");
+            r.status = Some(Box::new(self.status()));
+            return Local::Now(r);
+        }
+        if matches!(command, Command::Stop) {
+            self.stop_drive(None);
+            return Local::Now(self.done("stopped"));
+        }
+        if let Some(running) = self.busy {
+            return Local::Now(self.refuse(Refusal::Busy { running: running.into() }));
+        }
+        if let Err(r) = machine::check(&command, self.state) {
+            return Local::Now(self.refuse(r));
+        }
+        match command {
+            Command::Settings { settings, pose } => Local::Now(self.configure(settings, pose)),
+            Command::Init => {
+                if self.time.master_now().is_none() {
+                    return Local::Now(self.refuse(Refusal::NoClockEstimate));
+                }
+                let (tx, rx) = oneshot::channel();
+                self.drive_op(DriveOp::Init, CycleRequest::Init(tx), async move {
+                    rx.await.unwrap_or(Err("cycle thread gone".into()))
+                })
+            }
+            Command::Reference => {
+                let (tx, rx) = oneshot::channel();
+                self.drive_op(DriveOp::Reference, CycleRequest::Reference(tx), async move {
+                    rx.await
+                        .unwrap_or(Err("cycle thread gone".into()))
+                        .map(|()| "steering referenced at β = 0".to_string())
+                })
+            }
+            Command::Align { at_us } => {
+                if let Err(why) = self.deadline_ok(at_us) {
+                    return Local::Now(self.refuse(why));
+                }
+                let (tx, rx) = oneshot::channel();
+                let request = CycleRequest::Align { at_us, armed: tx };
+                self.drive_op(DriveOp::Align(at_us), request, async move {
+                    rx.await
+                        .unwrap_or(Err("cycle thread gone".into()))
+                        .map(|()| format!("pre-steering from master time {at_us} µs"))
+                })
+            }
+            Command::Start { at_us } => Local::Now(self.start(at_us)),
+            Command::Stop | Command::Status => Local::Now(self.done("")),
+        }
+    }
+
+    /// Sends a drive operation to the cycle thread; its result comes back as an event.
+    fn drive_op(
+        &mut self,
+        op: DriveOp,
+        request: CycleRequest,
+        result: impl std::future::Future<Output = Result<String, String>> + Send + 'static,
+    ) -> Local {
+        if self.cycle.requests.try_send(request).is_err() {
+            return Local::Now(self.refuse(Refusal::Busy { running: "the cycle thread".into() }));
+        }
+        self.busy = Some(op.name());
+        self.stopped_during_op = false;
+        let (reply_tx, reply_rx) = oneshot::channel();
+        let events = self.events.clone();
+        tokio::spawn(async move {
+            let result = result.await;
+            let _ = events.send(Event::DriveDone { op, result, reply: reply_tx }).await;
+        });
+        Local::Later(reply_rx)
+    }
+
+    fn on_drive_done(&mut self, op: DriveOp, result: Result<String, String>) -> Reply {
+        self.busy = None;
+        let summary = match result {
+            Ok(s) => s,
+            Err(e) => return self.refuse(Refusal::Failed(format!("{} failed: {e}", op.name()))),
+        };
+        // A stop while the operation ran wins (an armed drive is stopped again: the stop may
+        // have reached the cycle thread before the align did).
+        if std::mem::take(&mut self.stopped_during_op) {
+            if matches!(op, DriveOp::Align(_)) {
+                self.stop_drive(None);
+            }
+            return self.refuse(Refusal::Failed(format!("{} ended by a stop", op.name())));
+        }
+        match op {
+            DriveOp::Init => {
+                self.state = NodeState::Initialised;
+                let spaces = MotionSpaces::of(&self.cfg.model, DEFAULT_TOLERANCE);
+                let mut r = self.done(summary);
+                r.spaces = Some(SpacesMessage { z: spaces.z.basis_arrays(), s_bar: spaces.s_bar.basis_arrays() });
+                r
+            }
+            DriveOp::Reference => {
+                self.state = NodeState::Referenced;
+                self.done(summary)
+            }
+            DriveOp::Align(at_us) => {
+                self.state = NodeState::Aligned;
+                self.align_at_us = Some(at_us);
+                self.start_k = None;
+                self.stop_reason = None;
+                if let Some(w) = self.watch.as_mut() {
+                    w.arm(0);
+                }
+                self.done(summary)
+            }
+        }
+    }
+
+    fn configure(&mut self, settings: Settings, pose: [f64; 3]) -> Reply {
+        if let Err(e) = settings.validate() {
+            return self.refuse(Refusal::Settings(e.to_string()));
+        }
+        if !pose.iter().all(|v| v.is_finite()) {
+            return self.refuse(Refusal::Settings(format!("pose {pose:?} must be finite")));
+        }
+        let pose = Pose2::new(pose[0], pose[1], pose[2]);
+        let planner = match (&self.cfg.fleet_def, self.cfg.role) {
+            (Some(fleet), Role::Master) => {
+                let limits = align_limits(fleet.robots.iter().map(|r| (&r.model, r.pose)));
+                match Planner::new(&settings, limits, (self.cfg.drive_lag)(settings.lead_rows)) {
+                    Ok(p) => Some(Box::new(p)),
+                    Err(r) => return self.refuse(r),
+                }
+            }
+            _ => None,
+        };
+        self.align_cycles_needed = planner.as_ref().map_or(0, |p| p.align_cycles());
+        let turn = if planner.as_ref().is_some_and(|p| p.turns()) { ", align turns the formation" } else { "" };
+        if let (Some(r), Some(p)) = (self.recorder.as_mut(), planner.as_ref()) {
+            r.reset(settings.cycle_us, p.initial());
+        }
+        if let Some(fleet) = &self.cfg.fleet_def {
+            let slaves = fleet.robots.iter().skip(1).map(|r| r.name.clone()).collect();
+            self.watch = Some(FormationWatch::new(slaves, settings.state_timeout_cycles, settings.max_rows_behind));
+        }
+        let request = CycleRequest::Configure { settings: Box::new(settings.clone()), pose, planner };
+        if self.cycle.requests.try_send(request).is_err() {
+            return self.refuse(Refusal::Busy { running: "the cycle thread".into() });
+        }
+        let cycles = match settings.teleop() {
+            Some(_) => "teleoperated".to_string(),
+            None => format!("{} drive cycles", settings.drive_cycles()),
+        };
+        let text = format!("T_d = {:.1} ms, {cycles}{turn}", settings.cycle_us as f64 / 1000.0);
+        self.settings = Some(settings);
+        self.pose = pose;
+        self.state = NodeState::Configured;
+        self.align_at_us = None;
+        self.start_k = None;
+        self.counters = Counters::default();
+        self.stop_reason = None;
+        self.faults.clear();
+        self.drive_faults.clear();
+        self.began_true_us = None;
+        self.done(text)
+    }
+
+    fn start(&mut self, at_us: u64) -> Reply {
+        let (Some(settings), Some(align_at)) = (&self.settings, self.align_at_us) else {
+            return self.refuse(Refusal::Failed("not aligned".into()));
+        };
+        let td = settings.cycle_us as u64;
+        if let Err(why) = self.deadline_ok(at_us) {
+            return self.refuse(why);
+        }
+        if at_us < align_at || !(at_us - align_at).is_multiple_of(td) {
+            return self.refuse(Refusal::Deadline("start time is not on the cycle grid of align".into()));
+        }
+        let k = (at_us - align_at) / td;
+        if self.cycle.requests.try_send(CycleRequest::Start { k }).is_err() {
+            return self.refuse(Refusal::Busy { running: "the cycle thread".into() });
+        }
+        self.start_k = Some(k);
+        self.done(format!("driving from master time {at_us} µs"))
+    }
+
+    /// A time-triggered command at master time `at_us` is safe if the clock estimate is good
+    /// enough and the deadline is far enough ahead.
+    fn deadline_ok(&self, at_us: u64) -> Result<(), Refusal> {
+        let Some(settings) = &self.settings else { return Err(Refusal::Failed("no settings".into())) };
+        let local = self.time.clock().local_now();
+        let Some(est) = self.time.estimate(local) else { return Err(Refusal::NoClockEstimate) };
+        if est.uncertainty_us > settings.max_uncertainty_us {
+            return Err(Refusal::Deadline(format!(
+                "clock uncertainty {:.0} µs exceeds the allowed {:.0} µs",
+                est.uncertainty_us, settings.max_uncertainty_us
+            )));
+        }
+        let now = local + est.offset_us;
+        let margin = 2.0 * settings.cycle_us as f64 + est.uncertainty_us;
+        if (at_us as f64) < now + margin {
+            return Err(Refusal::Deadline(format!(
+                "deadline {at_us} µs is only {:.1} ms ahead",
+                (at_us as f64 - now) / 1000.0
+            )));
+        }
+        Ok(())
+    }
+
+    /// Stops this node's drive (the cycle thread stops within a cycle); `reason` when the node
+    /// stops on its own.
+    fn stop_drive(&mut self, reason: Option<String>) {
+        self.stopped_during_op |= self.busy.is_some();
+        self.cycle.stop.store(true, Ordering::SeqCst);
+        let _ = self.cycle.requests.try_send(CycleRequest::Stop(None));
+        if machine::moving(self.state) && reason.is_some() {
+            self.stop_reason = reason;
+        }
+        self.state = NodeState::Stopped;
+        if let Some(w) = self.watch.as_mut() {
+            w.disarm();
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            r.flush(true);
+        }
+    }
+
+    fn on_cycle_event(&mut self, event: CycleEvent) {
+        match event {
+            CycleEvent::Cycle { k, command, counters, state, began_true_us, first_reconfiguration } => {
+                self.counters = counters;
+                self.began_true_us = self.began_true_us.or(began_true_us);
+                if command.is_some_and(|c| !c.align) && self.state == NodeState::Aligned {
+                    self.state = NodeState::Driving;
+                }
+                let Ok(own) = wire::decode::<RobotState>(state.bytes(), "own state") else { return };
+                if self.wheels.len() == own.wheels.len() {
+                    self.wheels.copy_from_slice(&own.wheels);
+                } else {
+                    self.wheels.clone_from(&own.wheels);
+                }
+                if let Some((k, requested, executed)) = first_reconfiguration {
+                    if let Some(r) = self.recorder.as_mut() {
+                        r.event(format!(
+                            "cycle {k}: ξ_m ({:.3}, {:.3}, {:.3}) is not in B_m; executing ({:.3}, {:.3}, {:.3}); later ones are counted",
+                            requested[0], requested[1], requested[2], executed[0], executed[1], executed[2]
+                        ));
+                    }
+                }
+                if let Some(r) = self.recorder.as_mut() {
+                    if let Some(c) = command {
+                        r.command(c);
+                    }
+                    let fused = r.state(own);
+                    self.forward_odometry(fused);
+                }
+                let halt = self.watch.as_mut().and_then(|w| w.on_cycle(k));
+                if let Some(reason) = halt {
+                    self.halt(reason);
+                }
+            }
+            CycleEvent::Faults(list) => {
+                if list.len() == 1 && list[0].starts_with("cycle ") {
+                    if self.faults.len() < 64 {
+                        self.faults.extend(list);
+                    }
+                } else {
+                    self.drive_faults = list;
+                }
+            }
+            CycleEvent::Ended { reason } => {
+                let moving = machine::moving(self.state);
+                if let Some(why) = &reason {
+                    tracing::warn!("{}: the drive ended: {why}", self.cfg.robot);
+                    self.stop_reason = Some(why.clone());
+                }
+                self.state = NodeState::Stopped;
+                if let Some(w) = self.watch.as_mut() {
+                    w.disarm();
+                }
+                if let Some(r) = self.recorder.as_mut() {
+                    if let Some(why) = &reason {
+                        r.event(format!("robot '{}': {why}", self.cfg.robot));
+                    }
+                    r.flush(true);
+                }
+                // The master's own loop failing must not leave the slaves driving.
+                if moving && reason.is_some() && self.cfg.role == Role::Master {
+                    self.stop_slaves(None);
+                }
+            }
+        }
+    }
+
+    fn forward_odometry(&self, fused: Option<(u64, Pose2)>) {
+        if let Some((k, pose)) = fused {
+            let _ = self.cycle.inbox.try_send(Inbound::Odometry(k, pose));
+        }
+    }
+
+    fn on_robot_state(&mut self, s: RobotState) {
+        if s.robot == self.cfg.robot {
+            return;
+        }
+        let halt = self.watch.as_mut().and_then(|w| w.on_state(&s.robot, s.k, s.rows_behind));
+        if let Some(r) = self.recorder.as_mut() {
+            let fused = r.state(s);
+            self.forward_odometry(fused);
+        }
+        if let Some(reason) = halt {
+            self.halt(reason);
+        }
+    }
+
+    fn on_liveliness(&mut self, robot: String, alive: bool) {
+        if robot == self.cfg.robot {
+            return;
+        }
+        let in_fleet = self.cfg.fleet_def.as_ref().is_none_or(|f| f.robots.iter().any(|r| r.name == robot));
+        if !in_fleet {
+            return;
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            r.event(format!("robot '{robot}' {}", if alive { "joined" } else { "left" }));
+        }
+        if alive {
+            return;
+        }
+        match self.cfg.role {
+            Role::Master => {
+                let halt = self.watch.as_mut().and_then(|w| w.left(&robot));
+                if let Some(reason) = halt {
+                    self.halt(reason);
+                }
+            }
+            Role::Slave if machine::moving(self.state) => {
+                let why = format!("robot '{robot}' left while {}: wheels stopped", self.state.name());
+                tracing::warn!("{}: {why}", self.cfg.robot);
+                self.stop_drive(Some(why));
+            }
+            Role::Slave => {}
+        }
+    }
+
+    /// The master stops the moving formation for `reason`.
+    fn halt(&mut self, reason: HaltReason) {
+        if !machine::moving(self.state) {
+            return;
+        }
+        let text = format!("{reason}: stopping the formation");
+        tracing::warn!("{text}");
+        if let Some(r) = self.recorder.as_mut() {
+            r.event(text.clone());
+        }
+        self.stop_drive(Some(text));
+        let gone = match reason {
+            HaltReason::Left(robot) => Some(robot),
+            _ => None,
+        };
+        self.stop_slaves(gone);
+    }
+
+    /// Asks every slave (but `except`) to stop, in a task of its own.
+    fn stop_slaves(&self, except: Option<String>) {
+        let session = self.session.clone();
+        let fleet = self.cfg.fleet.clone();
+        let slaves: Vec<String> = self.slaves().into_iter().filter(|s| except.as_ref() != Some(s)).collect();
+        tokio::spawn(async move {
+            let asks = slaves.iter().map(|s| {
+                let key = keys::node_command(&fleet, s);
+                let session = session.clone();
+                async move { ask(&session, &key, &Command::Stop).await }
+            });
+            futures_join_all(asks).await;
+        });
+    }
+
+    fn slaves(&self) -> Vec<String> {
+        self.cfg
+            .fleet_def
+            .as_ref()
+            .map(|f| f.robots.iter().skip(1).map(|r| r.name.clone()).collect())
+            .unwrap_or_default()
+    }
+
+    /// The master's handling of a host command: itself, then (in a task) every slave.
+    fn master_command(&mut self, command: Command, query: Query) {
+        let Some(fleet) = self.cfg.fleet_def.clone() else {
+            return Self::answer(query, &self.refuse(Refusal::Failed("no fleet".into())));
+        };
+        if let Some(running) = self.fanning_out.filter(|_| !matches!(command, Command::Stop | Command::Status)) {
+            return Self::answer(query, &self.refuse(Refusal::Busy { running: running.into() }));
+        }
+        // Time-triggered commands get their master time here.
+        let now = self.time.master_now().unwrap_or(0.0).max(0.0) as u64;
+        let command = match command {
+            Command::Align { .. } => {
+                let lead = self.settings.as_ref().map_or(300_000, |s| s.schedule_lead_us as u64);
+                // Midway between two ticks of the drives' 0.4 ms position loop (their clocks are
+                // locked to master time): clock errors below 200 µs cannot split the robots over
+                // two ticks. The cycle grid (T_d a multiple of 0.4 ms) keeps that phase.
+                let tick = mprd_common::timing::PT_TICK_US as u64;
+                Command::Align { at_us: (now + lead).div_ceil(tick) * tick + tick / 2 }
+            }
+            Command::Start { .. } => match (self.align_at_us, &self.settings) {
+                (Some(a), Some(s)) => {
+                    let td = s.cycle_us as u64;
+                    let earliest = now + s.schedule_lead_us as u64;
+                    // Not before the align sequence has turned and pre-steered the formation.
+                    let k = earliest
+                        .saturating_sub(a)
+                        .div_ceil(td)
+                        .max(s.align_cycles as u64)
+                        .max(self.align_cycles_needed);
+                    Command::Start { at_us: a + k * td }
+                }
+                _ => command,
+            },
+            other => other,
+        };
+        let own = match &command {
+            Command::Settings { settings, .. } => {
+                let pose = fleet.robots[0].pose;
+                self.local(Command::Settings { settings: settings.clone(), pose: [pose.x, pose.y, pose.theta] })
+            }
+            c => self.local(c.clone()),
+        };
+        if let Local::Now(r) = &own {
+            if !r.ok() && !matches!(command, Command::Stop | Command::Status) {
+                return Self::answer(query, r);
+            }
+        }
+        if !matches!(command, Command::Status) {
+            self.fanning_out = Some(command.name());
+        }
+        let session = self.session.clone();
+        let events = self.events.clone();
+        let fleet_name = self.cfg.fleet.clone();
+        let robot = self.cfg.robot.clone();
+        tokio::spawn(async move {
+            let asks = fleet.robots.iter().skip(1).map(|r| {
+                let c = match &command {
+                    Command::Settings { settings, .. } => {
+                        Command::Settings { settings: settings.clone(), pose: [r.pose.x, r.pose.y, r.pose.theta] }
+                    }
+                    c => c.clone(),
+                };
+                let (session, key, name) = (session.clone(), keys::node_command(&fleet_name, &r.name), r.name.clone());
+                // The host waits STATUS_TIMEOUT for the master's status answer: a silent slave
+                // must not make the master miss it.
+                let timeout = if matches!(c, Command::Status) { STATUS_TIMEOUT / 2 } else { SLAVE_TIMEOUT };
+                async move {
+                    ask_within(&session, &key, &c, timeout).await.unwrap_or_else(|e| {
+                        Reply::new(
+                            &name,
+                            NodeState::Idle,
+                            Outcome::Refused(Refusal::NoAnswer(format!(
+                                "robot '{name}': no answer to {}: {e}",
+                                c.name()
+                            ))),
+                        )
+                    })
+                }
+            });
+            let (own, robots) = tokio::join!(
+                async move {
+                    match own {
+                        Local::Now(r) => r,
+                        Local::Later(rx) => rx.await.unwrap_or_else(|_| {
+                            Reply::new(
+                                &robot,
+                                NodeState::Stopped,
+                                Outcome::Refused(Refusal::Failed("node ended".into())),
+                            )
+                        }),
+                    }
+                },
+                futures_join_all(asks)
+            );
+            let _ =
+                events.send(Event::FanoutDone { command: Box::new(command), own: Box::new(own), robots, query }).await;
+        });
+    }
+
+    fn on_fanout_done(&mut self, command: Command, mut own: Reply, robots: Vec<Reply>, query: Query) {
+        if !matches!(command, Command::Status) {
+            self.fanning_out = None;
+        }
+        let all_ok = own.ok() && robots.iter().all(|r| r.ok());
+        if matches!(command, Command::Init) && all_ok {
+            let text = self.formation_spaces(&own, &robots);
+            if let Outcome::Done(t) = &mut own.outcome {
+                *t = format!("{t}; {text}");
+            }
+        }
+        if matches!(command, Command::Align { .. } | Command::Start { .. }) && !all_ok {
+            // A time-triggered command that not everyone accepted must not run on anyone.
+            self.stop_drive(None);
+            self.stop_slaves(None);
+            own.outcome = Outcome::Refused(Refusal::RefusedByRobot { command: command.name().into() });
+        } else if !all_ok && own.ok() {
+            own.outcome = Outcome::Refused(Refusal::Failed(format!("{} failed on a robot", command.name())));
+        }
+        own.state = self.state;
+        own.robots = robots;
+        Self::answer(query, &own);
+    }
+
+    /// B_m from the motion spaces every robot reported at init; handed to the planner.
+    fn formation_spaces(&mut self, own: &Reply, robots: &[Reply]) -> String {
+        let Some(fleet) = self.cfg.fleet_def.clone() else { return String::new() };
+        let to_space = |b: &[[f64; 3]]| {
+            if b.is_empty() {
+                Subspace::zero()
+            } else {
+                Subspace::span(&b.iter().map(|v| Vector3::new(v[0], v[1], v[2])).collect::<Vec<_>>(), DEFAULT_TOLERANCE)
+            }
+        };
+        let mut members = Vec::new();
+        for r in std::iter::once(own).chain(robots) {
+            let (Some(spaces), Some(robot)) = (&r.spaces, fleet.robots.iter().find(|f| f.name == r.robot)) else {
+                continue;
+            };
+            let spaces = MotionSpaces::from_z_s_bar(to_space(&spaces.z), to_space(&spaces.s_bar), DEFAULT_TOLERANCE);
+            members.push((robot.name.clone(), robot.pose, spaces));
+        }
+        let formation = Formation::new(&members, DEFAULT_TOLERANCE);
+        let space = CommandSpace::new(formation.spaces.b, DEFAULT_TOLERANCE, 0.5);
+        let _ = self.cycle.requests.try_send(CycleRequest::CommandSpace(Box::new(space)));
+        format!(
+            "B_m has dimension {}: {}",
+            formation.spaces.b.dim(),
+            mprd_common::describe::describe(&formation.spaces.b, &mprd_common::describe::FORMATION_FRAME)
+        )
+    }
+}
+
+/// Runs futures concurrently and collects their outputs in order (tasks on the runtime).
+async fn futures_join_all<F, T>(futures: impl IntoIterator<Item = F>) -> Vec<T>
+where
+    F: std::future::Future<Output = T> + Send + 'static,
+    T: Send + 'static,
+{
+    let handles: Vec<_> = futures.into_iter().map(tokio::spawn).collect();
+    let mut out = Vec::with_capacity(handles.len());
+    for h in handles {
+        if let Ok(v) = h.await {
+            out.push(v);
+        }
+    }
+    out
+}

@@ -1,0 +1,572 @@
+//! The control cycle (SPEC §7, §8): a dedicated thread that owns the robot's drives and runs
+//! every cycle on the master-time grid t_k = T0 + k·T_d. It runs under `SCHED_FIFO` where
+//! permitted, with its own single-threaded tokio runtime, on which the simulated drives tick
+//! too. Nothing in it waits on the network or on a lock that a network handler holds:
+//!
+//! - requests from the node's actor ([`CycleRequest`]) and inputs from the network ([`Inbound`]:
+//!   ξ_m, teleop inputs, fused odometry) arrive on queues it drains without waiting;
+//! - what it sends (ξ_m ahead, its robot's state) is encoded into fixed buffers and handed to a
+//!   publisher thread ([`Outbox`]), dropped if that is busy;
+//! - what the actor needs (counters, the state for the recorder and status) goes back as
+//!   [`CycleEvent`]s on a bounded queue, dropped if the actor is behind.
+//!
+//! A slave executes the ξ_m it has for cycle k and holds (zero twist) when it has none — never
+//! an old one; when ξ_m has been missing for more than `state_timeout_cycles` it stops its wheels
+//! and says why. The master plans ξ_m `lookahead` cycles ahead with its [`Planner`].
+
+use super::outbox::{Encoded, Outbox, Publication, RobotStateView, Topic, XiWindowView};
+use super::planner::Planner;
+use crate::clock::MasterTime;
+use crate::realtime::{make_thread_realtime, Scheduling};
+use crate::robot::{DriveSpec, RobotDrive};
+use crate::stall::StallWatch;
+use mprd_common::messages::{CycleCommand, Settings, TeleopCommand, COMMAND_RING, MAX_LOOKAHEAD};
+use mprd_common::motion::CommandSpace;
+use mprd_common::{Pose2, RobotModel, Twist, TwistShift};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, oneshot};
+
+/// Hold cycles after the last drive cycle before the drives are stopped.
+const RUN_OUT: u64 = 6;
+/// Consecutive failed cycles that end the drive.
+const MAX_FAILURES: u32 = 5;
+/// Network inputs queued for the cycle thread.
+pub const INBOX: usize = 256;
+
+/// What the actor asks of the cycle thread.
+pub enum CycleRequest {
+    /// New settings: the robot's pose in the formation, and the master's planner.
+    Configure {
+        /// The settings (validated).
+        settings: Box<Settings>,
+        /// This robot's pose in Σ_R,m.
+        pose: Pose2,
+        /// The master's plan (`None` on a slave).
+        planner: Option<Box<Planner>>,
+    },
+    /// Parameterise the drives and lock their clocks; the answer is a summary.
+    Init(oneshot::Sender<Result<String, String>>),
+    /// Reference the steering.
+    Reference(oneshot::Sender<Result<(), String>>),
+    /// Arm the time-triggered begin at master time `at_us` and run the cycles from it.
+    Align {
+        /// Master µs of cycle 0.
+        at_us: u64,
+        /// Answered once armed (the cycles then run).
+        armed: oneshot::Sender<Result<(), String>>,
+    },
+    /// The drive starts at cycle `k` (counted from align).
+    Start {
+        /// First drive cycle.
+        k: u64,
+    },
+    /// The formation's B_m (master).
+    CommandSpace(Box<CommandSpace>),
+    /// Stop every motion; answered when the drives are stopped.
+    Stop(Option<oneshot::Sender<()>>),
+}
+
+/// Inputs from the network, forwarded by the Zenoh callbacks.
+#[derive(Debug, Clone, Copy)]
+pub enum Inbound {
+    /// ξ_m of a cycle (slave); `newest` for the newest command of its window (only that one can
+    /// be late: the others repeat commands sent before).
+    Xi {
+        /// The command.
+        command: CycleCommand,
+        /// Whether it is the newest of its window.
+        newest: bool,
+    },
+    /// An operator input and when it arrived (master).
+    Teleop(TeleopCommand, Instant),
+    /// The newest fused odometry of the formation: cycle and pose in Σ_I (master).
+    Odometry(u64, Pose2),
+}
+
+/// Counters of the cycle loop, for the status and the report.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Counters {
+    /// Cycles executed.
+    pub cycles: u64,
+    /// Commands that arrived after their cycle ran.
+    pub late: u64,
+    /// Cycles without a command (held).
+    pub missing: u64,
+    /// Underruns of the drives' position tables.
+    pub underruns: u64,
+    /// Cycles of motion lost.
+    pub rows_behind: u64,
+    /// Largest bus load over ten-cycle windows.
+    pub bus_load_max: Option<f64>,
+    /// Longest process stall (µs).
+    pub stall_max_us: u64,
+    /// Cycles with a stall longer than T_d.
+    pub stalls: u64,
+    /// The latest the loop woke after a cycle's instant (µs).
+    pub cycle_late_max_us: u64,
+    /// The largest lateness not explained by a process stall (µs).
+    pub cycle_blocked_max_us: u64,
+    /// Publications the publisher thread could not take in time.
+    pub dropped_publications: u64,
+    /// Cycles whose ξ_m the master reconfigured onto B_m.
+    pub reconfigured: u64,
+}
+
+/// What the cycle thread tells the actor. The state travels by value, inline: boxing it would
+/// allocate in every cycle.
+#[allow(clippy::large_enum_variant)]
+pub enum CycleEvent {
+    /// A cycle ran.
+    Cycle {
+        /// Its number (from align).
+        k: u64,
+        /// The command it executed (`None`: held).
+        command: Option<CycleCommand>,
+        /// The counters after it.
+        counters: Counters,
+        /// The robot's state of the cycle, encoded as on the wire.
+        state: Encoded,
+        /// True time (µs) at which the drives began the table motion, once known.
+        began_true_us: Option<f64>,
+        /// The master's first reconfigured command (cycle, requested, executed).
+        first_reconfiguration: Option<(u64, [f64; 3], [f64; 3])>,
+    },
+    /// The drives reported faults (the whole list so far).
+    Faults(Vec<String>),
+    /// The cycles ended; `reason` when the loop stopped on its own for a fault or a timeout.
+    Ended {
+        /// Why, if not the end of the drive or a stop.
+        reason: Option<String>,
+    },
+}
+
+/// The actor's handle on the cycle thread.
+pub struct CycleHandle {
+    /// Requests.
+    pub requests: mpsc::Sender<CycleRequest>,
+    /// Network inputs (for the callbacks).
+    pub inbox: SyncSender<Inbound>,
+    /// Set to stop the cycles at the next cycle (read once per cycle).
+    pub stop: Arc<AtomicBool>,
+    /// How the thread is scheduled.
+    pub scheduling: Scheduling,
+}
+
+/// What the cycle thread needs.
+pub struct CycleConfig {
+    /// Robot name.
+    pub robot: String,
+    /// Its model.
+    pub model: RobotModel,
+    /// Its drives.
+    pub drive: DriveSpec,
+    /// Master time.
+    pub time: Arc<MasterTime>,
+    /// Whether this is the master (plans and publishes ξ_m).
+    pub master: bool,
+    /// `SCHED_FIFO` priority (0: normal scheduling).
+    pub rt_priority: i32,
+    /// The process's stall watch.
+    pub stall: Option<Arc<StallWatch>>,
+    /// Where publications go.
+    pub outbox: Outbox,
+    /// Where events for the actor go.
+    pub events: mpsc::Sender<CycleEvent>,
+}
+
+/// Starts the cycle thread.
+pub fn spawn(cfg: CycleConfig) -> std::io::Result<CycleHandle> {
+    let (req_tx, req_rx) = mpsc::channel(16);
+    let (in_tx, in_rx) = std::sync::mpsc::sync_channel(INBOX);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (sched_tx, sched_rx) = std::sync::mpsc::channel();
+    let flag = stop.clone();
+    std::thread::Builder::new().name("mprd-cycle".into()).spawn(move || {
+        let scheduling = make_thread_realtime(cfg.rt_priority);
+        let _ = sched_tx.send(scheduling);
+        let rt = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+            Ok(rt) => rt,
+            Err(e) => {
+                tracing::error!("{}: cannot start the cycle thread's runtime: {e}", cfg.robot);
+                return;
+            }
+        };
+        let mut cycle = CycleThread::new(cfg, in_rx, flag);
+        rt.block_on(cycle.serve(req_rx));
+    })?;
+    let scheduling = sched_rx.recv().unwrap_or_else(|_| Scheduling::Normal("the cycle thread did not start".into()));
+    Ok(CycleHandle { requests: req_tx, inbox: in_tx, stop, scheduling })
+}
+
+struct CycleThread {
+    cfg: CycleConfig,
+    inbox: Receiver<Inbound>,
+    stop: Arc<AtomicBool>,
+    drive: Option<RobotDrive>,
+    settings: Option<Box<Settings>>,
+    shift: TwistShift,
+    planner: Option<Box<Planner>>,
+    /// ξ_m received for the cycles ahead (slave).
+    ring: [Option<CycleCommand>; COMMAND_RING],
+    /// The newest cycle executed.
+    consumed: Option<u64>,
+    start_k: Option<u64>,
+    odometry: Option<(u64, Pose2)>,
+    counters: Counters,
+    faults_seen: usize,
+    reported_first_reconfiguration: bool,
+}
+
+impl CycleThread {
+    fn new(cfg: CycleConfig, inbox: Receiver<Inbound>, stop: Arc<AtomicBool>) -> Self {
+        CycleThread {
+            cfg,
+            inbox,
+            stop,
+            drive: None,
+            settings: None,
+            shift: TwistShift::formation_to_robot(Pose2::IDENTITY),
+            planner: None,
+            ring: [None; COMMAND_RING],
+            consumed: None,
+            start_k: None,
+            odometry: None,
+            counters: Counters::default(),
+            faults_seen: 0,
+            reported_first_reconfiguration: false,
+        }
+    }
+
+    /// Serves requests until the actor goes away.
+    async fn serve(&mut self, mut requests: mpsc::Receiver<CycleRequest>) {
+        while let Some(request) = requests.recv().await {
+            match request {
+                CycleRequest::Align { at_us, armed } => {
+                    self.stop.store(false, Ordering::SeqCst);
+                    let result = match self.drive.as_mut() {
+                        Some(d) => d.arm(at_us).await.map_err(|e| e.to_string()),
+                        None => Err("drives not initialised".into()),
+                    };
+                    let ok = result.is_ok();
+                    let _ = armed.send(result);
+                    if ok {
+                        let reason = self.run(at_us, &mut requests).await;
+                        if let Some(d) = self.drive.as_mut() {
+                            let _ = d.stop().await;
+                        }
+                        let _ = self.cfg.events.try_send(CycleEvent::Ended { reason });
+                    }
+                }
+                other => self.handle(other).await,
+            }
+        }
+        if let Some(d) = self.drive.as_mut() {
+            let _ = d.stop().await;
+        }
+    }
+
+    /// A request outside the cycles (or one that needs no cycle to run).
+    async fn handle(&mut self, request: CycleRequest) {
+        match request {
+            CycleRequest::Configure { settings, pose, planner } => {
+                self.shift = TwistShift::formation_to_robot(pose);
+                self.settings = Some(settings);
+                self.planner = planner;
+                self.ring = [None; COMMAND_RING];
+                self.consumed = None;
+                self.start_k = None;
+                self.odometry = None;
+                self.counters = Counters::default();
+                self.reported_first_reconfiguration = false;
+                self.stop.store(false, Ordering::SeqCst);
+                // Stalls count from the settings of this drive on.
+                if let Some(w) = &self.cfg.stall {
+                    w.take_longest();
+                }
+                while self.inbox.try_recv().is_ok() {}
+            }
+            CycleRequest::Init(reply) => {
+                let result = self.init().await;
+                let _ = reply.send(result);
+            }
+            CycleRequest::Reference(reply) => {
+                let result = match self.drive.as_mut() {
+                    Some(d) => d.reference().await.map_err(|e| e.to_string()),
+                    None => Err("drives not initialised".into()),
+                };
+                let _ = reply.send(result);
+            }
+            CycleRequest::Align { armed, .. } => {
+                let _ = armed.send(Err("already running".into()));
+            }
+            CycleRequest::Start { k } => self.start_k = Some(k),
+            CycleRequest::CommandSpace(space) => {
+                if let Some(p) = self.planner.as_mut() {
+                    p.set_command_space(*space);
+                }
+            }
+            CycleRequest::Stop(done) => {
+                self.stop.store(true, Ordering::SeqCst);
+                if let Some(d) = self.drive.as_mut() {
+                    let _ = d.stop().await;
+                }
+                if let Some(done) = done {
+                    let _ = done.send(());
+                }
+            }
+        }
+    }
+
+    async fn init(&mut self) -> Result<String, String> {
+        let Some(settings) = &self.settings else { return Err("no settings".into()) };
+        let cycle = Duration::from_micros(settings.cycle_us as u64);
+        // A new drive object: its simulated axes are spawned on this thread's runtime.
+        self.drive = None;
+        let mut drive = RobotDrive::new(
+            &self.cfg.model,
+            &self.cfg.drive,
+            cycle,
+            settings.lead_rows,
+            self.cfg.time.clone(),
+            self.cfg.rt_priority,
+        )
+        .map_err(|e| e.to_string())?;
+        let summary = drive.init().await.map_err(|e| e.to_string())?;
+        self.drive = Some(drive);
+        Ok(summary)
+    }
+
+    /// Drains the network inputs: ξ_m into the ring (counting late ones), teleop inputs and
+    /// odometry into the planner's inputs.
+    fn drain_inbox(&mut self) {
+        while let Ok(input) = self.inbox.try_recv() {
+            match input {
+                Inbound::Xi { command: c, newest } => {
+                    if self.consumed.is_some_and(|done| c.k <= done) {
+                        if !newest {
+                            continue;
+                        }
+                        self.counters.late += 1;
+                        let late_ms = self.cfg.time.master_now().map_or(f64::NAN, |now| (now - c.t_us as f64) / 1000.0);
+                        tracing::warn!(
+                            "{}: ξ_m of cycle {} arrived {late_ms:.1} ms after its execution time",
+                            self.cfg.robot,
+                            c.k
+                        );
+                    } else {
+                        let slot = &mut self.ring[(c.k % COMMAND_RING as u64) as usize];
+                        if slot.is_none_or(|old| old.k != c.k) {
+                            *slot = Some(c);
+                        }
+                    }
+                }
+                Inbound::Teleop(c, at) => {
+                    if let Some(p) = self.planner.as_mut() {
+                        p.teleop_input(c, at);
+                    }
+                }
+                Inbound::Odometry(k, pose) => {
+                    if self.odometry.is_none_or(|(old, _)| k > old) {
+                        self.odometry = Some((k, pose));
+                    }
+                }
+            }
+        }
+    }
+
+    /// Requests that arrive while the cycles run.
+    async fn drain_requests(&mut self, requests: &mut mpsc::Receiver<CycleRequest>) {
+        while let Ok(request) = requests.try_recv() {
+            self.handle(request).await;
+        }
+    }
+
+    /// The master's ξ_m for cycle `k`.
+    fn plan(&mut self, k: u64, align_at_us: u64) -> Option<CycleCommand> {
+        let (start_k, odometry) = (self.start_k, self.odometry);
+        let p = self.planner.as_mut()?;
+        Some(p.command(k, align_at_us, start_k, odometry, Instant::now()))
+    }
+
+    /// Runs the cycles from align at master time `at_us` until the drive ends, a stop, or a
+    /// fault; returns why it stopped on its own, if it did.
+    async fn run(&mut self, at_us: u64, requests: &mut mpsc::Receiver<CycleRequest>) -> Option<String> {
+        let settings = self.settings.clone()?;
+        let lookahead = settings.lookahead as u64;
+        let cycle = Duration::from_micros(settings.cycle_us as u64);
+        let timeout = settings.state_timeout_cycles.max(1) as u64;
+        let robot = self.cfg.robot.clone();
+        let mut ended_at: Option<u64> = None;
+        let mut failures = 0u32;
+        let mut missing_run = 0u64;
+        let mut k = 0u64;
+        loop {
+            self.drain_requests(requests).await;
+            if self.stop.load(Ordering::SeqCst) {
+                return None;
+            }
+            self.drain_inbox();
+            // The master plans cycle k + lookahead and publishes the window of every cycle from k
+            // (at the start: from 0) to it: each command goes out `lookahead` times.
+            if self.cfg.master {
+                let mut window = [CycleCommand::default(); MAX_LOOKAHEAD as usize + 1];
+                let mut n = 0;
+                for j in k..=k + lookahead {
+                    if let Some(c) = self.plan(j, at_us) {
+                        window[n] = c;
+                        n += 1;
+                    }
+                }
+                self.publish_window(&window[..n]);
+            }
+            let at = self.drive.as_mut().and_then(|d| d.cycle_instant(k))?;
+            sleep_until_precisely(at).await;
+            let woke_late_us = tokio::time::Instant::now().saturating_duration_since(at).as_micros() as u64;
+            self.drain_inbox();
+            let command = if self.cfg.master {
+                self.plan(k, at_us)
+            } else {
+                self.ring[(k % COMMAND_RING as u64) as usize].filter(|c| c.k == k)
+            };
+            self.consumed = Some(k);
+            match command {
+                None => {
+                    self.counters.missing += 1;
+                    missing_run += 1;
+                }
+                Some(c) => {
+                    missing_run = 0;
+                    if c.last && ended_at.is_none() {
+                        ended_at = Some(k);
+                    }
+                }
+            }
+            let (xi_m, roll) =
+                command.map_or((Twist::ZERO, false), |c| (Twist::new(c.xi[0], c.xi[1], c.xi[2]), c.roll));
+            let xi_i = command.map(|_| self.shift.apply(xi_m));
+            let drive = self.drive.as_mut()?;
+            let step = drive.step(xi_i, roll).await;
+            // Bus load over windows of ten cycles (a single cycle's frames may straddle the
+            // cycle boundary).
+            // The first window (k = 0..9) also holds what init and arm sent: read, not counted.
+            if k % 10 == 9 {
+                if let Some(load) = drive.bus_load(cycle * 10).filter(|_| k >= 10) {
+                    self.counters.bus_load_max = Some(self.counters.bus_load_max.map_or(load, |m| m.max(load)));
+                }
+            }
+            let began_true_us = drive.began_at().map(|b| self.cfg.time.clock().true_at(b));
+            if drive.faults().len() != self.faults_seen {
+                self.faults_seen = drive.faults().len();
+                let _ = self.cfg.events.try_send(CycleEvent::Faults(drive.faults().to_vec()));
+            }
+            let step = match step {
+                Ok(s) => {
+                    failures = 0;
+                    s
+                }
+                Err(e) => {
+                    tracing::error!("{robot}: cycle {k}: {e}");
+                    let _ = self.cfg.events.try_send(CycleEvent::Faults(vec![format!("cycle {k}: {e}")]));
+                    failures += 1;
+                    if failures >= MAX_FAILURES {
+                        return Some(format!("{MAX_FAILURES} cycles in a row failed; the last, cycle {k}: {e}"));
+                    }
+                    k += 1;
+                    continue;
+                }
+            };
+            let c = &mut self.counters;
+            c.cycles += 1;
+            c.underruns += step.underruns;
+            c.rows_behind += step.rows_lost;
+            c.cycle_late_max_us = c.cycle_late_max_us.max(woke_late_us);
+            let held_us = self.cfg.stall.as_ref().map_or(0, |w| w.take_longest());
+            c.stall_max_us = c.stall_max_us.max(held_us);
+            c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(woke_late_us.saturating_sub(held_us));
+            if held_us > cycle.as_micros() as u64 {
+                c.stalls += 1;
+                tracing::warn!(
+                    "{robot}: cycle {k}: this process was not run for {:.1} ms (operating system)",
+                    held_us as f64 / 1000.0
+                );
+            }
+            c.dropped_publications = self.cfg.outbox.dropped();
+            c.reconfigured = self.planner.as_ref().map_or(0, |p| p.reconfigured());
+            let first_reconfiguration = match self.planner.as_ref().and_then(|p| p.first_reconfiguration()) {
+                Some(f) if !self.reported_first_reconfiguration => {
+                    self.reported_first_reconfiguration = true;
+                    Some(f)
+                }
+                _ => None,
+            };
+            let drive = self.drive.as_ref()?;
+            let view = RobotStateView {
+                robot: &robot,
+                k,
+                t_us: command.map_or(0, |c| c.t_us),
+                xi: xi_i.map_or([0.0; 3], |t| [t.vx, t.vy, t.omega]),
+                held: command.is_none(),
+                wheels: drive.samples(),
+                odometry_twist: [step.odometry.vx, step.odometry.vy, step.odometry.omega],
+                rows_behind: self.counters.rows_behind,
+            };
+            if let Ok(state) = Encoded::encode(&view) {
+                self.cfg.outbox.send(Publication { topic: Topic::State, payload: state.clone() });
+                let event = CycleEvent::Cycle {
+                    k,
+                    command,
+                    counters: self.counters,
+                    state,
+                    began_true_us,
+                    first_reconfiguration,
+                };
+                if let Err(mpsc::error::TrySendError::Full(_)) = self.cfg.events.try_send(event) {
+                    tracing::debug!("{robot}: cycle {k}: the actor is behind; its cycle report dropped");
+                }
+            }
+            if !self.cfg.master && missing_run > timeout {
+                return Some(format!(
+                    "no ξ_m for {missing_run} cycles (up to cycle {k}; at most {timeout} allowed): wheels stopped"
+                ));
+            }
+            if ended_at.is_some_and(|e| k >= e + RUN_OUT) {
+                return None;
+            }
+            k += 1;
+        }
+    }
+
+    fn publish_window(&self, commands: &[CycleCommand]) {
+        match Encoded::encode(&XiWindowView { commands }) {
+            Ok(payload) => self.cfg.outbox.send(Publication { topic: Topic::Xi, payload }),
+            Err(e) => tracing::error!("{}: cannot encode the ξ_m window: {e}", self.cfg.robot),
+        }
+    }
+}
+
+/// How far ahead of a cycle's instant the tokio timer (1 ms resolution) hands over to a precise
+/// sleep of the thread.
+const PRECISE_SLEEP: Duration = Duration::from_micros(1500);
+
+/// Sleeps until `at`: on the runtime's timer until shortly before, then the thread sleeps the
+/// rest precisely (the cycle thread's runtime runs nothing else: the simulated drives have a
+/// thread of their own). The timer alone wakes up to a millisecond late.
+async fn sleep_until_precisely(at: tokio::time::Instant) {
+    if let Some(coarse) = at.checked_sub(PRECISE_SLEEP) {
+        if coarse > tokio::time::Instant::now() {
+            tokio::time::sleep_until(coarse).await;
+        }
+    }
+    let left = at.saturating_duration_since(tokio::time::Instant::now());
+    if !left.is_zero() {
+        std::thread::sleep(left);
+    }
+}
+
+/// Sends an input to the cycle thread without waiting; false when its queue is full.
+pub fn forward(inbox: &SyncSender<Inbound>, input: Inbound) -> bool {
+    !matches!(inbox.try_send(input), Err(TrySendError::Full(_) | TrySendError::Disconnected(_)))
+}

@@ -1,0 +1,299 @@
+//! The node runtime of mprd-master and mprd-slave (SPEC §2, §7, §9).
+//!
+//! A node is two actors and the Zenoh wiring between them:
+//! - [`actor::NodeActor`], a tokio task that owns the node's state (the command state machine,
+//!   settings, counters, the master's [`recorder::Recorder`] and [`watch::FormationWatch`]) and
+//!   handles a closed set of [`actor::Event`]s;
+//! - the cycle thread ([`cycle`]), a dedicated real-time thread that owns the drives and runs
+//!   the control cycle on the master-time grid; it plans ξ_m with the master's
+//!   [`planner::Planner`], and never waits on the network or on a lock a network handler holds.
+//!
+//! Zenoh callbacks only decode and forward: commands, status and data queries, robot states and
+//! liveliness changes to the actor; ξ_m, teleop inputs to the cycle thread. The clock exchange
+//! runs in its own task, which owns the estimator and hands its fit to the cycle thread through
+//! a lock-free cell ([`crate::clock::SharedClockFit`]).
+
+pub mod actor;
+pub mod cycle;
+pub mod machine;
+pub mod outbox;
+pub mod planner;
+pub mod recorder;
+pub mod watch;
+
+use crate::clock::{follow_master, serve_time, MasterTime, NodeClock, SharedClockFit};
+use crate::impair::{Channel, Impairment};
+use crate::keys;
+use crate::quiet::RateLimited;
+use crate::robot::DriveSpec;
+use crate::stall::StallWatch;
+use actor::{ActorConfig, Event, NodeActor};
+use cycle::{CycleConfig, Inbound};
+use mprd_common::fleet::Fleet;
+use mprd_common::messages::{RobotState, Role, TeleopCommand, XiWindow};
+use mprd_common::RobotModel;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc;
+
+/// Events queued for the actor.
+const EVENTS: usize = 1024;
+
+/// What a node needs to run.
+pub struct NodeConfig {
+    /// Fleet name (key prefix).
+    pub fleet: String,
+    /// This robot's name.
+    pub robot: String,
+    /// Role.
+    pub role: Role,
+    /// This robot's model.
+    pub model: RobotModel,
+    /// Its drives.
+    pub drive: DriveSpec,
+    /// Its clock.
+    pub clock: NodeClock,
+    /// The fleet (master only): the robots and their poses; the first is the master's own.
+    pub fleet_def: Option<Fleet>,
+    /// Simulated network impairment of the messages this node receives (off in deployment).
+    pub impairment: Impairment,
+    /// `SCHED_FIFO` priority of the cycle thread (0: normal scheduling).
+    pub rt_priority: i32,
+}
+
+/// Errors that end a node.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// Zenoh refused a declaration.
+    #[error("Zenoh: {0}")]
+    Zenoh(String),
+    /// The configuration is unusable.
+    #[error("{0}")]
+    Config(String),
+}
+
+fn zerr(e: zenoh::Error) -> NodeError {
+    NodeError::Zenoh(e.to_string())
+}
+
+/// Forwards `event` to the actor without waiting; a full queue drops it with a rate-limited
+/// warning.
+fn post(events: &mpsc::Sender<Event>, warn: &RateLimited, event: Event) {
+    if events.try_send(event).is_err() {
+        warn.warn(|| "the node's event queue is full: an event was dropped".to_string());
+    }
+}
+
+/// Runs a node until SIGTERM or SIGINT: then its drives are stopped and it returns.
+pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeError> {
+    let fleet = cfg.fleet.clone();
+    let robot = cfg.robot.clone();
+    let fit: SharedClockFit = Arc::default();
+    let time = Arc::new(match cfg.role {
+        Role::Master => MasterTime::master(cfg.clock),
+        Role::Slave => MasterTime::follower(cfg.clock, fit.clone()),
+    });
+    let fleet_def = cfg.fleet_def.map(Arc::new);
+    let robots: Vec<String> =
+        fleet_def.as_ref().map(|f| f.robots.iter().map(|r| r.name.clone()).collect()).unwrap_or_default();
+    let _time_service = match cfg.role {
+        Role::Master => Some(
+            serve_time(&session, &fleet, &robots[1.min(robots.len())..], cfg.clock, Channel::new(cfg.impairment, 1))
+                .await
+                .map_err(zerr)?,
+        ),
+        Role::Slave => None,
+    };
+    let follower = match cfg.role {
+        Role::Slave => Some(tokio::spawn(follow_master(
+            session.clone(),
+            fleet.clone(),
+            robot.clone(),
+            cfg.clock,
+            fit,
+            Duration::from_millis(100),
+            Channel::new(cfg.impairment, 2),
+        ))),
+        Role::Master => None,
+    };
+
+    // Memory locked and the cycle thread real-time, where permitted (one warning if not).
+    let memory = if cfg.rt_priority > 0 { Some(crate::realtime::lock_memory()) } else { None };
+    let memory_locked = matches!(memory, Some(Ok(())));
+    let stall = match StallWatch::spawn() {
+        Ok(w) => Some(w),
+        Err(e) => {
+            tracing::warn!("no stall watch (cannot start its thread: {e}); stalls go unreported");
+            None
+        }
+    };
+    let (outbox, publications) = outbox::Outbox::new();
+    let xi_key = (cfg.role == Role::Master).then(|| keys::xi(&fleet));
+    let _publisher = outbox::spawn_publisher(session.clone(), xi_key, keys::state(&fleet, &robot), publications)
+        .map_err(|e| NodeError::Config(format!("cannot start the publisher thread: {e}")))?;
+    let (cycle_tx, cycle_rx) = mpsc::channel(EVENTS);
+    let cycle = cycle::spawn(CycleConfig {
+        robot: robot.clone(),
+        model: cfg.model.clone(),
+        drive: cfg.drive.clone(),
+        time: time.clone(),
+        master: cfg.role == Role::Master,
+        rt_priority: cfg.rt_priority,
+        stall,
+        outbox,
+        events: cycle_tx,
+    })
+    .map_err(|e| NodeError::Config(format!("cannot start the cycle thread: {e}")))?;
+    if cfg.rt_priority > 0 {
+        let mut refused = Vec::new();
+        if let crate::realtime::Scheduling::Normal(why) = &cycle.scheduling {
+            refused.push(why.clone());
+        }
+        if let Some(Err(why)) = &memory {
+            refused.push(why.clone());
+        }
+        if !refused.is_empty() {
+            tracing::warn!("{robot}: real-time set-up incomplete, running on: {}", refused.join("; "));
+        }
+    }
+    let realtime = cycle.scheduling.describe(memory_locked);
+    let inbox = cycle.inbox.clone();
+    let (events_tx, events_rx) = mpsc::channel(EVENTS);
+    let actor = NodeActor::new(
+        ActorConfig {
+            fleet: fleet.clone(),
+            robot: robot.clone(),
+            role: cfg.role,
+            model: cfg.model,
+            fleet_def: fleet_def.clone(),
+            drive_lag: crate::robot::drive_lag_cycles,
+            realtime,
+        },
+        session.clone(),
+        time,
+        cycle,
+        events_tx.clone(),
+    );
+    let actor = tokio::spawn(actor.run(events_rx, cycle_rx));
+    let _token = session.liveliness().declare_token(keys::alive(&fleet, &robot)).await.map_err(zerr)?;
+
+    let full = Arc::new(RateLimited::default());
+    // Commands.
+    let key = match cfg.role {
+        Role::Master => keys::master_command(&fleet),
+        Role::Slave => keys::node_command(&fleet, &robot),
+    };
+    let (tx, warn) = (events_tx.clone(), full.clone());
+    let _commands =
+        session.declare_queryable(key).callback(move |q| post(&tx, &warn, Event::Command(q))).await.map_err(zerr)?;
+    // Status (JSON) for tools such as zenohd's REST plugin and curl.
+    let (tx, warn) = (events_tx.clone(), full.clone());
+    let _status = session
+        .declare_queryable(keys::status(&fleet, &robot))
+        .callback(move |q| post(&tx, &warn, Event::StatusQuery(q)))
+        .await
+        .map_err(zerr)?;
+
+    // ξ_m (slaves): straight to the cycle thread.
+    let xi_full = Arc::new(RateLimited::default());
+    let _xi = if cfg.role == Role::Slave {
+        let (inbox, warn) = (inbox.clone(), xi_full.clone());
+        let channel = Channel::new(cfg.impairment, 3);
+        Some(
+            crate::session::subscribe_impaired(&session, keys::xi(&fleet), channel, move |w: XiWindow| {
+                let n = w.commands.len();
+                for (i, &command) in w.commands.iter().enumerate() {
+                    if !cycle::forward(&inbox, Inbound::Xi { command, newest: i + 1 == n }) {
+                        warn.warn(|| format!("the cycle thread's inbox is full: ξ_m of cycle {} dropped", command.k));
+                    }
+                }
+            })
+            .await
+            .map_err(zerr)?,
+        )
+    } else {
+        None
+    };
+    // Robot states and teleop inputs (master).
+    let (_states, _teleop) = if cfg.role == Role::Master {
+        let (tx, warn) = (events_tx.clone(), full.clone());
+        let channel = Channel::new(cfg.impairment, 4);
+        let states =
+            crate::session::subscribe_impaired(&session, keys::all_states(&fleet), channel, move |s: RobotState| {
+                post(&tx, &warn, Event::RobotState(Box::new(s)))
+            })
+            .await
+            .map_err(zerr)?;
+        let (inbox, warn) = (inbox.clone(), xi_full.clone());
+        let channel = Channel::new(cfg.impairment, 5);
+        let teleop =
+            crate::session::subscribe_impaired(&session, keys::teleop(&fleet), channel, move |c: TeleopCommand| {
+                if !cycle::forward(&inbox, Inbound::Teleop(c, std::time::Instant::now())) {
+                    warn.warn(|| "the cycle thread's inbox is full: a teleop input dropped".to_string());
+                }
+            })
+            .await
+            .map_err(zerr)?;
+        (Some(states), Some(teleop))
+    } else {
+        (None, None)
+    };
+    // Drive data (master).
+    let _data = if cfg.role == Role::Master {
+        let (tx, warn) = (events_tx.clone(), full.clone());
+        Some(
+            session
+                .declare_queryable(keys::data(&fleet))
+                .callback(move |q| post(&tx, &warn, Event::DataQuery(q)))
+                .await
+                .map_err(zerr)?,
+        )
+    } else {
+        None
+    };
+    // Liveliness of the fleet's nodes.
+    let (tx, warn) = (events_tx.clone(), full.clone());
+    let _alive = session
+        .liveliness()
+        .declare_subscriber(keys::all_alive(&fleet))
+        .history(true)
+        .callback(move |sample| {
+            let robot = keys::last_chunk(sample.key_expr().as_str()).to_string();
+            let alive = sample.kind() != zenoh::sample::SampleKind::Delete;
+            post(&tx, &warn, Event::Liveliness { robot, alive });
+        })
+        .await
+        .map_err(zerr)?;
+
+    shutdown_signal().await;
+    tracing::info!("{robot}: shutting down: stopping the drives");
+    let _ = events_tx.send(Event::Shutdown).await;
+    let _ = tokio::time::timeout(Duration::from_secs(5), actor).await;
+    if let Some(f) = follower {
+        f.abort();
+    }
+    Ok(())
+}
+
+/// Waits for SIGTERM (what `systemctl stop` sends) or SIGINT (ctrl-c).
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = term.recv() => {},
+                    _ = tokio::signal::ctrl_c() => {},
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}

@@ -1,0 +1,362 @@
+//! The master's planner: ξ_m of every cycle, from the align sequence and then the path (with
+//! the tracking law), the segments or the operator's inputs, each checked against the
+//! formation's B_m and reconfigured when infeasible (SPEC §3, §5, §7). A plain struct: the
+//! cycle loop calls [`Planner::command`] once per cycle it publishes; nothing here blocks, and
+//! after [`Planner::new`] nothing allocates.
+
+use mprd_common::align::{AlignLimits, AlignPlan};
+use mprd_common::messages::{
+    CommandSource, CycleCommand, Refusal, Settings, TeleopCommand, TeleopSettings, COMMAND_RING,
+};
+use mprd_common::motion::CommandSpace;
+use mprd_common::tracking::Tracker;
+use mprd_common::{Pose2, RobotModel, Twist};
+use std::time::{Duration, Instant};
+
+/// Align limits for a fleet of these robots: the slowest steering decides how long pre-steering
+/// takes (a quarter turn with flips, plus the acceleration ramps and a margin); the turn rate
+/// keeps every wheel below half its speed limit.
+pub fn align_limits<'a>(models: impl Iterator<Item = (&'a RobotModel, Pose2)>) -> AlignLimits {
+    let mut limits = AlignLimits::default();
+    let mut steer_time: f64 = 0.3;
+    for (m, pose) in models {
+        let l = m.limits;
+        let t = std::f64::consts::FRAC_PI_2 / l.steer_rate.max(1e-3) + 2.0 * l.steer_rate / l.steer_accel.max(1e-3);
+        steer_time = steer_time.max(t + 0.3);
+        for w in &m.wheels {
+            let (s, c) = pose.theta.sin_cos();
+            let reach = (pose.x + c * w.x - s * w.y).hypot(pose.y + s * w.x + c * w.y);
+            if reach > 1e-6 {
+                limits.turn_rate = limits.turn_rate.min(0.5 * l.wheel_speed * w.radius / reach);
+            }
+        }
+    }
+    limits.steer_time = steer_time;
+    limits
+}
+
+/// The newest operator input of a teleoperated drive. Sequence numbers count within one
+/// operator session: a newer input of the same session replaces an older one, and another
+/// session takes over only once the current one has gone quiet (its inputs older than the
+/// timeout) or ended — so no sequence number, however large, captures the robots.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TeleopInput {
+    newest: Option<(TeleopCommand, Instant)>,
+}
+
+impl TeleopInput {
+    /// Offers input `c` that arrived at `now`; true if it is now the newest. Non-finite twists
+    /// are refused.
+    pub fn offer(&mut self, c: TeleopCommand, now: Instant, timeout: Duration) -> bool {
+        if !c.xi.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        let take = match self.newest {
+            None => true,
+            Some((old, _)) if old.session == c.session => c.seq > old.seq,
+            Some((old, at)) => old.end || now.saturating_duration_since(at) > timeout,
+        };
+        if take {
+            self.newest = Some((c, now));
+        }
+        take
+    }
+
+    /// The wanted ξ_m at `now` (zero once the newest input is older than `timeout` or ended),
+    /// and whether the operator ended the drive.
+    pub fn wanted(&self, now: Instant, timeout: Duration) -> ([f64; 3], bool) {
+        match self.newest {
+            Some((c, at)) if !c.end && now.saturating_duration_since(at) <= timeout => (c.xi, false),
+            Some((c, _)) => ([0.0; 3], c.end),
+            None => ([0.0; 3], false),
+        }
+    }
+}
+
+/// Where the master takes ξ_m from, once the drive has started.
+enum Source {
+    Path(Box<Tracker>),
+    Segments,
+    Teleop(TeleopSettings),
+}
+
+/// The master's plan of one drive.
+pub struct Planner {
+    settings: Settings,
+    align: AlignPlan,
+    source: Source,
+    /// Where the formation stands before align (Σ_I): odometry starts here.
+    initial: Pose2,
+    drive_cycles: u64,
+    dt: f64,
+    /// Commands already issued, by cycle: a cycle's ξ_m is fixed once published.
+    issued: [Option<CycleCommand>; COMMAND_RING],
+    command_space: Option<CommandSpace>,
+    reconfigured: u64,
+    first_reconfiguration: Option<(u64, [f64; 3], [f64; 3])>,
+    teleop: TeleopInput,
+}
+
+impl Planner {
+    /// The plan for `settings` (already validated), with align `limits` and commands that take
+    /// effect `drive_lag` cycles after the cycle they are issued for.
+    pub fn new(settings: &Settings, limits: AlignLimits, drive_lag: usize) -> Result<Self, Refusal> {
+        let dt = settings.cycle_us as f64 * 1e-6;
+        let (align, source, initial) = match &settings.source {
+            CommandSource::Path(p) => {
+                let path = p.path().map_err(|e| Refusal::Settings(format!("path: {e}")))?;
+                let tracker = Tracker::new(path.sample(dt, p.mode), dt, drive_lag, p.tracking);
+                let start = tracker.planned(0);
+                let heading = p.initial_heading.unwrap_or(start.theta);
+                // Pre-steer for the first motion of the path.
+                let ahead = tracker.cycles().clamp(1, 50);
+                let first = start.twist_to(tracker.planned(ahead), dt * ahead as f64);
+                (
+                    AlignPlan::new(heading, start.theta, first, dt, limits),
+                    Source::Path(Box::new(tracker)),
+                    Pose2::new(start.x, start.y, heading),
+                )
+            }
+            CommandSource::Teleop(t) => {
+                (AlignPlan::new(0.0, 0.0, Twist::new(1.0, 0.0, 0.0), dt, limits), Source::Teleop(*t), Pose2::IDENTITY)
+            }
+            CommandSource::Segments(_) => {
+                let [x, y, w] = settings.xi(0).unwrap_or([0.0; 3]);
+                (AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits), Source::Segments, Pose2::IDENTITY)
+            }
+        };
+        Ok(Planner {
+            settings: settings.clone(),
+            align,
+            source,
+            initial,
+            drive_cycles: settings.drive_cycles(),
+            dt,
+            issued: [None; COMMAND_RING],
+            command_space: None,
+            reconfigured: 0,
+            first_reconfiguration: None,
+            teleop: TeleopInput::default(),
+        })
+    }
+
+    /// The settings planned for.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// Where the formation stands before align (Σ_I).
+    pub fn initial(&self) -> Pose2 {
+        self.initial
+    }
+
+    /// Whether align turns the formation.
+    pub fn turns(&self) -> bool {
+        self.align.turns()
+    }
+
+    /// The fewest align cycles before the drive may start (the wheels must be steered for it).
+    pub fn align_cycles(&self) -> u64 {
+        self.align.cycles() as u64
+    }
+
+    /// The formation's B_m (from init): every ξ_m is checked against it from now on.
+    pub fn set_command_space(&mut self, space: CommandSpace) {
+        self.command_space = Some(space);
+        self.reconfigured = 0;
+        self.first_reconfiguration = None;
+    }
+
+    /// Cycles whose ξ_m had to be reconfigured onto B_m.
+    pub fn reconfigured(&self) -> u64 {
+        self.reconfigured
+    }
+
+    /// The first reconfigured command: (cycle, requested, executed).
+    pub fn first_reconfiguration(&self) -> Option<(u64, [f64; 3], [f64; 3])> {
+        self.first_reconfiguration
+    }
+
+    /// An operator input that arrived at `now` (teleoperated drives only).
+    pub fn teleop_input(&mut self, c: TeleopCommand, now: Instant) {
+        if let Source::Teleop(t) = &self.source {
+            let timeout = Duration::from_millis(t.timeout_ms as u64);
+            self.teleop.offer(c, now, timeout);
+        }
+    }
+
+    /// ξ_m of cycle `k` (counted from the align instant `align_at_us`, master µs), the drive
+    /// starting at cycle `start_k` if it was started; `odometry` is the newest fused pose of the
+    /// formation after cycle `j` (counted from align). Once issued, a cycle's command is fixed.
+    pub fn command(
+        &mut self,
+        k: u64,
+        align_at_us: u64,
+        start_k: Option<u64>,
+        odometry: Option<(u64, Pose2)>,
+        now: Instant,
+    ) -> CycleCommand {
+        let slot = (k % COMMAND_RING as u64) as usize;
+        if let Some(c) = self.issued[slot].filter(|c| c.k == k) {
+            return c;
+        }
+        let t_us = align_at_us.saturating_add(k.saturating_mul(self.settings.cycle_us as u64));
+        let c = match start_k {
+            Some(start) if k >= start => {
+                let j = k - start;
+                let (xi, last) = match &mut self.source {
+                    Source::Teleop(t) => {
+                        let t = *t;
+                        let previous = if k > start { self.issued_xi(k - 1) } else { [0.0; 3] };
+                        teleop_step(previous, &self.teleop, &t, self.dt, now)
+                    }
+                    Source::Path(tracker) => {
+                        let odometry = odometry.filter(|(c, _)| *c >= start).map(|(c, p)| ((c - start) as usize, p));
+                        (arr(tracker.command(j as usize, odometry)), j + 1 >= self.drive_cycles)
+                    }
+                    Source::Segments => (self.settings.xi(j).unwrap_or([0.0; 3]), j + 1 >= self.drive_cycles),
+                };
+                let xi = self.feasible(k, xi);
+                CycleCommand { k, t_us, xi, align: false, roll: true, last }
+            }
+            _ => {
+                let step = self.align.step(k.min(usize::MAX as u64) as usize);
+                let xi = self.feasible(k, arr(step.xi));
+                CycleCommand { k, t_us, xi, align: true, roll: step.roll, last: false }
+            }
+        };
+        self.issued[slot] = Some(c);
+        c
+    }
+
+    fn issued_xi(&self, k: u64) -> [f64; 3] {
+        self.issued[(k % COMMAND_RING as u64) as usize].filter(|c| c.k == k).map_or([0.0; 3], |c| c.xi)
+    }
+
+    /// `xi` if the formation can execute it, else its reconfiguration onto B_m.
+    fn feasible(&mut self, k: u64, xi: [f64; 3]) -> [f64; 3] {
+        let Some(space) = &self.command_space else { return xi };
+        let check = space.check(Twist::new(xi[0], xi[1], xi[2]));
+        if check.feasible {
+            return xi;
+        }
+        let executed = arr(check.executed);
+        self.reconfigured += 1;
+        self.first_reconfiguration.get_or_insert((k, xi, executed));
+        executed
+    }
+}
+
+/// ξ_m of a teleoperated cycle: the operator's wanted twist, limited in size and in change per
+/// cycle from the `previous` cycle's; the drive ends when the operator ended it and the
+/// formation stands.
+fn teleop_step(previous: [f64; 3], input: &TeleopInput, t: &TeleopSettings, dt: f64, now: Instant) -> ([f64; 3], bool) {
+    let (wanted, ended) = input.wanted(now, Duration::from_millis(t.timeout_ms as u64));
+    let mut xi = [0.0; 3];
+    for a in 0..3 {
+        let target = wanted[a].clamp(-t.max[a], t.max[a]);
+        let step = t.accel[a] * dt;
+        xi[a] = previous[a] + (target - previous[a]).clamp(-step, step);
+    }
+    (xi, ended && xi == [0.0; 3])
+}
+
+fn arr(t: Twist) -> [f64; 3] {
+    [t.vx, t.vy, t.omega]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mprd_common::messages::Segment;
+
+    fn settings(source: CommandSource) -> Settings {
+        Settings {
+            cycle_us: 10_000,
+            lookahead: 3,
+            schedule_lead_us: 300_000,
+            max_uncertainty_us: 2000.0,
+            align_cycles: 5,
+            source,
+            max_rows_behind: 5,
+            state_timeout_cycles: 3,
+            lead_rows: 1,
+        }
+    }
+
+    #[test]
+    fn segments_follow_align_and_a_cycle_is_fixed_once_issued() {
+        let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
+        let mut p =
+            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let now = Instant::now();
+        let a = p.command(0, 1_000_000, None, None, now);
+        assert!(a.align && !a.roll && a.t_us == 1_000_000);
+        let first = p.command(10, 1_000_000, Some(10), None, now);
+        assert_eq!((first.xi, first.align, first.roll, first.last), ([0.2, 0.0, 0.0], false, true, false));
+        assert_eq!(first.t_us, 1_100_000);
+        assert!(p.command(13, 1_000_000, Some(10), None, now).last);
+        // Cycle 10 asked again (to execute it after publishing it) is the same command.
+        assert_eq!(p.command(10, 1_000_000, Some(10), None, now), first);
+        assert_eq!(p.command(14, 1_000_000, Some(10), None, now).xi, [0.0; 3]);
+    }
+
+    #[test]
+    fn infeasible_commands_are_reconfigured_and_counted_once_per_cycle() {
+        use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
+        use nalgebra::Vector3;
+        let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.1, 0.0], cycles: 4 }]));
+        let mut p =
+            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        // B_m: forward motion and rotation only (no ẏ).
+        let b = Subspace::span(&[Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 1.0)], DEFAULT_TOLERANCE);
+        p.set_command_space(CommandSpace::new(b, DEFAULT_TOLERANCE, 0.5));
+        let now = Instant::now();
+        for _ in 0..2 {
+            let c = p.command(3, 0, Some(2), None, now);
+            assert!(c.xi[1].abs() < 1e-9, "{:?}", c.xi);
+        }
+        // Align cycle 0 pre-steers for (0.2, 0.1, 0), infeasible too; cycle 3 counted once.
+        p.command(0, 0, Some(2), None, now);
+        assert_eq!(p.reconfigured(), 2);
+        assert!(p.first_reconfiguration().is_some_and(|(k, _, _)| k == 3));
+    }
+
+    #[test]
+    fn teleop_sessions_cannot_capture_the_robots() {
+        let t0 = Instant::now();
+        let timeout = Duration::from_millis(500);
+        let input = |session, seq, vx| TeleopCommand { session, seq, sent_us: 0.0, xi: [vx, 0.0, 0.0], end: false };
+        let mut i = TeleopInput::default();
+        assert!(i.offer(input(1, u64::MAX - 1, 0.5), t0, timeout), "a hostile seq near 2^64");
+        // Same session: only newer sequence numbers.
+        assert!(!i.offer(input(1, 3, 0.1), t0, timeout));
+        // Another session while the first is active: refused; once it is quiet: taken, and
+        // its small sequence numbers count from there.
+        assert!(!i.offer(input(2, 1, 0.2), t0 + Duration::from_millis(100), timeout));
+        assert!(i.offer(input(2, 1, 0.2), t0 + Duration::from_millis(700), timeout));
+        assert!(i.offer(input(2, 2, 0.3), t0 + Duration::from_millis(710), timeout));
+        assert_eq!(i.wanted(t0 + Duration::from_millis(720), timeout), ([0.3, 0.0, 0.0], false));
+        assert_eq!(i.wanted(t0 + Duration::from_millis(1300), timeout), ([0.0; 3], false), "deadman");
+        let mut nan = input(2, 9, 0.0);
+        nan.xi[2] = f64::NAN;
+        assert!(!i.offer(nan, t0 + Duration::from_millis(720), timeout));
+    }
+
+    #[test]
+    fn teleop_ramps_within_the_limits() {
+        let t = TeleopSettings { max: [0.5, 0.5, 1.0], accel: [1.0, 1.0, 2.0], timeout_ms: 500 };
+        let s = settings(CommandSource::Teleop(t));
+        let mut p =
+            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let now = Instant::now();
+        p.teleop_input(TeleopCommand { session: 7, seq: 1, sent_us: 0.0, xi: [2.0, 0.0, 0.0], end: false }, now);
+        let mut last = 0.0;
+        for k in 0..80 {
+            let c = p.command(k, 0, Some(0), None, now);
+            assert!(c.xi[0] - last <= 0.01 + 1e-12 && c.xi[0] <= 0.5 + 1e-12);
+            last = c.xi[0];
+        }
+        assert!((last - 0.5).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,252 @@
+//! The master's recording of a drive (SPEC §10): every cycle's ξ_m with every robot's state,
+//! and the fused odometry of the formation from all robots' measured wheels. A plain struct,
+//! owned by the node's actor; states arrive in any order and are joined by cycle.
+
+use mprd_common::fleet::Fleet;
+use mprd_common::forward::{forward, WheelMeasurement};
+use mprd_common::messages::{CycleCommand, CycleRecord, DriveData, RobotState};
+use mprd_common::model::Wheel;
+use mprd_common::{Pose2, Twist};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// Events kept per drive (later ones are counted in the last).
+const MAX_EVENTS: usize = 1000;
+/// A cycle is closed this many cycles after it, whether every robot reported or not.
+const CLOSE_AFTER: u64 = 10;
+
+/// The recording of one drive.
+pub struct Recorder {
+    fleet: Arc<Fleet>,
+    data: DriveData,
+    pending: BTreeMap<u64, (CycleCommand, BTreeMap<String, RobotState>)>,
+    pose: Pose2,
+    dt: f64,
+    events_dropped: u64,
+}
+
+impl Recorder {
+    /// An empty recording for the robots of `fleet`.
+    pub fn new(fleet: Arc<Fleet>) -> Self {
+        let robots = fleet.robots.iter().map(|r| r.name.clone()).collect();
+        Recorder {
+            fleet,
+            data: DriveData { robots, ..DriveData::default() },
+            pending: BTreeMap::new(),
+            pose: Pose2::IDENTITY,
+            dt: 0.01,
+            events_dropped: 0,
+        }
+    }
+
+    /// Starts a new drive of cycle time `cycle_us` µs whose odometry starts at `initial` (Σ_I).
+    pub fn reset(&mut self, cycle_us: u32, initial: Pose2) {
+        self.data.cycles.clear();
+        self.data.events.clear();
+        self.data.cycle_us = cycle_us;
+        self.pending.clear();
+        self.pose = initial;
+        self.dt = cycle_us as f64 * 1e-6;
+        self.events_dropped = 0;
+    }
+
+    /// Records an event (a robot left, a stop and why).
+    pub fn event(&mut self, text: String) {
+        tracing::info!("{text}");
+        if self.data.events.len() < MAX_EVENTS {
+            self.data.events.push(text);
+        } else {
+            self.events_dropped += 1;
+            if let Some(last) = self.data.events.last_mut() {
+                *last = format!("… and {} more events", self.events_dropped);
+            }
+        }
+    }
+
+    /// The command executed in cycle `c.k`.
+    pub fn command(&mut self, c: CycleCommand) {
+        self.pending.entry(c.k).or_insert_with(|| (c, BTreeMap::new())).0 = c;
+    }
+
+    /// A robot's state of one cycle; states of robots outside the fleet are ignored. Returns the
+    /// newest fused odometry pose (cycle, pose in Σ_I) if this closed cycles.
+    pub fn state(&mut self, s: RobotState) -> Option<(u64, Pose2)> {
+        if !self.fleet.robots.iter().any(|r| r.name == s.robot) {
+            return None;
+        }
+        let k = s.k;
+        // A state for a cycle already recorded (it arrived after the record was closed) is added
+        // to that record, not lost.
+        if self.data.cycles.last().is_some_and(|c| c.k >= k) {
+            if let Ok(i) = self.data.cycles.binary_search_by_key(&k, |c| c.k) {
+                let record = &mut self.data.cycles[i];
+                if !record.robots.iter().any(|x| x.robot == s.robot) {
+                    record.robots.push(s);
+                }
+            }
+            return None;
+        }
+        let entry = self.pending.entry(k).or_insert_with(|| {
+            (CycleCommand { k, t_us: s.t_us, xi: [0.0; 3], align: true, roll: false, last: false }, BTreeMap::new())
+        });
+        entry.1.insert(s.robot.clone(), s);
+        self.flush(false)
+    }
+
+    /// Moves complete cycles (every robot reported, or [`CLOSE_AFTER`] cycles later; with `all`,
+    /// every cycle) into the drive data with the fused odometry of the formation. Returns the
+    /// newest pose if any cycle was closed.
+    pub fn flush(&mut self, all: bool) -> Option<(u64, Pose2)> {
+        let mut newest_pose = None;
+        while let Some((&k, (_, states))) = self.pending.iter().next() {
+            let newest = self.pending.keys().next_back().copied().unwrap_or(k);
+            let complete = self.fleet.robots.iter().all(|r| states.contains_key(&r.name));
+            if !(complete || all || newest >= k + CLOSE_AFTER) {
+                break;
+            }
+            let Some((c, states)) = self.pending.remove(&k) else { break };
+            let twist = fused_twist(&self.fleet, &states);
+            if c.roll {
+                self.pose = self.pose.integrate(twist, self.dt);
+            }
+            let pose = self.pose;
+            let robots: Vec<RobotState> =
+                self.fleet.robots.iter().filter_map(|r| states.get(&r.name).cloned()).collect();
+            self.data.cycles.push(CycleRecord {
+                k,
+                t_us: c.t_us,
+                xi_m: c.xi,
+                align: c.align,
+                robots,
+                pose: [pose.x, pose.y, pose.theta],
+            });
+            newest_pose = Some((k, pose));
+        }
+        newest_pose
+    }
+
+    /// The recorded data (closed cycles only; see [`Recorder::flush`]).
+    pub fn data(&self) -> &DriveData {
+        &self.data
+    }
+}
+
+/// The formation twist from every robot's measured wheels, in Σ_R,m (SPEC §6: a single wheel
+/// cannot give θ̇; the wheels of all robots together can).
+pub fn fused_twist(fleet: &Fleet, states: &BTreeMap<String, RobotState>) -> Twist {
+    let mut wheels: Vec<Wheel> = Vec::new();
+    let mut measured: Vec<WheelMeasurement> = Vec::new();
+    for robot in &fleet.robots {
+        let Some(state) = states.get(&robot.name) else { continue };
+        let p = robot.pose;
+        let (s, c) = p.theta.sin_cos();
+        for (w, sample) in robot.model.wheels.iter().zip(&state.wheels) {
+            let (x, y) = (p.x + c * w.x - s * w.y, p.y + s * w.x + c * w.y);
+            let mut moved = w.clone();
+            moved.x = x;
+            moved.y = y;
+            let alpha_m = if x.hypot(y) < 1e-12 { 0.0 } else { y.atan2(x) };
+            // α_m + β_m = θ_i + α_i + β_i: the rolling direction seen in Σ_R,m.
+            let beta = p.theta + w.alpha() + sample.beta_mean - alpha_m;
+            wheels.push(moved);
+            measured.push(WheelMeasurement { beta, omega: sample.omega_actual });
+        }
+    }
+    forward(&wheels, &measured).map(|e| e.twist).unwrap_or(Twist::ZERO)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mprd_common::messages::WheelSample;
+
+    fn fleet() -> Arc<Fleet> {
+        let text = r#"
+name = "pair"
+[[robot]]
+name = "a"
+pose = [0.0, 0.0, 0.0]
+[[robot.wheel]]
+id = 1
+kind = "steered"
+x = 0.3
+y = 0.0
+radius = 0.05
+[[robot.wheel]]
+id = 2
+kind = "steered"
+x = -0.3
+y = 0.0
+radius = 0.05
+[[robot]]
+name = "b"
+pose = [0.0, 0.5, 0.0]
+[[robot.wheel]]
+id = 3
+kind = "steered"
+x = 0.0
+y = 0.0
+radius = 0.05
+"#;
+        let mut none = |p: &str| -> Result<(String, String), String> { Err(p.to_string()) };
+        Arc::new(Fleet::from_toml_str(text, "pair.toml", &mut none).unwrap_or_else(|e| panic!("{e}")))
+    }
+
+    /// Every wheel rolling along +x at ω (β = π/2 − α, SPEC §3: u = (sin(α+β), −cos(α+β))).
+    fn state(robot: &str, k: u64, wheels: &[u32], omega: f64) -> RobotState {
+        RobotState {
+            robot: robot.into(),
+            k,
+            t_us: k * 10_000,
+            xi: [0.0; 3],
+            held: false,
+            wheels: wheels
+                .iter()
+                .map(|&id| {
+                    let alpha = if id == 2 { std::f64::consts::PI } else { 0.0 };
+                    let beta_mean = std::f64::consts::FRAC_PI_2 - alpha;
+                    WheelSample { id, beta_mean, omega_actual: omega, ..WheelSample::default() }
+                })
+                .collect(),
+            odometry_twist: [0.0; 3],
+            rows_behind: 0,
+        }
+    }
+
+    #[test]
+    fn cycles_close_when_every_robot_reported_and_late_states_are_kept() {
+        let mut r = Recorder::new(fleet());
+        r.reset(10_000, Pose2::IDENTITY);
+        r.command(CycleCommand { k: 0, t_us: 0, xi: [0.1, 0.0, 0.0], align: false, roll: true, last: false });
+        assert!(r.state(state("a", 0, &[1, 2], 0.0)).is_none(), "b has not reported");
+        assert!(r.state(state("stranger", 0, &[9], 0.0)).is_none());
+        let (k, _) = r.state(state("b", 0, &[3], 0.0)).unwrap_or((99, Pose2::IDENTITY));
+        assert_eq!(k, 0);
+        assert_eq!(r.data().cycles.len(), 1);
+        assert_eq!(r.data().cycles[0].robots.len(), 2);
+        // Cycle 1 lacks b; it closes ten cycles later, and b's late state joins it then.
+        for k in 1..=11 {
+            r.command(CycleCommand { k, t_us: 0, xi: [0.1, 0.0, 0.0], align: false, roll: true, last: false });
+            r.state(state("a", k, &[1, 2], 0.0));
+        }
+        assert_eq!(r.data().cycles.len(), 2);
+        r.state(state("b", 1, &[3], 0.0));
+        assert_eq!(r.data().cycles[1].robots.len(), 2);
+    }
+
+    #[test]
+    fn the_fused_pose_integrates_the_measured_motion() {
+        let mut r = Recorder::new(fleet());
+        r.reset(10_000, Pose2::IDENTITY);
+        // ω·r = 0.1 m/s with the default radius: 2 rad/s × 0.05 m.
+        let mut last = None;
+        for k in 0..100 {
+            r.command(CycleCommand { k, t_us: 0, xi: [0.1, 0.0, 0.0], align: false, roll: true, last: false });
+            r.state(state("a", k, &[1, 2], 2.0));
+            last = r.state(state("b", k, &[3], 2.0));
+        }
+        let (k, pose) = last.unwrap_or((0, Pose2::IDENTITY));
+        assert_eq!(k, 99);
+        assert!((pose.x - 0.1).abs() < 1e-6 && pose.y.abs() < 1e-9, "{pose:?}");
+    }
+}

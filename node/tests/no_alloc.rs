@@ -1,0 +1,124 @@
+//! The node's own per-cycle path must not allocate: the master's planner (align sequence, path
+//! tracking, segments, teleop limits, feasibility), the encoding of ξ_m and of the robot's state
+//! into reused fixed buffers, and reading master time from the shared clock fit. A counting
+//! global allocator proves it; each thread counts its own allocations while its flag is set.
+
+use mprd_common::align::AlignLimits;
+use mprd_common::clock::ClockFit;
+use mprd_common::messages::{
+    CommandSource, PlanSettings, Segment, Settings, TeleopCommand, TeleopSettings, WheelSample,
+};
+use mprd_common::motion::CommandSpace;
+use mprd_common::path::{DriveMode, Piece};
+use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
+use mprd_common::tracking::TrackingMethod;
+use mprd_common::Pose2;
+use mprd_node::clock::{MasterTime, NodeClock, SharedClockFit};
+use mprd_node::runtime::outbox::{Encoded, RobotStateView, XiWindowView};
+use mprd_node::runtime::planner::Planner;
+use nalgebra::Vector3;
+use std::sync::Arc;
+use std::time::Instant;
+
+#[path = "../../common/tests/counting_alloc/mod.rs"]
+mod counting_alloc;
+
+use counting_alloc::{count, Counting};
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn settings(source: CommandSource) -> Settings {
+    Settings {
+        cycle_us: 10_000,
+        lookahead: 5,
+        schedule_lead_us: 300_000,
+        max_uncertainty_us: 2000.0,
+        align_cycles: 30,
+        source,
+        max_rows_behind: 5,
+        state_timeout_cycles: 3,
+        lead_rows: 1,
+    }
+}
+
+fn planners() -> Vec<Planner> {
+    let path = PlanSettings {
+        start: [0.0, 0.0, 0.0],
+        pieces: vec![Piece::Line { length: 0.5 }, Piece::Arc { radius: 0.5, angle: 1.0 }],
+        speed: 0.3,
+        accel: 0.4,
+        decel: 0.4,
+        mode: DriveMode::Tangent,
+        tracking: TrackingMethod::Planned { horizon: 0.3 },
+        initial_heading: Some(0.5),
+    };
+    let sources = [
+        CommandSource::Path(path),
+        CommandSource::Segments(vec![Segment { xi: [0.2, 0.1, 0.0], cycles: 100 }]),
+        CommandSource::Teleop(TeleopSettings { max: [0.5, 0.5, 1.0], accel: [1.0, 1.0, 2.0], timeout_ms: 500 }),
+    ];
+    // B_m without sideways motion: the segments' ẏ is reconfigured in every cycle.
+    let b = Subspace::span(&[Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 1.0)], DEFAULT_TOLERANCE);
+    sources
+        .into_iter()
+        .map(|s| {
+            let mut p = Planner::new(&settings(s), AlignLimits::default(), 4).unwrap_or_else(|e| panic!("{e}"));
+            p.set_command_space(CommandSpace::new(b, DEFAULT_TOLERANCE, 0.5));
+            p
+        })
+        .collect()
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    let (v, n) = count(|| vec![1u8; 16]);
+    assert_eq!(v.len(), 16);
+    assert!(n >= 1);
+}
+
+#[test]
+fn planning_encoding_and_master_time_do_not_allocate() {
+    let mut planners = planners();
+    let wheels = vec![WheelSample::default(); 12];
+    let fit: SharedClockFit = Arc::default();
+    fit.store(Some(Arc::new(ClockFit {
+        t_mean_us: 0.0,
+        offset_mean_us: 500.0,
+        slope: 1e-6,
+        base_uncertainty_us: 100.0,
+        last_us: 0.0,
+        samples: 8,
+    })));
+    let time = MasterTime::follower(NodeClock::new(0.0, 0.0), fit);
+    let now = Instant::now();
+    let (checksum, allocations) = count(|| {
+        let mut checksum = 0.0;
+        for (i, p) in planners.iter_mut().enumerate() {
+            p.teleop_input(TeleopCommand { session: 1, seq: 1, sent_us: 0.0, xi: [0.3, 0.0, 0.2], end: false }, now);
+            for k in 0..400u64 {
+                // Published lookahead cycles ahead, then asked again when executed.
+                let ahead = p.command(k + 5, 1_000_000, Some(40), Some((k.saturating_sub(4), Pose2::IDENTITY)), now);
+                let c = p.command(k, 1_000_000, Some(40), Some((k.saturating_sub(4), Pose2::IDENTITY)), now);
+                let window = [c, ahead];
+                let xi = Encoded::encode(&XiWindowView { commands: &window }).map(|e| e.bytes().len()).unwrap_or(0);
+                let view = RobotStateView {
+                    robot: "rear",
+                    k,
+                    t_us: c.t_us,
+                    xi: c.xi,
+                    held: false,
+                    wheels: &wheels,
+                    odometry_twist: [0.0; 3],
+                    rows_behind: 0,
+                };
+                let state = Encoded::encode(&view).map(|e| e.bytes().len()).unwrap_or(0);
+                checksum += c.xi[0] + (xi + state + i) as f64 + time.master_now().unwrap_or(f64::NAN);
+            }
+        }
+        checksum
+    });
+    assert!(checksum.is_finite());
+    assert!(planners[1].reconfigured() > 0, "the segments' sideways motion was reconfigured");
+    assert_eq!(allocations, 0, "the node's per-cycle path allocated {allocations} times");
+}
