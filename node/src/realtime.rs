@@ -47,12 +47,21 @@ pub fn make_thread_realtime(priority: i32) -> Scheduling {
     }
 }
 
-/// Locks the process's current and future memory (`mlockall`); false where not permitted.
+/// Locks the process's memory (`mlockall`) so that no page of it is ever swapped out; an error
+/// where not permitted. Pages are locked as they are first touched (`MCL_ONFAULT`): with plain
+/// `MCL_FUTURE` every new mapping is populated at once while the process's memory map is locked,
+/// and a network thread mapping a large buffer then stalls every other thread that touches the
+/// memory map (seen here: the cycle loop held up by 4.6 ms while a frozen peer made Zenoh buffer).
 pub fn lock_memory() -> Result<(), String> {
     #[cfg(target_os = "linux")]
     {
         // SAFETY: mlockall takes flags only.
-        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        let mut rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) };
+        if rc != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::EINVAL) {
+            // A kernel before 4.4 has no MCL_ONFAULT.
+            // SAFETY: as above.
+            rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        }
         if rc == 0 {
             Ok(())
         } else {

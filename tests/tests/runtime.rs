@@ -453,6 +453,9 @@ fn a_subscriber_that_stops_reading_does_not_hold_the_master() {
         s
     });
     for s in &statuses {
+        eprintln!("{}: cycle late {} µs, blocked {} µs", s["robot"], s["cycle_late_max_us"], s["cycle_blocked_max_us"]);
+    }
+    for s in &statuses {
         assert_eq!(s["missing"], 0, "{s}");
         assert_eq!(s["late"], 0, "{s}");
         assert!(s["cycle_blocked_max_us"].as_u64().unwrap_or(u64::MAX) <= 2000, "{s}");
