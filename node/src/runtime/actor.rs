@@ -579,13 +579,10 @@ impl NodeActor {
                     self.halt(reason);
                 }
             }
-            CycleEvent::Faults(list) => {
-                if list.len() == 1 && list[0].starts_with("cycle ") {
-                    if self.faults.len() < 64 {
-                        self.faults.extend(list);
-                    }
-                } else {
-                    self.drive_faults = list;
+            CycleEvent::DriveFaults(list) => self.drive_faults = list,
+            CycleEvent::CycleFailed(fault) => {
+                if self.faults.len() < 64 {
+                    self.faults.push(fault);
                 }
             }
             CycleEvent::Ended { reason } => {

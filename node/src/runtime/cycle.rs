@@ -135,7 +135,10 @@ pub enum CycleEvent {
         first_reconfiguration: Option<(u64, [f64; 3], [f64; 3])>,
     },
     /// The drives reported faults (the whole list so far).
-    Faults(Vec<String>),
+    DriveFaults(Vec<String>),
+    /// A cycle failed (the drives did not answer in time, a CAN error); the loop goes on until
+    /// several fail in a row.
+    CycleFailed(String),
     /// The cycles ended; `reason` when the loop stopped on its own for a fault or a timeout.
     Ended {
         /// Why, if not the end of the drive or a stop.
@@ -460,7 +463,7 @@ impl CycleThread {
             let began_true_us = drive.began_at().map(|b| self.cfg.time.clock().true_at(b));
             if drive.faults().len() != self.faults_seen {
                 self.faults_seen = drive.faults().len();
-                let _ = self.cfg.events.try_send(CycleEvent::Faults(drive.faults().to_vec()));
+                let _ = self.cfg.events.try_send(CycleEvent::DriveFaults(drive.faults().to_vec()));
             }
             let step = match step {
                 Ok(s) => {
@@ -469,7 +472,7 @@ impl CycleThread {
                 }
                 Err(e) => {
                     tracing::error!("{robot}: cycle {k}: {e}");
-                    let _ = self.cfg.events.try_send(CycleEvent::Faults(vec![format!("cycle {k}: {e}")]));
+                    let _ = self.cfg.events.try_send(CycleEvent::CycleFailed(format!("cycle {k}: {e}")));
                     failures += 1;
                     if failures >= MAX_FAILURES {
                         return Some(format!("{MAX_FAILURES} cycles in a row failed; the last, cycle {k}: {e}"));
