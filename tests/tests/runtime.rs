@@ -231,17 +231,7 @@ fn a_slave_that_dies_stops_the_formation() {
     // Kill the slave once the formation rolls (after the align sequence's pre-steering).
     until_driving(&f);
     f.nodes[2].kill();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
-        // The master answers for itself; the dead slave is named in the reply.
-        if text.contains("\"state\": \"stopped\"") || text.contains("\"state\":\"stopped\"") {
-            break;
-        }
-        let _ = ok;
-        assert!(Instant::now() < deadline, "the master did not stop: {text}");
-        std::thread::sleep(Duration::from_millis(300));
-    }
+    until_master_stopped(&f, Duration::from_secs(20));
     let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint]);
     assert!(ok, "{text}");
     // Whichever the master noticed first: the token gone, or the states missing.
@@ -303,6 +293,20 @@ fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
     let pose = &last["pose"];
     let (x, theta) = (pose[0].as_f64().unwrap_or(0.0), pose[2].as_f64().unwrap_or(0.0));
     assert!(x > 0.25 && theta > 0.3, "moved to x = {x} m, θ = {theta} rad");
+}
+
+/// Waits up to `within` until the master says it stopped (a slave that is gone is named in the
+/// reply as unanswered; the status command then fails, which is not asserted).
+fn until_master_stopped(f: &Fleet, within: Duration) {
+    let deadline = Instant::now() + within;
+    loop {
+        let (_, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+        if text.contains("\"state\": \"stopped\"") || text.contains("\"state\":\"stopped\"") {
+            return;
+        }
+        assert!(Instant::now() < deadline, "the master did not stop: {text}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
 }
 
 /// Waits until every robot drives (the align sequence's pre-steering is over).
@@ -473,15 +477,7 @@ fn a_slave_that_stops_on_its_own_stops_the_formation_and_sigterm_stops_its_drive
     // What `systemctl stop` does: the slave stops its drives and exits cleanly.
     let exit = f.nodes[1].terminate(Duration::from_secs(10));
     assert!(exit.is_some_and(|e| e.success()), "the slave did not exit cleanly on SIGTERM: {exit:?}");
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        let (_, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
-        if text.contains("\"state\": \"stopped\"") || text.contains("\"state\":\"stopped\"") {
-            break;
-        }
-        assert!(Instant::now() < deadline, "the master did not stop: {text}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    until_master_stopped(&f, Duration::from_secs(10));
     let events = events_of(&f, "sigterm");
     assert!(events.contains("robot 'front'") && events.contains("stopping the formation"), "{events}");
 }
@@ -494,7 +490,14 @@ fn stop_and_status_are_answered_while_the_master_is_busy() {
     // Init keeps every node's cycle thread busy locking the drive clocks for a while.
     let endpoint = f.endpoint.clone();
     let init = std::thread::spawn(move || host(&["init", "--fleet", "trio", "--connect", &endpoint]));
-    std::thread::sleep(Duration::from_millis(150));
+    // Stop only once the init has reached the master: a stop that overtook it would be followed
+    // by an init that leaves the nodes initialised. (Init takes tens of ms here, so this waits
+    // for its end; the stop is then answered while the slaves may still be answering it.)
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while status(&f.endpoint)[0]["state"] != "initialised" {
+        assert!(Instant::now() < deadline, "the init never reached the master");
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let t = Instant::now();
     let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
     assert!(ok, "{text}");
