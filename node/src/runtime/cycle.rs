@@ -405,6 +405,7 @@ impl CycleThread {
         let mut ended_at: Option<u64> = None;
         let mut failures = 0u32;
         let mut missing_run = 0u64;
+        let mut held_before_us = 0u64;
         let mut k = 0u64;
         loop {
             self.drain_requests(requests).await;
@@ -488,7 +489,11 @@ impl CycleThread {
             c.cycle_late_max_us = c.cycle_late_max_us.max(woke_late_us);
             let held_us = self.cfg.stall.as_ref().map_or(0, |w| w.take_longest());
             c.stall_max_us = c.stall_max_us.max(held_us);
-            c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(woke_late_us.saturating_sub(held_us));
+            // A stall taken with the previous cycle may have delayed this wake (the previous
+            // cycle's step waited on drives that ran on the held CPU): either explains it.
+            let explained_us = held_us.max(held_before_us);
+            held_before_us = held_us;
+            c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(woke_late_us.saturating_sub(explained_us));
             if held_us > cycle.as_micros() as u64 {
                 c.stalls += 1;
                 tracing::warn!(
