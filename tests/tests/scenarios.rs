@@ -41,7 +41,12 @@ fn launch(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
         let (ok, text, summary, out) = launch_once(name, tracking);
         let held = summary.as_ref().map_or(0.0, |s| f(s, "process_stall_max_ms"));
         let limit = summary.as_ref().map_or(f64::INFINITY, |s| 2.0 * f(s, "cycle_ms"));
-        if held >= limit && attempt < 3 {
+        // A cycle loop late by more than 2 ms while the machine held one of its CPUs even longer:
+        // the stall watch saw the machine, whose holds the blocked figure cannot always tell
+        // apart (which cycle a held vCPU delayed). Blocked without such a stall fails at once.
+        let blocked = summary.as_ref().map_or(0.0, |s| f(s, "cycle_blocked_max_ms"));
+        let machine_blocked = blocked > 2.0 && held >= blocked;
+        if (held >= limit || machine_blocked) && attempt < 3 {
             eprintln!("{name}: the machine held a node's process for {held:.0} ms (run {attempt}): running it again");
             attempt += 1;
             continue;
