@@ -76,9 +76,30 @@ impl NodeArgs {
     }
 }
 
-/// Sets up logging to stderr (`RUST_LOG` selects the level; warnings by default).
-pub fn init_logging() {
+/// Keeps the node's log writer running; dropping it writes out what is queued. Hold it for the
+/// life of `main`.
+#[must_use = "logs are written only while the guard lives"]
+pub struct LogGuard(#[allow(dead_code)] tracing_appender::non_blocking::WorkerGuard);
+
+/// Sets up logging to stderr (`RUST_LOG` selects the level; warnings by default), plain text
+/// unless stderr is a terminal.
+///
+/// Lines are written by a thread of their own: a thread that logs (the real-time cycle thread
+/// among them) only queues the line and never waits on the file or pipe behind stderr, which can
+/// block for tens of milliseconds (a disk writing back, a reader that stopped reading). When the
+/// queue is full, lines are dropped, and the count of dropped lines is written once there is room.
+pub fn init_logging() -> LogGuard {
+    use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh=error"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let ansi = std::io::stderr().is_terminal();
+    let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+        .lossy(true)
+        .buffered_lines_limit(LOG_QUEUE_LINES)
+        .finish(std::io::stderr());
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_ansi(ansi).with_writer(writer).try_init();
+    LogGuard(guard)
 }
+
+/// Log lines queued for the writer thread at most.
+const LOG_QUEUE_LINES: usize = 4096;

@@ -112,6 +112,22 @@ impl Node {
         }
     }
 
+    /// Starts workspace binary `name` with `args` and `env`, its stdout and stderr pipes that
+    /// nobody reads: once they are full (64 KiB), a write to them blocks.
+    pub fn start_unread(name: &str, args: &[&str], env: &[(&str, &str)]) -> Node {
+        let path = binary(name);
+        let mut cmd = Command::new(&path);
+        cmd.args(args)
+            .envs(env.iter().copied())
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        match cmd.spawn() {
+            Ok(child) => Node { child, name: name.to_string() },
+            Err(e) => panic!("cannot start {}: {e}", path.display()),
+        }
+    }
+
     /// Kills the process now (like a crash).
     pub fn kill(&mut self) {
         let _ = self.child.kill();

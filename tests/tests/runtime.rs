@@ -36,10 +36,27 @@ fn start_fleet(salt: u16) -> Fleet {
 /// A fleet whose master listens on port `salt` and whose rear slave connects to `rear_connect`
 /// (the master's endpoint, or a proxy in front of it).
 fn start_fleet_with(salt: u16, rear_connect: &str) -> Fleet {
+    start_fleet_logging(salt, rear_connect, MasterOutput::File)
+}
+
+/// Where the master's output goes.
+#[derive(Clone, Copy, PartialEq)]
+enum MasterOutput {
+    /// To a log file, at the default level.
+    File,
+    /// At debug level, into pipes that nobody reads.
+    Unread,
+}
+
+fn start_fleet_logging(salt: u16, rear_connect: &str, output: MasterOutput) -> Fleet {
     let endpoint = format!("tcp/127.0.0.1:{}", port(salt));
     let trio = example("trio.toml").display().to_string();
     let robot2 = example("robot2.toml").display().to_string();
-    let master = Node::start("mprd-master", &["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0"]);
+    let master_args = ["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0"];
+    let master = match output {
+        MasterOutput::File => Node::start("mprd-master", &master_args),
+        MasterOutput::Unread => Node::start_unread("mprd-master", &master_args, &[("RUST_LOG", "debug")]),
+    };
     std::thread::sleep(Duration::from_millis(500));
     let front = Node::start(
         "mprd-slave",
@@ -465,6 +482,23 @@ fn a_subscriber_that_stops_reading_does_not_hold_the_master() {
         assert!(s["cycle_blocked_max_us"].as_u64().unwrap_or(u64::MAX) <= 2000, "{s}");
     }
     let events = events_of(&f, "reader");
+    assert!(!events.contains("stopping"), "{events}");
+}
+
+#[test]
+fn a_master_whose_log_nobody_reads_drives_on() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // At debug level Zenoh alone logs far more than a pipe holds: every thread that logs would
+    // block on the full pipe if logging wrote in place, the cycle thread among them.
+    let f = start_fleet_logging(23, &format!("tcp/127.0.0.1:{}", port(23)), MasterOutput::Unread);
+    sequence(&f, &["settings", "init", "reference", "align", "start"]);
+    let statuses = until_stopped(&f, Duration::from_millis(3500));
+    for s in &statuses {
+        assert_eq!(s["missing"], 0, "{s}");
+        assert_eq!(s["late"], 0, "{s}");
+        assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{s}");
+    }
+    let events = events_of(&f, "unread-log");
     assert!(!events.contains("stopping"), "{events}");
 }
 
