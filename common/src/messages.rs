@@ -594,7 +594,9 @@ pub struct Status {
     /// The latest the cycle loop woke after a cycle's instant (µs).
     pub cycle_late_max_us: u64,
     /// The largest part of a cycle's lateness that the process's own stalls do not explain
-    /// (µs): the cycle loop held up by something inside the process. Should stay within 2 ms.
+    /// (µs; explained is all the time the machine held any of the process's CPUs in that cycle
+    /// and the one before): the cycle loop held up by something inside the process. Should stay
+    /// within 2 ms.
     pub cycle_blocked_max_us: u64,
     /// Whether the cycle loop runs under real-time scheduling (`SCHED_FIFO`), and how.
     pub realtime: String,

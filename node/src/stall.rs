@@ -4,8 +4,8 @@
 //! anything in the cycle loop to measure it, which is what the stall delays.
 //!
 //! A node held longer than its drives' table lead underruns them, and a slave held longer than
-//! the master's lookahead receives commands late: the cycle loop reads the longest gap once per
-//! cycle ([`StallWatch::take_longest`]) so that such effects can be told apart from faults of
+//! the master's lookahead receives commands late: the cycle loop reads the gaps once per
+//! cycle ([`StallWatch::take`]) so that such effects can be told apart from faults of
 //! mprd's own (reported in the node's status, and by the drive's summary).
 
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -15,10 +15,26 @@ use std::time::{Duration, Instant};
 /// How often the watch thread wakes.
 pub const PERIOD: Duration = Duration::from_millis(2);
 
-/// The longest scheduling gap of this process since it was last taken.
+/// Gaps shorter than this (µs) are a sleeping thread's ordinary wake-up latency, not a hold, and
+/// are left out of [`Held::total_us`].
+pub const HOLD_THRESHOLD_US: u64 = 500;
+
+/// The scheduling gaps of this process since they were last taken.
 #[derive(Debug, Default)]
 pub struct StallWatch {
     longest_us: AtomicU64,
+    total_us: AtomicU64,
+}
+
+/// What the machine held of this process over one interval (µs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Held {
+    /// The longest single gap of any one watch thread (µs).
+    pub longest_us: u64,
+    /// The sum of all gaps of [`HOLD_THRESHOLD_US`] or more, over every CPU's watch thread (µs):
+    /// an upper bound of how long the machine kept any one thread of the process from running,
+    /// since holds of different CPUs can delay one thread one after another.
+    pub total_us: u64,
 }
 
 impl StallWatch {
@@ -44,12 +60,19 @@ impl StallWatch {
 
     /// Records a gap (the time the watch thread woke after it was due).
     pub fn note(&self, gap: Duration) {
-        self.longest_us.fetch_max(gap.as_micros().min(u64::MAX as u128) as u64, Ordering::Relaxed);
+        let us = gap.as_micros().min(u64::MAX as u128) as u64;
+        self.longest_us.fetch_max(us, Ordering::Relaxed);
+        if us >= HOLD_THRESHOLD_US {
+            self.total_us.fetch_add(us, Ordering::Relaxed);
+        }
     }
 
-    /// The longest gap (µs) since the previous call, and starts a new interval.
-    pub fn take_longest(&self) -> u64 {
-        self.longest_us.swap(0, Ordering::Relaxed)
+    /// The gaps since the previous call, and starts a new interval.
+    pub fn take(&self) -> Held {
+        Held {
+            longest_us: self.longest_us.swap(0, Ordering::Relaxed),
+            total_us: self.total_us.swap(0, Ordering::Relaxed),
+        }
     }
 }
 
@@ -74,12 +97,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_longest_gap_is_taken_once() {
+    fn the_gaps_are_taken_once() {
         let w = StallWatch::default();
-        w.note(Duration::from_micros(300));
+        w.note(Duration::from_micros(600));
         w.note(Duration::from_millis(70));
         w.note(Duration::from_micros(100));
-        assert_eq!(w.take_longest(), 70_000);
-        assert_eq!(w.take_longest(), 0);
+        assert_eq!(w.take(), Held { longest_us: 70_000, total_us: 70_600 });
+        assert_eq!(w.take(), Held::default());
     }
 }

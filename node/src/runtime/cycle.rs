@@ -19,7 +19,7 @@ use super::planner::Planner;
 use crate::clock::MasterTime;
 use crate::realtime::{make_thread_realtime, Scheduling};
 use crate::robot::{DriveSpec, RobotDrive};
-use crate::stall::StallWatch;
+use crate::stall::{Held, StallWatch};
 use mprd_common::messages::{CycleCommand, Settings, TeleopCommand, COMMAND_RING, MAX_LOOKAHEAD};
 use mprd_common::motion::CommandSpace;
 use mprd_common::{Pose2, RobotModel, Twist, TwistShift};
@@ -287,7 +287,7 @@ impl CycleThread {
                 self.stop.store(false, Ordering::SeqCst);
                 // Stalls count from the settings of this drive on.
                 if let Some(w) = &self.cfg.stall {
-                    w.take_longest();
+                    w.take();
                 }
                 while self.inbox.try_recv().is_ok() {}
             }
@@ -487,12 +487,14 @@ impl CycleThread {
             c.underruns += step.underruns;
             c.rows_behind += step.rows_lost;
             c.cycle_late_max_us = c.cycle_late_max_us.max(woke_late_us);
-            let held_us = self.cfg.stall.as_ref().map_or(0, |w| w.take_longest());
+            let held = self.cfg.stall.as_ref().map_or_else(Held::default, |w| w.take());
+            let held_us = held.longest_us;
             c.stall_max_us = c.stall_max_us.max(held_us);
-            // A stall taken with the previous cycle may have delayed this wake (the previous
-            // cycle's step waited on drives that ran on the held CPU): either explains it.
-            let explained_us = held_us.max(held_before_us);
-            held_before_us = held_us;
+            // What the machine held of any CPU during this cycle and the previous one may have
+            // delayed this wake (one CPU after the other; the previous cycle's step waited on
+            // drives that ran on a held CPU): all of it explains lateness.
+            let explained_us = held.total_us.max(held_us) + held_before_us;
+            held_before_us = held.total_us.max(held_us);
             c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(woke_late_us.saturating_sub(explained_us));
             if held_us > cycle.as_micros() as u64 {
                 c.stalls += 1;
