@@ -10,7 +10,8 @@ use mprd_common::path::{DriveMode, Path as PlannedPath};
 use mprd_common::tracking::TrackingMethod;
 use mprd_node::client::ask;
 use mprd_node::keys;
-use mprd_node::session::{self, Endpoints};
+use mprd_node::secure::{self, Credentials};
+use mprd_node::session::{self, Endpoints, Security};
 use mprd_node::wire;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -25,16 +26,41 @@ pub struct FleetArgs {
     /// Zenoh configuration file.
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
-    /// Zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447.
+    /// Zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447, or tls/ROBOT:7447
+    /// with --tls.
     #[arg(long)]
     pub connect: Vec<String>,
+    /// An operator's credentials (`DIR/NAME`: `DIR/NAME.pem`, `DIR/NAME.key`, `DIR/ca.pem`, from
+    /// `mprd-host pki issue DIR NAME --role host`), for a secured fleet.
+    #[arg(long, value_name = "DIR/NAME")]
+    pub tls: Option<String>,
+    /// Allow plain TCP endpoints beyond loopback (unauthenticated: only on a network you trust).
+    #[arg(long)]
+    pub allow_plain_tcp: bool,
+}
+
+impl FleetArgs {
+    /// How the operator's session is secured (credentials checked to be a host's of this fleet).
+    pub fn security(&self) -> Result<Security> {
+        let mut security = Security { allow_remote_tcp: self.allow_plain_tcp, ..Security::default() };
+        if let Some(spec) = &self.tls {
+            let c = Credentials::load(spec)?;
+            c.expect(&self.fleet, secure::Role::Host, None)?;
+            security.credentials = Some(c);
+        }
+        Ok(security)
+    }
+
+    /// Opens the operator's session to the fleet.
+    pub async fn open(&self) -> Result<zenoh::Session> {
+        keys::check_fleet(&self.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
+        let endpoints = Endpoints { listen: vec![], connect: self.connect.clone() };
+        Ok(session::open_secured(self.zenoh_config.as_deref(), &endpoints, &self.security()?).await?)
+    }
 }
 
 async fn open(args: &FleetArgs) -> Result<zenoh::Session> {
-    keys::check_fleet(&args.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
-    let s = session::open(args.zenoh_config.as_deref(), &Endpoints { listen: vec![], connect: args.connect.clone() })
-        .await?;
-    Ok(s)
+    args.open().await
 }
 
 #[derive(Deserialize)]

@@ -8,6 +8,7 @@ mod analysis;
 mod fleet_cmd;
 mod geometry;
 mod launch;
+mod pki;
 mod report;
 mod scenario;
 mod svg;
@@ -150,6 +151,11 @@ enum Command {
         #[arg(long)]
         duration: Option<f64>,
     },
+    /// The fleet's certificates for a secured fleet (mutual TLS, access control by role).
+    Pki {
+        #[command(subcommand)]
+        action: PkiAction,
+    },
     /// Print the rate of an mprd topic once a second (like `ros2 topic hz`).
     Hz {
         /// Key expression.
@@ -160,6 +166,81 @@ enum Command {
         #[arg(long, default_value_t = 5)]
         seconds: u64,
     },
+}
+
+/// `mprd-host pki …`.
+#[derive(Debug, Subcommand)]
+enum PkiAction {
+    /// Create the fleet's certificate authority in DIR (ca.pem, and ca.key: keep it safe).
+    Init {
+        /// The PKI directory.
+        dir: PathBuf,
+        /// The fleet the CA is for.
+        #[arg(long)]
+        fleet: String,
+    },
+    /// Issue DIR/NAME.pem and DIR/NAME.key: a certificate for robot or operator NAME in ROLE.
+    Issue {
+        /// The PKI directory (holding the CA).
+        dir: PathBuf,
+        /// The holder: the robot's name for master and slave, any name for an operator.
+        name: String,
+        /// master, slave or host.
+        #[arg(long, value_parser = parse_role)]
+        role: mprd_node::secure::Role,
+    },
+    /// Print the Zenoh json5 configuration that `--tls DIR/NAME` amounts to.
+    Config {
+        /// The PKI directory.
+        dir: PathBuf,
+        /// The holder.
+        name: String,
+        /// Endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447.
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Endpoint to connect to (repeatable), e.g. tls/10.0.0.1:7447.
+        #[arg(long)]
+        connect: Vec<String>,
+        /// The fleet definition (a master's rules name every robot of the fleet).
+        #[arg(long, value_name = "FLEET.toml")]
+        fleet_file: Option<PathBuf>,
+    },
+}
+
+fn parse_role(s: &str) -> Result<mprd_node::secure::Role, String> {
+    mprd_node::secure::Role::parse(s)
+}
+
+fn pki(action: PkiAction) -> Result<()> {
+    match action {
+        PkiAction::Init { dir, fleet } => {
+            for p in pki::init(&dir, &fleet)? {
+                outln!("wrote {}", p.display());
+            }
+            outln!("keep {} on this machine only; issue certificates with `mprd-host pki issue`", dir.join("ca.key").display());
+        }
+        PkiAction::Issue { dir, name, role } => {
+            for p in pki::issue(&dir, &name, role)? {
+                outln!("wrote {}", p.display());
+            }
+            outln!(
+                "copy ca.pem, {name}.pem and {name}.key to {name}'s machine; pass --tls DIR/{name}",
+            );
+        }
+        PkiAction::Config { dir, name, listen, connect, fleet_file } => {
+            let robots = match fleet_file {
+                Some(p) => mprd_node::files::load_fleet(&p)
+                    .map_err(|e| anyhow!(e))?
+                    .robots
+                    .iter()
+                    .map(|r| r.name.clone())
+                    .collect(),
+                None => Vec::new(),
+            };
+            out!("{}", pki::config(&dir, &name, &listen, &connect, &robots)?);
+        }
+    }
+    Ok(())
 }
 
 fn block_on<T>(f: impl std::future::Future<Output = Result<T>>) -> Result<T> {
@@ -230,6 +311,7 @@ fn run(cli: Cli) -> Result<()> {
             block_on(launch::launch(&scenario, &out, tracking.as_deref())).map(|_| ())
         }
         Command::Teleop(args) => block_on(teleop::teleop(&args)),
+        Command::Pki { action } => pki(action),
         Command::Status { fleet, direct: true, .. } => block_on(fleet_cmd::status_direct(&fleet)).map(|_| ()),
         Command::Status { fleet, json, direct: false } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
         Command::Settings { file, fleet } => {

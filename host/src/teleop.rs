@@ -12,7 +12,6 @@ use crate::fleet_cmd::{master_state, FleetArgs};
 use anyhow::{anyhow, bail, Context, Result};
 use mprd_common::messages::{NodeState, TeleopCommand};
 use mprd_node::keys;
-use mprd_node::session::{self, Endpoints};
 use mprd_node::wire;
 use std::io::Write;
 use std::time::{Duration, Instant};
@@ -208,12 +207,7 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
         }
         None => Source::Keyboard,
     };
-    mprd_node::keys::check_fleet(&args.fleet.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
-    let s = session::open(
-        args.fleet.zenoh_config.as_deref(),
-        &Endpoints { listen: vec![], connect: args.fleet.connect.clone() },
-    )
-    .await?;
+    let s = args.fleet.open().await?;
     let publisher = s
         .declare_publisher(keys::teleop(&args.fleet.fleet))
         .priority(zenoh::qos::Priority::RealTime)

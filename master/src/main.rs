@@ -39,7 +39,9 @@ async fn run(cli: Cli) -> Result<()> {
         );
         return Ok(());
     }
-    let session = session::open(args.zenoh_config.as_deref(), &args.endpoints()).await?;
+    let robots: Vec<String> = fleet.robots.iter().map(|r| r.name.clone()).collect();
+    let security = args.security(&fleet.name, Role::Master, &own.name, &robots).map_err(|e| anyhow!(e))?;
+    let session = session::open_secured(args.zenoh_config.as_deref(), &args.endpoints(), &security).await?;
     let cfg = NodeConfig {
         fleet: fleet.name.clone(),
         robot: own.name.clone(),

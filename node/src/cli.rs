@@ -2,7 +2,8 @@
 
 use crate::clock::NodeClock;
 use crate::impair::Impairment;
-use crate::session::Endpoints;
+use crate::secure::{self, Credentials};
+use crate::session::{Endpoints, Security};
 
 /// Zenoh, drive and clock options common to every node (flattened into each binary's CLI).
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -41,12 +42,44 @@ pub struct NodeArgs {
     /// scheduling or locking memory is not permitted, the node warns once and runs normally.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(0..=99))]
     pub rt_priority: i32,
+    /// Secure the node: `DIR/NAME` names its certificate `DIR/NAME.pem`, key `DIR/NAME.key` and
+    /// the fleet's CA `DIR/ca.pem` (from `mprd-host pki`). Endpoints must then be `tls/…`; Zenoh
+    /// refuses peers without a certificate of the fleet's CA, and what each role may send.
+    #[arg(long, value_name = "DIR/NAME")]
+    pub tls: Option<String>,
+    /// Allow plain TCP endpoints beyond loopback (unauthenticated: only on a network you trust).
+    #[arg(long)]
+    pub allow_plain_tcp: bool,
     /// Only check the arguments and the definitions, then exit.
     #[arg(long)]
     pub check: bool,
 }
 
 impl NodeArgs {
+    /// How the session of robot `robot` in `fleet` is secured: with `--tls`, its credentials
+    /// (checked to be for this role, fleet and robot) and the access-control rules of its role
+    /// (`slaves`: the fleet's robots, known to the master).
+    pub fn security(
+        &self,
+        fleet: &str,
+        role: mprd_common::messages::Role,
+        robot: &str,
+        slaves: &[String],
+    ) -> Result<Security, String> {
+        let mut security = Security { allow_remote_tcp: self.allow_plain_tcp, ..Security::default() };
+        if let Some(spec) = &self.tls {
+            let role = match role {
+                mprd_common::messages::Role::Master => secure::Role::Master,
+                mprd_common::messages::Role::Slave => secure::Role::Slave,
+            };
+            let credentials = Credentials::load(spec).map_err(|e| e.to_string())?;
+            credentials.expect(fleet, role, Some(robot)).map_err(|e| e.to_string())?;
+            security.access_control = Some(secure::access_control(fleet, role, robot, slaves));
+            security.credentials = Some(credentials);
+        }
+        Ok(security)
+    }
+
     /// The endpoints.
     pub fn endpoints(&self) -> Endpoints {
         Endpoints { listen: self.listen.clone(), connect: self.connect.clone() }

@@ -15,6 +15,7 @@ pub mod quiet;
 pub mod realtime;
 pub mod robot;
 pub mod runtime;
+pub mod secure;
 pub mod session;
 pub mod stall;
 pub mod wire;

@@ -1,6 +1,9 @@
 //! Opening Zenoh sessions the mprd way: peer mode, multicast scouting off unless the
-//! configuration file turns it on, explicit listen and connect endpoints.
+//! configuration file turns it on, explicit listen and connect endpoints (listening nowhere
+//! unless told), plain TCP only on this machine unless allowed, and with credentials mutual TLS
+//! and access control by role ([`crate::secure`]).
 
+use crate::secure::{self, Credentials};
 use std::path::Path;
 
 /// Endpoints to add to the configuration.
@@ -38,20 +41,44 @@ pub enum SessionError {
     Open(String),
 }
 
+/// How a session is secured.
+#[derive(Debug, Clone, Default)]
+pub struct Security {
+    /// The holder's credentials: mutual TLS on `tls/…` endpoints only.
+    pub credentials: Option<Credentials>,
+    /// Zenoh access control to apply (see [`secure::access_control`]); with credentials only.
+    pub access_control: Option<serde_json::Value>,
+    /// Whether plain TCP may leave this machine (by default only loopback endpoints may be
+    /// plain TCP).
+    pub allow_remote_tcp: bool,
+}
+
 fn json_list(items: &[String]) -> String {
     let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
     format!("[{}]", quoted.join(","))
 }
 
-/// The configuration: `file` if given (else Zenoh's defaults with multicast scouting off),
-/// plus `endpoints`.
+/// The configuration: `file` if given (else Zenoh's defaults with multicast scouting off and no
+/// listening), plus `endpoints`, without credentials.
 pub fn config(file: Option<&Path>, endpoints: &Endpoints) -> Result<zenoh::Config, SessionError> {
+    secured_config(file, endpoints, &Security::default())
+}
+
+/// [`config`] secured by `security`: checked so that nothing plain leaves the machine unless
+/// allowed, and that with credentials every endpoint is TLS.
+pub fn secured_config(
+    file: Option<&Path>,
+    endpoints: &Endpoints,
+    security: &Security,
+) -> Result<zenoh::Config, SessionError> {
     let mut config = match file {
         Some(path) => zenoh::Config::from_file(path)
             .map_err(|e| SessionError::Config { path: path.display().to_string(), reason: e.to_string() })?,
         None => {
             let mut c = zenoh::Config::default();
             set(&mut c, "scouting/multicast/enabled", "false")?;
+            // Zenoh's peers listen on every interface by default; mprd's only where told.
+            set(&mut c, "listen/endpoints", "[]")?;
             c
         }
     };
@@ -61,7 +88,67 @@ pub fn config(file: Option<&Path>, endpoints: &Endpoints) -> Result<zenoh::Confi
     if !endpoints.connect.is_empty() {
         set(&mut config, "connect/endpoints", &json_list(&endpoints.connect))?;
     }
+    if config.get_json("transport/auth/usrpwd/user").is_ok_and(|v| v != "null") {
+        return Err(SessionError::Option {
+            key: "transport/auth/usrpwd".into(),
+            value: "…".into(),
+            reason: "user-password authentication is not built into mprd; secure a fleet with --tls".into(),
+        });
+    }
+    let all: Vec<String> = ["listen/endpoints", "connect/endpoints"]
+        .iter()
+        .flat_map(|k| config.get_json(k).ok().map(|j| strings_in(&j)).unwrap_or_default())
+        .collect();
+    for e in &all {
+        let protocol = secure::protocol(e);
+        if security.credentials.is_some() && protocol != secure::PROTOCOL {
+            return Err(SessionError::Option {
+                key: "endpoint".into(),
+                value: e.clone(),
+                reason: format!("a secured node speaks only QUIC (TLS 1.3, mutual): use {}/HOST:PORT", secure::PROTOCOL),
+            });
+        }
+        if security.credentials.is_none() && protocol == secure::PROTOCOL && file.is_none() {
+            return Err(SessionError::Option {
+                key: "endpoint".into(),
+                value: e.clone(),
+                reason: "a secured fleet needs credentials: pass --tls DIR/NAME".into(),
+            });
+        }
+        if protocol == "tcp" && !security.allow_remote_tcp && !secure::is_local(e) {
+            return Err(SessionError::Option {
+                key: "endpoint".into(),
+                value: e.clone(),
+                reason: "plain TCP beyond this machine is unauthenticated: secure the fleet with --tls \
+                         (see `mprd-host pki`), or pass --allow-plain-tcp on a network you trust"
+                    .into(),
+            });
+        }
+    }
+    if let Some(c) = &security.credentials {
+        set(&mut config, "transport/link/tls", &secure::tls_link(c).to_string())?;
+        if let Some(acl) = &security.access_control {
+            set(&mut config, "access_control", &acl.to_string())?;
+        }
+    }
     Ok(config)
+}
+
+/// Every string in a JSON value (endpoint lists are lists, or maps from mode to list).
+fn strings_in(json: &str) -> Vec<String> {
+    fn walk(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::String(s) => out.push(s.clone()),
+            serde_json::Value::Array(a) => a.iter().for_each(|v| walk(v, out)),
+            serde_json::Value::Object(m) => m.values().for_each(|v| walk(v, out)),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    if let Ok(v) = serde_json::from_str::<serde_json::Value>(json) {
+        walk(&v, &mut out);
+    }
+    out
 }
 
 fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), SessionError> {
@@ -72,9 +159,18 @@ fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), Session
     })
 }
 
-/// Opens a session.
+/// Opens a session (no credentials).
 pub async fn open(file: Option<&Path>, endpoints: &Endpoints) -> Result<zenoh::Session, SessionError> {
-    let config = config(file, endpoints)?;
+    open_secured(file, endpoints, &Security::default()).await
+}
+
+/// Opens a session secured by `security`.
+pub async fn open_secured(
+    file: Option<&Path>,
+    endpoints: &Endpoints,
+    security: &Security,
+) -> Result<zenoh::Session, SessionError> {
+    let config = secured_config(file, endpoints, security)?;
     zenoh::open(config).await.map_err(|e| SessionError::Open(e.to_string()))
 }
 

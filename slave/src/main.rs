@@ -53,7 +53,8 @@ async fn run(cli: Cli) -> Result<()> {
         println!("mprd-slave: robot '{robot}' ({} wheels) for fleet '{}' is valid", model.wheels.len(), cli.fleet);
         return Ok(());
     }
-    let session = session::open(args.zenoh_config.as_deref(), &args.endpoints()).await?;
+    let security = args.security(&cli.fleet, Role::Slave, &robot, &[]).map_err(|e| anyhow!(e))?;
+    let session = session::open_secured(args.zenoh_config.as_deref(), &args.endpoints(), &security).await?;
     let cfg = NodeConfig {
         fleet: cli.fleet.clone(),
         robot,

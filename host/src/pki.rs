@@ -1,0 +1,177 @@
+//! `mprd-host pki`: the fleet's certificate authority and its certificates, so that a secured
+//! fleet needs no openssl recipes (see `mprd_node::secure` for what the certificates mean).
+//!
+//! A PKI directory holds `ca.pem` (the CA certificate, public), `ca.key` (its private key: keep
+//! it on the operator's machine only) and, for every holder, `NAME.pem` and `NAME.key`. Copy
+//! `ca.pem`, `NAME.pem` and `NAME.key` to the machine of holder NAME and pass `--tls DIR/NAME`.
+
+use anyhow::{anyhow, bail, Context, Result};
+use mprd_node::secure::{self, Role};
+use rcgen::{
+    BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
+    KeyUsagePurpose, SanType,
+};
+use std::path::{Path, PathBuf};
+
+/// How long certificates are valid (days).
+const VALID_DAYS: i64 = 3 * 365;
+
+/// The CA's certificate and key in `dir`.
+fn ca_paths(dir: &Path) -> (PathBuf, PathBuf) {
+    (dir.join("ca.pem"), dir.join("ca.key"))
+}
+
+/// Writes `text` to a new file `path` (never over an existing one), readable only by its owner
+/// when `secret`.
+fn write_new(path: &Path, text: &str, secret: bool) -> Result<()> {
+    use std::io::Write;
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    if secret {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.mode(0o600);
+    }
+    #[cfg(not(unix))]
+    let _ = secret;
+    let mut f = options.open(path).with_context(|| format!("cannot create {}", path.display()))?;
+    f.write_all(text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+fn validity(params: &mut CertificateParams) {
+    let now = time::OffsetDateTime::now_utc();
+    params.not_before = now - time::Duration::days(1);
+    params.not_after = now + time::Duration::days(VALID_DAYS);
+}
+
+/// `pki init DIR --fleet NAME`: creates the fleet's CA in `dir` (created if needed; an existing
+/// CA is never overwritten). Returns what was written.
+pub fn init(dir: &Path, fleet: &str) -> Result<Vec<PathBuf>> {
+    mprd_node::keys::check_fleet(fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let (cert_path, key_path) = ca_paths(dir);
+    if cert_path.exists() || key_path.exists() {
+        bail!("{} already holds a CA ({}): remove it first to start a new one", dir.display(), cert_path.display());
+    }
+    let key = KeyPair::generate().map_err(|e| anyhow!("cannot generate the CA key: {e}"))?;
+    let mut params = CertificateParams::default();
+    let mut dn = DistinguishedName::new();
+    dn.push(DnType::OrganizationName, format!("mprd fleet {fleet}"));
+    dn.push(DnType::CommonName, format!("{fleet}/ca"));
+    params.distinguished_name = dn;
+    params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+    params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
+    params.subject_alt_names = vec![SanType::URI(
+        format!("urn:mprd:{fleet}:ca").try_into().map_err(|e| anyhow!("fleet name in a URI: {e}"))?,
+    )];
+    validity(&mut params);
+    let cert = params.self_signed(&key).map_err(|e| anyhow!("cannot sign the CA certificate: {e}"))?;
+    write_new(&key_path, &key.serialize_pem(), true)?;
+    write_new(&cert_path, &cert.pem(), false)?;
+    Ok(vec![cert_path, key_path])
+}
+
+/// `pki issue DIR NAME --role ROLE`: a certificate for holder `name` signed by the CA in `dir`,
+/// written to `DIR/NAME.pem` and `DIR/NAME.key`. Returns what was written.
+pub fn issue(dir: &Path, name: &str, role: Role) -> Result<Vec<PathBuf>> {
+    secure::check_name(name).map_err(|e| anyhow!(e))?;
+    let (ca_cert_path, ca_key_path) = ca_paths(dir);
+    let ca_pem = std::fs::read_to_string(&ca_cert_path)
+        .with_context(|| format!("cannot read the CA certificate {} (run `mprd-host pki init` first)", ca_cert_path.display()))?;
+    let ca_key_pem = std::fs::read_to_string(&ca_key_path)
+        .with_context(|| format!("cannot read the CA key {}", ca_key_path.display()))?;
+    let fleet = secure::ca_fleet(&ca_cert_path)?;
+    let ca_key = KeyPair::from_pem(&ca_key_pem).map_err(|e| anyhow!("{}: not a private key: {e}", ca_key_path.display()))?;
+    let issuer = Issuer::from_ca_cert_pem(&ca_pem, ca_key)
+        .map_err(|e| anyhow!("{}: cannot sign with this CA: {e}", ca_cert_path.display()))?;
+    let (cert_path, key_path) = (dir.join(format!("{name}.pem")), dir.join(format!("{name}.key")));
+    if cert_path.exists() || key_path.exists() {
+        bail!("{} already exists: holder '{name}' has a certificate", cert_path.display());
+    }
+    let key = KeyPair::generate().map_err(|e| anyhow!("cannot generate a key: {e}"))?;
+    let mut params = CertificateParams::default();
+    let mut dn = DistinguishedName::new();
+    dn.push(DnType::OrganizationName, format!("mprd fleet {fleet}"));
+    dn.push(DnType::OrganizationalUnitName, role.as_str());
+    dn.push(DnType::CommonName, secure::common_name(&fleet, role, name));
+    params.distinguished_name = dn;
+    params.is_ca = IsCa::ExplicitNoCa;
+    params.key_usages = vec![KeyUsagePurpose::DigitalSignature, KeyUsagePurpose::KeyEncipherment];
+    // The same certificate serves when listening and when connecting.
+    params.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
+    let uri = secure::holder_uri(&fleet, role, name);
+    params.subject_alt_names = vec![
+        SanType::URI(uri.clone().try_into().map_err(|e| anyhow!("{uri}: {e}"))?),
+        SanType::DnsName(name.to_string().try_into().map_err(|e| anyhow!("name '{name}' as a DNS name: {e}"))?),
+    ];
+    validity(&mut params);
+    let cert = params.signed_by(&key, &issuer).map_err(|e| anyhow!("cannot sign the certificate: {e}"))?;
+    write_new(&key_path, &key.serialize_pem(), true)?;
+    write_new(&cert_path, &cert.pem(), false)?;
+    Ok(vec![cert_path, key_path])
+}
+
+/// `pki config DIR NAME [--listen E] [--connect E]`: the Zenoh json5 configuration that
+/// `--tls DIR/NAME` amounts to (TLS, and for a node its access control), for those who prefer
+/// configuration files. A master's rules need the fleet's robots (`slaves`).
+pub fn config(dir: &Path, name: &str, listen: &[String], connect: &[String], robots: &[String]) -> Result<String> {
+    let spec = dir.join(name);
+    let credentials = secure::Credentials::load(&spec.display().to_string())?;
+    let tls = secure::tls_link(&credentials);
+    let mut root = serde_json::json!({
+        "mode": "peer",
+        "listen": { "endpoints": listen },
+        "connect": { "endpoints": connect },
+        "scouting": { "multicast": { "enabled": false } },
+        "transport": { "link": { "tls": tls } },
+    });
+    if credentials.role != Role::Host {
+        if credentials.role == Role::Master && robots.is_empty() {
+            bail!("a master's access control lists the fleet's robots: pass --fleet-file FLEET.toml");
+        }
+        root["access_control"] = secure::access_control(&credentials.fleet, credentials.role, &credentials.name, robots);
+    }
+    let body = serde_json::to_string_pretty(&root)?;
+    Ok(format!(
+        "// Zenoh configuration of {} '{}' in fleet '{}' (written by `mprd-host pki config`).\n// Pass it as --zenoh-config; every endpoint must be tls/HOST:PORT.\n{body}\n",
+        credentials.role.as_str(),
+        credentials.name,
+        credentials.fleet
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn issued_certificates_name_their_holder_and_role() {
+        let dir = std::env::temp_dir().join(format!("mprd-pki-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        init(&dir, "trio").unwrap_or_else(|e| panic!("{e:#}"));
+        assert!(init(&dir, "trio").is_err(), "a second init must not overwrite the CA");
+        issue(&dir, "front", Role::Slave).unwrap_or_else(|e| panic!("{e:#}"));
+        issue(&dir, "alice", Role::Host).unwrap_or_else(|e| panic!("{e:#}"));
+        assert!(issue(&dir, "front", Role::Slave).is_err(), "no second certificate under one name");
+        assert!(issue(&dir, "a/b", Role::Host).is_err());
+        let front = secure::Credentials::load(&dir.join("front").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((front.fleet.as_str(), front.role, front.name.as_str()), ("trio", Role::Slave, "front"));
+        assert_eq!(front.common_name(), "trio/slave/front");
+        assert!(front.expect("trio", Role::Slave, Some("front")).is_ok());
+        assert!(front.expect("trio", Role::Master, None).is_err());
+        assert!(front.expect("trio", Role::Slave, Some("rear")).is_err());
+        assert!(front.expect("other", Role::Slave, Some("front")).is_err());
+        let alice = secure::Credentials::load(&dir.join("alice").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(alice.common_name(), "trio/host");
+        let text = config(&dir, "front", &[], &["tls/10.0.0.1:7447".into()], &[]).unwrap_or_else(|e| panic!("{e:#}"));
+        assert!(text.contains("\"enable_mtls\": true") && text.contains("access_control"), "{text}");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(dir.join("front.key")).map(|m| m.permissions().mode() & 0o777).unwrap_or(0);
+            assert_eq!(mode, 0o600);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
