@@ -217,15 +217,16 @@ fn pki(action: PkiAction) -> Result<()> {
             for p in pki::init(&dir, &fleet)? {
                 outln!("wrote {}", p.display());
             }
-            outln!("keep {} on this machine only; issue certificates with `mprd-host pki issue`", dir.join("ca.key").display());
+            outln!(
+                "keep {} on this machine only; issue certificates with `mprd-host pki issue`",
+                dir.join("ca.key").display()
+            );
         }
         PkiAction::Issue { dir, name, role } => {
             for p in pki::issue(&dir, &name, role)? {
                 outln!("wrote {}", p.display());
             }
-            outln!(
-                "copy ca.pem, {name}.pem and {name}.key to {name}'s machine; pass --tls DIR/{name}",
-            );
+            outln!("copy ca.pem, {name}.pem and {name}.key to {name}'s machine; pass --tls DIR/{name}",);
         }
         PkiAction::Config { dir, name, listen, connect, fleet_file } => {
             let robots = match fleet_file {

@@ -62,9 +62,8 @@ pub fn init(dir: &Path, fleet: &str) -> Result<Vec<PathBuf>> {
     params.distinguished_name = dn;
     params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
     params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
-    params.subject_alt_names = vec![SanType::URI(
-        format!("urn:mprd:{fleet}:ca").try_into().map_err(|e| anyhow!("fleet name in a URI: {e}"))?,
-    )];
+    params.subject_alt_names =
+        vec![SanType::URI(format!("urn:mprd:{fleet}:ca").try_into().map_err(|e| anyhow!("fleet name in a URI: {e}"))?)];
     validity(&mut params);
     let cert = params.self_signed(&key).map_err(|e| anyhow!("cannot sign the CA certificate: {e}"))?;
     write_new(&key_path, &key.serialize_pem(), true)?;
@@ -77,12 +76,14 @@ pub fn init(dir: &Path, fleet: &str) -> Result<Vec<PathBuf>> {
 pub fn issue(dir: &Path, name: &str, role: Role) -> Result<Vec<PathBuf>> {
     secure::check_name(name).map_err(|e| anyhow!(e))?;
     let (ca_cert_path, ca_key_path) = ca_paths(dir);
-    let ca_pem = std::fs::read_to_string(&ca_cert_path)
-        .with_context(|| format!("cannot read the CA certificate {} (run `mprd-host pki init` first)", ca_cert_path.display()))?;
+    let ca_pem = std::fs::read_to_string(&ca_cert_path).with_context(|| {
+        format!("cannot read the CA certificate {} (run `mprd-host pki init` first)", ca_cert_path.display())
+    })?;
     let ca_key_pem = std::fs::read_to_string(&ca_key_path)
         .with_context(|| format!("cannot read the CA key {}", ca_key_path.display()))?;
     let fleet = secure::ca_fleet(&ca_cert_path)?;
-    let ca_key = KeyPair::from_pem(&ca_key_pem).map_err(|e| anyhow!("{}: not a private key: {e}", ca_key_path.display()))?;
+    let ca_key =
+        KeyPair::from_pem(&ca_key_pem).map_err(|e| anyhow!("{}: not a private key: {e}", ca_key_path.display()))?;
     let issuer = Issuer::from_ca_cert_pem(&ca_pem, ca_key)
         .map_err(|e| anyhow!("{}: cannot sign with this CA: {e}", ca_cert_path.display()))?;
     let (cert_path, key_path) = (dir.join(format!("{name}.pem")), dir.join(format!("{name}.key")));
@@ -130,7 +131,8 @@ pub fn config(dir: &Path, name: &str, listen: &[String], connect: &[String], rob
         if credentials.role == Role::Master && robots.is_empty() {
             bail!("a master's access control lists the fleet's robots: pass --fleet-file FLEET.toml");
         }
-        root["access_control"] = secure::access_control(&credentials.fleet, credentials.role, &credentials.name, robots);
+        root["access_control"] =
+            secure::access_control(&credentials.fleet, credentials.role, &credentials.name, robots);
     }
     let body = serde_json::to_string_pretty(&root)?;
     Ok(format!(
@@ -155,14 +157,16 @@ mod tests {
         issue(&dir, "alice", Role::Host).unwrap_or_else(|e| panic!("{e:#}"));
         assert!(issue(&dir, "front", Role::Slave).is_err(), "no second certificate under one name");
         assert!(issue(&dir, "a/b", Role::Host).is_err());
-        let front = secure::Credentials::load(&dir.join("front").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let front =
+            secure::Credentials::load(&dir.join("front").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!((front.fleet.as_str(), front.role, front.name.as_str()), ("trio", Role::Slave, "front"));
         assert_eq!(front.common_name(), "trio/slave/front");
         assert!(front.expect("trio", Role::Slave, Some("front")).is_ok());
         assert!(front.expect("trio", Role::Master, None).is_err());
         assert!(front.expect("trio", Role::Slave, Some("rear")).is_err());
         assert!(front.expect("other", Role::Slave, Some("front")).is_err());
-        let alice = secure::Credentials::load(&dir.join("alice").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let alice =
+            secure::Credentials::load(&dir.join("alice").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(alice.common_name(), "trio/host");
         let text = config(&dir, "front", &[], &["tls/10.0.0.1:7447".into()], &[]).unwrap_or_else(|e| panic!("{e:#}"));
         assert!(text.contains("\"enable_mtls\": true") && text.contains("access_control"), "{text}");

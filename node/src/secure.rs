@@ -151,7 +151,11 @@ impl Credentials {
             return Err(wrong(format!("is for fleet '{}', not '{fleet}'", self.fleet)));
         }
         if self.role != role {
-            return Err(wrong(format!("is a {} certificate; this needs a {} certificate", self.role.as_str(), role.as_str())));
+            return Err(wrong(format!(
+                "is a {} certificate; this needs a {} certificate",
+                self.role.as_str(),
+                role.as_str()
+            )));
         }
         if let Some(n) = name.filter(|n| *n != self.name) {
             return Err(wrong(format!("is for '{}', not '{n}'", self.name)));
@@ -446,7 +450,8 @@ mod tests {
             return keys;
         };
         for p in policies {
-            let subject_ids: Vec<&str> = p["subjects"].as_array().into_iter().flatten().filter_map(|s| s.as_str()).collect();
+            let subject_ids: Vec<&str> =
+                p["subjects"].as_array().into_iter().flatten().filter_map(|s| s.as_str()).collect();
             let matches = subjects.iter().any(|s| {
                 subject_ids.contains(&s["id"].as_str().unwrap_or(""))
                     && s["cert_common_names"].as_array().is_some_and(|c| c.iter().any(|c| c == subject_cn))
@@ -458,7 +463,9 @@ mod tests {
                 let ingress = r["flows"].as_array().is_some_and(|f| f.iter().any(|f| f == "ingress"));
                 let has = r["messages"].as_array().is_some_and(|m| m.iter().any(|m| m == message));
                 if ingress && has {
-                    keys.extend(r["key_exprs"].as_array().into_iter().flatten().filter_map(|k| k.as_str().map(String::from)));
+                    keys.extend(
+                        r["key_exprs"].as_array().into_iter().flatten().filter_map(|k| k.as_str().map(String::from)),
+                    );
                 }
             }
         }

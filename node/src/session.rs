@@ -105,7 +105,10 @@ pub fn secured_config(
             return Err(SessionError::Option {
                 key: "endpoint".into(),
                 value: e.clone(),
-                reason: format!("a secured node speaks only QUIC (TLS 1.3, mutual): use {}/HOST:PORT", secure::PROTOCOL),
+                reason: format!(
+                    "a secured node speaks only QUIC (TLS 1.3, mutual): use {}/HOST:PORT",
+                    secure::PROTOCOL
+                ),
             });
         }
         if security.credentials.is_none() && protocol == secure::PROTOCOL && file.is_none() {
@@ -187,10 +190,25 @@ where
     T: serde::de::DeserializeOwned + Send + 'static,
     F: Fn(T) + Send + Sync + 'static,
 {
+    subscribe_impaired_keyed(session, key, channel, move |_: &str, message: T| handler(message)).await
+}
+
+/// [`subscribe_impaired`], the handler also given the sample's key.
+pub async fn subscribe_impaired_keyed<T, F>(
+    session: &zenoh::Session,
+    key: String,
+    channel: crate::impair::Channel,
+    handler: F,
+) -> zenoh::Result<zenoh::pubsub::Subscriber<()>>
+where
+    T: serde::de::DeserializeOwned + Send + 'static,
+    F: Fn(&str, T) + Send + Sync + 'static,
+{
     let handler = std::sync::Arc::new(handler);
-    subscribe(session, key, move |message: T| {
+    subscribe_keyed(session, key, move |key: &str, message: T| {
         let handler = handler.clone();
-        channel.deliver(move || handler(message));
+        let key = key.to_string();
+        channel.deliver(move || handler(&key, message));
     })
     .await
 }
@@ -206,13 +224,27 @@ where
     T: serde::de::DeserializeOwned,
     F: Fn(T) + Send + Sync + 'static,
 {
+    subscribe_keyed(session, key, move |_: &str, message: T| handler(message)).await
+}
+
+/// [`subscribe`], the handler also given the sample's key.
+pub async fn subscribe_keyed<T, F>(
+    session: &zenoh::Session,
+    key: String,
+    handler: F,
+) -> zenoh::Result<zenoh::pubsub::Subscriber<()>>
+where
+    T: serde::de::DeserializeOwned,
+    F: Fn(&str, T) + Send + Sync + 'static,
+{
     // One warning line per key and interval, however many samples are bad.
     let warn = crate::quiet::RateLimited::default();
     session
         .declare_subscriber(key)
         .callback(move |sample| {
-            match crate::wire::decode::<T>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
-                Ok(message) => handler(message),
+            let key = sample.key_expr().as_str();
+            match crate::wire::decode::<T>(&sample.payload().to_bytes(), key) {
+                Ok(message) => handler(key, message),
                 Err(e) => {
                     warn.warn(|| format!("dropped: {e}"));
                 }

@@ -283,3 +283,36 @@ impl Drop for LinkCut {
 pub fn port(salt: u16) -> u16 {
     20_000 + ((std::process::id() % 1000) as u16) * 40 + salt % 40
 }
+
+/// The Python interpreter of a virtual environment with the stock Zenoh client
+/// (`eclipse-zenoh`, the version of the workspace's Zenoh): `$MPRD_PYTHON` if set (CI makes one),
+/// else `target/py-zenoh`, created on first use from PyPI.
+pub fn python_with_zenoh() -> PathBuf {
+    static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let made = PYTHON.get_or_init(|| {
+        if let Some(p) = std::env::var_os("MPRD_PYTHON") {
+            return Ok(PathBuf::from(p));
+        }
+        let venv = workspace_root().join("target").join("py-zenoh");
+        let python = venv.join("bin").join("python");
+        let ready = Command::new(&python).args(["-c", "import zenoh"]).output().is_ok_and(|o| o.status.success());
+        if ready {
+            return Ok(python);
+        }
+        let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).status();
+        if !made.is_ok_and(|s| s.success()) {
+            return Err(format!("cannot create a Python virtual environment in {}", venv.display()));
+        }
+        let pip = Command::new(venv.join("bin").join("pip"))
+            .args(["install", "--quiet", concat!("eclipse-zenoh==", "1.10.2")])
+            .status();
+        if !pip.is_ok_and(|s| s.success()) {
+            return Err("cannot install eclipse-zenoh from PyPI".into());
+        }
+        Ok(python)
+    });
+    match made {
+        Ok(p) => p.clone(),
+        Err(e) => panic!("{e}"),
+    }
+}

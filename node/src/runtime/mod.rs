@@ -218,12 +218,22 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     let (_states, _teleop) = if cfg.role == Role::Master {
         let (tx, warn) = (events_tx.clone(), full.clone());
         let channel = Channel::new(cfg.impairment, 4);
-        let states =
-            crate::session::subscribe_impaired(&session, keys::all_states(&fleet), channel, move |s: RobotState| {
-                post(&tx, &warn, Event::RobotState(Box::new(s)))
-            })
-            .await
-            .map_err(zerr)?;
+        // A state speaks for the robot its key names (the key is what access control checks).
+        let impostor = Arc::new(RateLimited::default());
+        let states = crate::session::subscribe_impaired_keyed(
+            &session,
+            keys::all_states(&fleet),
+            channel,
+            move |key: &str, s: RobotState| {
+                if keys::last_chunk(key) == s.robot {
+                    post(&tx, &warn, Event::RobotState(Box::new(s)))
+                } else {
+                    impostor.warn(|| format!("{key}: a state in the name of robot '{}': dropped", s.robot));
+                }
+            },
+        )
+        .await
+        .map_err(zerr)?;
         let (inbox, warn) = (inbox.clone(), xi_full.clone());
         let channel = Channel::new(cfg.impairment, 5);
         let teleop =

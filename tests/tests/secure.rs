@@ -1,0 +1,352 @@
+//! A secured fleet (mutual TLS over QUIC, access control by role, certificates from
+//! `mprd-host pki`) drives with real processes while the stock Zenoh client (`eclipse-zenoh`,
+//! Python) attacks it: without a certificate, with one of another CA, with an operator's
+//! certificate and with a slave's. Every attack is refused and the drive is unharmed. The same
+//! forged messages sent to an unsecured fleet do harm it: the attacks are real.
+
+use mprd_common::messages::{Command, CycleCommand, RobotState, XiWindow};
+use mprd_node::wire;
+use mprd_tests::{example, port, python_with_zenoh, run, Node};
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// The fleets of these tests share two cores: one at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn mprd_host(args: &[&str]) -> (bool, String) {
+    let out = run("mprd-host", args);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.success(), text)
+}
+
+/// A PKI for fleet `trio` in a fresh temporary directory: the CA, the three robots and operator
+/// alice; and beside it a second CA (same fleet name) with its own operator mallory.
+fn make_pki(name: &str) -> (PathBuf, PathBuf) {
+    let base = std::env::temp_dir().join(format!("mprd-secure-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let (dir, other) = (base.join("pki"), base.join("other"));
+    for (d, holders) in [
+        (&dir, &[("master", "master"), ("front", "slave"), ("rear", "slave"), ("alice", "host")][..]),
+        (&other, &[("mallory", "host")][..]),
+    ] {
+        let d = d.display().to_string();
+        let (ok, text) = mprd_host(&["pki", "init", &d, "--fleet", "trio"]);
+        assert!(ok, "{text}");
+        for (holder, role) in holders {
+            let (ok, text) = mprd_host(&["pki", "issue", &d, holder, "--role", role]);
+            assert!(ok, "{text}");
+        }
+    }
+    (dir, other)
+}
+
+/// A running fleet and how an operator reaches it.
+struct Fleet {
+    endpoint: String,
+    /// `--tls DIR/alice` for a secured fleet.
+    operator: Vec<String>,
+    _nodes: Vec<Node>,
+}
+
+impl Fleet {
+    /// Starts master, front and rear on loopback: secured with the certificates in `pki`, else
+    /// on plain TCP.
+    fn start(salt: u16, pki: Option<&Path>) -> Fleet {
+        let protocol = if pki.is_some() { "quic" } else { "tcp" };
+        let endpoint = format!("{protocol}/127.0.0.1:{}", port(salt));
+        let tls = |holder: &str| {
+            pki.map(|d| vec!["--tls".to_string(), d.join(holder).display().to_string()]).unwrap_or_default()
+        };
+        let trio = example("trio.toml").display().to_string();
+        let robot2 = example("robot2.toml").display().to_string();
+        let mut args: Vec<String> = ["--fleet", &trio, "--listen", &endpoint].map(String::from).to_vec();
+        args.extend(tls("master"));
+        let master = Node::start("mprd-master", &args.iter().map(String::as_str).collect::<Vec<_>>());
+        std::thread::sleep(Duration::from_millis(500));
+        let mut nodes = vec![master];
+        for (robot, offset) in [("front", "500"), ("rear", "-500")] {
+            let mut args: Vec<String> = [
+                "--model",
+                &robot2,
+                "--robot",
+                robot,
+                "--fleet",
+                "trio",
+                "--connect",
+                &endpoint,
+                "--clock-offset-ms",
+                offset,
+            ]
+            .map(String::from)
+            .to_vec();
+            args.extend(tls(robot));
+            nodes.push(Node::start("mprd-slave", &args.iter().map(String::as_str).collect::<Vec<_>>()));
+        }
+        let fleet = Fleet { endpoint, operator: tls("alice"), _nodes: nodes };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let (ok, s) = fleet.try_statuses();
+            // Settled within the drives' own limit (max_uncertainty_us = 2000).
+            if ok && s.len() == 3 && s.iter().all(|r| r["clock_uncertainty_us"].as_f64().is_some_and(|u| u < 1500.0)) {
+                return fleet;
+            }
+            assert!(Instant::now() < deadline, "the fleet did not come up: {s:?}");
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+
+    /// Runs `mprd-host ARGS --fleet trio --connect E [--tls …]`.
+    fn host(&self, args: &[&str]) -> (bool, String) {
+        let mut all: Vec<&str> = args.to_vec();
+        all.extend(["--fleet", "trio", "--connect", &self.endpoint]);
+        all.extend(self.operator.iter().map(String::as_str));
+        mprd_host(&all)
+    }
+
+    fn try_statuses(&self) -> (bool, Vec<Value>) {
+        let (ok, text) = self.host(&["status", "--json"]);
+        (ok, serde_json::from_str(&text).unwrap_or_default())
+    }
+
+    fn statuses(&self) -> Vec<Value> {
+        let (ok, s) = self.try_statuses();
+        assert!(ok && !s.is_empty(), "no status: {s:?}");
+        s
+    }
+
+    fn drive(&self, settings: &str) {
+        let settings = example(settings).display().to_string();
+        for step in [vec!["settings", settings.as_str()], vec!["init"], vec!["reference"], vec!["align"], vec!["start"]]
+        {
+            let (ok, text) = self.host(&step);
+            assert!(ok, "{step:?} failed:\n{text}");
+        }
+    }
+
+    fn until_stopped(&self) -> Vec<Value> {
+        let deadline = Instant::now() + Duration::from_secs(40);
+        loop {
+            let s = self.statuses();
+            if s.iter().all(|r| r["state"] == "stopped") {
+                return s;
+            }
+            assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
+            std::thread::sleep(Duration::from_millis(1000));
+        }
+    }
+
+    fn events(&self, name: &str) -> String {
+        let out = std::env::temp_dir().join(format!("mprd-secure-{name}-{}.json", std::process::id()));
+        let (ok, text) = self.host(&["data", "--out", &out.display().to_string()]);
+        assert!(ok, "{text}");
+        let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap_or_default()).unwrap_or_default();
+        let _ = std::fs::remove_file(&out);
+        data["events"].to_string()
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn encoded<T: serde::Serialize>(message: &T) -> String {
+    hex(&wire::encode(message).unwrap_or_else(|e| panic!("{e}")))
+}
+
+/// ξ_m windows that end the drive (`last`, standing) at cycles from `from` on, one window per
+/// 100 ms of the drive: whichever reaches a slave before the master's own commands for those
+/// cycles would be executed.
+fn forged_xi(from: u64) -> Vec<String> {
+    (0..60u64)
+        .map(|i| {
+            let first = from + 10 * i + 20;
+            let commands = (first..first + 30)
+                .map(|k| CycleCommand { k, t_us: 0, xi: [0.0; 3], align: false, roll: false, last: true })
+                .collect();
+            encoded(&XiWindow { commands })
+        })
+        .collect()
+}
+
+/// A state of robot `front` that is a thousand cycles behind.
+fn forged_state() -> Vec<String> {
+    let s = RobotState {
+        robot: "front".into(),
+        k: 100,
+        t_us: 0,
+        xi: [0.0; 3],
+        held: false,
+        wheels: Vec::new(),
+        odometry_twist: [0.0; 3],
+        rows_behind: 1000,
+    };
+    vec![encoded(&s); 20]
+}
+
+/// Clock answers to front that are 20–40 ms off.
+fn forged_pongs() -> Vec<String> {
+    (0..50).map(|i| encoded(&(1.0e15 + i as f64, 2.0e15 + 20_000.0 * (i % 2) as f64, 2.0e15))).collect()
+}
+
+/// Runs one attack plan with the Python client and returns what it observed.
+fn attack(name: &str, endpoint: &str, credentials: Option<(&Path, &str)>, attacks: Value) -> Value {
+    let plan = json!({
+        "endpoint": endpoint,
+        "credentials": credentials.map(|(dir, holder)| json!({
+            "ca": dir.join("ca.pem"),
+            "cert": dir.join(format!("{holder}.pem")),
+            "key": dir.join(format!("{holder}.key")),
+        })),
+        "attacks": attacks,
+    });
+    let path = std::env::temp_dir().join(format!("mprd-attack-{name}-{}.json", std::process::id()));
+    std::fs::write(&path, plan.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let script = mprd_tests::workspace_root().join("tests").join("py").join("attack.py");
+    let out = std::process::Command::new(python_with_zenoh())
+        .arg(&script)
+        .arg(&path)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", script.display()));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "attack {name} failed: {text}{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("attack {name}: not JSON ({e}): {text}"))
+}
+
+/// What an operator's certificate tries beyond its role.
+fn operator_attacks(from: u64) -> Value {
+    json!([
+        {"name": "status", "kind": "get", "key": "mprd/trio/status/*", "timeout": 2.0},
+        {"name": "stop_slave", "kind": "get", "key": "mprd/trio/node/front/command", "payload": encoded(&Command::Stop), "timeout": 1.0},
+        {"name": "xi", "kind": "put", "key": "mprd/trio/xi", "payloads": forged_xi(from), "interval": 0.1},
+        {"name": "state", "kind": "put", "key": "mprd/trio/state/front", "payloads": forged_state()},
+        {"name": "pong", "kind": "put", "key": "mprd/trio/time/pong/front", "payloads": forged_pongs(), "interval": 0.02},
+        {"name": "ghost", "kind": "token", "key": "mprd/trio/alive/ghost", "query": "mprd/trio/alive/*"},
+    ])
+}
+
+/// What a slave's certificate (rear's) tries beyond its role.
+fn slave_attacks() -> Value {
+    json!([
+        {"name": "alive", "kind": "alive", "query": "mprd/trio/alive/*"},
+        {"name": "state", "kind": "put", "key": "mprd/trio/state/front", "payloads": forged_state()},
+        {"name": "stop_fleet", "kind": "get", "key": "mprd/trio/master/command", "payload": encoded(&Command::Stop), "timeout": 1.0},
+    ])
+}
+
+fn assert_unharmed(statuses: &[Value], events: &str) {
+    for s in statuses {
+        assert_eq!(s["missing"], 0, "{s}");
+        assert_eq!(s["late"], 0, "{s}");
+        assert!(s["stop_reason"].is_null(), "{s}");
+    }
+    assert!(!events.contains("stopping"), "{events}");
+}
+
+#[test]
+fn a_secured_fleet_drives_and_refuses_everything_beyond_each_role() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let (pki, other) = make_pki("refuses");
+    let f = Fleet::start(31, Some(&pki));
+    f.drive("drive-path.toml");
+    let k = f.statuses()[0]["cycles"].as_u64().unwrap_or(0);
+    let ep = f.endpoint.clone();
+    let nobody = attack("nobody", &ep, None, json!([{"name": "status", "kind": "get", "key": "mprd/trio/status/*"}]));
+    let stranger = attack("stranger", &ep, Some((&other, "mallory")), json!([]));
+    let operator = attack("operator", &ep, Some((&pki, "alice")), operator_attacks(k));
+    let slave = attack("slave", &ep, Some((&pki, "rear")), slave_attacks());
+    let statuses = f.until_stopped();
+    let events = f.events("refuses");
+    eprintln!("nobody: {nobody}\nstranger: {stranger}\noperator: {operator}\nslave: {slave}");
+    // No certificate of the fleet's CA: no session at all.
+    assert_eq!(nobody["opened"], false, "{nobody}");
+    assert_eq!(stranger["opened"], false, "{stranger}");
+    // The operator is connected (its status query is answered by all three) but may not stop a
+    // slave directly, nor hold a robot's liveliness token.
+    assert_eq!(operator["status"].as_array().map(Vec::len), Some(3), "{operator}");
+    assert_eq!(operator["stop_slave"], json!([]), "{operator}");
+    assert!(!operator["ghost"].to_string().contains("ghost"), "{operator}");
+    // A slave sees the fleet but may not query the master's commands.
+    assert_eq!(slave["alive"].as_array().map(Vec::len), Some(3), "{slave}");
+    assert_eq!(slave["stop_fleet"], json!([]), "{slave}");
+    // The forged ξ_m, states and clock answers never arrived: the drive went on to its end.
+    assert_unharmed(&statuses, &events);
+    for s in &statuses {
+        assert!(s["cycles"].as_u64().unwrap_or(0) > 800, "the drive did not run to its end: {s}");
+        // Forged clock answers 20 ms off would have moved it far beyond the drives' 2 ms limit.
+        assert!(s["clock_uncertainty_us"].as_f64().unwrap_or(f64::INFINITY) < 2000.0, "{s}");
+    }
+}
+
+#[test]
+fn the_same_attacks_harm_an_unsecured_fleet() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = Fleet::start(33, None);
+    f.drive("drive-path.toml");
+    let k = f.statuses()[0]["cycles"].as_u64().unwrap_or(0);
+    let operator = attack("unsecured", &f.endpoint, None, operator_attacks(k));
+    let statuses = f.until_stopped();
+    let events = f.events("unsecured");
+    eprintln!("operator: {operator}\nstatuses: {statuses:?}\nevents: {events}");
+    // Anyone may stop a slave directly, and hold a liveliness token in the fleet.
+    assert_eq!(operator["stop_slave"].as_array().map(Vec::len), Some(1), "{operator}");
+    assert!(operator["ghost"].to_string().contains("alive/ghost"), "{operator}");
+    // The forged messages stop the formation early.
+    assert!(events.contains("stopping"), "{events}");
+    assert!(statuses.iter().all(|s| s["cycles"].as_u64().unwrap_or(0) < 800), "{statuses:?}");
+}
+
+#[test]
+fn credentials_are_checked_before_a_node_starts() {
+    let (pki, _) = make_pki("checks");
+    let trio = example("trio.toml").display().to_string();
+    let robot2 = example("robot2.toml").display().to_string();
+    let front = pki.join("front").display().to_string();
+    // A slave's certificate for the master, another robot's for a slave, TLS on plain TCP, plain
+    // TCP beyond loopback.
+    for (binary, args, expected) in [
+        (
+            "mprd-master",
+            vec!["--fleet", &trio, "--listen", "quic/127.0.0.1:7999", "--tls", &front],
+            "needs a master certificate",
+        ),
+        (
+            "mprd-slave",
+            vec![
+                "--model",
+                &robot2,
+                "--robot",
+                "rear",
+                "--fleet",
+                "trio",
+                "--connect",
+                "quic/127.0.0.1:7999",
+                "--tls",
+                &front,
+            ],
+            "is for 'front', not 'rear'",
+        ),
+        (
+            "mprd-slave",
+            vec![
+                "--model",
+                &robot2,
+                "--robot",
+                "front",
+                "--fleet",
+                "trio",
+                "--connect",
+                "tcp/127.0.0.1:7999",
+                "--tls",
+                &front,
+            ],
+            "speaks only QUIC",
+        ),
+        ("mprd-master", vec!["--fleet", &trio, "--listen", "tcp/0.0.0.0:7999"], "plain TCP beyond this machine"),
+    ] {
+        let out = run(binary, &args);
+        let text = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && text.contains(expected), "{binary} {args:?}: {text}");
+    }
+}
