@@ -1,12 +1,16 @@
 //! `mprd-fanout-bench`: latency of the ξ_m fan-out from the master to N slaves (N = 1, 4, 8) at
 //! T_d = 1 ms and 10 ms, each slave its own Zenoh session linked to the master's over loopback
 //! TCP, next to a raw Zenoh ping/pong (half its round trip) measured in the same run; and the
-//! error of the slaves' clock estimate against an injected offset and drift. Prints tables.
+//! error of the slaves' clock estimate against an injected offset and drift. With `--pki DIR`
+//! (a PKI of fleet `bench` holding `master`, a master's, and `front`, a slave's certificate, as
+//! `mprd-host pki` writes them) it also measures plain TCP against the secured link (QUIC, mutual
+//! TLS, each role's access control) side by side in the same run. Prints tables.
 
 use mprd_common::messages::CycleCommand;
 use mprd_node::clock::{follow_master, serve_time, MasterTime, NodeClock};
 use mprd_node::impair::{Channel, Impairment};
-use mprd_node::session::{self, Endpoints};
+use mprd_node::secure::{self, Credentials};
+use mprd_node::session::{self, Endpoints, Security};
 use mprd_node::{keys, wire};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -21,20 +25,71 @@ fn percentiles(mut v: Vec<f64>) -> (f64, f64, f64, f64) {
 }
 
 async fn sessions(n: usize, port: u16) -> Result<(zenoh::Session, Vec<zenoh::Session>), String> {
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let master = session::open(None, &Endpoints { listen: vec![ep.clone()], connect: vec![] })
-        .await
-        .map_err(|e| e.to_string())?;
+    linked_sessions(n, port, None).await
+}
+
+/// The security of a bench session of `role` with the certificate `pki/holder`.
+fn secured(pki: &std::path::Path, holder: &str, role: secure::Role) -> Result<Security, String> {
+    let credentials = Credentials::load(&pki.join(holder).display().to_string()).map_err(|e| e.to_string())?;
+    let acl = secure::access_control("bench", role, &credentials.name, &[credentials.name.clone(), "front".into()]);
+    Ok(Security { credentials: Some(credentials), access_control: Some(acl), allow_remote_tcp: false })
+}
+
+/// A master session and `n` slave sessions linked to it on loopback: plain TCP, or with `pki`
+/// QUIC with mutual TLS and access control.
+async fn linked_sessions(
+    n: usize,
+    port: u16,
+    pki: Option<&std::path::Path>,
+) -> Result<(zenoh::Session, Vec<zenoh::Session>), String> {
+    let protocol = if pki.is_some() { secure::PROTOCOL } else { "tcp" };
+    let ep = format!("{protocol}/127.0.0.1:{port}");
+    let security = |holder: &str, role| pki.map_or(Ok(Security::default()), |d| secured(d, holder, role));
+    let master = session::open_secured(
+        None,
+        &Endpoints { listen: vec![ep.clone()], connect: vec![] },
+        &security("master", secure::Role::Master)?,
+    )
+    .await
+    .map_err(|e| e.to_string())?;
     let mut slaves = Vec::new();
     for _ in 0..n {
         slaves.push(
-            session::open(None, &Endpoints { listen: vec![], connect: vec![ep.clone()] })
-                .await
-                .map_err(|e| e.to_string())?,
+            session::open_secured(
+                None,
+                &Endpoints { listen: vec![], connect: vec![ep.clone()] },
+                &security("front", secure::Role::Slave)?,
+            )
+            .await
+            .map_err(|e| e.to_string())?,
         );
     }
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
     Ok((master, slaves))
+}
+
+/// ξ_m latency over plain TCP against the secured link, side by side (T_d = 10 ms).
+async fn tcp_against_tls(pki: &std::path::Path) -> Result<(), String> {
+    println!("\n| slaves | messages | TCP p50 | TCP p99 | QUIC+mTLS+ACL p50 | QUIC+mTLS+ACL p99 |");
+    println!("|---|---|---|---|---|---|");
+    for (i, n) in [1usize, 4, 8].into_iter().enumerate() {
+        let mut row = Vec::new();
+        for secured in [false, true] {
+            let (m, s) = linked_sessions(n, 27_600 + 2 * i as u16 + secured as u16, secured.then_some(pki)).await?;
+            let lat = fanout(&m, &s, Duration::from_millis(10), 500).await;
+            row.push((lat.len(), percentiles(lat)));
+            let _ = m.close().await;
+            for x in s {
+                let _ = x.close().await;
+            }
+        }
+        let (tcp, tls) = (row[0], row[1]);
+        println!(
+            "| {n} | {} / {} | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs |",
+            tcp.0, tls.0, tcp.1 .0, tcp.1 .1, tls.1 .0, tls.1 .1
+        );
+    }
+    Ok(())
 }
 
 /// One-way latencies (µs) of `count` ξ_m messages at period `period` to every slave.
@@ -158,6 +213,15 @@ fn main() {
             std::process::exit(1);
         }
     };
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let pki = match args.as_slice() {
+        [] => None,
+        [flag, dir] if flag == "--pki" => Some(std::path::PathBuf::from(dir)),
+        _ => {
+            eprintln!("usage: mprd-fanout-bench [--pki DIR]");
+            std::process::exit(2);
+        }
+    };
     let result: Result<(), String> = rt.block_on(async {
         let (a, b) = sessions(1, 27_447).await?;
         let ping = percentiles(ping_pong(&a, &b[0], 2000).await);
@@ -189,6 +253,9 @@ fn main() {
             for x in s {
                 let _ = x.close().await;
             }
+        }
+        if let Some(dir) = &pki {
+            tcp_against_tls(dir).await?;
         }
         Ok(())
     });
