@@ -240,6 +240,20 @@ impl Settings {
         }
     }
 
+    /// Whether command `c` may end the drive (its `last` flag): a planned drive (segments, a
+    /// path) ends only at its last cycle, counted from the start cycle `start_k`; a teleoperated
+    /// drive only standing (the operator's end ramps to zero first). A `last` anywhere else is
+    /// not the master's.
+    pub fn may_end_at(&self, start_k: Option<u64>, c: &CycleCommand) -> bool {
+        if !c.last || c.align {
+            return false;
+        }
+        match &self.source {
+            CommandSource::Teleop(_) => c.xi == [0.0; 3],
+            _ => start_k.is_some_and(|s| c.k >= s && (c.k - s).saturating_add(1) >= self.drive_cycles()),
+        }
+    }
+
     /// Checks everything a node relies on: the cycle time on the drives' grid, a lookahead that
     /// fits the command ring, positive finite limits, a drive of bounded length, a valid path or
     /// teleop limits. Host and nodes use this one check.

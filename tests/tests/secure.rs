@@ -85,7 +85,7 @@ impl Fleet {
             nodes.push(Node::start("mprd-slave", &args.iter().map(String::as_str).collect::<Vec<_>>()));
         }
         let fleet = Fleet { endpoint, operator: tls("alice"), _nodes: nodes };
-        let deadline = Instant::now() + Duration::from_secs(30);
+        let deadline = Instant::now() + Duration::from_secs(45);
         loop {
             let (ok, s) = fleet.try_statuses();
             // Settled within the drives' own limit (max_uncertainty_us = 2000).

@@ -17,6 +17,7 @@
 use super::outbox::{Encoded, Outbox, Publication, RobotStateView, Topic, XiWindowView};
 use super::planner::Planner;
 use crate::clock::MasterTime;
+use crate::quiet::RateLimited;
 use crate::realtime::{make_thread_realtime, Scheduling};
 use crate::robot::{DriveSpec, RobotDrive};
 use crate::stall::{Held, StallWatch};
@@ -406,6 +407,7 @@ impl CycleThread {
         let mut failures = 0u32;
         let mut missing_run = 0u64;
         let mut held_before_us = 0u64;
+        let ends_refused = RateLimited::default();
         let mut k = 0u64;
         loop {
             self.drain_requests(requests).await;
@@ -444,7 +446,13 @@ impl CycleThread {
                 Some(c) => {
                     missing_run = 0;
                     if c.last && ended_at.is_none() {
-                        ended_at = Some(k);
+                        if settings.may_end_at(self.start_k, &c) {
+                            ended_at = Some(k);
+                        } else {
+                            ends_refused.warn(|| {
+                                format!("{robot}: cycle {k}: an end of the drive before its planned end: ignored")
+                            });
+                        }
                     }
                 }
             }

@@ -285,6 +285,27 @@ mod tests {
     }
 
     #[test]
+    fn only_the_planned_end_may_end_a_drive() {
+        let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
+        let mut p =
+            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let now = Instant::now();
+        // Started at cycle 10: the planner's own end (cycle 13) is accepted, nothing before it.
+        let end = p.command(13, 1_000_000, Some(10), None, now);
+        assert!(end.last && s.may_end_at(Some(10), &end));
+        let forged = CycleCommand { k: 11, last: true, ..p.command(11, 1_000_000, Some(10), None, now) };
+        assert!(!s.may_end_at(Some(10), &forged));
+        assert!(!s.may_end_at(None, &end), "no end before the start is known");
+        let align = CycleCommand { k: 13, last: true, align: true, ..end };
+        assert!(!s.may_end_at(Some(10), &align));
+        // Teleop: only standing.
+        let t = settings(CommandSource::Teleop(TeleopSettings { max: [0.5; 3], accel: [1.0; 3], timeout_ms: 500 }));
+        let moving = CycleCommand { xi: [0.1, 0.0, 0.0], ..end };
+        assert!(!t.may_end_at(Some(10), &moving));
+        assert!(t.may_end_at(Some(10), &CycleCommand { xi: [0.0; 3], ..end }));
+    }
+
+    #[test]
     fn segments_follow_align_and_a_cycle_is_fixed_once_issued() {
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
         let mut p =
