@@ -134,6 +134,34 @@ impl Node {
         let _ = self.child.wait();
     }
 
+    /// The TCP ports the process listens on (read from Linux's /proc: its socket descriptors
+    /// against the listening sockets of /proc/net/tcp and tcp6).
+    pub fn tcp_listen_ports(&self) -> Vec<u16> {
+        let pid = self.child.id();
+        let mut inodes = std::collections::HashSet::new();
+        for entry in std::fs::read_dir(format!("/proc/{pid}/fd")).into_iter().flatten().flatten() {
+            if let Ok(target) = std::fs::read_link(entry.path()) {
+                let target = target.to_string_lossy().to_string();
+                if let Some(inode) = target.strip_prefix("socket:[").and_then(|r| r.strip_suffix(']')) {
+                    inodes.insert(inode.to_string());
+                }
+            }
+        }
+        let mut ports = Vec::new();
+        for table in ["/proc/net/tcp", "/proc/net/tcp6"] {
+            for line in std::fs::read_to_string(table).unwrap_or_default().lines().skip(1) {
+                let f: Vec<&str> = line.split_whitespace().collect();
+                // local_address is field 1 (ADDR:PORT in hex), st field 3 (0A: LISTEN), inode 9.
+                if f.len() > 9 && f[3] == "0A" && inodes.contains(f[9]) {
+                    if let Some(port) = f[1].rsplit(':').next().and_then(|p| u16::from_str_radix(p, 16).ok()) {
+                        ports.push(port);
+                    }
+                }
+            }
+        }
+        ports
+    }
+
     /// Whether it is still running.
     pub fn running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))

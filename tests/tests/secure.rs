@@ -47,7 +47,7 @@ struct Fleet {
     endpoint: String,
     /// `--tls DIR/alice` for a secured fleet.
     operator: Vec<String>,
-    _nodes: Vec<Node>,
+    nodes: Vec<Node>,
 }
 
 impl Fleet {
@@ -84,7 +84,7 @@ impl Fleet {
             args.extend(tls(robot));
             nodes.push(Node::start("mprd-slave", &args.iter().map(String::as_str).collect::<Vec<_>>()));
         }
-        let fleet = Fleet { endpoint, operator: tls("alice"), _nodes: nodes };
+        let fleet = Fleet { endpoint, operator: tls("alice"), nodes };
         let deadline = Instant::now() + Duration::from_secs(45);
         loop {
             let (ok, s) = fleet.try_statuses();
@@ -232,6 +232,7 @@ fn slave_attacks() -> Value {
         {"name": "alive", "kind": "alive", "query": "mprd/trio/alive/*"},
         {"name": "state", "kind": "put", "key": "mprd/trio/state/front", "payloads": forged_state()},
         {"name": "stop_fleet", "kind": "get", "key": "mprd/trio/master/command", "payload": encoded(&Command::Stop), "timeout": 1.0},
+        {"name": "stop_front", "kind": "get", "key": "mprd/trio/node/front/command", "payload": encoded(&Command::Stop), "timeout": 1.0},
     ])
 }
 
@@ -270,6 +271,7 @@ fn a_secured_fleet_drives_and_refuses_everything_beyond_each_role() {
     // A slave sees the fleet but may not query the master's commands.
     assert_eq!(slave["alive"].as_array().map(Vec::len), Some(3), "{slave}");
     assert_eq!(slave["stop_fleet"], json!([]), "{slave}");
+    assert_eq!(slave["stop_front"], json!([]), "{slave}");
     // The forged ξ_m, states and clock answers never arrived: the drive went on to its end.
     assert_unharmed(&statuses, &events);
     for s in &statuses {
@@ -286,6 +288,12 @@ fn a_secured_fleet_drives_and_refuses_everything_beyond_each_role() {
 fn the_same_attacks_harm_an_unsecured_fleet() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let f = Fleet::start(33, None);
+    // Only the master listens (on its one port); the slaves only connect.
+    let master_port = port(33);
+    assert_eq!(f.nodes[0].tcp_listen_ports(), [master_port]);
+    for slave in &f.nodes[1..] {
+        assert_eq!(slave.tcp_listen_ports(), Vec::<u16>::new(), "a slave listens");
+    }
     f.drive("drive-path.toml");
     let k = f.statuses()[0]["cycles"].as_u64().unwrap_or(0);
     let operator = attack("unsecured", &f.endpoint, None, operator_attacks(k));
