@@ -76,12 +76,10 @@ pub fn init(dir: &Path, fleet: &str) -> Result<Vec<PathBuf>> {
 pub fn issue(dir: &Path, name: &str, role: Role) -> Result<Vec<PathBuf>> {
     secure::check_name(name).map_err(|e| anyhow!(e))?;
     let (ca_cert_path, ca_key_path) = ca_paths(dir);
-    let ca_pem = std::fs::read_to_string(&ca_cert_path).with_context(|| {
-        format!("cannot read the CA certificate {} (run `mprd-host pki init` first)", ca_cert_path.display())
-    })?;
-    let ca_key_pem = std::fs::read_to_string(&ca_key_path)
-        .with_context(|| format!("cannot read the CA key {}", ca_key_path.display()))?;
-    let fleet = secure::ca_fleet(&ca_cert_path)?;
+    let ca_pem = secure::read_pem_text(&ca_cert_path)
+        .with_context(|| format!("no CA certificate in {} (run `mprd-host pki init` first)", dir.display()))?;
+    let ca_key_pem = secure::read_pem_text(&ca_key_path)?;
+    let fleet = secure::ca_fleet(ca_pem.as_bytes(), &ca_cert_path)?;
     let ca_key =
         KeyPair::from_pem(&ca_key_pem).map_err(|e| anyhow!("{}: not a private key: {e}", ca_key_path.display()))?;
     let issuer = Issuer::from_ca_cert_pem(&ca_pem, ca_key)

@@ -12,22 +12,29 @@ pub const MAX_FILE_BYTES: u64 = 4 << 20;
 
 /// Reads `path` as UTF-8 text, refusing non-regular files and files over [`MAX_FILE_BYTES`].
 pub fn read_text(path: &Path) -> Result<String, String> {
+    let bytes = read_capped(path, MAX_FILE_BYTES)?;
+    String::from_utf8(bytes).map_err(|e| format!("cannot read {}: not UTF-8 text ({e})", path.display()))
+}
+
+/// Reads `path`, refusing non-regular files and files over `max` bytes (each error names the
+/// file).
+pub fn read_capped(path: &Path, max: u64) -> Result<Vec<u8>, String> {
     let name = path.display();
     let meta = std::fs::metadata(path).map_err(|e| format!("cannot read {name}: {e}"))?;
     if !meta.is_file() {
         return Err(format!("cannot read {name}: not a regular file"));
     }
-    if meta.len() > MAX_FILE_BYTES {
-        return Err(format!("cannot read {name}: {} bytes, more than the {MAX_FILE_BYTES} allowed", meta.len()));
+    if meta.len() > max {
+        return Err(format!("cannot read {name}: {} bytes, more than the {max} allowed", meta.len()));
     }
     let file = std::fs::File::open(path).map_err(|e| format!("cannot read {name}: {e}"))?;
     // The size may change between the look and the read: never take more than the bound.
     let mut bytes = Vec::new();
-    file.take(MAX_FILE_BYTES + 1).read_to_end(&mut bytes).map_err(|e| format!("cannot read {name}: {e}"))?;
-    if bytes.len() as u64 > MAX_FILE_BYTES {
-        return Err(format!("cannot read {name}: more than the {MAX_FILE_BYTES} bytes allowed"));
+    file.take(max + 1).read_to_end(&mut bytes).map_err(|e| format!("cannot read {name}: {e}"))?;
+    if bytes.len() as u64 > max {
+        return Err(format!("cannot read {name}: more than the {max} bytes allowed"));
     }
-    String::from_utf8(bytes).map_err(|e| format!("cannot read {name}: not UTF-8 text ({e})"))
+    Ok(bytes)
 }
 
 /// Loads a fleet file, resolving model paths relative to it.

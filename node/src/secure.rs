@@ -83,14 +83,9 @@ pub fn check_name(name: &str) -> Result<(), String> {
 /// Why credentials cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum SecureError {
-    /// A file is missing or unreadable.
-    #[error("{path}: {reason}")]
-    File {
-        /// File.
-        path: String,
-        /// Reason.
-        reason: String,
-    },
+    /// A file is missing, unreadable or too large (the message names it).
+    #[error("{0}")]
+    File(String),
     /// The certificate is not one of mprd's, or not for this use.
     #[error("certificate {path}: {reason}")]
     Certificate {
@@ -137,8 +132,10 @@ impl Credentials {
         let certificate = dir.join(format!("{name}.pem"));
         let key = dir.join(format!("{name}.key"));
         let ca = dir.join("ca.pem");
-        for p in [&certificate, &key, &ca] {
-            read_capped(p)?;
+        // The certificate is read by describe_certificate; the key and the CA only checked here
+        // (Zenoh reads them when the session opens).
+        for p in [&key, &ca] {
+            read_pem(p)?;
         }
         let (fleet, role, holder) = describe_certificate(&certificate)?;
         Ok(Credentials { certificate, key, ca, fleet, role, name: holder })
@@ -169,62 +166,67 @@ impl Credentials {
     }
 }
 
-fn read_capped(path: &Path) -> Result<Vec<u8>, SecureError> {
-    let err = |reason: String| SecureError::File { path: path.display().to_string(), reason };
-    let meta = std::fs::metadata(path).map_err(|e| err(e.to_string()))?;
-    if !meta.is_file() {
-        return Err(err("not a regular file".into()));
-    }
-    if meta.len() > MAX_PEM {
-        return Err(err(format!("{} bytes, more than a certificate or key ({MAX_PEM})", meta.len())));
-    }
-    std::fs::read(path).map_err(|e| err(e.to_string()))
+/// Reads a certificate or key file (at most [`MAX_PEM`] bytes).
+fn read_pem(path: &Path) -> Result<Vec<u8>, SecureError> {
+    crate::files::read_capped(path, MAX_PEM).map_err(SecureError::File)
+}
+
+/// Parses the PEM certificate `pem` (read from `path`) and hands it to `f`; errors name `path`.
+fn with_certificate<T>(
+    pem: &[u8],
+    path: &Path,
+    f: impl FnOnce(&x509_parser::certificate::X509Certificate<'_>) -> Result<T, String>,
+) -> Result<T, SecureError> {
+    let bad = |reason: String| SecureError::Certificate { path: path.display().to_string(), reason };
+    let (_, pem) = x509_parser::pem::parse_x509_pem(pem).map_err(|e| bad(format!("not PEM: {e}")))?;
+    let cert = pem.parse_x509().map_err(|e| bad(format!("not an X.509 certificate: {e}")))?;
+    f(&cert).map_err(bad)
+}
+
+/// The first common name of a certificate's subject.
+fn subject_common_name(cert: &x509_parser::certificate::X509Certificate<'_>) -> Option<String> {
+    cert.subject().iter_common_name().next().and_then(|c| c.as_str().ok()).map(str::to_string)
 }
 
 /// The fleet, role and holder a certificate (PEM file) names in its `urn:mprd:` URI, checked
 /// against its common name.
 pub fn describe_certificate(path: &Path) -> Result<(String, Role, String), SecureError> {
-    let bad = |reason: String| SecureError::Certificate { path: path.display().to_string(), reason };
-    let bytes = read_capped(path)?;
-    let (_, pem) = x509_parser::pem::parse_x509_pem(&bytes).map_err(|e| bad(format!("not PEM: {e}")))?;
-    let cert = pem.parse_x509().map_err(|e| bad(format!("not an X.509 certificate: {e}")))?;
-    let cn = cert
-        .subject()
-        .iter_common_name()
-        .next()
-        .and_then(|c| c.as_str().ok())
-        .ok_or_else(|| bad("has no common name".into()))?
-        .to_string();
-    let uri = cert
-        .subject_alternative_name()
-        .ok()
-        .flatten()
-        .and_then(|san| {
-            san.value.general_names.iter().find_map(|g| match g {
-                x509_parser::extensions::GeneralName::URI(u) if u.starts_with("urn:mprd:") => Some(u.to_string()),
-                _ => None,
+    with_certificate(&read_pem(path)?, path, |cert| {
+        let cn = subject_common_name(cert).ok_or("has no common name")?;
+        let uri = cert
+            .subject_alternative_name()
+            .ok()
+            .flatten()
+            .and_then(|san| {
+                san.value.general_names.iter().find_map(|g| match g {
+                    x509_parser::extensions::GeneralName::URI(u) if u.starts_with("urn:mprd:") => Some(u.to_string()),
+                    _ => None,
+                })
             })
-        })
-        .ok_or_else(|| bad("names no mprd holder (no urn:mprd: URI): not issued by `mprd-host pki issue`".into()))?;
-    let parts: Vec<&str> = uri.splitn(5, ':').collect();
-    let [_, _, fleet, role, name] = parts[..] else {
-        return Err(bad(format!("holder URI '{uri}' is not urn:mprd:FLEET:ROLE:NAME")));
-    };
-    let role = Role::parse(role).map_err(bad)?;
-    if common_name(fleet, role, name) != cn {
-        return Err(bad(format!("common name '{cn}' does not match its holder {uri}")));
-    }
-    Ok((fleet.to_string(), role, name.to_string()))
+            .ok_or("names no mprd holder (no urn:mprd: URI): not issued by `mprd-host pki issue`")?;
+        let parts: Vec<&str> = uri.splitn(5, ':').collect();
+        let [_, _, fleet, role, name] = parts[..] else {
+            return Err(format!("holder URI '{uri}' is not urn:mprd:FLEET:ROLE:NAME"));
+        };
+        let role = Role::parse(role)?;
+        if common_name(fleet, role, name) != cn {
+            return Err(format!("common name '{cn}' does not match its holder {uri}"));
+        }
+        Ok((fleet.to_string(), role, name.to_string()))
+    })
 }
 
-/// The fleet whose CA certificate (PEM file, from `mprd-host pki init`) `path` is.
-pub fn ca_fleet(path: &Path) -> Result<String, SecureError> {
-    let bad = |reason: String| SecureError::Certificate { path: path.display().to_string(), reason };
-    let bytes = read_capped(path)?;
-    let (_, pem) = x509_parser::pem::parse_x509_pem(&bytes).map_err(|e| bad(format!("not PEM: {e}")))?;
-    let cert = pem.parse_x509().map_err(|e| bad(format!("not an X.509 certificate: {e}")))?;
-    let cn = cert.subject().iter_common_name().next().and_then(|c| c.as_str().ok()).unwrap_or("");
-    cn.strip_suffix("/ca").map(str::to_string).ok_or_else(|| bad(format!("not an mprd fleet CA (common name '{cn}')")))
+/// The fleet whose CA certificate `pem` (read from `path`, written by `mprd-host pki init`) is.
+pub fn ca_fleet(pem: &[u8], path: &Path) -> Result<String, SecureError> {
+    with_certificate(pem, path, |cert| {
+        let cn = subject_common_name(cert).unwrap_or_default();
+        cn.strip_suffix("/ca").map(str::to_string).ok_or_else(|| format!("not an mprd fleet CA (common name '{cn}')"))
+    })
+}
+
+/// Reads a CA certificate or key file of a PKI directory (at most [`MAX_PEM`] bytes) as text.
+pub fn read_pem_text(path: &Path) -> Result<String, SecureError> {
+    String::from_utf8(read_pem(path)?).map_err(|_| SecureError::File(format!("{}: not PEM text", path.display())))
 }
 
 /// Every message type of Zenoh's access control.
