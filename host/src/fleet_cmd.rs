@@ -10,7 +10,7 @@ use mprd_common::path::{DriveMode, Path as PlannedPath};
 use mprd_common::tracking::TrackingMethod;
 use mprd_node::client::ask;
 use mprd_node::keys;
-use mprd_node::secure::{self, Credentials};
+use mprd_node::secure;
 use mprd_node::session::{self, Endpoints, Security};
 use mprd_node::wire;
 use serde::Deserialize;
@@ -42,13 +42,7 @@ pub struct FleetArgs {
 impl FleetArgs {
     /// How the operator's session is secured (credentials checked to be a host's of this fleet).
     pub fn security(&self) -> Result<Security> {
-        let mut security = Security { allow_remote_tcp: self.allow_plain_tcp, ..Security::default() };
-        if let Some(spec) = &self.tls {
-            let c = Credentials::load(spec)?;
-            c.expect(&self.fleet, secure::Role::Host, None)?;
-            security.credentials = Some(c);
-        }
-        Ok(security)
+        Ok(Security::from_flags(self.tls.as_deref(), self.allow_plain_tcp, &self.fleet, secure::Role::Host, None, &[])?)
     }
 
     /// Opens the operator's session to the fleet.

@@ -7,6 +7,7 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use mprd_node::secure::{self, Role};
+use mprd_node::session::Security;
 use rcgen::{
     BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     KeyUsagePurpose, SanType,
@@ -117,7 +118,12 @@ pub fn issue(dir: &Path, name: &str, role: Role) -> Result<Vec<PathBuf>> {
 pub fn config(dir: &Path, name: &str, listen: &[String], connect: &[String], robots: &[String]) -> Result<String> {
     let spec = dir.join(name);
     let credentials = secure::Credentials::load(&spec.display().to_string())?;
-    let tls = secure::tls_link(&credentials);
+    if credentials.role == Role::Master && robots.is_empty() {
+        bail!("a master's access control lists the fleet's robots: pass --fleet-file FLEET.toml");
+    }
+    let (role, holder, fleet) = (credentials.role, credentials.name.clone(), credentials.fleet.clone());
+    let security = Security::for_credentials(credentials, robots);
+    let tls = security.credentials.as_ref().map(secure::tls_link);
     let mut root = serde_json::json!({
         "mode": "peer",
         "listen": { "endpoints": listen },
@@ -125,19 +131,14 @@ pub fn config(dir: &Path, name: &str, listen: &[String], connect: &[String], rob
         "scouting": { "multicast": { "enabled": false } },
         "transport": { "link": { "tls": tls } },
     });
-    if credentials.role != Role::Host {
-        if credentials.role == Role::Master && robots.is_empty() {
-            bail!("a master's access control lists the fleet's robots: pass --fleet-file FLEET.toml");
-        }
-        root["access_control"] =
-            secure::access_control(&credentials.fleet, credentials.role, &credentials.name, robots);
+    if let Some(acl) = security.access_control {
+        root["access_control"] = acl;
     }
     let body = serde_json::to_string_pretty(&root)?;
     Ok(format!(
-        "// Zenoh configuration of {} '{}' in fleet '{}' (written by `mprd-host pki config`).\n// Pass it as --zenoh-config; every endpoint must be tls/HOST:PORT.\n{body}\n",
-        credentials.role.as_str(),
-        credentials.name,
-        credentials.fleet
+        "// Zenoh configuration of {} '{holder}' in fleet '{fleet}' (written by `mprd-host pki config`).\n// Pass it as --zenoh-config; every endpoint must be {}/HOST:PORT.\n{body}\n",
+        role.as_str(),
+        secure::PROTOCOL,
     ))
 }
 

@@ -2,7 +2,7 @@
 
 use crate::clock::NodeClock;
 use crate::impair::Impairment;
-use crate::secure::{self, Credentials};
+use crate::secure;
 use crate::session::{Endpoints, Security};
 
 /// Zenoh, drive and clock options common to every node (flattened into each binary's CLI).
@@ -66,18 +66,12 @@ impl NodeArgs {
         robot: &str,
         slaves: &[String],
     ) -> Result<Security, String> {
-        let mut security = Security { allow_remote_tcp: self.allow_plain_tcp, ..Security::default() };
-        if let Some(spec) = &self.tls {
-            let role = match role {
-                mprd_common::messages::Role::Master => secure::Role::Master,
-                mprd_common::messages::Role::Slave => secure::Role::Slave,
-            };
-            let credentials = Credentials::load(spec).map_err(|e| e.to_string())?;
-            credentials.expect(fleet, role, Some(robot)).map_err(|e| e.to_string())?;
-            security.access_control = Some(secure::access_control(fleet, role, robot, slaves));
-            security.credentials = Some(credentials);
-        }
-        Ok(security)
+        let role = match role {
+            mprd_common::messages::Role::Master => secure::Role::Master,
+            mprd_common::messages::Role::Slave => secure::Role::Slave,
+        };
+        Security::from_flags(self.tls.as_deref(), self.allow_plain_tcp, fleet, role, Some(robot), slaves)
+            .map_err(|e| e.to_string())
     }
 
     /// The endpoints.

@@ -44,13 +44,47 @@ pub enum SessionError {
 /// How a session is secured.
 #[derive(Debug, Clone, Default)]
 pub struct Security {
-    /// The holder's credentials: mutual TLS on `tls/…` endpoints only.
+    /// The holder's credentials: mutual TLS, on [`secure::PROTOCOL`] endpoints only.
     pub credentials: Option<Credentials>,
     /// Zenoh access control to apply (see [`secure::access_control`]); with credentials only.
     pub access_control: Option<serde_json::Value>,
     /// Whether plain TCP may leave this machine (by default only loopback endpoints may be
     /// plain TCP).
     pub allow_remote_tcp: bool,
+}
+
+impl Security {
+    /// The security `--tls SPEC` (if given) and `--allow-plain-tcp` ask for, for a holder of
+    /// `role` in `fleet` (robot `robot`, for a node): the credentials, checked to be for exactly
+    /// that, with [`Security::for_credentials`]'s rules.
+    pub fn from_flags(
+        tls: Option<&str>,
+        allow_plain_tcp: bool,
+        fleet: &str,
+        role: secure::Role,
+        robot: Option<&str>,
+        robots: &[String],
+    ) -> Result<Security, secure::SecureError> {
+        let mut security = match tls {
+            Some(spec) => {
+                let credentials = Credentials::load(spec)?;
+                credentials.expect(fleet, role, robot)?;
+                Security::for_credentials(credentials, robots)
+            }
+            None => Security::default(),
+        };
+        security.allow_remote_tcp = allow_plain_tcp;
+        Ok(security)
+    }
+
+    /// A session with `credentials`: a node applies the access control of its role (`robots`:
+    /// the fleet's robots, which the master's rules name; a slave's rules need only its own);
+    /// an operator tool applies none (it talks only to holders of the fleet's certificates).
+    pub fn for_credentials(credentials: Credentials, robots: &[String]) -> Security {
+        let access_control = (credentials.role != secure::Role::Host)
+            .then(|| secure::access_control(&credentials.fleet, credentials.role, &credentials.name, robots));
+        Security { credentials: Some(credentials), access_control, allow_remote_tcp: false }
+    }
 }
 
 fn json_list(items: &[String]) -> String {
@@ -65,7 +99,7 @@ pub fn config(file: Option<&Path>, endpoints: &Endpoints) -> Result<zenoh::Confi
 }
 
 /// [`config`] secured by `security`: checked so that nothing plain leaves the machine unless
-/// allowed, and that with credentials every endpoint is TLS.
+/// allowed, and that with credentials every endpoint is [`secure::PROTOCOL`].
 pub fn secured_config(
     file: Option<&Path>,
     endpoints: &Endpoints,
@@ -99,33 +133,26 @@ pub fn secured_config(
         .iter()
         .flat_map(|k| config.get_json(k).ok().map(|j| strings_in(&j)).unwrap_or_default())
         .collect();
+    let refuse =
+        |e: &str, reason: String| SessionError::Option { key: "endpoint".into(), value: e.to_string(), reason };
     for e in &all {
         let protocol = secure::protocol(e);
         if security.credentials.is_some() && protocol != secure::PROTOCOL {
-            return Err(SessionError::Option {
-                key: "endpoint".into(),
-                value: e.clone(),
-                reason: format!(
-                    "a secured node speaks only QUIC (TLS 1.3, mutual): use {}/HOST:PORT",
-                    secure::PROTOCOL
-                ),
-            });
+            return Err(refuse(
+                e,
+                format!("a secured node speaks only QUIC (TLS 1.3, mutual): use {}/HOST:PORT", secure::PROTOCOL),
+            ));
         }
         if security.credentials.is_none() && protocol == secure::PROTOCOL && file.is_none() {
-            return Err(SessionError::Option {
-                key: "endpoint".into(),
-                value: e.clone(),
-                reason: "a secured fleet needs credentials: pass --tls DIR/NAME".into(),
-            });
+            return Err(refuse(e, "a secured fleet needs credentials: pass --tls DIR/NAME".into()));
         }
         if protocol == "tcp" && !security.allow_remote_tcp && !secure::is_local(e) {
-            return Err(SessionError::Option {
-                key: "endpoint".into(),
-                value: e.clone(),
-                reason: "plain TCP beyond this machine is unauthenticated: secure the fleet with --tls \
-                         (see `mprd-host pki`), or pass --allow-plain-tcp on a network you trust"
+            return Err(refuse(
+                e,
+                "plain TCP beyond this machine is unauthenticated: secure the fleet with --tls \
+                 (see `mprd-host pki`), or pass --allow-plain-tcp on a network you trust"
                     .into(),
-            });
+            ));
         }
     }
     if let Some(c) = &security.credentials {

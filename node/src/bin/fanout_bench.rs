@@ -9,7 +9,7 @@
 use mprd_common::messages::CycleCommand;
 use mprd_node::clock::{follow_master, serve_time, MasterTime, NodeClock};
 use mprd_node::impair::{Channel, Impairment};
-use mprd_node::secure::{self, Credentials};
+use mprd_node::secure;
 use mprd_node::session::{self, Endpoints, Security};
 use mprd_node::{keys, wire};
 use std::sync::{Arc, Mutex};
@@ -30,9 +30,9 @@ async fn sessions(n: usize, port: u16) -> Result<(zenoh::Session, Vec<zenoh::Ses
 
 /// The security of a bench session of `role` with the certificate `pki/holder`.
 fn secured(pki: &std::path::Path, holder: &str, role: secure::Role) -> Result<Security, String> {
-    let credentials = Credentials::load(&pki.join(holder).display().to_string()).map_err(|e| e.to_string())?;
-    let acl = secure::access_control("bench", role, &credentials.name, &[credentials.name.clone(), "front".into()]);
-    Ok(Security { credentials: Some(credentials), access_control: Some(acl), allow_remote_tcp: false })
+    let spec = pki.join(holder).display().to_string();
+    Security::from_flags(Some(&spec), false, "bench", role, None, &["master".into(), "front".into()])
+        .map_err(|e| e.to_string())
 }
 
 /// A master session and `n` slave sessions linked to it on loopback: plain TCP, or with `pki`
