@@ -81,6 +81,13 @@ pub fn run(name: &str, args: &[&str]) -> Output {
     }
 }
 
+/// Runs `mprd-host` with `args`: whether it succeeded, and its stdout and stderr.
+pub fn host(args: &[&str]) -> (bool, String) {
+    let out = run("mprd-host", args);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.success(), text)
+}
+
 /// A child process that is killed when dropped.
 pub struct Node {
     child: std::process::Child,

@@ -4,19 +4,13 @@
 //! recorded: a slave killed, frozen (SIGSTOP), cut off by a proxy, or stopped by SIGTERM; a peer
 //! that stops reading does not hold the master up; `stop` is answered while the nodes are busy.
 
-use mprd_tests::{example, port, run, Node};
+use mprd_tests::{example, host, port, Node};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// The fleets of these tests share two cores: run them one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn host(args: &[&str]) -> (bool, String) {
-    let out = run("mprd-host", args);
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    (out.status.success(), text)
-}
 
 fn status(endpoint: &str) -> Vec<Value> {
     let (ok, text) = host(&["status", "--fleet", "trio", "--connect", endpoint, "--json"]);

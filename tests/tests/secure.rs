@@ -6,7 +6,7 @@
 
 use mprd_common::messages::{Command, CycleCommand, RobotState, XiWindow};
 use mprd_node::wire;
-use mprd_tests::{example, port, python_with_zenoh, run, Node};
+use mprd_tests::{example, host, port, python_with_zenoh, run, Node};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -14,12 +14,6 @@ use std::time::{Duration, Instant};
 
 /// The fleets of these tests share two cores: one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn mprd_host(args: &[&str]) -> (bool, String) {
-    let out = run("mprd-host", args);
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    (out.status.success(), text)
-}
 
 /// A PKI for fleet `trio` in a fresh temporary directory: the CA, the three robots and operator
 /// alice; and beside it a second CA (same fleet name) with its own operator mallory.
@@ -32,10 +26,10 @@ fn make_pki(name: &str) -> (PathBuf, PathBuf) {
         (&other, &[("mallory", "host")][..]),
     ] {
         let d = d.display().to_string();
-        let (ok, text) = mprd_host(&["pki", "init", &d, "--fleet", "trio"]);
+        let (ok, text) = host(&["pki", "init", &d, "--fleet", "trio"]);
         assert!(ok, "{text}");
         for (holder, role) in holders {
-            let (ok, text) = mprd_host(&["pki", "issue", &d, holder, "--role", role]);
+            let (ok, text) = host(&["pki", "issue", &d, holder, "--role", role]);
             assert!(ok, "{text}");
         }
     }
@@ -102,7 +96,7 @@ impl Fleet {
         let mut all: Vec<&str> = args.to_vec();
         all.extend(["--fleet", "trio", "--connect", &self.endpoint]);
         all.extend(self.operator.iter().map(String::as_str));
-        mprd_host(&all)
+        host(&all)
     }
 
     fn try_statuses(&self) -> (bool, Vec<Value>) {

@@ -501,8 +501,9 @@ impl CycleThread {
             // What the machine held of any CPU during this cycle and the previous one may have
             // delayed this wake (one CPU after the other; the previous cycle's step waited on
             // drives that ran on a held CPU): all of it explains lateness.
-            let explained_us = held.total_us.max(held_us) + held_before_us;
-            held_before_us = held.total_us.max(held_us);
+            let held_now_us = held.total_us.max(held_us);
+            let explained_us = held_now_us + held_before_us;
+            held_before_us = held_now_us;
             c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(woke_late_us.saturating_sub(explained_us));
             if held_us > cycle.as_micros() as u64 {
                 c.stalls += 1;
