@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 /// A node's role.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
     /// Leads the formation.
@@ -16,6 +17,7 @@ pub enum Role {
 
 /// The command state machine of every node (SPEC §2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum NodeState {
     /// Started, no settings.
@@ -51,6 +53,7 @@ impl NodeState {
 
 /// One piece of a formation trajectory: ξ_m (at p0,m in Σ_R,m) held for `cycles` cycles.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Segment {
     /// ξ_m (ẋ, ẏ, θ̇).
     pub xi: [f64; 3],
@@ -61,6 +64,7 @@ pub struct Segment {
 /// A planned path for the formation centre p0,m (SPEC §7): the master samples it every cycle
 /// and tracks it with the chosen law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct PlanSettings {
     /// Start pose [x m, y m, heading rad] of the path in Σ_I.
     pub start: [f64; 3],
@@ -106,6 +110,7 @@ pub const MAX_DRIVE_CYCLES: u64 = 1_000_000_000;
 /// Where a drive's ξ_m come from: exactly one source, so that contradictory settings cannot be
 /// represented.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum CommandSource {
     /// Constant-ξ_m segments, one after the other.
     Segments(Vec<Segment>),
@@ -117,6 +122,7 @@ pub enum CommandSource {
 
 /// The drive settings (SPEC §2 "save settings").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Settings {
     /// Cycle time T_d (µs): a multiple of 400 µs, at most 102 400 µs.
     pub cycle_us: u32,
@@ -165,6 +171,7 @@ fn refuse(field: &'static str, reason: impl Into<String>) -> SettingsError {
 
 /// Limits of a teleoperated drive (SPEC §7 "gamepad" mode).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct TeleopSettings {
     /// Largest |ẋ|, |ẏ| (m/s) and |θ̇| (rad/s) of ξ_m.
     pub max: [f64; 3],
@@ -178,6 +185,7 @@ pub struct TeleopSettings {
 /// master turns the newest into ξ_m of a cycle `lookahead` cycles ahead, so every robot executes
 /// it at the same master time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct TeleopCommand {
     /// The operator session (random per `mprd-host teleop` run): sequence numbers count within it.
     pub session: u64,
@@ -337,6 +345,7 @@ impl Settings {
 /// size of the settings variant costs nothing worth a box.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum Command {
     /// Save settings; for a slave, with its pose [x, y, θ] in Σ_R,m.
     Settings {
@@ -382,6 +391,7 @@ impl Command {
 
 /// Motion spaces as bases (for the init reply).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct SpacesMessage {
     /// Basis of Z_i (own frame).
     pub z: Vec<[f64; 3]>,
@@ -391,6 +401,7 @@ pub struct SpacesMessage {
 
 /// Why a node refused a command, or could not carry it out.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum Refusal {
     /// The command does not fit the node's state.
     WrongState {
@@ -449,6 +460,7 @@ impl std::fmt::Display for Refusal {
 
 /// What became of a command.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum Outcome {
     /// Carried out; what happened, for people.
     Done(String),
@@ -458,6 +470,7 @@ pub enum Outcome {
 
 /// A node's answer to a command.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Reply {
     /// Robot name.
     pub robot: String,
@@ -503,6 +516,7 @@ impl Reply {
 
 /// ξ_m for one cycle, published by the master `lookahead` cycles ahead (in an [`XiWindow`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct CycleCommand {
     /// Cycle number counted from align (drive cycles follow the align cycles).
     pub k: u64,
@@ -523,6 +537,7 @@ pub struct CycleCommand {
 /// `lookahead` times: a lost or late message costs a slave nothing as long as one of the
 /// following ones arrives before the cycle runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct XiWindow {
     /// The commands, by increasing cycle.
     pub commands: Vec<CycleCommand>,
@@ -530,6 +545,7 @@ pub struct XiWindow {
 
 /// One wheel's set and actual values in a cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct WheelSample {
     /// Wheel id.
     pub id: u32,
@@ -548,6 +564,7 @@ pub struct WheelSample {
 
 /// What a robot did in one cycle, published every cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct RobotState {
     /// Robot name.
     pub robot: String,
@@ -567,8 +584,72 @@ pub struct RobotState {
     pub rows_behind: u64,
 }
 
+/// A slave's clock ping to the master (`mprd/<fleet>/time/ping/<robot>`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct ClockPing {
+    /// The slave's clock (µs) when the ping left: t1 of the exchange.
+    pub t1_us: f64,
+}
+
+/// The master's answer to a [`ClockPing`] (`mprd/<fleet>/time/pong/<robot>`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct ClockPong {
+    /// The ping's t1 (slave clock, µs), echoed.
+    pub t1_us: f64,
+    /// Master clock (µs) when the ping arrived.
+    pub t2_us: f64,
+    /// Master clock (µs) when the pong left.
+    pub t3_us: f64,
+}
+
+/// A slave's estimate of the master clock, published once a second on
+/// `mprd/<fleet>/clock/<robot>` for tools.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct ClockReport {
+    /// Estimated offset master − local (µs).
+    pub offset_us: f64,
+    /// Its uncertainty (µs).
+    pub uncertainty_us: f64,
+    /// Estimated drift of the local clock against the master's (ppm).
+    pub drift_ppm: f64,
+}
+
+/// The formation's fused odometry of one cycle, published by the master on
+/// `mprd/<fleet>/odom` as each cycle closes (every robot reported, or ten cycles later).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct FormationOdometry {
+    /// Cycle number (counted from align).
+    pub k: u64,
+    /// Master time (µs) of the cycle.
+    pub t_us: u64,
+    /// Whether the cycle belongs to the align sequence.
+    pub align: bool,
+    /// Pose of p0,m [x m, y m, θ rad] in the odometry frame (Σ_I of the drive's start).
+    pub pose: [f64; 3],
+    /// Twist of p0,m [ẋ m/s, ẏ m/s, θ̇ rad/s] in Σ_R,m, fused from every robot's wheels.
+    pub twist: [f64; 3],
+    /// Every robot's pose [x m, y m, θ rad] in Σ_R,m (fleet order), for transforms.
+    pub robots: Vec<(String, [f64; 3])>,
+}
+
+/// The planned path of p0,m under the current settings, sampled every cycle (master's
+/// queryable `mprd/<fleet>/plan`; empty when the settings have no path).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct PlannedPath {
+    /// Cycle time (µs) of the samples.
+    pub cycle_us: u32,
+    /// Planned poses [x m, y m, θ rad] of p0,m in Σ_I, one per drive cycle.
+    pub poses: Vec<[f64; 3]>,
+}
+
 /// The status a node serves as JSON on its status queryable.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Status {
     /// Robot name.
     pub robot: String,
@@ -581,9 +662,12 @@ pub struct Status {
     pub role: Role,
     /// State.
     pub state: NodeState,
-    /// Estimated offset master − local (µs); 0 on the master.
+    /// Estimated offset master − local (µs); 0 on the master; NaN (`null` in JSON) before the
+    /// first estimate.
+    #[cfg_attr(feature = "schema", schemars(with = "Option<f64>"))]
     pub clock_offset_us: f64,
-    /// Its uncertainty (µs).
+    /// Its uncertainty (µs); infinite (`null` in JSON) before the first estimate.
+    #[cfg_attr(feature = "schema", schemars(with = "Option<f64>"))]
     pub clock_uncertainty_us: f64,
     /// Cycles executed.
     pub cycles: u64,
@@ -627,6 +711,7 @@ pub struct Status {
 
 /// One cycle of the recorded drive data (SPEC §10).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct CycleRecord {
     /// Cycle number.
     pub k: u64,
@@ -640,10 +725,14 @@ pub struct CycleRecord {
     pub robots: Vec<RobotState>,
     /// Odometry pose of the formation (x m, y m, θ rad) in the start frame.
     pub pose: [f64; 3],
+    /// Fused odometry twist of p0,m [ẋ m/s, ẏ m/s, θ̇ rad/s] in Σ_R,m from every robot's
+    /// wheels (zero while the wheels only steer).
+    pub twist: [f64; 3],
 }
 
 /// The recorded drive data.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct DriveData {
     /// Cycle time (µs).
     pub cycle_us: u32,

@@ -26,6 +26,7 @@ use toml::Spanned;
 
 /// One piece of path geometry, from the end of the previous one.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum Piece {
     /// Straight, `length` m.
     Line {
@@ -75,6 +76,7 @@ impl Piece {
 
 /// How the formation's orientation θ follows the path (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum DriveMode {
     /// θ constant.
     FixedTheta(f64),

@@ -17,6 +17,7 @@ use crate::twist::{wrap_angle, Pose2, Twist};
 
 /// Which law turns the plan into commands.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum TrackingMethod {
     /// θ from odometry, open loop (the predecessor's method).
     Predecessor,

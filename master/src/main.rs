@@ -52,6 +52,7 @@ async fn run(cli: Cli) -> Result<()> {
         fleet_def: Some(fleet),
         impairment,
         rt_priority: args.rt_priority,
+        json_mirror: args.json_mirror,
     };
     eprintln!("mprd-master: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

@@ -249,6 +249,7 @@ impl ZenohCells {
         let publisher = self
             .session
             .declare_publisher(keys::cell_link(&self.fleet, me, n))
+            .encoding(crate::wire::encoding::<CellMessage>())
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
             .map_err(err)?;

@@ -50,6 +50,10 @@ pub struct NodeArgs {
     /// Allow plain TCP endpoints beyond loopback (unauthenticated: only on a network you trust).
     #[arg(long)]
     pub allow_plain_tcp: bool,
+    /// Also publish every topic as JSON (`application/json`) under `mprd/<fleet>/json/<suffix>`
+    /// (e.g. `mprd/trio/json/xi`), for Zenoh tools and zenohd's REST plugin.
+    #[arg(long)]
+    pub json_mirror: bool,
     /// Only check the arguments and the definitions, then exit.
     #[arg(long)]
     pub check: bool,

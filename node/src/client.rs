@@ -27,6 +27,7 @@ pub async fn ask_within(
     let replies = session
         .get(key)
         .payload(bytes)
+        .encoding(wire::encoding::<Command>())
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
         .timeout(timeout)

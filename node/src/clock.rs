@@ -4,9 +4,11 @@
 
 use crate::impair::Channel;
 use crate::keys;
+use crate::mirror::JsonMirror;
 use crate::wire;
 use arc_swap::ArcSwapOption;
 use mprd_common::clock::{ClockEstimate, ClockEstimator, ClockFit, ClockModel, Exchange};
+use mprd_common::messages::{ClockPing, ClockPong, ClockReport};
 use mprd_drive::client::TimeBase;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -162,16 +164,19 @@ pub async fn serve_time(
     robots: &[String],
     clock: NodeClock,
     channel: Channel,
+    json_mirror: bool,
 ) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
     let mut publishers = std::collections::BTreeMap::new();
     for robot in robots {
+        let key = keys::time_pong(fleet, robot);
         let p = session
-            .declare_publisher(keys::time_pong(fleet, robot))
+            .declare_publisher(key.clone())
+            .encoding(wire::encoding::<ClockPong>())
             .express(true)
             .priority(zenoh::qos::Priority::RealTime)
             .congestion_control(zenoh::qos::CongestionControl::Drop)
             .await?;
-        publishers.insert(robot.clone(), p);
+        publishers.insert(robot.clone(), (p, JsonMirror::declare(session, &key, json_mirror)));
     }
     let publishers = Arc::new(publishers);
     let channel = Arc::new(channel);
@@ -184,20 +189,38 @@ pub async fn serve_time(
         .await
 }
 
+/// The pong publisher of one robot and its JSON mirror.
+type PongPublisher = (zenoh::pubsub::Publisher<'static>, JsonMirror<ClockPong>);
+
 /// The master's side of one exchange: t2 on arrival, t3 when the pong leaves.
 fn answer_ping(
     clock: &NodeClock,
-    publishers: &std::collections::BTreeMap<String, zenoh::pubsub::Publisher<'static>>,
+    publishers: &std::collections::BTreeMap<String, PongPublisher>,
     sample: &zenoh::sample::Sample,
 ) {
     let t2 = clock.local_now();
     let key = sample.key_expr().as_str();
-    let Some(p) = publishers.get(keys::last_chunk(key)) else { return };
-    let Ok(t1) = wire::decode::<f64>(&sample.payload().to_bytes(), key) else { return };
+    let Some((p, mirror)) = publishers.get(keys::last_chunk(key)) else { return };
+    let Ok(ping) = wire::decode::<ClockPing>(&sample.payload().to_bytes(), key) else { return };
     let t3 = clock.local_now();
-    if let Ok(bytes) = wire::encode(&(t1, t2, t3)) {
+    let pong = ClockPong { t1_us: ping.t1_us, t2_us: t2, t3_us: t3 };
+    if let Ok(bytes) = wire::encode(&pong) {
         let _ = zenoh::Wait::wait(p.put(bytes));
+        mirror.put(&pong);
     }
+}
+
+/// Who follows the master's clock, and how.
+#[derive(Debug, Clone)]
+pub struct Follower {
+    /// Fleet name.
+    pub fleet: String,
+    /// The following robot.
+    pub robot: String,
+    /// Time between exchanges once the first burst is done.
+    pub period: Duration,
+    /// Also publish pings and estimates as JSON (`--json-mirror`).
+    pub json_mirror: bool,
 }
 
 /// Keeps the clock fit fed: a burst of exchanges at start, then one every `period`. This task
@@ -205,13 +228,12 @@ fn answer_ping(
 /// the estimate on `mprd/<fleet>/clock/<robot>` for tools.
 pub async fn follow_master(
     session: zenoh::Session,
-    fleet: String,
-    robot: String,
+    follower: Follower,
     clock: NodeClock,
     fit: SharedClockFit,
-    period: Duration,
     channel: Channel,
 ) {
+    let Follower { fleet, robot, period, json_mirror } = follower;
     let (tx, mut rx) = tokio::sync::mpsc::channel::<(f64, f64, f64, f64)>(16);
     let _pongs = session
         .declare_subscriber(keys::time_pong(&fleet, &robot))
@@ -219,21 +241,28 @@ pub async fn follow_master(
             let tx = tx.clone();
             channel.deliver(move || {
                 let t4 = clock.local_now();
-                if let Ok((t1, t2, t3)) =
-                    wire::decode::<(f64, f64, f64)>(&sample.payload().to_bytes(), sample.key_expr().as_str())
-                {
-                    let _ = tx.try_send((t1, t2, t3, t4));
+                if let Ok(p) = wire::decode::<ClockPong>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
+                    let _ = tx.try_send((p.t1_us, p.t2_us, p.t3_us, t4));
                 }
             });
         })
         .await;
-    let Ok(ping) = session.declare_publisher(keys::time_ping(&fleet, &robot)).express(true).await else { return };
-    // The estimate for tools, once a second: (offset µs, uncertainty µs, drift ppm).
+    let ping_key = keys::time_ping(&fleet, &robot);
+    let Ok(ping) =
+        session.declare_publisher(ping_key.clone()).encoding(wire::encoding::<ClockPing>()).express(true).await
+    else {
+        return;
+    };
+    let ping_mirror = JsonMirror::<ClockPing>::declare(&session, &ping_key, json_mirror);
+    // The estimate for tools, once a second.
+    let report_key = keys::clock(&fleet, &robot);
     let report = session
-        .declare_publisher(keys::clock(&fleet, &robot))
+        .declare_publisher(report_key.clone())
+        .encoding(wire::encoding::<ClockReport>())
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .await
         .ok();
+    let report_mirror = JsonMirror::<ClockReport>::declare(&session, &report_key, json_mirror);
     let mut reported_at = tokio::time::Instant::now();
     let mut estimator = ClockEstimator::new(64);
     let mut n = 0u32;
@@ -241,14 +270,18 @@ pub async fn follow_master(
         if reported_at.elapsed() >= Duration::from_secs(1) {
             reported_at = tokio::time::Instant::now();
             if let (Some(p), Some(e)) = (&report, estimator.estimate(clock.local_now())) {
-                if let Ok(bytes) = wire::encode(&(e.offset_us, e.uncertainty_us, e.drift_ppm)) {
+                let r =
+                    ClockReport { offset_us: e.offset_us, uncertainty_us: e.uncertainty_us, drift_ppm: e.drift_ppm };
+                if let Ok(bytes) = wire::encode(&r) {
                     let _ = p.put(bytes).await;
+                    report_mirror.put(&r);
                 }
             }
         }
         let t1 = clock.local_now();
-        if let Ok(bytes) = wire::encode(&t1) {
+        if let Ok(bytes) = wire::encode(&ClockPing { t1_us: t1 }) {
             let _ = ping.put(bytes).await;
+            ping_mirror.put(&ClockPing { t1_us: t1 });
         }
         let deadline = tokio::time::Instant::now() + Duration::from_millis(500);
         while let Ok(Some((a, t2, t3, t4))) = tokio::time::timeout_at(deadline, rx.recv()).await {

@@ -87,3 +87,20 @@ pub fn last_chunk(key: &str) -> &str {
 pub fn teleop(fleet: &str) -> String {
     format!("mprd/{fleet}/teleop")
 }
+
+/// The fused odometry of the formation, every cycle (master): `mprd/<fleet>/odom`.
+pub fn odom(fleet: &str) -> String {
+    format!("mprd/{fleet}/odom")
+}
+
+/// The planned path of the current settings (master, queryable): `mprd/<fleet>/plan`.
+pub fn plan(fleet: &str) -> String {
+    format!("mprd/{fleet}/plan")
+}
+
+/// The JSON mirror of a key `mprd/<fleet>/<suffix>`: `mprd/<fleet>/json/<suffix>`.
+pub fn json_mirror(key: &str) -> Option<String> {
+    let rest = key.strip_prefix("mprd/")?;
+    let (fleet, suffix) = rest.split_once('/')?;
+    (!fleet.is_empty() && !suffix.is_empty()).then(|| format!("mprd/{fleet}/json/{suffix}"))
+}

@@ -11,6 +11,7 @@ pub mod clock;
 pub mod files;
 pub mod impair;
 pub mod keys;
+pub mod mirror;
 pub mod quiet;
 pub mod realtime;
 pub mod robot;

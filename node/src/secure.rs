@@ -278,7 +278,12 @@ pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String]) -
                 id: "host queries".into(),
                 subjects: vec![host.clone()],
                 messages: &["query"],
-                keys: vec![keys::master_command(fleet), keys::all_statuses(fleet), keys::data(fleet)],
+                keys: vec![
+                    keys::master_command(fleet),
+                    keys::all_statuses(fleet),
+                    keys::data(fleet),
+                    keys::plan(fleet),
+                ],
                 flow: "ingress",
             });
             grants.push(Grant {
@@ -295,7 +300,13 @@ pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String]) -
                     id: format!("slave {r} publishes"),
                     subjects: vec![cn.clone()],
                     messages: &["put"],
-                    keys: vec![keys::state(fleet, r), keys::time_ping(fleet, r), keys::clock(fleet, r)],
+                    // Its topics and their JSON mirrors (`--json-mirror`), which the master
+                    // routes to the operators' tools.
+                    keys: [keys::state(fleet, r), keys::time_ping(fleet, r), keys::clock(fleet, r)]
+                        .into_iter()
+                        .flat_map(|key| [keys::json_mirror(&key), Some(key)])
+                        .flatten()
+                        .collect(),
                     flow: "ingress",
                 });
                 grants.push(Grant {

@@ -107,7 +107,7 @@ pub fn secured_config(
 ) -> Result<zenoh::Config, SessionError> {
     let mut config = match file {
         Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| SessionError::Config { path: path.display().to_string(), reason: e.to_string() })?,
+            .map_err(|e| SessionError::Config { path: path.display().to_string(), reason: sentence(&e.to_string()) })?,
         None => {
             let mut c = zenoh::Config::default();
             set(&mut c, "scouting/multicast/enabled", "false")?;
@@ -136,6 +136,11 @@ pub fn secured_config(
     let refuse =
         |e: &str, reason: String| SessionError::Option { key: "endpoint".into(), value: e.to_string(), reason };
     for e in &all {
+        check_endpoint(e).map_err(|reason| SessionError::Option {
+            key: "endpoint".into(),
+            value: e.clone(),
+            reason,
+        })?;
         let protocol = secure::protocol(e);
         if security.credentials.is_some() && protocol != secure::PROTOCOL {
             return Err(refuse(
@@ -185,7 +190,7 @@ fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), Session
     config.insert_json5(key, value).map_err(|e| SessionError::Option {
         key: key.to_string(),
         value: value.to_string(),
-        reason: e.to_string(),
+        reason: sentence(&e.to_string()),
     })
 }
 
@@ -201,7 +206,55 @@ pub async fn open_secured(
     security: &Security,
 ) -> Result<zenoh::Session, SessionError> {
     let config = secured_config(file, endpoints, security)?;
-    zenoh::open(config).await.map_err(|e| SessionError::Open(e.to_string()))
+    zenoh::open(config).await.map_err(|e| SessionError::Open(sentence(&e.to_string())))
+}
+
+/// Zenoh's error text as one sentence for people: without the source location Zenoh appends
+/// (" at …/src/lib.rs:1484."), and with a JSON5 parser's `Message { msg, location }` as
+/// "line L, column C: msg".
+pub fn sentence(text: &str) -> String {
+    let mut t = text.trim().to_string();
+    if let Some(at) = t.rfind(" at ") {
+        if t[at..].contains(".rs:") {
+            t.truncate(at);
+        }
+    }
+    if let (Some(m), Some(rest)) = (t.find("msg: \""), t.find("\", location")) {
+        let msg = &t[m + 6..rest];
+        let place = match (t.find("line: "), t.find("column: ")) {
+            (Some(l), Some(c)) => {
+                let num = |from: usize| t[from..].chars().take_while(|c| c.is_ascii_digit()).collect::<String>();
+                format!("line {}, column {}: ", num(l + 6), num(c + 8))
+            }
+            _ => String::new(),
+        };
+        let before = t[..t.find("Message {").unwrap_or(0)].trim_end_matches([' ', ':']).replace("JSON error", "");
+        let lead = if before.trim().is_empty() { String::new() } else { format!("{}: ", before.trim()) };
+        t = format!("{lead}{place}{}", msg.replace("\\\"", "\"").replace("\\n", " "));
+    }
+    t.trim_end_matches('.').to_string()
+}
+
+/// The transports this build of mprd speaks.
+pub const PROTOCOLS: &[&str] = &["tcp", "quic"];
+
+/// Checks that `endpoint` is `<protocol>/<host>:<port>` with a protocol of [`PROTOCOLS`].
+pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
+    let address = endpoint.split(['?', '#']).next().unwrap_or(endpoint);
+    let Some((protocol, rest)) = address.split_once('/') else {
+        return Err(format!("'{endpoint}' is not an endpoint: write PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447"));
+    };
+    if !PROTOCOLS.contains(&protocol) {
+        return Err(format!(
+            "'{endpoint}': this build speaks {} (not '{protocol}'), e.g. tcp/127.0.0.1:7447",
+            PROTOCOLS.join(" and ")
+        ));
+    }
+    let port = rest.rsplit_once(':').map(|(_, p)| p);
+    match port.map(|p| p.parse::<u16>()) {
+        Some(Ok(_)) => Ok(()),
+        _ => Err(format!("'{endpoint}': no valid port (HOST:PORT, port 0 to 65535)")),
+    }
 }
 
 /// [`subscribe`] through a simulated network: every decoded message reaches `handler` after the
@@ -278,4 +331,33 @@ where
             }
         })
         .await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zenoh_errors_read_as_sentences() {
+        let raw = "JSON error: Message { msg: \"unknown field `bogus`, expected one of `id`\", location: Some(Location { line: 1, column: 59 }) } at /root/.cargo/registry/src/zenoh-config-1.10.2/src/lib.rs:1484.";
+        assert_eq!(sentence(raw), "line 1, column 59: unknown field `bogus`, expected one of `id`");
+        assert_eq!(
+            sentence("Unicast not supported for foo protocol at /x/zenoh-link-1.10.2/src/lib.rs:183."),
+            "Unicast not supported for foo protocol"
+        );
+        assert_eq!(sentence("Address already in use (os error 98)"), "Address already in use (os error 98)");
+    }
+
+    #[test]
+    fn endpoints_are_checked_before_zenoh_sees_them() {
+        assert!(check_endpoint("tcp/127.0.0.1:7447").is_ok());
+        assert!(check_endpoint("quic/[::1]:7447").is_ok());
+        assert!(check_endpoint("tcp/robot.local:7447?iface=eth0").is_ok());
+        assert!(check_endpoint("foo/bar:1").unwrap_err().contains("not 'foo'"));
+        assert!(check_endpoint("tcp/127.0.0.1:70000").unwrap_err().contains("port"));
+        assert!(check_endpoint("tcp/nonsense").unwrap_err().contains("port"));
+        assert!(check_endpoint("127.0.0.1:7447").unwrap_err().contains("PROTOCOL/HOST:PORT"));
+        let e = config(None, &Endpoints { listen: vec![], connect: vec!["udp/1.2.3.4:1".into()] });
+        assert!(e.is_err_and(|e| e.to_string().contains("not 'udp'")));
+    }
 }

@@ -1,12 +1,63 @@
 //! The wire format: every payload is a 2-byte little-endian schema version followed by the
 //! postcard encoding of the message. A payload of another version, or one that does not decode,
 //! is an error that names the key it came on; receivers log it and drop the sample.
+//!
+//! Every sample names its encoding: postcard payloads are `application/octet-stream` with the
+//! schema `mprd.<Type>.v<version>` ([`encoding`]), JSON (status, the JSON mirror) is
+//! `application/json` with the schema `mprd.<Type>`. The JSON Schemas of every type are in
+//! `deploy/schemas/<Type>.json` (`mprd-host schemas`).
 
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// Schema version of all mprd messages on the wire.
-pub const SCHEMA_VERSION: u16 = 4;
+pub const SCHEMA_VERSION: u16 = 5;
+
+/// A message type on the wire, by the name its samples' encodings carry.
+pub trait Message: Serialize + DeserializeOwned {
+    /// The type's name, as in `deploy/schemas/<NAME>.json`.
+    const NAME: &'static str;
+}
+
+macro_rules! messages {
+    ($($t:ident),* $(,)?) => {
+        $(impl Message for mprd_common::messages::$t {
+            const NAME: &'static str = stringify!($t);
+        })*
+        /// The names of every message type in `mprd_common::messages` on the wire (and
+        /// `CellMessage` of the geometry protocol).
+        pub const MESSAGE_NAMES: &[&str] = &[$(stringify!($t)),*, "CellMessage"];
+    };
+}
+
+messages!(
+    Command,
+    Reply,
+    XiWindow,
+    RobotState,
+    TeleopCommand,
+    ClockPing,
+    ClockPong,
+    ClockReport,
+    FormationOdometry,
+    PlannedPath,
+    Status,
+    DriveData,
+);
+
+impl Message for mprd_common::geometry::agent::CellMessage {
+    const NAME: &'static str = "CellMessage";
+}
+
+/// The encoding of postcard samples of `T`: `application/octet-stream;mprd.<Type>.v<version>`.
+pub fn encoding<T: Message>() -> zenoh::bytes::Encoding {
+    zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(format!("mprd.{}.v{SCHEMA_VERSION}", T::NAME))
+}
+
+/// The encoding of JSON samples of `T`: `application/json;mprd.<Type>`.
+pub fn json_encoding<T: Message>() -> zenoh::bytes::Encoding {
+    zenoh::bytes::Encoding::APPLICATION_JSON.with_schema(format!("mprd.{}", T::NAME))
+}
 
 /// A payload that cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -65,6 +65,7 @@ async fn run(cli: Cli) -> Result<()> {
         fleet_def: None,
         impairment,
         rt_priority: args.rt_priority,
+        json_mirror: args.json_mirror,
     };
     eprintln!("mprd-slave: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

@@ -35,6 +35,7 @@ use std::f64::consts::FRAC_PI_2;
 
 /// What a cell says about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct CellInfo {
     /// Kind.
     pub kind: CellKind,
@@ -48,6 +49,7 @@ pub struct CellInfo {
 
 /// One cell as known by the sender, in the sender's frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Entry {
     /// Cell id.
     pub id: u32,
@@ -61,6 +63,7 @@ pub struct Entry {
 
 /// A wheel cell's model, sent towards the master.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct WheelReport {
     /// Cell id.
     pub id: u32,
@@ -86,6 +89,7 @@ pub struct WheelReport {
 
 /// What a message carries.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum Payload {
     /// Position entries.
     Positions(Vec<Entry>),
@@ -96,6 +100,7 @@ pub enum Payload {
 /// A message from one cell to a docked neighbour. On the network it travels in the node's wire
 /// format, whose one schema version covers every mprd payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct CellMessage {
     /// Generation of the computation.
     pub generation: u64,

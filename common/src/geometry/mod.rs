@@ -19,6 +19,7 @@ pub const CELL_PITCH: f64 = 0.26;
 
 /// A side of a hexagonal cell, a–f counter-clockwise, facing 30°, 90°, 150°, −150°, −90°, −30°.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum Side {
     /// Facing 30°.
     A,
@@ -88,6 +89,7 @@ pub fn relative_rotation(s: Side, t: Side) -> u8 {
 
 /// A lattice point a·u + b·v (u: side a direction, v: side b direction, both 0.26 m long).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Lattice {
     /// Coefficient of u.
     pub a: i32,

@@ -27,6 +27,7 @@ pub const DEFAULT_RADIUS: f64 = 0.05;
 
 /// Kind of a cell (SPEC §1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum CellKind {
     /// A wheel cell: one steered, driven wheel.
@@ -53,6 +54,7 @@ impl CellKind {
 
 /// Per-cell wheel parameters (wheel cells only; all optional).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct WheelParams {
     /// Wheel radius (m).
     pub radius: f64,

@@ -179,16 +179,20 @@ async fn ping_pong(a: &zenoh::Session, b: &zenoh::Session, count: usize) -> Vec<
 async fn clock_errors(master: &zenoh::Session, slave: &zenoh::Session) -> Vec<f64> {
     let mclock = NodeClock::new(0.0, 0.0);
     let _service =
-        serve_time(master, "bench", &["s".to_string()], mclock, Channel::new(Impairment::default(), 0)).await;
+        serve_time(master, "bench", &["s".to_string()], mclock, Channel::new(Impairment::default(), 0), false).await;
     let sclock = NodeClock::new(250.0, 80.0);
     let estimator: mprd_node::clock::SharedClockFit = Arc::default();
+    let follower = mprd_node::clock::Follower {
+        fleet: "bench".into(),
+        robot: "s".into(),
+        period: Duration::from_millis(100),
+        json_mirror: false,
+    };
     let task = tokio::spawn(follow_master(
         slave.clone(),
-        "bench".into(),
-        "s".into(),
+        follower,
         sclock,
         estimator.clone(),
-        Duration::from_millis(100),
         Channel::new(Impairment::default(), 0),
     ));
     tokio::time::sleep(Duration::from_secs(3)).await;

@@ -50,6 +50,7 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
         fleet_def: Some(fleet),
         impairment: Impairment::default(),
         rt_priority: 50,
+        json_mirror: false,
     };
     let master = tokio::spawn(runtime::run(node, cfg));
     let host =
@@ -104,7 +105,12 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
         })
         .await
         .map_err(|e| e.to_string())?;
-    let teleop = host.declare_publisher(keys::teleop(fleet_name)).express(true).await.map_err(|e| e.to_string())?;
+    let teleop = host
+        .declare_publisher(keys::teleop(fleet_name))
+        .encoding(wire::encoding::<TeleopCommand>())
+        .express(true)
+        .await
+        .map_err(|e| e.to_string())?;
     let session_id = 0x5eed;
     for i in 0..STEPS {
         let moving = i % 2 == 0;

@@ -7,6 +7,7 @@
 
 use super::cycle::{Counters, CycleEvent, CycleHandle, CycleRequest, Inbound};
 use super::machine;
+use super::outbox::{Encoded, Outbox, Publication, Topic};
 use super::planner::{align_limits, Planner};
 use super::recorder::Recorder;
 use super::watch::{FormationWatch, HaltReason};
@@ -17,7 +18,8 @@ use crate::wire;
 use mprd_common::fleet::Fleet;
 use mprd_common::formation::Formation;
 use mprd_common::messages::{
-    Command, NodeState, Outcome, Refusal, Reply, RobotState, Role, Settings, SpacesMessage, Status, WheelSample,
+    Command, DriveData, FormationOdometry, NodeState, Outcome, PlannedPath, Refusal, Reply, RobotState, Role, Settings,
+    SpacesMessage, Status, WheelSample,
 };
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
@@ -40,6 +42,8 @@ pub enum Event {
     StatusQuery(Query),
     /// The master's drive data query.
     DataQuery(Query),
+    /// The master's planned-path query.
+    PlanQuery(Query),
     /// Another robot's state of one cycle (master).
     RobotState(Box<RobotState>),
     /// A robot's liveliness token appeared or went away.
@@ -117,6 +121,9 @@ pub struct ActorConfig {
     pub drive_lag: fn(u32) -> usize,
     /// How the cycle thread is scheduled, for the status.
     pub realtime: String,
+    /// Where the master's fused odometry goes out (`mprd/<fleet>/odom`, through the publisher
+    /// thread).
+    pub outbox: Outbox,
 }
 
 /// The node's state, owned by [`NodeActor::run`].
@@ -145,6 +152,10 @@ pub struct NodeActor {
     faults: Vec<String>,
     stop_reason: Option<String>,
     recorder: Option<Recorder>,
+    /// Recorded cycles already published as odometry.
+    odometry_published: usize,
+    /// Every robot's pose in Σ_R,m (master), for the odometry messages.
+    robot_poses: Vec<(String, [f64; 3])>,
     watch: Option<FormationWatch>,
 }
 
@@ -159,6 +170,9 @@ impl NodeActor {
         events: mpsc::Sender<Event>,
     ) -> Self {
         let recorder = cfg.fleet_def.clone().map(Recorder::new);
+        let robot_poses = cfg.fleet_def.as_ref().map_or_else(Vec::new, |f| {
+            f.robots.iter().map(|r| (r.name.clone(), [r.pose.x, r.pose.y, r.pose.theta])).collect()
+        });
         NodeActor {
             cfg,
             session,
@@ -181,6 +195,8 @@ impl NodeActor {
             faults: Vec::new(),
             stop_reason: None,
             recorder,
+            odometry_published: 0,
+            robot_poses,
             watch: None,
         }
     }
@@ -210,7 +226,7 @@ impl NodeActor {
                 let json = serde_json::to_vec(&self.status()).unwrap_or_default();
                 let key = keys::status(&self.cfg.fleet, &self.cfg.robot);
                 tokio::spawn(async move {
-                    let _ = query.reply(key, json).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).await;
+                    let _ = query.reply(key, json).encoding(wire::json_encoding::<Status>()).await;
                 });
             }
             Event::DataQuery(query) => {
@@ -220,10 +236,22 @@ impl NodeActor {
                     Ok(bytes) => {
                         let key = keys::data(&self.cfg.fleet);
                         tokio::spawn(async move {
-                            let _ = query.reply(key, bytes).await;
+                            let _ = query.reply(key, bytes).encoding(wire::encoding::<DriveData>()).await;
                         });
                     }
                     Err(e) => tracing::error!("cannot encode the drive data: {e}"),
+                }
+            }
+            Event::PlanQuery(query) => {
+                let plan = self.planned_path();
+                match wire::encode(&plan) {
+                    Ok(bytes) => {
+                        let key = keys::plan(&self.cfg.fleet);
+                        tokio::spawn(async move {
+                            let _ = query.reply(key, bytes).encoding(wire::encoding::<PlannedPath>()).await;
+                        });
+                    }
+                    Err(e) => tracing::error!("cannot encode the planned path: {e}"),
                 }
             }
             Event::RobotState(s) => self.on_robot_state(*s),
@@ -247,6 +275,19 @@ impl NodeActor {
 
     fn done(&self, text: impl Into<String>) -> Reply {
         self.reply(Outcome::Done(text.into()))
+    }
+
+    /// The planned path of the current settings (empty without a path).
+    fn planned_path(&self) -> PlannedPath {
+        let Some(settings) = &self.settings else { return PlannedPath::default() };
+        let Some(plan) = settings.plan() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
+        let poses = match plan.path() {
+            Ok(path) => {
+                path.sample(settings.cycle_us as f64 * 1e-6, plan.mode).iter().map(|p| [p.x, p.y, p.theta]).collect()
+            }
+            Err(_) => Vec::new(),
+        };
+        PlannedPath { cycle_us: settings.cycle_us, poses }
     }
 
     /// The node's status now.
@@ -286,7 +327,7 @@ impl NodeActor {
             Ok(bytes) => {
                 let key = query.key_expr().clone();
                 tokio::spawn(async move {
-                    let _ = query.reply(key, bytes).await;
+                    let _ = query.reply(key, bytes).encoding(wire::encoding::<Reply>()).await;
                 });
             }
             Err(e) => tracing::error!("cannot encode a reply: {e}"),
@@ -458,6 +499,7 @@ impl NodeActor {
         let turn = if planner.as_ref().is_some_and(|p| p.turns()) { ", align turns the formation" } else { "" };
         if let (Some(r), Some(p)) = (self.recorder.as_mut(), planner.as_ref()) {
             r.reset(settings.cycle_us, p.initial());
+            self.odometry_published = 0;
         }
         if let Some(fleet) = &self.cfg.fleet_def {
             let slaves = fleet.robots.iter().skip(1).map(|r| r.name.clone()).collect();
@@ -609,10 +651,32 @@ impl NodeActor {
         }
     }
 
-    fn forward_odometry(&self, fused: Option<(u64, Pose2)>) {
+    /// Hands the newest fused pose to the cycle thread (the tracker's feedback) and publishes
+    /// every newly closed cycle's odometry on `mprd/<fleet>/odom`.
+    fn forward_odometry(&mut self, fused: Option<(u64, Pose2)>) {
         if let Some((k, pose)) = fused {
             let _ = self.cycle.inbox.try_send(Inbound::Odometry(k, pose));
         }
+        let Some(r) = self.recorder.as_ref() else { return };
+        let cycles = &r.data().cycles;
+        if self.odometry_published > cycles.len() {
+            self.odometry_published = 0;
+        }
+        for c in &cycles[self.odometry_published..] {
+            let odometry = FormationOdometry {
+                k: c.k,
+                t_us: c.t_us,
+                align: c.align,
+                pose: c.pose,
+                twist: c.twist,
+                robots: self.robot_poses.clone(),
+            };
+            match Encoded::encode(&odometry) {
+                Ok(payload) => self.cfg.outbox.send(Publication { topic: Topic::Odom, payload }),
+                Err(e) => tracing::warn!("cannot encode the odometry of cycle {}: {e}", c.k),
+            }
+        }
+        self.odometry_published = cycles.len();
     }
 
     fn on_robot_state(&mut self, s: RobotState) {

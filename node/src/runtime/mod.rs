@@ -59,6 +59,8 @@ pub struct NodeConfig {
     pub impairment: Impairment,
     /// `SCHED_FIFO` priority of the cycle thread (0: normal scheduling).
     pub rt_priority: i32,
+    /// Also publish every topic as JSON under `mprd/<fleet>/json/…` (`--json-mirror`).
+    pub json_mirror: bool,
 }
 
 /// Errors that end a node.
@@ -98,20 +100,30 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         fleet_def.as_ref().map(|f| f.robots.iter().map(|r| r.name.clone()).collect()).unwrap_or_default();
     let _time_service = match cfg.role {
         Role::Master => Some(
-            serve_time(&session, &fleet, &robots[1.min(robots.len())..], cfg.clock, Channel::new(cfg.impairment, 1))
-                .await
-                .map_err(zerr)?,
+            serve_time(
+                &session,
+                &fleet,
+                &robots[1.min(robots.len())..],
+                cfg.clock,
+                Channel::new(cfg.impairment, 1),
+                cfg.json_mirror,
+            )
+            .await
+            .map_err(zerr)?,
         ),
         Role::Slave => None,
     };
     let follower = match cfg.role {
         Role::Slave => Some(tokio::spawn(follow_master(
             session.clone(),
-            fleet.clone(),
-            robot.clone(),
+            crate::clock::Follower {
+                fleet: fleet.clone(),
+                robot: robot.clone(),
+                period: Duration::from_millis(100),
+                json_mirror: cfg.json_mirror,
+            },
             cfg.clock,
             fit,
-            Duration::from_millis(100),
             Channel::new(cfg.impairment, 2),
         ))),
         Role::Master => None,
@@ -128,8 +140,14 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         }
     };
     let (outbox, publications) = outbox::Outbox::new();
-    let xi_key = (cfg.role == Role::Master).then(|| keys::xi(&fleet));
-    let _publisher = outbox::spawn_publisher(session.clone(), xi_key, keys::state(&fleet, &robot), publications)
+    let master = cfg.role == Role::Master;
+    let publisher_keys = outbox::PublisherKeys {
+        xi: master.then(|| keys::xi(&fleet)),
+        state: keys::state(&fleet, &robot),
+        odom: master.then(|| keys::odom(&fleet)),
+        json_mirror: cfg.json_mirror,
+    };
+    let _publisher = outbox::spawn_publisher(session.clone(), publisher_keys, publications)
         .map_err(|e| NodeError::Config(format!("cannot start the publisher thread: {e}")))?;
     let (cycle_tx, cycle_rx) = mpsc::channel(EVENTS);
     let cycle = cycle::spawn(CycleConfig {
@@ -140,7 +158,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         master: cfg.role == Role::Master,
         rt_priority: cfg.rt_priority,
         stall,
-        outbox,
+        outbox: outbox.clone(),
         events: cycle_tx,
     })
     .map_err(|e| NodeError::Config(format!("cannot start the cycle thread: {e}")))?;
@@ -168,6 +186,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
             fleet_def: fleet_def.clone(),
             drive_lag: crate::robot::drive_lag_cycles,
             realtime,
+            outbox,
         },
         session.clone(),
         time,
@@ -255,6 +274,19 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
             session
                 .declare_queryable(keys::data(&fleet))
                 .callback(move |q| post(&tx, &warn, Event::DataQuery(q)))
+                .await
+                .map_err(zerr)?,
+        )
+    } else {
+        None
+    };
+    // The planned path (master).
+    let _plan = if cfg.role == Role::Master {
+        let (tx, warn) = (events_tx.clone(), full.clone());
+        Some(
+            session
+                .declare_queryable(keys::plan(&fleet))
+                .callback(move |q| post(&tx, &warn, Event::PlanQuery(q)))
                 .await
                 .map_err(zerr)?,
         )

@@ -3,6 +3,7 @@
 //! When the queue is full (the network or a peer is slow) the publication is dropped and
 //! counted; the cycle never waits for it.
 
+use crate::mirror::JsonMirror;
 use crate::quiet::RateLimited;
 use crate::wire;
 use mprd_common::messages::WheelSample;
@@ -94,6 +95,8 @@ pub enum Topic {
     Xi,
     /// `mprd/<fleet>/state/<robot>`.
     State,
+    /// `mprd/<fleet>/odom` (master; from the actor, not the cycle loop).
+    Odom,
 }
 
 /// One message for the publisher thread.
@@ -133,37 +136,70 @@ impl Outbox {
     }
 }
 
-/// Runs the publisher thread: declares the publishers (real-time priority, express, and
-/// congestion control `Drop`, so that a slow peer loses samples instead of holding the
-/// publisher) and puts every publication it receives until the queue closes.
+/// The keys the publisher thread publishes on, and whether it mirrors them as JSON.
+pub struct PublisherKeys {
+    /// `mprd/<fleet>/xi` (master only).
+    pub xi: Option<String>,
+    /// `mprd/<fleet>/state/<robot>`.
+    pub state: String,
+    /// `mprd/<fleet>/odom` (master only).
+    pub odom: Option<String>,
+    /// Also publish every sample as JSON under `mprd/<fleet>/json/…` (`--json-mirror`).
+    pub json_mirror: bool,
+}
+
+/// Publishes a postcard payload's JSON mirror (a no-op when the mirror is off).
+type MirrorEncoded = Box<dyn Fn(&[u8]) + Send>;
+
+/// One topic's publisher: the postcard one and its JSON mirror.
+struct Outlet {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    mirror: MirrorEncoded,
+}
+
+/// Runs the publisher thread: declares the publishers (each with its encoding; real-time
+/// priority, express, and congestion control `Drop`, so that a slow peer loses samples instead
+/// of holding the publisher) and puts every publication it receives until the queue closes.
 pub fn spawn_publisher(
     session: zenoh::Session,
-    xi_key: Option<String>,
-    state_key: String,
+    keys: PublisherKeys,
     rx: Receiver<Publication>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
+    use mprd_common::messages::{FormationOdometry, RobotState, XiWindow};
     use zenoh::qos::{CongestionControl, Priority};
     use zenoh::Wait;
+    fn declare<T: wire::Message + 'static>(
+        session: &zenoh::Session,
+        key: String,
+        priority: Priority,
+        json_mirror: bool,
+    ) -> Option<Outlet> {
+        let publisher = session
+            .declare_publisher(key.clone())
+            .encoding(wire::encoding::<T>())
+            .priority(priority)
+            .express(true)
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| tracing::error!("cannot declare publisher {key}: {e}"))
+            .ok()?;
+        let mirror = JsonMirror::<T>::declare(session, &key, json_mirror);
+        Some(Outlet { publisher, mirror: Box::new(move |bytes| mirror.put_encoded(bytes)) })
+    }
     std::thread::Builder::new().name("mprd-publisher".into()).spawn(move || {
-        let declare = |key: String, priority: Priority| {
-            session
-                .declare_publisher(key.clone())
-                .priority(priority)
-                .express(true)
-                .congestion_control(CongestionControl::Drop)
-                .wait()
-                .map_err(|e| tracing::error!("cannot declare publisher {key}: {e}"))
-                .ok()
-        };
-        let xi = xi_key.and_then(|k| declare(k, Priority::RealTime));
-        let state = declare(state_key, Priority::InteractiveHigh);
+        let m = keys.json_mirror;
+        let xi = keys.xi.and_then(|k| declare::<XiWindow>(&session, k, Priority::RealTime, m));
+        let state = declare::<RobotState>(&session, keys.state, Priority::InteractiveHigh, m);
+        let odom = keys.odom.and_then(|k| declare::<FormationOdometry>(&session, k, Priority::Data, m));
         while let Ok(p) = rx.recv() {
-            let publisher = match p.topic {
+            let outlet = match p.topic {
                 Topic::Xi => xi.as_ref(),
                 Topic::State => state.as_ref(),
+                Topic::Odom => odom.as_ref(),
             };
-            if let Some(publisher) = publisher {
-                let _ = publisher.put(p.payload.bytes()).wait();
+            if let Some(o) = outlet {
+                let _ = o.publisher.put(p.payload.bytes()).wait();
+                (o.mirror)(p.payload.bytes());
             }
         }
     })

@@ -105,9 +105,11 @@ impl Recorder {
                 break;
             }
             let Some((c, states)) = self.pending.remove(&k) else { break };
-            let twist = fused_twist(&self.fleet, &states);
+            let mut twist = fused_twist(&self.fleet, &states);
             if c.roll {
                 self.pose = self.pose.integrate(twist, self.dt);
+            } else {
+                twist = Twist::ZERO;
             }
             let pose = self.pose;
             let robots: Vec<RobotState> =
@@ -119,6 +121,7 @@ impl Recorder {
                 align: c.align,
                 robots,
                 pose: [pose.x, pose.y, pose.theta],
+                twist: [twist.vx, twist.vy, twist.omega],
             });
             newest_pose = Some((k, pose));
         }
