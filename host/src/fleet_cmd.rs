@@ -3,8 +3,8 @@
 
 use anyhow::{anyhow, bail, Result};
 use mprd_common::messages::{
-    Command, CommandSource, DriveData, PlanSettings, Reply, RobotState, Segment, Settings, Status, TeleopSettings,
-    XiWindow,
+    ClockPing, ClockPong, ClockReport, Command, CommandSource, DriveData, FormationOdometry, PlanSettings, Reply,
+    RobotState, Segment, Settings, Status, TeleopCommand, TeleopSettings, XiWindow,
 };
 use mprd_common::path::{DriveMode, Path as PlannedPath};
 use mprd_common::tracking::TrackingMethod;
@@ -45,13 +45,38 @@ impl FleetArgs {
         Ok(Security::from_flags(self.tls.as_deref(), self.allow_plain_tcp, &self.fleet, secure::Role::Host, None, &[])?)
     }
 
-    /// Opens the operator's session to the fleet.
+    /// Opens the operator's session to the fleet. With `--connect`, it fails, saying so, when
+    /// no Zenoh node answers at any of the endpoints within [`REACH_TIMEOUT`].
     pub async fn open(&self) -> Result<zenoh::Session> {
         keys::check_fleet(&self.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
         let endpoints = Endpoints { listen: vec![], connect: self.connect.clone() };
-        Ok(session::open_secured(self.zenoh_config.as_deref(), &endpoints, &self.security()?).await?)
+        let s = session::open_secured(self.zenoh_config.as_deref(), &endpoints, &self.security()?).await?;
+        if !self.connect.is_empty() {
+            let since = tokio::time::Instant::now();
+            loop {
+                let info = s.info();
+                if info.peers_zid().await.next().is_some() || info.routers_zid().await.next().is_some() {
+                    break;
+                }
+                if since.elapsed() > REACH_TIMEOUT {
+                    let _ = s.close().await;
+                    bail!(
+                        "cannot reach {}: no Zenoh node answered within {} s (is the master running and \
+                         listening there{}?)",
+                        self.connect.join(", "),
+                        REACH_TIMEOUT.as_secs(),
+                        if self.tls.is_some() { ", with a certificate of the same CA" } else { "" }
+                    );
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+        Ok(s)
     }
 }
+
+/// How long an operator's tool waits for a Zenoh node at its `--connect` endpoints.
+pub const REACH_TIMEOUT: Duration = Duration::from_secs(3);
 
 async fn open(args: &FleetArgs) -> Result<zenoh::Session> {
     args.open().await
@@ -339,9 +364,8 @@ pub async fn status(args: &FleetArgs, json: bool) -> Result<Vec<Status>> {
 pub async fn status_direct(args: &FleetArgs) -> Result<Vec<serde_json::Value>> {
     let s = open(args).await?;
     let replies = s
+        // Every node replies under its own key, so Zenoh's default consolidation keeps them all.
         .get(keys::all_statuses(&args.fleet))
-        // Every node replies under its own key: keep them all.
-        .consolidation(zenoh::query::ConsolidationMode::None)
         .timeout(Duration::from_secs(3))
         .await
         .map_err(|e| anyhow!("{e}"))?;
@@ -370,15 +394,24 @@ pub async fn data(args: &FleetArgs) -> Result<DriveData> {
     data
 }
 
-/// Decodes any mprd payload as JSON, by its key.
+/// Decodes any mprd payload as JSON, by its key (`mprd/<fleet>/<kind>/…`).
 fn to_json(key: &str, bytes: &[u8]) -> String {
+    fn json<T: wire::Message>(bytes: &[u8], key: &str) -> Result<String, wire::WireError> {
+        wire::decode::<T>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default())
+    }
     let parts: Vec<&str> = key.split('/').collect();
-    let kind = parts.get(2).copied().unwrap_or("");
-    let decoded = match kind {
-        "xi" => wire::decode::<XiWindow>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
-        "state" => wire::decode::<RobotState>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
-        "clock" => wire::decode::<(f64, f64, f64)>(bytes, key).map(|v| serde_json::to_string(&v).unwrap_or_default()),
-        "status" => Ok(String::from_utf8_lossy(bytes).into_owned()),
+    let decoded = match (parts.get(2).copied().unwrap_or(""), parts.get(3).copied()) {
+        ("xi", _) => json::<XiWindow>(bytes, key),
+        ("state", _) => json::<RobotState>(bytes, key),
+        ("odom", _) => json::<FormationOdometry>(bytes, key),
+        ("clock", _) => json::<ClockReport>(bytes, key),
+        ("time", Some("ping")) => json::<ClockPing>(bytes, key),
+        ("time", Some("pong")) => json::<ClockPong>(bytes, key),
+        ("teleop", _) => json::<TeleopCommand>(bytes, key),
+        ("status" | "json", _) => match serde_json::from_slice::<serde_json::Value>(bytes) {
+            Ok(v) => Ok(v.to_string()),
+            Err(e) => Err(wire::WireError::Decode { key: key.to_string(), reason: format!("not JSON: {e}") }),
+        },
         _ => Err(wire::WireError::Decode { key: key.to_string(), reason: "unknown mprd topic".into() }),
     };
     match decoded {
@@ -413,20 +446,64 @@ pub async fn echo(args: &FleetArgs, key: &str, count: Option<u64>, duration: Opt
     Ok(())
 }
 
-/// Prints the rate of samples on `key` once a second for `seconds`.
+/// The intervals between one key's samples in a window, and what `hz` prints of them.
+#[derive(Debug, Default, Clone)]
+pub struct Rate {
+    last: Option<tokio::time::Instant>,
+    intervals_s: Vec<f64>,
+    samples: u64,
+}
+
+impl Rate {
+    /// A sample arrived at `at`.
+    pub fn add(&mut self, at: tokio::time::Instant) {
+        if let Some(last) = self.last {
+            self.intervals_s.push(at.duration_since(last).as_secs_f64());
+        }
+        self.last = Some(at);
+        self.samples += 1;
+    }
+
+    /// "average rate: 100.0 Hz  min 9.8 ms  max 10.3 ms  std dev 0.12 ms  (500 samples)", like
+    /// `ros2 topic hz`; `None` before two samples.
+    pub fn line(&self) -> Option<String> {
+        let n = self.intervals_s.len();
+        if n == 0 {
+            return None;
+        }
+        let mean = self.intervals_s.iter().sum::<f64>() / n as f64;
+        let var = self.intervals_s.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n as f64;
+        let min = self.intervals_s.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = self.intervals_s.iter().copied().fold(0.0, f64::max);
+        Some(format!(
+            "average rate {:.1} Hz  min {:.2} ms  max {:.2} ms  jitter (std dev) {:.3} ms  ({} samples)",
+            1.0 / mean,
+            min * 1e3,
+            max * 1e3,
+            var.sqrt() * 1e3,
+            self.samples
+        ))
+    }
+}
+
+/// Prints, once a second for `seconds`, every key's rate over the samples so far: average, the
+/// shortest and longest interval, and the jitter (standard deviation of the intervals).
 pub async fn hz(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
     let s = open(args).await?;
     let sub = s.declare_subscriber(key.to_string()).await.map_err(|e| anyhow!("cannot subscribe to '{key}': {e}"))?;
     let start = tokio::time::Instant::now();
-    let mut total = 0u64;
+    let mut rates: std::collections::BTreeMap<String, Rate> = std::collections::BTreeMap::new();
     for second in 1..=seconds.max(1) {
         let end = start + Duration::from_secs(second);
-        let mut n = 0u64;
-        while let Ok(Ok(_)) = tokio::time::timeout_at(end, sub.recv_async()).await {
-            n += 1;
+        while let Ok(Ok(sample)) = tokio::time::timeout_at(end, sub.recv_async()).await {
+            rates.entry(sample.key_expr().as_str().to_string()).or_default().add(tokio::time::Instant::now());
         }
-        total += n;
-        outln!("{key}: {n} Hz (average {:.1} Hz over {second} s)", total as f64 / second as f64);
+        if rates.is_empty() {
+            outln!("{key}: no samples in {second} s");
+        }
+        for (k, r) in &rates {
+            outln!("{k}: {}", r.line().unwrap_or_else(|| format!("{} sample(s)", r.samples)));
+        }
     }
     let _ = s.close().await;
     Ok(())

@@ -327,17 +327,22 @@ fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out
     let tracks = report::tracks(data, &scenario.fleet, initial);
     let summary = report::summarize(&scenario.name, plan, &planned, data, &scenario.fleet, &tracks, figures);
     let title = format!("{} — tracking: {}", scenario.name, summary.tracking);
-    let files: [(&str, String); 5] = [
-        ("drive.csv", report::csv(data, &scenario.fleet, &tracks)),
-        ("path.svg", report::path_svg(&title, plan, &planned, &scenario.fleet, &tracks)),
-        ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, &scenario.fleet, &tracks)),
-        ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, &scenario.fleet, &tracks)),
+    let lag_s = mprd_node::robot::drive_lag_cycles(scenario.settings.lead_rows) as f64 * dt;
+    let fleet = &scenario.fleet;
+    let files: [(&str, String); 6] = [
+        ("drive.csv", report::csv(data, fleet, &tracks, &planned)),
+        ("path.svg", report::path_svg(&title, plan, &planned, fleet, &tracks)),
+        ("errors.svg", report::errors_svg(&format!("{title}: errors"), &planned, fleet, &tracks)),
+        ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, fleet, &tracks, lag_s)),
+        ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, fleet, &tracks, lag_s)),
         ("summary.json", serde_json::to_string_pretty(&summary)? + "\n"),
     ];
     for (name, text) in files {
         let p = out.join(name);
         std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
     }
+    let poses: Vec<[f64; 3]> = planned.iter().map(|p| [p.x, p.y, p.theta]).collect();
+    crate::ros::record::write_drive(&out.join("drive.mcap"), &scenario.fleet, data, &poses)?;
     Ok(summary)
 }
 
@@ -408,7 +413,8 @@ pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<S
     let summary = write_report(&scenario, &data, &figures, out)?;
     progress!("{}", report::table(&summary));
     progress!(
-        "  pictures: {0}/path.svg, {0}/steering.svg, {0}/speeds.svg; data: {0}/drive.csv, {0}/summary.json",
+        "  pictures: {0}/path.svg, {0}/errors.svg, {0}/steering.svg, {0}/speeds.svg; data: {0}/drive.csv, \
+         {0}/summary.json, {0}/drive.mcap (ROS 2 types: Foxglove, PlotJuggler, ros2 bag)",
         out.display()
     );
     outcome?;

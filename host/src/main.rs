@@ -10,7 +10,9 @@ mod geometry;
 mod launch;
 mod pki;
 mod report;
+mod ros;
 mod scenario;
+mod schemas;
 mod svg;
 mod teleop;
 mod text;
@@ -155,6 +157,21 @@ enum Command {
     Pki {
         #[command(subcommand)]
         action: PkiAction,
+    },
+    /// Record a running fleet live into an MCAP file in ROS 2 types (ξ_m, odometry, plan, every
+    /// robot's wheels, transforms), for Foxglove, PlotJuggler, `ros2 bag` and the mcap readers.
+    Record(ros::record::RecordArgs),
+    /// Be a ROS 2 node (rmw_zenoh's protocol, no ROS 2 needed): `<ns>/cmd_vel` drives the
+    /// formation as teleop input; `<ns>/odom` and `/tf` show where it is.
+    Ros2(ros::bridge::Ros2Args),
+    /// Write the JSON Schema of every message on the wire to DIR (`deploy/schemas`).
+    Schemas {
+        /// The directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Compare with DIR instead of writing; fail if any schema differs.
+        #[arg(long)]
+        check: bool,
     },
     /// Print the rate of an mprd topic once a second (like `ros2 topic hz`).
     Hz {
@@ -312,6 +329,9 @@ fn run(cli: Cli) -> Result<()> {
             block_on(launch::launch(&scenario, &out, tracking.as_deref())).map(|_| ())
         }
         Command::Teleop(args) => block_on(teleop::teleop(&args)),
+        Command::Record(args) => block_on(ros::record::record_live(&args)),
+        Command::Ros2(args) => block_on(ros::bridge::run(&args)),
+        Command::Schemas { out, check } => schemas::write(&out, check),
         Command::Pki { action } => pki(action),
         Command::Status { fleet, direct: true, .. } => block_on(fleet_cmd::status_direct(&fleet)).map(|_| ()),
         Command::Status { fleet, json, direct: false } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
@@ -384,6 +404,8 @@ fn run(cli: Cli) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Logs to stderr (`RUST_LOG`, default warnings), plain text unless stderr is a terminal.
+    let _log = mprd_node::cli::init_logging();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -27,8 +27,10 @@ pub struct Summary {
     pub scenario: String,
     /// Tracking law: `mprd` or `predecessor`.
     pub tracking: String,
-    /// Drive mode.
-    pub mode: String,
+    /// Drive mode, for programs.
+    pub mode: ModeSummary,
+    /// Drive mode, for people ("fixed θ = 0.000 rad").
+    pub mode_text: String,
     /// T_d (ms).
     pub cycle_ms: f64,
     /// Drive cycles recorded (after the start).
@@ -59,8 +61,8 @@ pub struct Summary {
     pub start_skew_max_us: Option<f64>,
     /// Largest error of a slave's estimate of master time seen during the drive (µs).
     pub clock_offset_error_max_us: Option<f64>,
-    /// Largest CAN bus load of any robot (busy fraction, ten-cycle windows).
-    pub bus_load_max: Option<f64>,
+    /// Largest CAN bus load of any robot (busy fraction 0…1, ten-cycle windows).
+    pub bus_load_max_fraction: Option<f64>,
     /// The longest time (ms) the operating system held a node's process during the drive: a
     /// drive with stalls longer than the drives' table lead (three cycles) measured the machine,
     /// not mprd.
@@ -78,6 +80,31 @@ pub struct Summary {
     pub faults: Vec<String>,
     /// Events the master recorded.
     pub events: Vec<String>,
+}
+
+/// The drive mode as `summary.json` gives it: `kind` is `fixed_theta`, `eye_catcher` or
+/// `tangent`, with the mode's parameters.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ModeSummary {
+    /// `fixed_theta`, `eye_catcher` or `tangent`.
+    pub kind: &'static str,
+    /// The fixed heading (rad, Σ_I), for `fixed_theta`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub theta_rad: Option<f64>,
+    /// The point looked at [x m, y m] in Σ_I, for `eye_catcher`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eye_m: Option<[f64; 2]>,
+}
+
+impl ModeSummary {
+    /// The summary of `mode`.
+    pub fn of(mode: DriveMode) -> Self {
+        match mode {
+            DriveMode::FixedTheta(t) => ModeSummary { kind: "fixed_theta", theta_rad: Some(t), eye_m: None },
+            DriveMode::EyeCatcher(x, y) => ModeSummary { kind: "eye_catcher", theta_rad: None, eye_m: Some([x, y]) },
+            DriveMode::Tangent => ModeSummary { kind: "tangent", theta_rad: None, eye_m: None },
+        }
+    }
 }
 
 /// Poses over time, from the recorded data.
@@ -151,6 +178,57 @@ fn nearest(path: &[Pose2], p: Pose2) -> (f64, f64) {
     best
 }
 
+/// The errors of every record (in [`Tracks`] order).
+#[derive(Debug, Clone, Default)]
+pub struct Errors {
+    /// Distance of p0,m from the planned path (m), the nearest point of the path.
+    pub cross_track_m: Vec<f64>,
+    /// Heading of p0,m against the plan's at that point (rad, signed).
+    pub heading_rad: Vec<f64>,
+    /// Largest distance of any robot from its place in the nominal formation, relative to the
+    /// first robot (m).
+    pub formation_m: Vec<f64>,
+}
+
+/// The errors of every record of `tracks` against the plan `planned` and the fleet's nominal
+/// figure.
+pub fn errors(planned: &[Pose2], fleet: &Fleet, tracks: &Tracks) -> Errors {
+    let mut out = Errors::default();
+    for (n, p) in tracks.formation.iter().enumerate() {
+        let (d, heading) = nearest(planned, *p);
+        out.cross_track_m.push(d);
+        out.heading_rad.push(wrap_angle(p.theta - heading));
+        let mut figure: f64 = 0.0;
+        if let Some(first) = fleet.robots.first() {
+            for (i, robot) in fleet.robots.iter().enumerate().skip(1) {
+                let nominal = first.pose.relative(robot.pose);
+                let rel = tracks.robots[0][n].relative(tracks.robots[i][n]);
+                figure = figure.max((rel.x - nominal.x).hypot(rel.y - nominal.y));
+            }
+        }
+        out.formation_m.push(figure);
+    }
+    out
+}
+
+/// The planned pose of each record: the plan's pose of that drive cycle (its first while
+/// aligning, its last after its end).
+pub fn planned_of_records(planned: &[Pose2], tracks: &Tracks) -> Vec<Pose2> {
+    let mut drive_cycle = 0usize;
+    let last = planned.len().saturating_sub(1);
+    tracks
+        .align
+        .iter()
+        .map(|&align| {
+            let p = planned.get(drive_cycle.min(last)).copied().unwrap_or(Pose2::IDENTITY);
+            if !align {
+                drive_cycle += 1;
+            }
+            p
+        })
+        .collect()
+}
+
 /// Run-time figures of the nodes, gathered while the drive ran.
 #[derive(Debug, Clone, Default)]
 pub struct RunFigures {
@@ -171,10 +249,10 @@ pub fn summarize(
     tracks: &Tracks,
     run: &RunFigures,
 ) -> Summary {
+    let e = errors(planned, fleet, tracks);
     let (mut sum_d, mut max_d, mut sum_h, mut max_h, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0usize);
-    for (p, _) in tracks.formation.iter().zip(&tracks.align).filter(|(_, a)| !**a) {
-        let (d, heading) = nearest(planned, *p);
-        let h = wrap_angle(p.theta - heading).abs();
+    for (i, _) in tracks.align.iter().enumerate().filter(|(_, a)| !**a) {
+        let (d, h) = (e.cross_track_m[i], e.heading_rad[i].abs());
         sum_d += d * d;
         sum_h += h * h;
         max_d = max_d.max(d);
@@ -182,16 +260,7 @@ pub fn summarize(
         n += 1;
     }
     let rms = |s: f64| if n > 0 { (s / n as f64).sqrt() } else { 0.0 };
-    let mut formation_max: f64 = 0.0;
-    if let Some(first) = fleet.robots.first() {
-        for (i, robot) in fleet.robots.iter().enumerate().skip(1) {
-            let nominal = first.pose.relative(robot.pose);
-            for (lead, other) in tracks.robots[0].iter().zip(&tracks.robots[i]) {
-                let rel = lead.relative(*other);
-                formation_max = formation_max.max((rel.x - nominal.x).hypot(rel.y - nominal.y));
-            }
-        }
-    }
+    let formation_max = e.formation_m.iter().copied().fold(0.0, f64::max);
     let end_error = match (tracks.formation.last(), planned.last()) {
         (Some(a), Some(b)) => (a.x - b.x).hypot(a.y - b.y),
         _ => f64::NAN,
@@ -208,7 +277,8 @@ pub fn summarize(
     Summary {
         scenario: scenario.to_string(),
         tracking,
-        mode: mode_name(plan.mode),
+        mode: ModeSummary::of(plan.mode),
+        mode_text: mode_name(plan.mode),
         cycle_ms: data.cycle_us as f64 / 1000.0,
         cycles: tracks.align.iter().filter(|a| !**a).count() as u64,
         align_cycles: tracks.align.iter().filter(|a| **a).count() as u64,
@@ -224,7 +294,7 @@ pub fn summarize(
         end_error_m: end_error,
         start_skew_max_us: skew,
         clock_offset_error_max_us: run.clock_errors_us.iter().map(|e| e.abs()).reduce(f64::max),
-        bus_load_max: loads.into_iter().reduce(f64::max),
+        bus_load_max_fraction: loads.into_iter().reduce(f64::max),
         process_stall_max_ms: run.statuses.iter().map(|s| s.stall_max_us).max().unwrap_or(0) as f64 / 1000.0,
         process_stalls: run.statuses.iter().map(|s| s.stalls).sum(),
         cycle_late_max_ms: run.statuses.iter().map(|s| s.cycle_late_max_us).max().unwrap_or(0) as f64 / 1000.0,
@@ -244,23 +314,27 @@ pub fn mode_name(mode: DriveMode) -> String {
     }
 }
 
-/// `drive.csv`: one row per cycle and wheel — time, phase, ξ_m, the pose of p0,m, the robot's own
-/// pose, and the wheel's set and actual steering angle (rad) and speed (rad/s).
-pub fn csv(data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
+/// `drive.csv`: one row per cycle and wheel — time, phase, ξ_m, the pose of p0,m, the planned
+/// pose of the cycle, the robot's own pose, and the wheel's set and actual steering angle (rad)
+/// and speed (rad/s).
+pub fn csv(data: &DriveData, fleet: &Fleet, tracks: &Tracks, planned: &[Pose2]) -> String {
     let mut out = String::from(
-        "k,t_s,phase,xi_x_mps,xi_y_mps,xi_theta_radps,x_m,y_m,theta_rad,robot,robot_x_m,robot_y_m,robot_theta_rad,\
+        "k,t_s,phase,xi_x_mps,xi_y_mps,xi_theta_radps,x_m,y_m,theta_rad,plan_x_m,plan_y_m,plan_theta_rad,\
+         robot,robot_x_m,robot_y_m,robot_theta_rad,\
          wheel,beta_set_rad,beta_actual_rad,omega_set_radps,omega_actual_radps,held\n",
     );
     let records = in_order(data);
+    let plan = planned_of_records(planned, tracks);
     for (n, r) in records.iter().enumerate() {
         let p = tracks.formation[n];
+        let q0 = plan[n];
         for (i, robot) in fleet.robots.iter().enumerate() {
             let Some(state) = r.robots.iter().find(|s| s.robot == robot.name) else { continue };
             let q = tracks.robots[i][n];
             for w in &state.wheels {
                 let _ = writeln!(
                     out,
-                    "{},{:.4},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.5},{:.5},{}",
+                    "{},{:.4},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.5},{:.5},{}",
                     r.k,
                     tracks.t[n],
                     if r.align { "align" } else { "drive" },
@@ -270,6 +344,9 @@ pub fn csv(data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
                     p.x,
                     p.y,
                     p.theta,
+                    q0.x,
+                    q0.y,
+                    q0.theta,
                     robot.name,
                     q.x,
                     q.y,
@@ -290,16 +367,14 @@ pub fn csv(data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
 /// `path.svg`: planned (dashed) and actual (solid) x–y paths of p0,m and of each robot.
 pub fn path_svg(title: &str, plan: &PlanSettings, planned: &[Pose2], fleet: &Fleet, tracks: &Tracks) -> String {
     let xy = |poses: &[Pose2]| poses.iter().map(|p| (p.x, p.y)).collect::<Vec<_>>();
-    let mut series = vec![
-        Series::new("p0,m planned", xy(planned), "black", true),
-        Series::new("p0,m actual", xy(&tracks.formation), "black", false),
-    ];
+    let mut series =
+        vec![Series::new("", xy(planned), "black", true), Series::new("p0,m", xy(&tracks.formation), "black", false)];
     if fleet.robots.len() > 1 {
         for (i, robot) in fleet.robots.iter().enumerate() {
             let colour = PALETTE[i % PALETTE.len()];
             let planned_robot: Vec<Pose2> = planned.iter().map(|p| p.compose(robot.pose)).collect();
-            series.push(Series::new(format!("{} planned", robot.name), xy(&planned_robot), colour, true));
-            series.push(Series::new(format!("{} actual", robot.name), xy(&tracks.robots[i]), colour, false));
+            series.push(Series::new("", xy(&planned_robot), colour, true));
+            series.push(Series::new(robot.name.clone(), xy(&tracks.robots[i]), colour, false));
         }
     }
     let mut markers = Vec::new();
@@ -314,7 +389,7 @@ pub fn path_svg(title: &str, plan: &PlanSettings, planned: &[Pose2], fleet: &Fle
 }
 
 /// One panel per wheel: set (dashed) and actual (solid) values over time.
-fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool) -> Vec<Panel> {
+fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool, lag_s: f64) -> Vec<Panel> {
     let records = in_order(data);
     let mut panels = Vec::new();
     for robot in &fleet.robots {
@@ -334,10 +409,16 @@ fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool
                 }
             }
             let colour = PALETTE[panels.len() % PALETTE.len()];
+            // What the actual value should follow: the set value, shifted by the drives' lag.
+            let delayed: Vec<(f64, f64)> = set.iter().map(|&(t, v)| (t + lag_s, v)).collect();
             panels.push(Panel {
                 title: format!("robot {} · wheel {}", robot.name, wheel.id),
                 y_label: if steering { "β [°]".into() } else { "ω [rad/s]".into() },
-                series: vec![Series::new("set", set, "#555", true), Series::new("actual", actual, colour, false)],
+                series: vec![
+                    Series::new("set", set, "#999", true),
+                    Series::new(format!("set + drive lag {:.0} ms", lag_s * 1e3), delayed, "#333", true),
+                    Series::new("actual", actual, colour, false),
+                ],
                 markers: Vec::new(),
             });
         }
@@ -345,14 +426,41 @@ fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool
     panels
 }
 
-/// `steering.svg`: every wheel's steering angle, set and actual, over time (align at t < 0).
-pub fn steering_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
-    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &wheel_panels(data, fleet, tracks, true))
+/// `steering.svg`: every wheel's steering angle, set, set delayed by the drives' lag `lag_s` (s),
+/// and actual, over time (align at t < 0).
+pub fn steering_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks, lag_s: f64) -> String {
+    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &wheel_panels(data, fleet, tracks, true, lag_s))
 }
 
-/// `speeds.svg`: every wheel's speed, set and actual, over time.
-pub fn speeds_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks) -> String {
-    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &wheel_panels(data, fleet, tracks, false))
+/// `speeds.svg`: every wheel's speed, set, set delayed by the drives' lag, and actual, over time.
+pub fn speeds_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks, lag_s: f64) -> String {
+    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &wheel_panels(data, fleet, tracks, false, lag_s))
+}
+
+/// `errors.svg`: over time, the distance of p0,m from the plan, its heading error, and the
+/// formation figure's error.
+pub fn errors_svg(title: &str, planned: &[Pose2], fleet: &Fleet, tracks: &Tracks) -> String {
+    let e = errors(planned, fleet, tracks);
+    let series = |values: &[f64], scale: f64| -> Vec<(f64, f64)> {
+        tracks.t.iter().zip(values).map(|(&t, &v)| (t, v * scale)).collect()
+    };
+    let panel = |title: &str, y_label: &str, points: Vec<(f64, f64)>, colour: &str| Panel {
+        title: title.into(),
+        y_label: y_label.into(),
+        series: vec![Series::new("", points, colour, false)],
+        markers: Vec::new(),
+    };
+    let panels = [
+        panel("distance of p0,m from the planned path", "[mm]", series(&e.cross_track_m, 1e3), PALETTE[0]),
+        panel(
+            "heading error of p0,m against the plan",
+            "[°]",
+            series(&e.heading_rad, 180.0 / std::f64::consts::PI),
+            PALETTE[1],
+        ),
+        panel("formation figure: largest robot offset from its place", "[mm]", series(&e.formation_m, 1e3), PALETTE[2]),
+    ];
+    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &panels)
 }
 
 /// The summary as a table for the terminal.
@@ -363,7 +471,7 @@ pub fn table(s: &Summary) -> String {
     let rows: Vec<(&str, String)> = vec![
         ("scenario", s.scenario.clone()),
         ("tracking", s.tracking.clone()),
-        ("mode", s.mode.clone()),
+        ("mode", s.mode_text.clone()),
         ("T_d", format!("{:.1} ms", s.cycle_ms)),
         ("cycles (align + drive)", format!("{} + {}", s.align_cycles, s.cycles)),
         ("late / missing commands", format!("{} / {}", s.late_commands, s.missing_commands)),
@@ -378,7 +486,7 @@ pub fn table(s: &Summary) -> String {
         ("end error", format!("{:.1} mm", s.end_error_m * 1e3)),
         ("start skew", opt(s.start_skew_max_us, "µs", 1.0, 0)),
         ("clock offset error max", opt(s.clock_offset_error_max_us, "µs", 1.0, 0)),
-        ("bus load max", opt(s.bus_load_max, "%", 100.0, 1)),
+        ("bus load max", opt(s.bus_load_max_fraction, "%", 100.0, 1)),
         (
             "process stalls",
             format!(
@@ -437,6 +545,7 @@ mod tests {
                 align: k < 2,
                 robots: vec![state("left", v), state("right", v * slow)],
                 pose: [v * dt * (k + 1) as f64, 0.0, 0.0],
+                twist: [v, 0.0, 0.0],
             });
         }
         DriveData { cycle_us: 10_000, robots: vec!["left".into(), "right".into()], cycles, events: vec![] }
@@ -470,12 +579,20 @@ mod tests {
         let t = tracks(&d, &fleet, Pose2::IDENTITY);
         let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default());
         assert!((s.formation_max_m - 0.01).abs() < 1e-9, "{}", s.formation_max_m);
-        let csv = csv(&d, &fleet, &t);
+        let csv = csv(&d, &fleet, &t, &planned);
         assert_eq!(csv.lines().count(), 1 + 100 * 2);
         assert!(csv.lines().nth(1).is_some_and(|l| l.contains(",align,") && l.contains(",left,")));
         let svg = path_svg("p", &plan(), &planned, &fleet, &t);
         assert_eq!(svg.matches("<polyline").count(), 6);
-        assert_eq!(steering_svg("s", &d, &fleet, &t).matches("<polyline").count(), 4);
+        assert_eq!(steering_svg("s", &d, &fleet, &t, 0.03).matches("<polyline").count(), 6);
+        assert_eq!(errors_svg("e", &planned, &fleet, &t).matches("<polyline").count(), 3);
+        let header: Vec<&str> = csv.lines().next().unwrap_or("").split(',').collect();
+        let row: Vec<&str> = csv.lines().nth(3).unwrap_or("").split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or(usize::MAX);
+        // Align records show the plan's first pose; the second drive cycle, its second.
+        let row3: Vec<&str> = csv.lines().nth(7).unwrap_or("").split(',').collect();
+        assert_eq!(row.get(col("plan_x_m")), Some(&"0.000000"), "{row:?}");
+        assert_eq!(row3.get(col("plan_x_m")), Some(&"0.005000"), "{row3:?}");
     }
 
     #[test]

@@ -228,35 +228,28 @@ fn draw_panel(
             esc(&m.label)
         );
     }
-    // Legend, top right inside the panel.
+    // Legend: one row above the panel, right-aligned, off the data.
     let entries: Vec<&Series> = panel.series.iter().filter(|s| !s.label.is_empty()).collect();
-    if !entries.is_empty() {
-        let w = 34.0 + 6.5 * entries.iter().map(|s| s.label.chars().count()).max().unwrap_or(0) as f64;
-        let h = 16.0 * entries.len() as f64 + 6.0;
-        let (lx, ly) = (left + width - w - 6.0, top + 6.0);
+    let title_end = left + 7.5 * panel.title.chars().count() as f64 + 16.0;
+    let (mut x, mut y) = (left + width, top - 8.0);
+    for s in entries.iter().rev() {
+        let w = 30.0 + 6.2 * s.label.chars().count() as f64 + 12.0;
+        if x - w < title_end && y > top - 20.0 {
+            // A second row above the first, clear of the panel's title.
+            (x, y) = (left + width, top - 23.0);
+        }
+        x -= w;
+        let dash = if s.dashed { " stroke-dasharray=\"6,4\"" } else { "" };
         let _ = writeln!(
             out,
-            "<rect x=\"{lx:.1}\" y=\"{ly:.1}\" width=\"{w:.1}\" height=\"{h:.1}\" fill=\"white\" fill-opacity=\"0.85\" stroke=\"#bbb\"/>"
+            "<line x1=\"{x:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{}\" stroke-width=\"2\"{dash}/>",
+            y - 4.0,
+            x + 22.0,
+            y - 4.0,
+            esc(&s.color)
         );
-        for (i, s) in entries.iter().enumerate() {
-            let y = ly + 14.0 + 16.0 * i as f64;
-            let dash = if s.dashed { " stroke-dasharray=\"6,4\"" } else { "" };
-            let _ = writeln!(
-                out,
-                "<line x1=\"{:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{}\" stroke-width=\"2\"{dash}/>",
-                lx + 5.0,
-                y - 4.0,
-                lx + 27.0,
-                y - 4.0,
-                esc(&s.color)
-            );
-            let _ = writeln!(
-                out,
-                "<text x=\"{:.1}\" y=\"{y:.1}\" font-size=\"11\" {FONT}>{}</text>",
-                lx + 31.0,
-                esc(&s.label)
-            );
-        }
+        let _ =
+            writeln!(out, "<text x=\"{:.1}\" y=\"{y:.1}\" font-size=\"11\" {FONT}>{}</text>", x + 26.0, esc(&s.label));
     }
 }
 

@@ -210,6 +210,7 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     let s = args.fleet.open().await?;
     let publisher = s
         .declare_publisher(keys::teleop(&args.fleet.fleet))
+        .encoding(wire::encoding::<TeleopCommand>())
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
         .await
@@ -240,6 +241,8 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     // another operator) is not shut out by an old session's numbers.
     let session_id = operator_session_id();
     let mut ended_at: Option<Instant> = None;
+    let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut last_line = String::new();
     loop {
         let tick = Instant::now();
         match &mut source {
@@ -275,14 +278,21 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
         if let Ok(bytes) = wire::encode(&input) {
             let _ = publisher.put(bytes).await;
         }
-        eprint!(
-            "\r  ξ_m = ({:+.2} m/s, {:+.2} m/s, {:+.2} rad/s){}   ",
+        let line = format!(
+            "  ξ_m = ({:+.2} m/s, {:+.2} m/s, {:+.2} rad/s){}",
             input.xi[0],
             input.xi[1],
             input.xi[2],
             if ended { "  ending" } else { "" }
         );
-        let _ = std::io::stderr().flush();
+        if terminal {
+            eprint!("\r{line}   ");
+            let _ = std::io::stderr().flush();
+        } else if line != last_line {
+            // Not a terminal (a log file, a pipe): one line per change, no carriage returns.
+            eprintln!("{line}");
+        }
+        last_line = line;
         if ended {
             let at = *ended_at.get_or_insert(tick);
             // Keep sending the end until the master reports the drive over.
@@ -298,13 +308,13 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
         }
         tokio::time::sleep_until(tokio::time::Instant::from_std(tick + period)).await;
     }
-    eprintln!("\r\nteleop: the drive ended; load it with `mprd-host data`");
+    eprintln!("{}teleop: the drive ended; load it with `mprd-host data`", if terminal { "\r\n" } else { "" });
     let _ = s.close().await;
     Ok(())
 }
 
 /// A random id for one operator session (time and process id, mixed).
-fn operator_session_id() -> u64 {
+pub fn operator_session_id() -> u64 {
     let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
     let mut z = t ^ ((std::process::id() as u64) << 32);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
