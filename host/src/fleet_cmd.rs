@@ -50,7 +50,20 @@ impl FleetArgs {
     pub async fn open(&self) -> Result<zenoh::Session> {
         keys::check_fleet(&self.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
         let endpoints = Endpoints { listen: vec![], connect: self.connect.clone() };
-        let s = session::open_secured(self.zenoh_config.as_deref(), &endpoints, &self.security()?).await?;
+        let unreachable = || {
+            anyhow!(
+                "cannot reach {}: no Zenoh node answered within {} s (is the master running and listening \
+                 there{}?)",
+                self.connect.join(", "),
+                REACH_TIMEOUT.as_secs(),
+                if self.tls.is_some() { ", with a certificate of the same CA" } else { "" }
+            )
+        };
+        let s = match session::open_tool(self.zenoh_config.as_deref(), &endpoints, &self.security()?).await {
+            Ok(s) => s,
+            Err(session::SessionError::Open(e)) if e.contains("Unable to connect") => return Err(unreachable()),
+            Err(e) => return Err(e.into()),
+        };
         if !self.connect.is_empty() {
             let since = tokio::time::Instant::now();
             loop {
@@ -60,13 +73,7 @@ impl FleetArgs {
                 }
                 if since.elapsed() > REACH_TIMEOUT {
                     let _ = s.close().await;
-                    bail!(
-                        "cannot reach {}: no Zenoh node answered within {} s (is the master running and \
-                         listening there{}?)",
-                        self.connect.join(", "),
-                        REACH_TIMEOUT.as_secs(),
-                        if self.tls.is_some() { ", with a certificate of the same CA" } else { "" }
-                    );
+                    return Err(unreachable());
                 }
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }

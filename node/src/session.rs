@@ -209,6 +209,30 @@ pub async fn open_secured(
     zenoh::open(config).await.map_err(|e| SessionError::Open(sentence(&e.to_string())))
 }
 
+/// How long an operator tool tries its connect endpoints (ms).
+pub const REACH_TIMEOUT_MS: u64 = 3000;
+
+/// Opens an operator tool's session secured by `security`: in Zenoh's client mode when it
+/// connects to one endpoint (and no configuration file says otherwise), so that the node it
+/// connects to routes for it. A peer would only reach that node: peers do not route between
+/// other peers, and the fleet's slaves listen nowhere, so a peer tool would see only the
+/// master's queryables and topics. With several endpoints (a bridge between the fleet and
+/// another Zenoh network, e.g. ROS 2's router) it stays a peer linked to each.
+pub async fn open_tool(
+    file: Option<&Path>,
+    endpoints: &Endpoints,
+    security: &Security,
+) -> Result<zenoh::Session, SessionError> {
+    let mut config = secured_config(file, endpoints, security)?;
+    if file.is_none() && endpoints.connect.len() == 1 {
+        set(&mut config, "mode", "\"client\"")?;
+        // Give up on unreachable endpoints within seconds (a client's default is to retry).
+        set(&mut config, "connect/timeout_ms", &REACH_TIMEOUT_MS.to_string())?;
+        set(&mut config, "connect/exit_on_failure", "true")?;
+    }
+    zenoh::open(config).await.map_err(|e| SessionError::Open(sentence(&e.to_string())))
+}
+
 /// Zenoh's error text as one sentence for people: without the source location Zenoh appends
 /// (" at …/src/lib.rs:1484."), and with a JSON5 parser's `Message { msg, location }` as
 /// "line L, column C: msg".

@@ -319,9 +319,90 @@ pub fn port(salt: u16) -> u16 {
     20_000 + ((std::process::id() % 1000) as u16) * 40 + salt % 40
 }
 
-/// The Python interpreter of a virtual environment with the stock Zenoh client
-/// (`eclipse-zenoh`, the version of the workspace's Zenoh): `$MPRD_PYTHON` if set (CI makes one),
-/// else `target/py-zenoh`, created on first use from PyPI.
+/// How a [`Trio`] is started.
+#[derive(Debug, Clone, Default)]
+pub struct TrioOptions {
+    /// The master listens on `tcp/127.0.0.1:port(salt)`.
+    pub salt: u16,
+    /// Where the rear slave connects (default: the master; or a proxy in front of it).
+    pub rear_connect: Option<String>,
+    /// The master logs at debug level into pipes nobody reads (instead of a log file).
+    pub master_unread: bool,
+    /// More arguments for every node (e.g. `--json-mirror`).
+    pub extra: Vec<String>,
+}
+
+/// The `trio` fleet of `deploy/examples` as real processes on loopback: a master and two slaves
+/// (`front`, `rear`) with simulated drives and clocks 500 ms off and drifting ±100 ppm.
+pub struct Trio {
+    /// The master's endpoint.
+    pub endpoint: String,
+    /// Master, front, rear.
+    pub nodes: Vec<Node>,
+}
+
+impl Trio {
+    /// Starts the trio and waits until the master answers for both slaves and their clock
+    /// estimates have settled (uncertainty below 1 ms, as an operator would before a
+    /// time-triggered start).
+    pub fn start(o: &TrioOptions) -> Trio {
+        let endpoint = format!("tcp/127.0.0.1:{}", port(o.salt));
+        let trio = example("trio.toml").display().to_string();
+        let robot2 = example("robot2.toml").display().to_string();
+        let extra: Vec<&str> = o.extra.iter().map(String::as_str).collect();
+        let mut master_args = vec!["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0"];
+        master_args.extend(&extra);
+        let master = if o.master_unread {
+            Node::start_unread("mprd-master", &master_args, &[("RUST_LOG", "debug")])
+        } else {
+            Node::start("mprd-master", &master_args)
+        };
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        let slave = |robot: &str, connect: &str, offset: &str, drift: &str| {
+            let mut args = vec!["--model", &robot2, "--robot", robot, "--fleet", "trio", "--connect", connect];
+            args.extend(["--clock-offset-ms", offset, "--clock-drift-ppm", drift]);
+            args.extend(&extra);
+            Node::start("mprd-slave", &args)
+        };
+        let front = slave("front", &endpoint, "500", "100");
+        let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&endpoint), "-500", "-100");
+        let fleet = Trio { endpoint, nodes: vec![master, front, rear] };
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        std::thread::sleep(std::time::Duration::from_secs(2));
+        loop {
+            let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint, "--json"]);
+            let settled = ok
+                && serde_json::from_str::<Vec<serde_json::Value>>(&text).is_ok_and(|s| {
+                    s.len() == 3 && s.iter().all(|r| r["clock_uncertainty_us"].as_f64().is_some_and(|u| u < 1000.0))
+                });
+            if settled {
+                break;
+            }
+            assert!(std::time::Instant::now() < deadline, "the fleet did not come up: {text}");
+            std::thread::sleep(std::time::Duration::from_millis(500));
+        }
+        fleet
+    }
+
+    /// Runs `steps` (`settings` with the settings file `settings`, else the command of that
+    /// name) with `mprd-host`, each of which must succeed.
+    pub fn sequence(&self, settings: &Path, steps: &[&str]) {
+        let settings = settings.display().to_string();
+        for step in steps {
+            let (ok, text) = if *step == "settings" {
+                host(&["settings", &settings, "--fleet", "trio", "--connect", &self.endpoint])
+            } else {
+                host(&[step, "--fleet", "trio", "--connect", &self.endpoint])
+            };
+            assert!(ok, "{step} failed:\n{text}");
+        }
+    }
+}
+
+/// The Python interpreter of a virtual environment with the clients of `tests/py/requirements.txt`
+/// (the stock Zenoh client `eclipse-zenoh` of the workspace's Zenoh version, the MCAP readers,
+/// rosbags, jsonschema): `$MPRD_PYTHON` if set (CI makes one), else `target/py-zenoh`, created
+/// on first use from PyPI.
 pub fn python_with_zenoh() -> PathBuf {
     static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     let made = PYTHON.get_or_init(|| {
@@ -330,7 +411,10 @@ pub fn python_with_zenoh() -> PathBuf {
         }
         let venv = workspace_root().join("target").join("py-zenoh");
         let python = venv.join("bin").join("python");
-        let ready = Command::new(&python).args(["-c", "import zenoh"]).output().is_ok_and(|o| o.status.success());
+        let ready = Command::new(&python)
+            .args(["-c", "import zenoh, mcap, mcap_ros2, rosbags, jsonschema"])
+            .output()
+            .is_ok_and(|o| o.status.success());
         if ready {
             return Ok(python);
         }
@@ -338,11 +422,12 @@ pub fn python_with_zenoh() -> PathBuf {
         if !made.is_ok_and(|s| s.success()) {
             return Err(format!("cannot create a Python virtual environment in {}", venv.display()));
         }
-        let pip = Command::new(venv.join("bin").join("pip"))
-            .args(["install", "--quiet", concat!("eclipse-zenoh==", "1.10.2")])
-            .status();
+        // The clients mprd did not write, the same list as `.ci/run` installs.
+        let requirements = workspace_root().join("tests").join("py").join("requirements.txt");
+        let pip =
+            Command::new(venv.join("bin").join("pip")).args(["install", "--quiet", "-r"]).arg(&requirements).status();
         if !pip.is_ok_and(|s| s.success()) {
-            return Err("cannot install eclipse-zenoh from PyPI".into());
+            return Err(format!("cannot install the Python clients of {} from PyPI", requirements.display()));
         }
         Ok(python)
     });

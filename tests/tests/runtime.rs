@@ -4,7 +4,7 @@
 //! recorded: a slave killed, frozen (SIGSTOP), cut off by a proxy, or stopped by SIGTERM; a peer
 //! that stops reading does not hold the master up; `stop` is answered while the nodes are busy.
 
-use mprd_tests::{example, host, port, Node};
+use mprd_tests::{example, host, port, Node, Trio, TrioOptions};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -18,10 +18,7 @@ fn status(endpoint: &str) -> Vec<Value> {
     serde_json::from_str::<Vec<Value>>(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
 }
 
-struct Fleet {
-    endpoint: String,
-    nodes: Vec<Node>,
-}
+type Fleet = Trio;
 
 fn start_fleet(salt: u16) -> Fleet {
     start_fleet_with(salt, &format!("tcp/127.0.0.1:{}", port(salt)))
@@ -30,80 +27,7 @@ fn start_fleet(salt: u16) -> Fleet {
 /// A fleet whose master listens on port `salt` and whose rear slave connects to `rear_connect`
 /// (the master's endpoint, or a proxy in front of it).
 fn start_fleet_with(salt: u16, rear_connect: &str) -> Fleet {
-    start_fleet_logging(salt, rear_connect, MasterOutput::File)
-}
-
-/// Where the master's output goes.
-#[derive(Clone, Copy, PartialEq)]
-enum MasterOutput {
-    /// To a log file, at the default level.
-    File,
-    /// At debug level, into pipes that nobody reads.
-    Unread,
-}
-
-fn start_fleet_logging(salt: u16, rear_connect: &str, output: MasterOutput) -> Fleet {
-    let endpoint = format!("tcp/127.0.0.1:{}", port(salt));
-    let trio = example("trio.toml").display().to_string();
-    let robot2 = example("robot2.toml").display().to_string();
-    let master_args = ["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0"];
-    let master = match output {
-        MasterOutput::File => Node::start("mprd-master", &master_args),
-        MasterOutput::Unread => Node::start_unread("mprd-master", &master_args, &[("RUST_LOG", "debug")]),
-    };
-    std::thread::sleep(Duration::from_millis(500));
-    let front = Node::start(
-        "mprd-slave",
-        &[
-            "--model",
-            &robot2,
-            "--robot",
-            "front",
-            "--fleet",
-            "trio",
-            "--connect",
-            &endpoint,
-            "--clock-offset-ms",
-            "500",
-            "--clock-drift-ppm",
-            "100",
-        ],
-    );
-    let rear = Node::start(
-        "mprd-slave",
-        &[
-            "--model",
-            &robot2,
-            "--robot",
-            "rear",
-            "--fleet",
-            "trio",
-            "--connect",
-            rear_connect,
-            "--clock-offset-ms",
-            "-500",
-            "--clock-drift-ppm",
-            "-100",
-        ],
-    );
-    let fleet = Fleet { endpoint, nodes: vec![master, front, rear] };
-    // Wait until the master answers for both slaves and their clock estimates have settled
-    // (uncertainty below 1 ms, as an operator would before a time-triggered start).
-    let deadline = Instant::now() + Duration::from_secs(30);
-    std::thread::sleep(Duration::from_secs(2));
-    loop {
-        let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint, "--json"]);
-        let settled = ok
-            && serde_json::from_str::<Vec<Value>>(&text).is_ok_and(|s| {
-                s.len() == 3 && s.iter().all(|r| r["clock_uncertainty_us"].as_f64().is_some_and(|u| u < 1000.0))
-            });
-        if settled {
-            break;
-        }
-        assert!(Instant::now() < deadline, "the fleet did not come up: {text}");
-        std::thread::sleep(Duration::from_millis(500));
-    }
-    fleet
+    Trio::start(&TrioOptions { salt, rear_connect: Some(rear_connect.to_string()), ..TrioOptions::default() })
 }
 
 fn sequence(f: &Fleet, steps: &[&str]) {
@@ -115,15 +39,7 @@ fn sequence_with(f: &Fleet, settings: &str, steps: &[&str]) {
 }
 
 fn sequence_with_file(f: &Fleet, settings: &std::path::Path, steps: &[&str]) {
-    let settings = settings.display().to_string();
-    for step in steps {
-        let (ok, text) = if *step == "settings" {
-            host(&["settings", &settings, "--fleet", "trio", "--connect", &f.endpoint])
-        } else {
-            host(&[step, "--fleet", "trio", "--connect", &f.endpoint])
-        };
-        assert!(ok, "{step} failed:\n{text}");
-    }
+    f.sequence(settings, steps)
 }
 
 /// The simulated drives run inside the node processes: when the machine does not run a process
@@ -484,7 +400,7 @@ fn a_master_whose_log_nobody_reads_drives_on() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     // At debug level Zenoh alone logs far more than a pipe holds: every thread that logs would
     // block on the full pipe if logging wrote in place, the cycle thread among them.
-    let f = start_fleet_logging(23, &format!("tcp/127.0.0.1:{}", port(23)), MasterOutput::Unread);
+    let f = Trio::start(&TrioOptions { salt: 23, master_unread: true, ..TrioOptions::default() });
     sequence(&f, &["settings", "init", "reference", "align", "start"]);
     let statuses = until_stopped(&f, Duration::from_millis(3500));
     for s in &statuses {

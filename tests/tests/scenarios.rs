@@ -90,23 +90,69 @@ fn f(s: &Value, key: &str) -> f64 {
     s[key].as_f64().unwrap_or_else(|| panic!("summary has no number '{key}': {s}"))
 }
 
-/// The numeric columns of the first drive-phase row of every wheel in drive.csv (non-numeric
-/// columns read as NaN).
-fn first_drive_rows(csv: &str) -> Vec<Vec<f64>> {
+/// The first drive-phase row of every wheel in drive.csv, by column name (non-numeric columns
+/// read as NaN).
+fn first_drive_rows(csv: &str) -> Vec<std::collections::BTreeMap<String, f64>> {
+    let header: Vec<&str> = csv.lines().next().unwrap_or("").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let (phase, robot, wheel) = (col("phase"), col("robot"), col("wheel"));
     let mut seen = std::collections::BTreeSet::new();
     let mut out = Vec::new();
     for line in csv.lines().skip(1) {
         let cells: Vec<&str> = line.split(',').collect();
-        if cells.get(2) == Some(&"drive") && seen.insert((cells[9].to_string(), cells[13].to_string())) {
-            out.push(cells.iter().map(|c| c.parse().unwrap_or(f64::NAN)).collect());
+        if cells.get(phase) == Some(&"drive") && seen.insert((cells[robot].to_string(), cells[wheel].to_string())) {
+            out.push(header.iter().zip(&cells).map(|(h, c)| (h.to_string(), c.parse().unwrap_or(f64::NAN))).collect());
         }
     }
     assert!(!out.is_empty(), "no drive rows");
     out
 }
 
+/// drive.mcap read by the stock MCAP reader with its ROS 2 decoder (`mcap`, `mcap-ros2-support`):
+/// every message decodes, one command and one odometry message per cycle of drive.csv, the
+/// values of the commands, the odometry and the wheels those of the CSV.
+fn check_mcap(out: &std::path::Path, robots: &[&str]) {
+    let script = workspace_root().join("tests").join("py").join("ecosystem.py");
+    let o = std::process::Command::new(mprd_tests::python_with_zenoh())
+        .arg(&script)
+        .arg("mcap")
+        .arg(out.join("drive.mcap"))
+        .arg(out.join("drive.csv"))
+        .output()
+        .expect("python runs");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"));
+    assert_eq!(r["mismatches"].as_array().map(Vec::len), Some(0), "{r}");
+    let cycles = r["csv_cycles"].as_u64().unwrap_or(0);
+    let counts = &r["counts"];
+    let fleet =
+        r["schemas"].as_object().and_then(|m| m.keys().find(|k| k.ends_with("/cmd")).cloned()).unwrap_or_default();
+    let fleet = fleet.trim_end_matches("/cmd");
+    assert!(cycles > 100, "{r}");
+    for (topic, n) in [
+        (format!("{fleet}/cmd"), cycles),
+        (format!("{fleet}/odom"), cycles),
+        ("/tf".into(), cycles),
+        (format!("{fleet}/plan"), 1),
+    ] {
+        assert_eq!(counts[&topic].as_u64(), Some(n), "{topic}: {r}");
+    }
+    for robot in robots {
+        for kind in ["joint_states", "joint_commands"] {
+            let topic = format!("{fleet}/{robot}/{kind}");
+            let n = counts[&topic].as_u64().unwrap_or(0);
+            assert!(n * 100 >= cycles * 99 && n <= cycles, "{topic}: {n} of {cycles}: {r}");
+            assert_eq!(r["schemas"][&topic], "sensor_msgs/msg/JointState");
+        }
+    }
+    assert_eq!(r["schemas"][format!("{fleet}/odom")], "nav_msgs/msg/Odometry");
+    assert_eq!(r["schemas"][format!("{fleet}/cmd")], "geometry_msgs/msg/TwistStamped");
+    assert!(r["joint_values_checked"].as_u64().unwrap_or(0) >= 100, "{r}");
+}
+
 /// What every drive must meet, and the report files every launch writes.
-fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
+fn check_common(s: &Value, out: &std::path::Path, wheels: usize, robots: &[&str]) {
     assert_eq!(s["late_commands"], 0, "{s}");
     assert_eq!(s["missing_commands"], 0, "{s}");
     assert_eq!(s["pt_underruns"], 0, "{s}");
@@ -118,11 +164,11 @@ fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
     assert!(f(s, "end_error_m") < 0.01, "{s}");
     // The drives start within a fraction of a cycle of each other, on true time.
     assert!(f(s, "start_skew_max_us") < 5000.0, "{s}");
-    assert!(f(s, "bus_load_max") > 0.0 && f(s, "bus_load_max") < 0.5, "{s}");
+    assert!(f(s, "bus_load_max_fraction") > 0.0 && f(s, "bus_load_max_fraction") < 0.5, "{s}");
     // Nothing inside a node held its cycle loop up (lateness its process's stalls do not
     // explain), and every node's cycle thread ran real-time where this machine permits it.
     assert!(f(s, "cycle_blocked_max_ms") <= 2.0, "{s}");
-    for file in ["path.svg", "steering.svg", "speeds.svg"] {
+    for file in ["path.svg", "errors.svg", "steering.svg", "speeds.svg"] {
         let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
         assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");
     }
@@ -130,7 +176,7 @@ fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
     // Align pre-steered every wheel: at the first drive cycle each stands at its setpoint, so
     // rolling starts at once (the predecessor waited up to 0.8 s here).
     for row in first_drive_rows(&csv) {
-        let (set, actual) = (row[14], row[15]);
+        let (set, actual) = (row["beta_set_rad"], row["beta_actual_rad"]);
         let error = (actual - set + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
         assert!(error.abs() < 0.05, "a wheel is {error} rad off its steering setpoint at the start");
     }
@@ -140,12 +186,14 @@ fn check_common(s: &Value, out: &std::path::Path, wheels: usize) {
     // with congestion control Drop), at most one cycle in a hundred.
     let expected = records * wheels as u64;
     assert!(rows <= expected && rows * 100 >= expected * 99, "{rows} rows for {records} cycles of {wheels} wheels");
+    assert!(s["mode"]["kind"].is_string(), "mode is machine-readable: {s}");
+    check_mcap(out, robots);
 }
 
 #[test]
 fn drive1_five_wheels_fixed_theta() {
     let (s, out) = launch("drive1-five-wheels.toml", None);
-    check_common(&s, &out, 5);
+    check_common(&s, &out, 5, &["robot5"]);
     assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
     assert!(f(&s, "heading_rms_rad") < 0.01, "{s}");
     assert_eq!(f(&s, "formation_max_m"), 0.0, "one robot is its own formation");
@@ -154,7 +202,7 @@ fn drive1_five_wheels_fixed_theta() {
 #[test]
 fn drive2_pair_fixed_theta_keeps_the_formation() {
     let (s, out) = launch("drive2-pair.toml", None);
-    check_common(&s, &out, 5);
+    check_common(&s, &out, 5, &["master", "slave"]);
     assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
     assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
     assert!(f(&s, "clock_offset_error_max_us") < 3000.0, "{s}");
@@ -163,10 +211,10 @@ fn drive2_pair_fixed_theta_keeps_the_formation() {
 #[test]
 fn drive3_distributed_eye_catcher_beats_the_predecessor() {
     let (s, out) = launch("drive3-distributed.toml", None);
-    check_common(&s, &out, 2);
+    check_common(&s, &out, 2, &["left", "right"]);
     // The formation stood at θ = 0; align turned it to face p_eye from the start point.
     let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
-    let theta = first_drive_rows(&csv)[0][8];
+    let theta = first_drive_rows(&csv)[0]["theta_rad"];
     assert!((theta - (-0.5f64).atan2(1.0)).abs() < 0.01, "started at θ = {theta} rad");
     assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
     assert!(f(&s, "heading_rms_rad") < 0.02, "{s}");

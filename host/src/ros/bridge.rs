@@ -227,6 +227,8 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
     let robot_frames: std::collections::BTreeMap<String, String> = Default::default();
     let mut robot_frames = robot_frames;
     let mut warned = false;
+    let stop = super::interrupted();
+    tokio::pin!(stop);
     let send = |xi: [f64; 3], end: bool, seq: &mut u64| {
         *seq += 1;
         let c = TeleopCommand { session: session_id, seq: *seq, sent_us: mprd_node::clock::true_now_us(), xi, end };
@@ -240,7 +242,7 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
             }
         };
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => break,
+            _ = &mut stop => break,
             _ = until_end => break,
             s = twists.recv_async() => {
                 let Ok(s) = s else { break };

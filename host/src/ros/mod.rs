@@ -6,3 +6,19 @@ pub mod bridge;
 pub mod cdr;
 pub mod msgs;
 pub mod record;
+
+/// Waits for Ctrl-C (SIGINT) or SIGTERM (what `systemctl stop` and test harnesses send).
+pub async fn interrupted() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = term.recv() => {},
+                _ = tokio::signal::ctrl_c() => {},
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
+}

@@ -295,6 +295,8 @@ pub async fn record_live(args: &RecordArgs) -> Result<()> {
     let mut plan_written = false;
     let mut plan_asked = tokio::time::Instant::now() - std::time::Duration::from_secs(10);
     let mut flushed = tokio::time::Instant::now();
+    let stop = super::interrupted();
+    tokio::pin!(stop);
     let outcome: Result<()> = loop {
         if !plan_written && plan_asked.elapsed() >= std::time::Duration::from_secs(2) {
             plan_asked = tokio::time::Instant::now();
@@ -322,7 +324,7 @@ pub async fn record_live(args: &RecordArgs) -> Result<()> {
             }
         };
         let live = tokio::select! {
-            _ = tokio::signal::ctrl_c() => break Ok(()),
+            _ = &mut stop => break Ok(()),
             _ = until_end => break Ok(()),
             _ = tokio::time::sleep(std::time::Duration::from_millis(500)) => None,
             l = rx.recv() => l,

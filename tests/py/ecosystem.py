@@ -1,0 +1,216 @@
+"""mprd seen by clients mprd did not write, for the integration tests.
+
+  ecosystem.py inspect ENDPOINT FLEET SCHEMA_DIR SECONDS
+      The stock Zenoh client (eclipse-zenoh): a default `get` on status/*, and every sample on
+      mprd/FLEET/** for SECONDS; JSON samples are validated against deploy/schemas (jsonschema).
+  ecosystem.py mcap FILE.mcap DRIVE.csv|-
+      mcap + mcap-ros2-support decode every message; the counts and values are compared with
+      drive.csv (not for `-`).
+  ecosystem.py ros2 ENDPOINT SECONDS VX W
+      rosbags' CDR and type hashes: publish geometry_msgs/msg/Twist on rmw_zenoh's cmd_vel key
+      for SECONDS, read nav_msgs/msg/Odometry from its odom key, list the ROS 2 graph's
+      liveliness tokens.
+
+Each prints one JSON object on stdout; the Rust test asserts on it.
+"""
+import csv
+import json
+import os
+import sys
+import time
+
+import zenoh
+
+
+def session(endpoint):
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps("client"))
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", "[]")
+    return zenoh.open(c)
+
+
+def inspect(endpoint, fleet, schema_dir, seconds):
+    import jsonschema
+
+    schemas = {}
+    for name in os.listdir(schema_dir):
+        if name.endswith(".json"):
+            with open(os.path.join(schema_dir, name)) as f:
+                schemas[name[:-5]] = json.load(f)
+
+    def validate(encoding, payload):
+        """The JSON type named by an encoding `application/json;mprd.<Type>`, validated."""
+        schema_name = encoding.split(";", 1)[1].removeprefix("mprd.") if ";" in encoding else ""
+        value = json.loads(payload)
+        if schema_name not in schemas:
+            return f"no schema {schema_name!r}"
+        try:
+            jsonschema.validate(value, schemas[schema_name])
+        except jsonschema.ValidationError as e:
+            return f"{schema_name}: {e.message}"
+        return None
+
+    out = {"status": [], "samples": {}, "errors": []}
+    with session(endpoint) as s:
+        time.sleep(0.3)
+        for reply in s.get(f"mprd/{fleet}/status/*", timeout=3.0):
+            if reply.ok is None:
+                out["errors"].append("error reply")
+                continue
+            sample = reply.ok
+            enc = str(sample.encoding)
+            entry = {"key": str(sample.key_expr), "encoding": enc}
+            try:
+                entry["robot"] = json.loads(sample.payload.to_bytes())["robot"]
+                entry["invalid"] = validate(enc, sample.payload.to_bytes())
+            except Exception as e:
+                entry["invalid"] = f"not JSON: {e}"
+            out["status"].append(entry)
+        samples = out["samples"]
+
+        def on_sample(sample):
+            key, enc = str(sample.key_expr), str(sample.encoding)
+            entry = samples.setdefault(key, {"encoding": enc, "count": 0, "invalid": None})
+            entry["count"] += 1
+            # The first samples of each key are validated; validating all would make this a slow
+            # subscriber, which mprd's publishers (congestion control Drop) leave behind.
+            if enc.startswith("application/json") and entry["invalid"] is None and entry["count"] <= 3:
+                try:
+                    entry["invalid"] = validate(enc, sample.payload.to_bytes())
+                except Exception as e:
+                    entry["invalid"] = f"not JSON: {e}"
+
+        sub = s.declare_subscriber(f"mprd/{fleet}/**", on_sample)
+        time.sleep(seconds)
+        sub.undeclare()
+    print(json.dumps(out))
+
+
+def check_mcap(path, csv_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    counts, schemas = {}, {}
+    cmd, odom, joints = {}, {}, {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, ros in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            schemas[channel.topic] = schema.name
+            t = message.log_time
+            if channel.topic.endswith("/cmd"):
+                cmd[t] = (ros.twist.linear.x, ros.twist.linear.y, ros.twist.angular.z)
+            elif channel.topic.endswith("/odom"):
+                q = ros.pose.pose.orientation
+                import math
+                odom[t] = (ros.pose.pose.position.x, ros.pose.pose.position.y, 2 * math.atan2(q.z, q.w))
+            elif channel.topic.endswith("/joint_states"):
+                robot = channel.topic.split("/")[-2]
+                for i, name in enumerate(ros.name):
+                    joints[(t, robot, name)] = (ros.position[i], ros.velocity[i])
+    if csv_path == "-":  # a live recording: no CSV to compare with
+        print(json.dumps({"counts": counts, "schemas": schemas, "mismatches": []}))
+        return
+    rows = list(csv.DictReader(open(csv_path)))
+    cycles = {}
+    for r in rows:
+        cycles.setdefault(int(r["k"]), r)
+    # Every cycle of the CSV has one command and one odometry message; the values agree.
+    mismatches = []
+    cmd_values = sorted(cmd.items())
+    odom_values = sorted(odom.items())
+    csv_cycles = [cycles[k] for k in sorted(cycles)]
+    for (t, c), (_, o), r in zip(cmd_values, odom_values, csv_cycles):
+        want_c = (float(r["xi_x_mps"]), float(r["xi_y_mps"]), float(r["xi_theta_radps"]))
+        want_o = (float(r["x_m"]), float(r["y_m"]), float(r["theta_rad"]))
+        if any(abs(a - b) > 2e-6 for a, b in zip(c, want_c)):
+            mismatches.append(f"cmd of cycle {r['k']}: {c} vs {want_c}")
+        if any(abs(a - b) > 2e-6 for a, b in zip(o, want_o)):
+            mismatches.append(f"odom of cycle {r['k']}: {o} vs {want_o}")
+    # Every wheel row of the CSV: the steering joint's position is β actual, the drive joint's
+    # velocity ω actual.
+    by_time = sorted({t for (t, _, _) in joints})
+    k_of_time = dict(zip(by_time, sorted(cycles)))
+    checked = 0
+    for (t, robot, name), (pos, vel) in joints.items():
+        k = k_of_time.get(t)
+        wheel = name.removeprefix("wheel").split("_")[0]
+        match = [r for r in rows if int(r["k"]) == k and r["robot"] == robot and r["wheel"] == wheel] if checked < 400 else None
+        if match is None:
+            continue
+        checked += 1
+        if not match:
+            mismatches.append(f"{robot} {name} at cycle {k}: not in the CSV")
+        elif name.endswith("_steer") and abs(pos - float(match[0]["beta_actual_rad"])) > 2e-6:
+            mismatches.append(f"{robot} {name} at cycle {k}: β {pos} vs {match[0]['beta_actual_rad']}")
+        elif name.endswith("_drive") and abs(vel - float(match[0]["omega_actual_radps"])) > 2e-5:
+            mismatches.append(f"{robot} {name} at cycle {k}: ω {vel} vs {match[0]['omega_actual_radps']}")
+    print(json.dumps({
+        "counts": counts,
+        "schemas": schemas,
+        "csv_cycles": len(cycles),
+        "csv_wheel_rows": len(rows),
+        "joint_values_checked": checked,
+        "mismatches": mismatches[:20],
+    }))
+
+
+def ros2(endpoint, seconds, vx, w):
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    Twist, Vector3 = ts.types["geometry_msgs/msg/Twist"], ts.types["geometry_msgs/msg/Vector3"]
+
+    def key(topic, ros_type):
+        pkg, _, name = ros_type.split("/")
+        return f"0/{topic}/{pkg}::msg::dds_::{name}_/{ts.hash_rihs01(ros_type)}"
+
+    out = {"tokens": [], "odom": [], "errors": [], "cmd_vel_key": key("cmd_vel", "geometry_msgs/msg/Twist")}
+    with session(endpoint) as s:
+        time.sleep(0.5)
+        for reply in s.liveliness().get("@ros2_lv/0/**", timeout=2.0):
+            if reply.ok is not None:
+                out["tokens"].append(str(reply.ok.key_expr))
+
+        def on_odom(sample):
+            try:
+                m = ts.deserialize_cdr(sample.payload.to_bytes(), "nav_msgs/msg/Odometry")
+                att = sample.attachment.to_bytes() if sample.attachment is not None else b""
+                out["odom"].append({
+                    "x": m.pose.pose.position.x, "y": m.pose.pose.position.y,
+                    "qz": m.pose.pose.orientation.z, "qw": m.pose.pose.orientation.w,
+                    "frame": m.header.frame_id, "child": m.child_frame_id,
+                    "attachment_bytes": len(att),
+                })
+            except Exception as e:
+                out["errors"].append(f"odom: {e}")
+
+        sub = s.declare_subscriber(key("odom", "nav_msgs/msg/Odometry"), on_odom)
+        pub = s.declare_publisher(out["cmd_vel_key"])
+        twist = Twist(linear=Vector3(x=vx, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=w))
+        payload = ts.serialize_cdr(twist, "geometry_msgs/msg/Twist")
+        end = time.time() + seconds
+        while time.time() < end:
+            pub.put(bytes(payload))
+            time.sleep(0.05)
+        time.sleep(1.5)  # the formation brakes after the last input; odometry keeps coming
+        sub.undeclare()
+    last = out["odom"][-1] if out["odom"] else None
+    out["odom_count"] = len(out["odom"])
+    out["last_odom"] = last
+    del out["odom"]
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    cmd = sys.argv[1]
+    if cmd == "inspect":
+        inspect(sys.argv[2], sys.argv[3], sys.argv[4], float(sys.argv[5]))
+    elif cmd == "mcap":
+        check_mcap(sys.argv[2], sys.argv[3])
+    elif cmd == "ros2":
+        ros2(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]))
+    else:
+        sys.exit(f"unknown command {cmd}")

@@ -1,0 +1,167 @@
+//! mprd seen by software mprd did not write, with real processes on loopback: the stock Python
+//! Zenoh client (`eclipse-zenoh`) reads every node's status with a default `get` and every topic
+//! with its encoding, the JSON mirror validates against `deploy/schemas` (`jsonschema`), a live
+//! MCAP recording decodes with `mcap` + `mcap-ros2-support`, and a ROS 2 client built from
+//! `rosbags` (CDR, RIHS01 type hashes) drives the formation through `mprd-host ros2` on
+//! rmw_zenoh's keys and reads its odometry. (The MCAP of `launch` is checked against drive.csv in
+//! `scenarios.rs`.)
+
+use mprd_tests::{example, host, python_with_zenoh, workspace_root, Node, Trio, TrioOptions};
+use serde_json::Value;
+use std::time::{Duration, Instant};
+
+/// Runs `tests/py/ecosystem.py ARGS` and returns its JSON report.
+fn python(args: &[&str]) -> Value {
+    let script = workspace_root().join("tests").join("py").join("ecosystem.py");
+    let o = std::process::Command::new(python_with_zenoh()).arg(script).args(args).output().expect("python runs");
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "ecosystem.py {args:?} failed: {text}{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("ecosystem.py {args:?}: not JSON ({e}): {text}"))
+}
+
+fn statuses(f: &Trio) -> Vec<Value> {
+    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+    assert!(ok, "{text}");
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
+}
+
+fn wait_for(f: &Trio, state: &str, within: Duration) {
+    let deadline = Instant::now() + within;
+    while !statuses(f).iter().all(|r| r["state"] == state) {
+        assert!(Instant::now() < deadline, "the fleet never was {state}: {:?}", statuses(f));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// The ROS 2 key names of mprd's JSON samples: `application/json;mprd.<Type>`.
+fn json_type(encoding: &str) -> &str {
+    encoding.split_once(";mprd.").map_or("", |(_, t)| t)
+}
+
+#[test]
+fn tools_mprd_did_not_write_inspect_record_and_drive_a_fleet() {
+    let f = Trio::start(&TrioOptions { salt: 61, extra: vec!["--json-mirror".into()], ..TrioOptions::default() });
+    f.sequence(&example("teleop.toml"), &["settings", "init", "reference", "align", "start"]);
+    let dir = std::env::temp_dir().join(format!("mprd-ecosystem-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let live = dir.join("live.mcap");
+    let live_s = live.display().to_string();
+    let mut recorder =
+        Node::start("mprd-host", &["record", "--fleet", "trio", "--connect", &f.endpoint, "--out", &live_s]);
+    let mut bridge = Node::start("mprd-host", &["ros2", "--fleet", "trio", "--connect", &f.endpoint]);
+    wait_for(&f, "driving", Duration::from_secs(20));
+
+    // The stock Zenoh client: one status per node with a default get, every sample with a
+    // non-default encoding, every JSON sample valid against its schema.
+    let schemas = workspace_root().join("deploy").join("schemas").display().to_string();
+    let r = python(&["inspect", &f.endpoint, "trio", &schemas, "2"]);
+    let status = r["status"].as_array().cloned().unwrap_or_default();
+    let mut robots: Vec<&str> = status.iter().filter_map(|s| s["robot"].as_str()).collect();
+    robots.sort_unstable();
+    assert_eq!(robots, ["front", "master", "rear"], "{r}");
+    for s in &status {
+        assert_eq!(s["encoding"], "application/json;mprd.Status", "{s}");
+        assert_eq!(s["invalid"], Value::Null, "{s}");
+        assert_eq!(s["key"], format!("mprd/trio/status/{}", s["robot"].as_str().unwrap_or("")), "{s}");
+    }
+    let samples = r["samples"].as_object().cloned().unwrap_or_default();
+    for (key, s) in &samples {
+        let enc = s["encoding"].as_str().unwrap_or("");
+        assert!(enc != "zenoh/bytes" && !enc.is_empty(), "{key} has the default encoding");
+        if key.contains("/json/") {
+            assert!(enc.starts_with("application/json;mprd."), "{key}: {enc}");
+            assert_eq!(s["invalid"], Value::Null, "{key}: {s}");
+        } else {
+            assert!(enc.starts_with("application/octet-stream;mprd.") && enc.ends_with(".v5"), "{key}: {enc}");
+        }
+    }
+    for (key, ty) in [
+        ("xi", "XiWindow"),
+        ("odom", "FormationOdometry"),
+        ("state/master", "RobotState"),
+        ("state/front", "RobotState"),
+        ("state/rear", "RobotState"),
+        ("clock/front", "ClockReport"),
+        ("clock/rear", "ClockReport"),
+        ("time/ping/rear", "ClockPing"),
+        ("time/pong/rear", "ClockPong"),
+    ] {
+        for k in [format!("mprd/trio/{key}"), format!("mprd/trio/json/{key}")] {
+            let s = samples.get(&k).unwrap_or_else(|| panic!("no sample on {k}: {r}"));
+            assert!(s["count"].as_u64().unwrap_or(0) > 0, "{k}");
+            if k.contains("/json/") {
+                assert_eq!(json_type(s["encoding"].as_str().unwrap_or("")), ty, "{k}");
+            }
+        }
+    }
+    // 2 s of a 20 ms cycle: ~100 windows of ξ_m; a state per robot and cycle.
+    assert!(samples["mprd/trio/json/xi"]["count"].as_u64().unwrap_or(0) >= 50, "{r}");
+
+    // `mprd-host status --direct` is what a default get returns: every node.
+    let (ok, text) = host(&["status", "--direct", "--fleet", "trio", "--connect", &f.endpoint]);
+    assert!(ok, "{text}");
+    let direct: Vec<Value> = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    assert_eq!(direct.len(), 3, "{text}");
+
+    // A ROS 2 client (rosbags' CDR and type hashes, rmw_zenoh's keys) drives the formation
+    // forward at 0.2 m/s for 2 s through the bridge and reads its odometry.
+    let r = python(&["ros2", &f.endpoint, "2.0", "0.2", "0.0"]);
+    let tokens: Vec<&str> =
+        r["tokens"].as_array().map(|t| t.iter().filter_map(Value::as_str).collect()).unwrap_or_default();
+    let has = |kind: &str, topic: &str, ty: &str| {
+        tokens.iter().any(|t| t.contains(&format!("/{kind}/%/%/mprd_bridge/{topic}/{ty}/RIHS01_")))
+    };
+    assert!(tokens.iter().any(|t| t.ends_with("/NN/%/%/mprd_bridge")), "{r}");
+    assert!(has("MS", "%cmd_vel", "geometry_msgs::msg::dds_::Twist_"), "{r}");
+    assert!(has("MP", "%odom", "nav_msgs::msg::dds_::Odometry_"), "{r}");
+    assert!(has("MP", "%tf", "tf2_msgs::msg::dds_::TFMessage_"), "{r}");
+    // The token names the hash rosbags computes for the type.
+    let cmd_key = r["cmd_vel_key"].as_str().unwrap_or("");
+    let hash = cmd_key.rsplit('/').next().unwrap_or("");
+    assert!(tokens.iter().any(|t| t.contains("%cmd_vel") && t.contains(hash)), "{cmd_key} vs {r}");
+    assert_eq!(r["errors"].as_array().map(Vec::len), Some(0), "{r}");
+    assert!(r["odom_count"].as_u64().unwrap_or(0) > 50, "{r}");
+    let last = &r["last_odom"];
+    assert_eq!((last["frame"].as_str(), last["child"].as_str()), (Some("odom"), Some("base_link")), "{r}");
+    assert_eq!(last["attachment_bytes"], 33, "rmw_zenoh's attachment: {r}");
+    let x = last["x"].as_f64().unwrap_or(0.0);
+    // 2 s at 0.2 m/s after a 0.4 s ramp (0.5 m/s²), then braking: about 0.4 m.
+    assert!(x > 0.25 && x < 0.6, "the formation moved {x} m: {r}");
+    assert!(last["y"].as_f64().unwrap_or(1.0).abs() < 0.01, "{r}");
+
+    // The bridge ends the drive when it goes (SIGTERM); the recorder finishes its file.
+    assert!(bridge.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()), "the bridge did not end cleanly");
+    wait_for(&f, "stopped", Duration::from_secs(20));
+    assert!(
+        recorder.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()),
+        "the recorder did not end cleanly"
+    );
+    let r = python(&["mcap", &live_s, "-"]);
+    let counts = &r["counts"];
+    let n = |topic: &str| counts[topic].as_u64().unwrap_or(0);
+    // Several seconds at 50 Hz: every channel has hundreds of messages, the commands one per
+    // cycle (each recorded once however many windows carried it).
+    assert!(n("/trio/cmd") > 200 && n("/trio/odom") > 200 && n("/tf") == n("/trio/odom"), "{r}");
+    assert!(n("/trio/cmd").abs_diff(n("/trio/odom")) < 40, "{r}");
+    for robot in ["master", "front", "rear"] {
+        assert!(n(&format!("/trio/{robot}/joint_states")) > 200, "{robot}: {r}");
+        assert!(n(&format!("/trio/{robot}/joint_commands")) > 200, "{robot}: {r}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_operator_tool_says_when_nobody_answers_and_what_is_wrong_with_an_endpoint() {
+    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", "tcp/127.0.0.1:9"]);
+    assert!(!ok && text.contains("cannot reach tcp/127.0.0.1:9") && text.contains("no Zenoh node answered"), "{text}");
+    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", "udp/127.0.0.1:9"]);
+    assert!(!ok && text.contains("not 'udp'"), "{text}");
+    let dir = std::env::temp_dir().join(format!("mprd-bad-zenoh-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let bad = dir.join("zenoh.json5");
+    std::fs::write(&bad, "{ mode: \"peer\", bogus: 1 }").expect("write");
+    let (ok, text) = host(&["status", "--fleet", "trio", "--zenoh-config", &bad.display().to_string()]);
+    assert!(!ok && text.contains("line 1, column") && text.contains("unknown field `bogus`"), "{text}");
+    assert!(!text.contains(".rs:"), "no source locations for people: {text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
