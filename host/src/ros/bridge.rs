@@ -224,8 +224,7 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let deadline = args.seconds.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s.max(0.0)));
     let mut cdr = CdrWriter::new();
-    let robot_frames: std::collections::BTreeMap<String, String> = Default::default();
-    let mut robot_frames = robot_frames;
+    let mut robot_frames: std::collections::BTreeMap<String, String> = std::collections::BTreeMap::new();
     let mut warned = false;
     let stop = super::interrupted();
     tokio::pin!(stop);
