@@ -31,6 +31,16 @@ pub struct ForwardEstimate {
     pub residual_rms: f64,
     /// Number of twist directions the measurements cannot observe (0 when ξ is fully known).
     pub unobservable: usize,
+    /// Those directions (unit twists at p0 in Σ_R, the first `unobservable` entries): any
+    /// multiple of them can be added to `twist` without changing what the wheels measure.
+    pub hidden: [Twist; 3],
+}
+
+impl ForwardEstimate {
+    /// The directions the measurements cannot observe (unit twists at p0 in Σ_R).
+    pub fn unobservable_directions(&self) -> &[Twist] {
+        &self.hidden[..self.unobservable.min(3)]
+    }
 }
 
 /// Bad input to [`forward`].
@@ -96,19 +106,21 @@ pub fn forward(wheels: &[Wheel], measured: &[WheelMeasurement]) -> Result<Forwar
     let largest = eigen.eigenvalues.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
     let mut solution = Vector3::zeros();
     let mut unobservable = 0;
+    let mut hidden = [Twist::ZERO; 3];
     for i in 0..3 {
         let lambda = eigen.eigenvalues[i];
         let q = eigen.eigenvectors.column(i);
         if largest > 0.0 && lambda > OBSERVABLE * largest {
             solution += q * (q.dot(&rhs) / lambda);
         } else {
+            hidden[unobservable] = Twist::new(q[0], q[1], q[2]);
             unobservable += 1;
         }
     }
     // |Aξ − b|² = ξᵀ(AᵀA)ξ − 2ξᵀAᵀb + bᵀb
     let sq = (solution.transpose() * normal * solution)[0] - 2.0 * solution.dot(&rhs) + sum_b2;
     let residual_rms = if rows > 0 { (sq.max(0.0) / rows as f64).sqrt() } else { 0.0 };
-    Ok(ForwardEstimate { twist: Twist::from_vector(solution), residual_rms, unobservable })
+    Ok(ForwardEstimate { twist: Twist::from_vector(solution), residual_rms, unobservable, hidden })
 }
 
 #[cfg(test)]
@@ -126,6 +138,10 @@ mod tests {
         let e = forward(&m.wheels, &[WheelMeasurement { beta: std::f64::consts::FRAC_PI_2, omega: 10.0 }]).expect("ok");
         assert_eq!(e.unobservable, 1);
         assert!((e.twist.vx - 0.5).abs() < 1e-12 && e.twist.vy.abs() < 1e-12 && e.twist.omega == 0.0);
+        // The hidden direction is the rotation about p0 (the wheel's own position).
+        let h = e.unobservable_directions();
+        assert_eq!(h.len(), 1);
+        assert!(h[0].vx.abs() < 1e-12 && h[0].vy.abs() < 1e-12 && (h[0].omega.abs() - 1.0).abs() < 1e-12, "{h:?}");
         assert!(forward(&m.wheels, &[]).is_err());
         assert!(forward(&m.wheels, &[WheelMeasurement { beta: f64::NAN, omega: 0.0 }]).is_err());
     }

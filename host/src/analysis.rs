@@ -5,6 +5,7 @@ use mprd_common::constraints::ConstraintMatrices;
 use mprd_common::describe::{describe, FORMATION_FRAME, ROBOT_FRAME};
 use mprd_common::fleet::Fleet;
 use mprd_common::formation::{Formation, ShiftParameters};
+use mprd_common::forward::{forward, WheelMeasurement};
 use mprd_common::inverse::{IkConfig, InverseKinematics};
 use mprd_common::motion::{CommandSpace, Mobility, MotionSpaces, Reconfiguration};
 use mprd_common::{Icr, RobotModel, Twist};
@@ -79,6 +80,65 @@ pub struct ModelReport {
     pub class: ClassReport,
     /// B in words.
     pub motions: String,
+    /// Odometry from measured wheels (`--measured`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub measured: Option<OdometryReport>,
+}
+
+/// The least-squares twist from measured wheels (`mprd-host model --measured`).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct OdometryReport {
+    /// The measurements, per wheel in model order: [β rad, ω rad/s].
+    pub measurements: Vec<[f64; 2]>,
+    /// The twist at p0 in Σ_R [ẋ m/s, ẏ m/s, θ̇ rad/s] that best explains them.
+    pub twist: [f64; 3],
+    /// RMS of the residuals (m/s): how much the wheels disagree (0: a rigid, slip-free motion).
+    pub residual_rms_mps: f64,
+    /// Unit twists the wheels cannot observe: any multiple may be added to `twist`.
+    pub unobservable: Vec<[f64; 3]>,
+}
+
+/// Parses `--measured "β1,ω1;β2,ω2;…"` (rad, rad/s; one pair per wheel of `model`, in order).
+pub fn parse_measured(text: &str, model: &RobotModel) -> Result<Vec<WheelMeasurement>, String> {
+    let pairs: Vec<&str> = text.split(';').map(str::trim).filter(|p| !p.is_empty()).collect();
+    if pairs.len() != model.wheels.len() {
+        let ids: Vec<String> = model.wheels.iter().map(|w| w.id.to_string()).collect();
+        return Err(format!(
+            "--measured: {} pairs β,ω for {} wheels (ids {}, in that order)",
+            pairs.len(),
+            model.wheels.len(),
+            ids.join(", ")
+        ));
+    }
+    pairs
+        .iter()
+        .zip(&model.wheels)
+        .enumerate()
+        .map(|(i, (pair, wheel))| {
+            let values: Vec<&str> = pair.split(',').map(str::trim).collect();
+            let number = |v: &str, what: &str| {
+                v.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
+                    format!("--measured: pair {} (wheel {}): {what} '{v}' is not a finite number", i + 1, wheel.id)
+                })
+            };
+            match values.as_slice() {
+                [beta, omega] => Ok(WheelMeasurement { beta: number(beta, "β")?, omega: number(omega, "ω")? }),
+                _ => Err(format!("--measured: pair {} (wheel {}) is '{pair}', expected β,ω", i + 1, wheel.id)),
+            }
+        })
+        .collect()
+}
+
+/// The odometry of `measured` (from [`parse_measured`]) on `model`.
+pub fn odometry(model: &RobotModel, measured: &[WheelMeasurement]) -> Result<OdometryReport, String> {
+    let e = forward(&model.wheels, measured).map_err(|e| format!("--measured: {e}"))?;
+    let v = |t: Twist| [t.vx, t.vy, t.omega];
+    Ok(OdometryReport {
+        measurements: measured.iter().map(|m| [m.beta, m.omega]).collect(),
+        twist: v(e.twist),
+        residual_rms_mps: e.residual_rms,
+        unobservable: e.unobservable_directions().iter().map(|t| v(*t)).collect(),
+    })
 }
 
 /// Analyses one robot model.
@@ -110,6 +170,7 @@ pub fn analyse_model(model: &RobotModel, settings: &AnalysisSettings) -> ModelRe
         dim_b: spaces.b.dim(),
         class: ClassReport { mobility: class.mobility, steerability: class.steerability },
         motions: describe(&spaces.b, &ROBOT_FRAME),
+        measured: None,
     }
 }
 

@@ -41,6 +41,11 @@ enum Command {
     Model {
         /// Robot model definition (TOML).
         robot: PathBuf,
+        /// Odometry from measured wheels: "β1,ω1;β2,ω2;…" (rad, rad/s; one pair per wheel, in
+        /// the model's order), e.g. from a drive's log: the least-squares twist at p0 and the
+        /// directions the wheels cannot observe.
+        #[arg(long, value_name = "B1,W1;B2,W2;…", allow_hyphen_values = true)]
+        measured: Option<String>,
         #[command(flatten)]
         common: AnalysisArgs,
     },
@@ -381,8 +386,13 @@ fn run(cli: Cli) -> Result<()> {
                 Ok(())
             }
         }
-        Command::Model { robot, common } => {
-            let report = analyse_model(&load_model(&robot)?, &settings(&common));
+        Command::Model { robot, measured, common } => {
+            let model = load_model(&robot)?;
+            let mut report = analyse_model(&model, &settings(&common));
+            if let Some(text) = measured {
+                let m = analysis::parse_measured(&text, &model).map_err(|e| anyhow!(e))?;
+                report.measured = Some(analysis::odometry(&model, &m).map_err(|e| anyhow!(e))?);
+            }
             if common.json {
                 print_json(&report)
             } else {

@@ -48,6 +48,20 @@ pub fn model(r: &ModelReport) -> String {
         r.class.mobility, r.class.steerability, r.class.mobility, r.class.steerability
     );
     let _ = writeln!(out, "  possible motions: {}", r.motions);
+    if let Some(m) = &r.measured {
+        let [vx, vy, w] = m.twist;
+        let _ = writeln!(
+            out,
+            "  odometry of the measured wheels: ξ = ({vx:.4} m/s, {vy:.4} m/s, {w:.4} rad/s) at p0, residual {:.2e} m/s",
+            m.residual_rms_mps
+        );
+        if m.unobservable.is_empty() {
+            let _ = writeln!(out, "    every direction of ξ is observed");
+        }
+        for [x, y, t] in &m.unobservable {
+            let _ = writeln!(out, "    not observable: ({x:.4}, {y:.4}, {t:.4}) — any multiple may be added to ξ");
+        }
+    }
     out
 }
 

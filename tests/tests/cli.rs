@@ -253,3 +253,27 @@ fn geometry_errors_name_the_cells() {
     fails_with(&["geometry", &clash.display().to_string()], "cells 2 and 3 are at the same position");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn measured_wheels_give_the_twist_and_what_they_cannot_see() {
+    // Every wheel of robot2 (radius 0.05 m) rolling along x_R at 0.1 m/s: the odometry is that
+    // translation, the wheels agree, and every direction is observed.
+    let model = json(&host(&["model", &path("robot2.toml"), "--json"]));
+    let wheels = model["wheels"].as_array().cloned().unwrap_or_default();
+    assert_eq!(wheels.len(), 2);
+    let pairs: Vec<String> =
+        wheels.iter().map(|w| format!("{},{}", std::f64::consts::FRAC_PI_2 - num(&w["alpha"]), 0.1 / 0.05)).collect();
+    let out = json(&host(&["model", &path("robot2.toml"), "--json", "--measured", &pairs.join(";")]));
+    let m = &out["measured"];
+    let twist: Vec<f64> = m["twist"].as_array().map(|t| t.iter().map(num).collect()).unwrap_or_default();
+    assert!((twist[0] - 0.1).abs() < 1e-9 && twist[1].abs() < 1e-9 && twist[2].abs() < 1e-9, "{m}");
+    assert!(num(&m["residual_rms_mps"]) < 1e-9, "{m}");
+    assert_eq!(m["unobservable"].as_array().map(Vec::len), Some(0), "{m}");
+    // A wrong count or a bad number is refused, naming the wheel.
+    let o = host(&["model", &path("robot2.toml"), "--measured", "0.1,2"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("1 pairs") && err.contains("2 wheels"), "{err}");
+    let o = host(&["model", &path("robot2.toml"), "--measured", "0.1,2;0.2,nan"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("pair 2") && err.contains("'nan'"), "{err}");
+}
