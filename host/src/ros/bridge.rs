@@ -176,28 +176,22 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
         node: args.node_name.clone(),
     };
     let (cmd_vel, odom, tf) = (qualified(&ns, "cmd_vel"), qualified(&ns, "odom"), "/tf".to_string());
+    let odom_token = graph.entity_token(2, "MP", &odom, RosType::Odometry, 10);
+    let tf_token = graph.entity_token(3, "MP", &tf, RosType::TfMessage, 100);
     let liveliness = session.liveliness();
     let mut tokens = Vec::new();
     for t in [
         graph.node_token(),
         graph.entity_token(1, "MS", &cmd_vel, RosType::Twist, 10),
-        graph.entity_token(2, "MP", &odom, RosType::Odometry, 10),
-        graph.entity_token(3, "MP", &tf, RosType::TfMessage, 100),
+        odom_token.clone(),
+        tf_token.clone(),
     ] {
         tokens.push(liveliness.declare_token(t.clone()).await.map_err(|e| anyhow!("cannot declare {t}: {e}"))?);
     }
-    let mut odom_pub = RosPublisher::declare(
-        &session,
-        topic_key(args.domain, &odom, RosType::Odometry),
-        &graph.entity_token(2, "MP", &odom, RosType::Odometry, 10),
-    )
-    .await?;
-    let mut tf_pub = RosPublisher::declare(
-        &session,
-        topic_key(args.domain, &tf, RosType::TfMessage),
-        &graph.entity_token(3, "MP", &tf, RosType::TfMessage, 100),
-    )
-    .await?;
+    let mut odom_pub =
+        RosPublisher::declare(&session, topic_key(args.domain, &odom, RosType::Odometry), &odom_token).await?;
+    let mut tf_pub =
+        RosPublisher::declare(&session, topic_key(args.domain, &tf, RosType::TfMessage), &tf_token).await?;
     // Any type hash: a distribution that hashes differently (or not at all) still drives.
     let cmd_key = format!("{}/{}/{}/*", args.domain, cmd_vel.trim_start_matches('/'), RosType::Twist.dds_name());
     let twists =
@@ -224,7 +218,6 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let deadline = args.seconds.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s.max(0.0)));
     let mut cdr = CdrWriter::new();
-    let mut robot_frames: std::collections::BTreeMap<String, String> = std::collections::BTreeMap::new();
     let mut warned = false;
     let stop = super::interrupted();
     tokio::pin!(stop);
@@ -276,18 +269,7 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
                 let Ok(o) = wire::decode::<FormationOdometry>(&s.payload().to_bytes(), s.key_expr().as_str()) else { continue };
                 msgs::write_odometry(&mut cdr, o.t_us, super::record::ODOM_FRAME, &args.base_frame, o.pose, o.twist);
                 odom_pub.put(cdr.bytes()).await;
-                for (robot, _) in &o.robots {
-                    if !robot_frames.contains_key(robot) {
-                        robot_frames.insert(robot.clone(), format!("{}/{robot}", args.base_frame));
-                    }
-                }
-                let mut transforms: Vec<(&str, &str, [f64; 3])> = vec![(super::record::ODOM_FRAME, &args.base_frame, o.pose)];
-                for (robot, pose) in &o.robots {
-                    if let Some(frame) = robot_frames.get(robot) {
-                        transforms.push((&args.base_frame, frame, *pose));
-                    }
-                }
-                msgs::write_tf(&mut cdr, o.t_us, &transforms);
+                msgs::write_formation_tf(&mut cdr, o.t_us, super::record::ODOM_FRAME, &args.base_frame, o.pose, &o.robots);
                 tf_pub.put(cdr.bytes()).await;
             }
         }

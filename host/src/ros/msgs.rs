@@ -217,6 +217,22 @@ pub fn write_tf(w: &mut CdrWriter, t_us: u64, transforms: &[(&str, &str, [f64; 3
     }
 }
 
+/// `tf2_msgs/msg/TFMessage` of a formation: `odom` → `base` (p0,m at `pose`) and `base` →
+/// `<base>/<robot>` for every robot at its pose in Σ_R,m.
+pub fn write_formation_tf(
+    w: &mut CdrWriter,
+    t_us: u64,
+    odom: &str,
+    base: &str,
+    pose: [f64; 3],
+    robots: &[(String, [f64; 3])],
+) {
+    let children: Vec<String> = robots.iter().map(|(r, _)| format!("{base}/{r}")).collect();
+    let mut transforms: Vec<(&str, &str, [f64; 3])> = vec![(odom, base, pose)];
+    transforms.extend(robots.iter().zip(&children).map(|((_, p), child)| (base, child.as_str(), *p)));
+    write_tf(w, t_us, &transforms);
+}
+
 /// Reads a `geometry_msgs/msg/Twist` as the planar [linear.x, linear.y, angular.z].
 pub fn read_twist(bytes: &[u8]) -> Result<[f64; 3], CdrError> {
     let mut r = CdrReader::new(bytes)?;

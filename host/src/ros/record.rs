@@ -123,12 +123,7 @@ impl<W: Write + Seek> DriveRecording<W> {
     ) -> Result<()> {
         msgs::write_odometry(&mut self.cdr, t_us, ODOM_FRAME, &self.fleet, pose, twist);
         self.put(self.odom, t_us)?;
-        let children: Vec<String> = robots.iter().map(|(r, _)| format!("{}/{r}", self.fleet)).collect();
-        let mut transforms: Vec<(&str, &str, [f64; 3])> = vec![(ODOM_FRAME, self.fleet.as_str(), pose)];
-        for ((_, p), child) in robots.iter().zip(&children) {
-            transforms.push((self.fleet.as_str(), child.as_str(), *p));
-        }
-        msgs::write_tf(&mut self.cdr, t_us, &transforms);
+        msgs::write_formation_tf(&mut self.cdr, t_us, ODOM_FRAME, &self.fleet, pose, robots);
         self.put(self.tf, t_us)
     }
 
@@ -168,10 +163,10 @@ impl<W: Write + Seek> DriveRecording<W> {
                 },
             );
         }
-        let Some(r) = self.robots.get_mut(robot) else { return Ok(()) };
         // Steering joints have a position (β) and no speed reported; drive joints a speed (ω)
         // and no position (NaN, as sensor_msgs allows for unknown values).
         for set in [false, true] {
+            let Some(r) = self.robots.get_mut(robot) else { return Ok(()) };
             r.position.clear();
             r.velocity.clear();
             for w in wheels {
@@ -181,16 +176,7 @@ impl<W: Write + Seek> DriveRecording<W> {
             }
             msgs::write_joint_state(&mut self.cdr, t_us, &r.names, &r.position, &r.velocity);
             let channel = if set { r.commands } else { r.states };
-            self.sequence = self.sequence.wrapping_add(1);
-            let ns = t_us.saturating_mul(1000);
-            let header = mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence: self.sequence,
-                log_time: ns,
-                publish_time: ns,
-            };
-            self.writer.write_to_known_channel(&header, self.cdr.bytes()).map_err(mcap_err)?;
-            self.messages += 1;
+            self.put(channel, t_us)?;
         }
         Ok(())
     }

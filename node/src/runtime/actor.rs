@@ -18,7 +18,7 @@ use crate::wire;
 use mprd_common::fleet::Fleet;
 use mprd_common::formation::Formation;
 use mprd_common::messages::{
-    Command, DriveData, FormationOdometry, NodeState, Outcome, PlannedPath, Refusal, Reply, RobotState, Role, Settings,
+    Command, FormationOdometry, NodeState, Outcome, PlannedPath, Refusal, Reply, RobotState, Role, Settings,
     SpacesMessage, Status, WheelSample,
 };
 use mprd_common::motion::{CommandSpace, MotionSpaces};
@@ -232,28 +232,9 @@ impl NodeActor {
             Event::DataQuery(query) => {
                 let Some(recorder) = self.recorder.as_mut() else { return };
                 recorder.flush(false);
-                match wire::encode(recorder.data()) {
-                    Ok(bytes) => {
-                        let key = keys::data(&self.cfg.fleet);
-                        tokio::spawn(async move {
-                            let _ = query.reply(key, bytes).encoding(wire::encoding::<DriveData>()).await;
-                        });
-                    }
-                    Err(e) => tracing::error!("cannot encode the drive data: {e}"),
-                }
+                reply_with(query, keys::data(&self.cfg.fleet), recorder.data());
             }
-            Event::PlanQuery(query) => {
-                let plan = self.planned_path();
-                match wire::encode(&plan) {
-                    Ok(bytes) => {
-                        let key = keys::plan(&self.cfg.fleet);
-                        tokio::spawn(async move {
-                            let _ = query.reply(key, bytes).encoding(wire::encoding::<PlannedPath>()).await;
-                        });
-                    }
-                    Err(e) => tracing::error!("cannot encode the planned path: {e}"),
-                }
-            }
+            Event::PlanQuery(query) => reply_with(query, keys::plan(&self.cfg.fleet), &self.planned_path()),
             Event::RobotState(s) => self.on_robot_state(*s),
             Event::Liveliness { robot, alive } => self.on_liveliness(robot, alive),
             Event::DriveDone { op, result, reply } => {
@@ -323,15 +304,8 @@ impl NodeActor {
     }
 
     fn answer(query: Query, reply: &Reply) {
-        match wire::encode(reply) {
-            Ok(bytes) => {
-                let key = query.key_expr().clone();
-                tokio::spawn(async move {
-                    let _ = query.reply(key, bytes).encoding(wire::encoding::<Reply>()).await;
-                });
-            }
-            Err(e) => tracing::error!("cannot encode a reply: {e}"),
-        }
+        let key = query.key_expr().to_string();
+        reply_with(query, key, reply);
     }
 
     fn on_command(&mut self, query: Query) {
@@ -930,4 +904,17 @@ where
         }
     }
     out
+}
+
+/// Answers `query` with `value` in the wire format under `key`, from a task of its own (the
+/// actor never waits on the network).
+fn reply_with<T: wire::Message>(query: Query, key: String, value: &T) {
+    match wire::encode(value) {
+        Ok(bytes) => {
+            tokio::spawn(async move {
+                let _ = query.reply(key, bytes).encoding(wire::encoding::<T>()).await;
+            });
+        }
+        Err(e) => tracing::error!("cannot encode a {} reply: {e}", T::NAME),
+    }
 }

@@ -86,6 +86,19 @@ fn post(events: &mpsc::Sender<Event>, warn: &RateLimited, event: Event) {
     }
 }
 
+/// Declares a queryable on `key` whose queries go to the actor as `event` (without waiting; a
+/// full queue drops them with a rate-limited warning).
+async fn queryable(
+    session: &zenoh::Session,
+    key: String,
+    events: &mpsc::Sender<Event>,
+    warn: &Arc<RateLimited>,
+    event: fn(zenoh::query::Query) -> Event,
+) -> Result<zenoh::query::Queryable<()>, NodeError> {
+    let (tx, warn) = (events.clone(), warn.clone());
+    session.declare_queryable(key).callback(move |q| post(&tx, &warn, event(q))).await.map_err(zerr)
+}
+
 /// Runs a node until SIGTERM or SIGINT: then its drives are stopped and it returns.
 pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeError> {
     let fleet = cfg.fleet.clone();
@@ -202,16 +215,9 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         Role::Master => keys::master_command(&fleet),
         Role::Slave => keys::node_command(&fleet, &robot),
     };
-    let (tx, warn) = (events_tx.clone(), full.clone());
-    let _commands =
-        session.declare_queryable(key).callback(move |q| post(&tx, &warn, Event::Command(q))).await.map_err(zerr)?;
+    let _commands = queryable(&session, key, &events_tx, &full, Event::Command).await?;
     // Status (JSON) for tools such as zenohd's REST plugin and curl.
-    let (tx, warn) = (events_tx.clone(), full.clone());
-    let _status = session
-        .declare_queryable(keys::status(&fleet, &robot))
-        .callback(move |q| post(&tx, &warn, Event::StatusQuery(q)))
-        .await
-        .map_err(zerr)?;
+    let _status = queryable(&session, keys::status(&fleet, &robot), &events_tx, &full, Event::StatusQuery).await?;
 
     // ξ_m (slaves): straight to the cycle thread.
     let xi_full = Arc::new(RateLimited::default());
@@ -267,31 +273,14 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     } else {
         (None, None)
     };
-    // Drive data (master).
-    let _data = if cfg.role == Role::Master {
-        let (tx, warn) = (events_tx.clone(), full.clone());
-        Some(
-            session
-                .declare_queryable(keys::data(&fleet))
-                .callback(move |q| post(&tx, &warn, Event::DataQuery(q)))
-                .await
-                .map_err(zerr)?,
+    // Drive data and the planned path (master).
+    let (_data, _plan) = if cfg.role == Role::Master {
+        (
+            Some(queryable(&session, keys::data(&fleet), &events_tx, &full, Event::DataQuery).await?),
+            Some(queryable(&session, keys::plan(&fleet), &events_tx, &full, Event::PlanQuery).await?),
         )
     } else {
-        None
-    };
-    // The planned path (master).
-    let _plan = if cfg.role == Role::Master {
-        let (tx, warn) = (events_tx.clone(), full.clone());
-        Some(
-            session
-                .declare_queryable(keys::plan(&fleet))
-                .callback(move |q| post(&tx, &warn, Event::PlanQuery(q)))
-                .await
-                .map_err(zerr)?,
-        )
-    } else {
-        None
+        (None, None)
     };
     // Liveliness of the fleet's nodes.
     let (tx, warn) = (events_tx.clone(), full.clone());
