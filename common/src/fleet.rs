@@ -60,6 +60,25 @@ struct RawFleet {
 pub type LoadedText = (String, String);
 
 impl Fleet {
+    /// Every wheel whose steering is commanded, in Σ_R,m, with its robot's steering limits: what
+    /// a path's speed profile must respect ([`crate::path::SteeringLimit`]).
+    pub fn steering_limits(&self) -> Vec<crate::path::SteeringLimit> {
+        self.robots
+            .iter()
+            .flat_map(|r| {
+                r.model.wheels.iter().filter(|w| w.is_steerable()).map(move |w| {
+                    let at = r.pose.compose(Pose2::new(w.x, w.y, 0.0));
+                    crate::path::SteeringLimit {
+                        x: at.x,
+                        y: at.y,
+                        rate: r.model.limits.steer_rate,
+                        accel: r.model.limits.steer_accel,
+                    }
+                })
+            })
+            .collect()
+    }
+
     /// Parses and validates a fleet from TOML text. `origin` names the fleet in errors;
     /// `load` turns a robot's `model = "…"` path into that file's text and origin.
     pub fn from_toml_str(

@@ -128,6 +128,7 @@ struct WheelGeometry {
     offset: f64,
     radius: f64,
     roller_angle: f64,
+    rest_beta: f64,
 }
 
 /// Inverse kinematics of one robot: precomputed wheel geometry, limits and settings.
@@ -201,6 +202,7 @@ impl InverseKinematics {
                 offset: w.offset,
                 radius: w.radius,
                 roller_angle: w.roller_angle,
+                rest_beta: w.rest_beta(),
             })
             .collect();
         InverseKinematics { wheels, limits: model.limits, config }
@@ -211,17 +213,14 @@ impl InverseKinematics {
         self.wheels.len()
     }
 
-    /// The state at rest: every steerable wheel at β = 0, fixed and blocked ones at their angle.
+    /// The state at rest ([`crate::model::Wheel::rest_beta`]): every steerable wheel at β = 0, fixed
+    /// and blocked ones at their angle.
     pub fn initial_state(&self) -> SteeringState {
         let wheels = self
             .wheels
             .iter()
             .map(|w| {
-                let beta = match (w.kind, w.mode) {
-                    (WheelKind::Steered, WheelMode::Ok | WheelMode::WheelBlocked | WheelMode::Free) => 0.0,
-                    (WheelKind::Castor, _) => 0.0,
-                    _ => w.beta,
-                };
+                let beta = w.rest_beta;
                 WheelSetpoint {
                     id: w.id,
                     beta,

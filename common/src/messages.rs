@@ -83,6 +83,11 @@ pub struct PlanSettings {
     /// Heading (rad, Σ_I) at which the formation stands before *align*; `None`: already at the
     /// start heading. Align turns it to the start heading of the drive mode.
     pub initial_heading: Option<f64>,
+    /// The formation's steered wheels, whose steering limits the speed along the path. The
+    /// master fills them in from its fleet before it configures anyone, so every node samples
+    /// the same plan.
+    #[serde(default)]
+    pub steering: Vec<crate::path::SteeringLimit>,
 }
 
 impl PlanSettings {
@@ -95,7 +100,8 @@ impl PlanSettings {
             self.speed,
             self.accel,
             self.decel,
-        )
+        )?
+        .with_steering(&self.steering)
     }
 }
 
@@ -224,6 +230,15 @@ impl Settings {
         }
     }
 
+    /// The settings with a path's speed profile bound to the steering of `fleet`'s wheels
+    /// ([`PlanSettings::steering`]); other sources are unchanged.
+    pub fn for_fleet(mut self, fleet: &crate::fleet::Fleet) -> Settings {
+        if let CommandSource::Path(plan) = &mut self.source {
+            plan.steering = fleet.steering_limits();
+        }
+        self
+    }
+
     /// ξ_m of cycle `k` of a drive of segments, or `None` past the end (or for another source).
     pub fn xi(&self, k: u64) -> Option<[f64; 3]> {
         let mut left = k;
@@ -242,7 +257,7 @@ impl Settings {
         match &self.source {
             CommandSource::Teleop(_) => u64::MAX,
             CommandSource::Path(plan) => {
-                plan.path().map_or(0, |p| (p.duration() / (self.cycle_us as f64 * 1e-6)).ceil() as u64)
+                plan.path().map_or(0, |p| (p.duration(plan.mode) / (self.cycle_us as f64 * 1e-6)).ceil() as u64)
             }
             CommandSource::Segments(s) => s.iter().map(|s| s.cycles as u64).sum(),
         }
@@ -681,6 +696,12 @@ pub struct Status {
     pub rows_behind: u64,
     /// Cycles whose ξ_m the master had to reconfigure onto B_m (master only).
     pub reconfigured: u64,
+    /// The largest change of a reconfigured ξ_m (m/s, in the metric diag(1, 1, L²)); 0 when none
+    /// was changed (master only).
+    pub reconfigured_max_distance: f64,
+    /// How the master's path tracking removes deviations, chosen from B_m: "holonomic",
+    /// "nonholonomic" or "projected" (master of a path drive only).
+    pub tracking_law: Option<String>,
     /// Largest CAN bus load (busy fraction) over ten-cycle windows of this drive; `None` where
     /// the bus cannot be observed (a real bus).
     pub bus_load_max: Option<f64>,

@@ -108,6 +108,17 @@ impl Wheel {
         self.kind == WheelKind::Steered && matches!(self.mode, WheelMode::Ok | WheelMode::WheelBlocked)
     }
 
+    /// The steering angle β (rad) the wheel stands at when no motion is commanded: 0 for a wheel
+    /// whose steering works (and for castors), the fixed or blocked angle for the others. The
+    /// reference run ends there, so that no command ever steps a wheel to its angle.
+    pub fn rest_beta(&self) -> f64 {
+        match (self.kind, self.mode) {
+            (WheelKind::Steered, WheelMode::Ok | WheelMode::WheelBlocked | WheelMode::Free)
+            | (WheelKind::Castor, _) => 0.0,
+            _ => self.beta,
+        }
+    }
+
     /// Whether the wheel's drive motor can be commanded.
     pub fn is_driven(&self) -> bool {
         match self.kind {

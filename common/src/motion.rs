@@ -108,11 +108,17 @@ pub struct CommandCheck {
     pub requested: Twist,
     /// The command that will be executed (lies in B).
     pub executed: Twist,
-    /// Whether the requested command lay in B.
+    /// Whether the requested command lay in B (within the tolerance relative to its size).
     pub feasible: bool,
     /// How the command was changed.
     pub change: Reconfiguration,
+    /// |ξ_requested − ξ_executed| in the metric diag(1, 1, L²) (m/s): the size of the change.
+    pub distance: f64,
 }
+
+/// Commands smaller than this (m/s, in the weighted metric) count as standing still: any
+/// deviation below it is numerical.
+const FEASIBLE_FLOOR: f64 = 1e-9;
 
 /// The per-cycle feasibility check and reconfiguration against one subspace B.
 /// Everything is precomputed at construction; [`CommandSpace::check`] does not allocate.
@@ -126,8 +132,9 @@ pub struct CommandSpace {
 }
 
 impl CommandSpace {
-    /// The command space for `b`, deciding membership with the relative `tolerance` and
-    /// weighting rotation by `characteristic_length` (m) when it must project.
+    /// The command space for `b`: a command is feasible when its distance from B is at most
+    /// `tolerance` times its size (both in the metric diag(1, 1, L²) with L =
+    /// `characteristic_length`, m), which also weighs rotation when it must project.
     pub fn new(b: Subspace, tolerance: f64, characteristic_length: f64) -> Self {
         let w = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, characteristic_length * characteristic_length));
         // P_W = B (Bᵀ W B)⁻¹ Bᵀ W, built from the orthonormal basis columns.
@@ -149,6 +156,18 @@ impl CommandSpace {
         CommandSpace { b, complement: b.complement(), weighted_projector, tolerance, characteristic_length }
     }
 
+    /// The size of `v` in the metric diag(1, 1, L²) (m/s).
+    fn weighted_norm(&self, v: Vector3<f64>) -> f64 {
+        let l = self.characteristic_length;
+        (v.x * v.x + v.y * v.y + l * l * v.z * v.z).sqrt()
+    }
+
+    /// The distance (m/s, weighted metric) of `v` from B, and its projection onto B.
+    fn off_b(&self, v: Vector3<f64>) -> (f64, Vector3<f64>) {
+        let projected = self.weighted_projector * v;
+        (self.weighted_norm(v - projected), projected)
+    }
+
     /// The subspace B this checks against.
     pub fn subspace(&self) -> &Subspace {
         &self.b
@@ -159,17 +178,42 @@ impl CommandSpace {
         self.characteristic_length
     }
 
-    /// Whether `xi` is executable (lies in B within the relative tolerance).
+    /// Whether `xi` is executable: its distance from B is within the tolerance relative to its
+    /// size.
     pub fn is_feasible(&self, xi: Twist) -> bool {
-        self.b.contains(&xi.to_vector(), self.tolerance)
+        let v = xi.to_vector();
+        self.off_b(v).0 <= self.tolerance * self.weighted_norm(v) + FEASIBLE_FLOOR
+    }
+
+    /// How far `xi` lies outside B beyond the tolerance, relative to its size (0 when it is
+    /// executable): a measure to find the worst of several infeasible commands.
+    pub fn excess(&self, xi: Twist) -> f64 {
+        let v = xi.to_vector();
+        let size = self.weighted_norm(v);
+        let allowed = self.tolerance * size + FEASIBLE_FLOOR;
+        let distance = self.off_b(v).0;
+        if distance <= allowed {
+            0.0
+        } else {
+            distance / size.max(FEASIBLE_FLOOR)
+        }
     }
 
     /// Checks `xi` and, if it is not executable, changes it as little as possible (SPEC §3):
     /// first keep (ẋ, ẏ) and solve for θ̇; failing that, project onto B in the weighted metric.
+    /// A feasible command is executed as its projection onto B (a change below the tolerance,
+    /// so that no wheel is asked to slide by numerical noise).
     pub fn check(&self, xi: Twist) -> CommandCheck {
         let v = xi.to_vector();
-        if self.b.contains(&v, self.tolerance) {
-            return CommandCheck { requested: xi, executed: xi, feasible: true, change: Reconfiguration::Unchanged };
+        let (distance, projected) = self.off_b(v);
+        if distance <= self.tolerance * self.weighted_norm(v) + FEASIBLE_FLOOR {
+            return CommandCheck {
+                requested: xi,
+                executed: Twist::from_vector(projected),
+                feasible: true,
+                change: Reconfiguration::Unchanged,
+                distance,
+            };
         }
         // Least-squares θ̇ that removes the component of ξ outside B.
         let (mut num, mut den) = (0.0, 0.0);
@@ -186,18 +230,16 @@ impl CommandSpace {
                     executed: Twist::from_vector(candidate),
                     feasible: false,
                     change: Reconfiguration::RotationAdjusted { from: v.z, to: candidate.z },
+                    distance: self.weighted_norm(v - candidate),
                 };
             }
         }
-        let projected = self.weighted_projector * v;
-        let d = v - projected;
-        let l = self.characteristic_length;
-        let distance = (d.x * d.x + d.y * d.y + l * l * d.z * d.z).sqrt();
         CommandCheck {
             requested: xi,
             executed: Twist::from_vector(projected),
             feasible: false,
             change: Reconfiguration::Projected { distance },
+            distance,
         }
     }
 }

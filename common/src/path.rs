@@ -8,6 +8,7 @@
 //! accel = 0.3                  # m/s²
 //! decel = 0.3                  # m/s²
 //! max_lateral_accel = 1.0      # v²/r limit in arcs (m/s²), optional
+//! transition = 0.2             # clothoid length (m) where the curvature jumps; 0: none
 //! [[segment]]
 //! line = 1.0                   # straight ahead, length (m)
 //! [[segment]]
@@ -18,6 +19,18 @@
 //! ```
 //!
 //! Segments follow each other tangentially; a waypoint list must leave in the current heading.
+//!
+//! **Curvature-continuous joints.** Where the curvature jumps (line → arc, arc → arc, and in
+//! waypoint fillets) the instantaneous centre of rotation would jump, and every steered wheel
+//! with it. A clothoid (curvature linear in arc length) of `transition` m replaces half of it
+//! from each side of the joint ([`insert_transitions`]); the heading at the end of every segment
+//! stays as written; an arc of radius R moves inwards by about L²/(24·R) (8 mm for L = 0.2 m,
+//! R = 0.2 m), and everything after it with it.
+//!
+//! **Speed profile.** [`SpeedProfile`] limits the speed along the path by the travel speed,
+//! the acceleration and deceleration limits and, when the path knows the formation's wheels
+//! ([`SteeringLimit`]), by every wheel's steering rate and acceleration: β of each wheel depends
+//! only on the arc length for a given drive mode, so β̇ = (dβ/ds)·v.
 
 use crate::model::{DefinitionError, Source};
 use crate::twist::{wrap_angle, Pose2, Twist};
@@ -40,6 +53,16 @@ pub enum Piece {
         /// Turning angle (rad).
         angle: f64,
     },
+    /// Clothoid of `length` m whose curvature changes linearly from `from` to `to` (1/m,
+    /// positive to the left).
+    Clothoid {
+        /// Length (m).
+        length: f64,
+        /// Curvature at its start (1/m).
+        from: f64,
+        /// Curvature at its end (1/m).
+        to: f64,
+    },
 }
 
 impl Piece {
@@ -48,6 +71,7 @@ impl Piece {
         match *self {
             Piece::Line { length } => length,
             Piece::Arc { radius, angle } => radius * angle.abs(),
+            Piece::Clothoid { length, .. } => length,
         }
     }
 
@@ -62,16 +86,102 @@ impl Piece {
                 let k = angle.signum() / radius;
                 start.integrate(Twist::new(1.0, 0.0, k), s)
             }
+            Piece::Clothoid { length, from, to } => {
+                // θ(u) = θ0 + κ0·u + (κ1 − κ0)·u²/(2L); the position by Simpson's rule.
+                let rate = (to - from) / length;
+                let heading = |u: f64| start.theta + from * u + 0.5 * rate * u * u;
+                let n = (2.0 * (s / CLOTHOID_STEP).ceil()).clamp(8.0, 20_000.0) as usize;
+                let h = s / n as f64;
+                let (mut x, mut y) = (0.0, 0.0);
+                for i in 0..=n {
+                    let w = if i == 0 || i == n {
+                        1.0
+                    } else if i % 2 == 1 {
+                        4.0
+                    } else {
+                        2.0
+                    };
+                    let (sn, cs) = heading(i as f64 * h).sin_cos();
+                    x += w * cs;
+                    y += w * sn;
+                }
+                Pose2::new(start.x + x * h / 3.0, start.y + y * h / 3.0, heading(s))
+            }
         }
     }
 
-    /// Curvature (1/m, positive to the left).
-    pub fn curvature(&self) -> f64 {
+    /// Curvature (1/m, positive to the left) at its start.
+    pub fn start_curvature(&self) -> f64 {
         match *self {
             Piece::Line { .. } => 0.0,
             Piece::Arc { radius, angle } => angle.signum() / radius,
+            Piece::Clothoid { from, .. } => from,
         }
     }
+
+    /// Curvature (1/m, positive to the left) at its end.
+    pub fn end_curvature(&self) -> f64 {
+        match *self {
+            Piece::Clothoid { to, .. } => to,
+            other => other.start_curvature(),
+        }
+    }
+
+    /// The piece without its first `head` and last `tail` metres (a line or an arc; both less
+    /// than its length).
+    fn trimmed(&self, head: f64, tail: f64) -> Piece {
+        match *self {
+            Piece::Line { length } => Piece::Line { length: length - head - tail },
+            Piece::Arc { radius, angle } => {
+                Piece::Arc { radius, angle: angle - angle.signum() * (head + tail) / radius }
+            }
+            other => other,
+        }
+    }
+}
+
+/// Simpson step (m) along a clothoid when computing its poses.
+const CLOTHOID_STEP: f64 = 0.002;
+
+/// Default clothoid length (m) at curvature jumps of a path read from TOML.
+pub const DEFAULT_TRANSITION: f64 = 0.2;
+
+/// Curvature jumps smaller than this (1/m) are not smoothed.
+const CURVATURE_JUMP: f64 = 1e-9;
+
+/// `pieces` with a clothoid of up to `length` m at every joint where the curvature jumps. Half of
+/// it replaces the end of the piece before, half the start of the piece after (at most 45 % of
+/// either, so short pieces get shorter transitions); lines and arcs only — clothoids already in
+/// the list are kept as they are. The heading at the end of every piece is unchanged.
+pub fn insert_transitions(pieces: &[Piece], length: f64) -> Vec<Piece> {
+    if length.is_nan() || length <= 0.0 || pieces.len() < 2 {
+        return pieces.to_vec();
+    }
+    let smoothable = |p: &Piece| !matches!(p, Piece::Clothoid { .. });
+    // Length of the transition at each joint (between piece i and i + 1).
+    let joints: Vec<f64> = pieces
+        .windows(2)
+        .map(|w| {
+            let jump = (w[1].start_curvature() - w[0].end_curvature()).abs();
+            if jump <= CURVATURE_JUMP || !smoothable(&w[0]) || !smoothable(&w[1]) {
+                0.0
+            } else {
+                length.min(0.9 * w[0].length()).min(0.9 * w[1].length())
+            }
+        })
+        .collect();
+    let mut out = Vec::with_capacity(2 * pieces.len());
+    for (i, p) in pieces.iter().enumerate() {
+        let head = if i > 0 { 0.5 * joints[i - 1] } else { 0.0 };
+        let tail = joints.get(i).map_or(0.0, |j| 0.5 * j);
+        out.push(p.trimmed(head, tail));
+        if let Some(&j) = joints.get(i) {
+            if j > 0.0 {
+                out.push(Piece::Clothoid { length: j, from: p.end_curvature(), to: pieces[i + 1].start_curvature() });
+            }
+        }
+    }
+    out
 }
 
 /// How the formation's orientation θ follows the path (SPEC §7).
@@ -97,6 +207,17 @@ impl DriveMode {
     }
 }
 
+impl std::fmt::Display for DriveMode {
+    /// The mode for people: "fixed θ = 0.000 rad", "eye-catcher p_eye = (1, -0.5)", "tangent".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            DriveMode::FixedTheta(t) => write!(f, "fixed θ = {t:.3} rad"),
+            DriveMode::EyeCatcher(x, y) => write!(f, "eye-catcher p_eye = ({x}, {y})"),
+            DriveMode::Tangent => write!(f, "tangent"),
+        }
+    }
+}
+
 /// A validated path with its speed limits.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Path {
@@ -110,7 +231,24 @@ pub struct Path {
     pub accel: f64,
     /// Deceleration limit (m/s²).
     pub decel: f64,
+    /// The wheels whose steering limits the speed (none: only speed, accel and decel do).
+    pub steering: Vec<SteeringLimit>,
     starts: Vec<(f64, Pose2)>,
+}
+
+/// A steered wheel of the formation, for the speed profile: where its steering axis sits and how
+/// fast it may steer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct SteeringLimit {
+    /// Position of the steering axis in Σ_R,m (m).
+    pub x: f64,
+    /// Position of the steering axis in Σ_R,m (m).
+    pub y: f64,
+    /// Steering rate limit (rad/s).
+    pub rate: f64,
+    /// Steering acceleration limit (rad/s²).
+    pub accel: f64,
 }
 
 #[derive(Deserialize)]
@@ -137,6 +275,7 @@ struct RawPath {
     accel: f64,
     decel: f64,
     max_lateral_accel: Option<f64>,
+    transition: Option<f64>,
     segment: Vec<Spanned<RawSegment>>,
 }
 
@@ -166,13 +305,35 @@ impl Path {
                 {
                     return Err(format!("segment {}: arc needs a positive radius and a non-zero angle", i + 1))
                 }
+                Piece::Clothoid { length, from, to }
+                    if !(length.is_finite() && length > 0.0 && from.is_finite() && to.is_finite()) =>
+                {
+                    return Err(format!("segment {}: clothoid needs a positive length and finite curvatures", i + 1))
+                }
                 _ => {}
             }
             starts.push((s, pose));
             pose = p.pose_at(pose, p.length());
             s += p.length();
         }
-        Ok(Path { start, pieces, speed, accel, decel, starts })
+        Ok(Path { start, pieces, speed, accel, decel, steering: Vec::new(), starts })
+    }
+
+    /// The path whose speed also respects the steering of `wheels` (see [`SpeedProfile`]).
+    /// Limits that are not positive and finite are refused, naming the wheel.
+    pub fn with_steering(mut self, wheels: &[SteeringLimit]) -> Result<Path, String> {
+        for (i, w) in wheels.iter().enumerate() {
+            if ![w.x, w.y].iter().all(|v| v.is_finite()) {
+                return Err(format!("steering limit {}: position must be finite", i + 1));
+            }
+            for (name, v) in [("rate", w.rate), ("accel", w.accel)] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(format!("steering limit {}: {name} must be positive (got {v})", i + 1));
+                }
+            }
+        }
+        self.steering = wheels.to_vec();
+        Ok(self)
     }
 
     /// Parses and checks a path from TOML; `origin` names it in errors.
@@ -214,6 +375,11 @@ impl Path {
                 pieces.push(p);
             }
         }
+        let transition = raw.transition.unwrap_or(DEFAULT_TRANSITION);
+        if !(transition.is_finite() && transition >= 0.0) {
+            return Err(src.error(None, format!("transition must be a non-negative length (got {transition})")));
+        }
+        let pieces = insert_transitions(&pieces, transition);
         Path::new(start, pieces, raw.speed, raw.accel, raw.decel).map_err(|m| src.error(None, m))
     }
 
@@ -230,50 +396,200 @@ impl Path {
         self.pieces[i].pose_at(p0, s - s0)
     }
 
-    /// Duration (s) of the drive with the trapezoidal speed profile.
-    pub fn duration(&self) -> f64 {
-        let (t, _) = self.profile();
-        t[3]
+    /// The speed profile of a drive along this path with θ from `mode`.
+    pub fn profile(&self, mode: DriveMode) -> SpeedProfile {
+        SpeedProfile::new(self, mode)
     }
 
-    /// Times of the profile's corners [0, end of accel, start of decel, end] and the peak speed.
-    fn profile(&self) -> ([f64; 4], f64) {
-        let l = self.length();
-        let (a, d) = (self.accel, self.decel);
-        let mut v = self.speed;
-        if v * v / (2.0 * a) + v * v / (2.0 * d) > l {
-            v = (2.0 * l * a * d / (a + d)).sqrt();
-        }
-        let t1 = v / a;
-        let cruise = (l - v * v / (2.0 * a) - v * v / (2.0 * d)).max(0.0) / v;
-        let t2 = t1 + cruise;
-        ([0.0, t1, t2, t2 + v / d], v)
-    }
-
-    /// Arc length (m) reached at time `t` (s).
-    pub fn s_at(&self, t: f64) -> f64 {
-        let ([_, t1, t2, t3], v) = self.profile();
-        let t = t.clamp(0.0, t3);
-        if t <= t1 {
-            0.5 * self.accel * t * t
-        } else if t <= t2 {
-            0.5 * self.accel * t1 * t1 + v * (t - t1)
-        } else {
-            let td = t - t2;
-            0.5 * self.accel * t1 * t1 + v * (t2 - t1) + v * td - 0.5 * self.decel * td * td
-        }
+    /// Duration (s) of a drive along this path with θ from `mode`.
+    pub fn duration(&self, mode: DriveMode) -> f64 {
+        self.profile(mode).duration()
     }
 
     /// Planned poses of p0,m in Σ_I, one per cycle of `dt` s, from the start to standstill at
     /// the end, with θ from `mode`.
     pub fn sample(&self, dt: f64, mode: DriveMode) -> Vec<Pose2> {
-        let n = (self.duration() / dt).ceil() as usize;
+        let profile = self.profile(mode);
+        let n = (profile.duration() / dt).ceil() as usize;
         (0..=n)
             .map(|k| {
-                let p = self.pose_at(self.s_at(k as f64 * dt));
+                let p = self.pose_at(profile.s_at(k as f64 * dt));
                 Pose2::new(p.x, p.y, mode.theta(p))
             })
             .collect()
+    }
+
+    /// Which segment the arc length `s` lies on, for people: "segment 2 (arc)", counting the
+    /// pieces as written (a clothoid is "the transition from segment 1 (line) into segment 2
+    /// (arc)").
+    pub fn segment_at(&self, s: f64) -> String {
+        let i = self.starts.iter().rposition(|(s0, _)| *s0 <= s).unwrap_or(0);
+        let written = |i: usize| self.pieces[..=i].iter().filter(|p| !matches!(p, Piece::Clothoid { .. })).count();
+        let name = |i: usize| match self.pieces.get(i) {
+            Some(Piece::Line { .. }) => format!("segment {} (line)", written(i)),
+            Some(Piece::Arc { .. }) => format!("segment {} (arc)", written(i)),
+            _ => "the end".to_string(),
+        };
+        match self.pieces[i] {
+            Piece::Clothoid { .. } if i > 0 => format!("the transition from {} into {}", name(i - 1), name(i + 1)),
+            _ => name(i),
+        }
+    }
+
+    /// Where the path (θ from `mode`) first leaves what the formation can do: on the first piece
+    /// with a motion `distance` finds too far from B (> 0), the point where it is farthest:
+    /// arc length (m), time (s) and the twist per metre there (at p0,m in Σ_R,m). The motion is
+    /// checked at every point of the speed profile's grid, from the path's geometry (not from
+    /// chords between samples, whose numerical error would refuse every clothoid).
+    pub fn first_infeasible(&self, mode: DriveMode, distance: impl Fn(Twist) -> f64) -> Option<(f64, f64, Twist)> {
+        let profile = self.profile(mode);
+        let n = profile.time.len() - 1;
+        let piece_of = |s: f64| self.starts.iter().rposition(|(s0, _)| *s0 <= s).unwrap_or(0);
+        let mut worst: Option<(usize, f64, f64, f64, Twist)> = None;
+        for i in 0..=n {
+            let s = i as f64 * profile.step;
+            let piece = piece_of(s);
+            if worst.is_some_and(|w| w.0 != piece) {
+                break;
+            }
+            let xi = self.unit_twist(s, mode, 0.5 * profile.step);
+            let d = distance(xi);
+            if d > 0.0 && worst.is_none_or(|w| d > w.1) {
+                worst = Some((piece, d, s, profile.time[i], xi));
+            }
+        }
+        worst.map(|(_, _, s, t, xi)| (s, t, xi))
+    }
+
+    /// The twist per metre of path at arc length `s` with θ from `mode` (at p0,m in Σ_R,m):
+    /// ξ = (cos(ψ − θ), sin(ψ − θ), dθ/ds) with ψ the path's tangent; `h` m is the step of the
+    /// difference for dθ/ds.
+    pub fn unit_twist(&self, s: f64, mode: DriveMode, h: f64) -> Twist {
+        let p = self.pose_at(s);
+        let theta = mode.theta(p);
+        let (a, b) = ((s - h).max(0.0), (s + h).min(self.length()));
+        let dtheta =
+            if b > a { wrap_angle(mode.theta(self.pose_at(b)) - mode.theta(self.pose_at(a))) / (b - a) } else { 0.0 };
+        let (sn, cs) = (p.theta - theta).sin_cos();
+        Twist::new(cs, sn, dtheta)
+    }
+}
+
+/// Arc-length step (m) of the speed profile's grid, and the most grid cells it has.
+const PROFILE_STEP: f64 = 0.005;
+const PROFILE_CELLS: usize = 200_000;
+
+/// Share of a wheel's steering rate and acceleration the plan may use (the rest is left to the
+/// tracking feedback).
+const STEERING_MARGIN: f64 = 0.8;
+
+/// A wheel whose contact point moves slower than this per metre of path (it sits near the
+/// instantaneous centre) does not limit the speed: the IK holds its angle there.
+const STEERING_MIN_LEVER: f64 = 0.05;
+
+/// The speed along a path: on a grid of arc lengths, the fastest speed that respects the travel
+/// speed, the acceleration and deceleration limits and every [`SteeringLimit`], starting and
+/// ending at rest; within a grid cell the acceleration is constant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpeedProfile {
+    step: f64,
+    /// Speed (m/s) at each grid point.
+    speed: Vec<f64>,
+    /// Time (s) at each grid point.
+    time: Vec<f64>,
+}
+
+impl SpeedProfile {
+    /// The profile of `path` with θ from `mode`.
+    pub fn new(path: &Path, mode: DriveMode) -> SpeedProfile {
+        let length = path.length();
+        let cells = ((length / PROFILE_STEP).ceil() as usize).clamp(1, PROFILE_CELLS);
+        let step = length / cells as f64;
+        let mut cap = vec![path.speed; cells + 1];
+        if !path.steering.is_empty() {
+            // The direction of every wheel's contact velocity along the grid; β follows it.
+            let directions: Vec<Vec<Option<f64>>> = (0..=cells)
+                .map(|i| {
+                    let xi = path.unit_twist(i as f64 * step, mode, 0.5 * step);
+                    path.steering
+                        .iter()
+                        .map(|w| {
+                            let (vx, vy) = xi.point_velocity(w.x, w.y);
+                            (vx.hypot(vy) > STEERING_MIN_LEVER).then(|| vy.atan2(vx))
+                        })
+                        .collect()
+                })
+                .collect();
+            // dβ/ds over each cell, modulo π (a wheel may drive flipped).
+            let slope = |i: usize, w: usize| -> Option<f64> {
+                let (a, b) = (directions[i][w]?, directions[i + 1][w]?);
+                Some(0.5 * wrap_angle(2.0 * (b - a)) / step)
+            };
+            for (w, limit) in path.steering.iter().enumerate() {
+                for i in 0..cells {
+                    let Some(d1) = slope(i, w) else { continue };
+                    let mut v = STEERING_MARGIN * limit.rate / d1.abs().max(1e-12);
+                    // β̈ = (d²β/ds²)·v² at constant speed: from the change of slope between cells.
+                    if i + 1 < cells {
+                        if let Some(d2) = slope(i + 1, w) {
+                            let curvature = ((d2 - d1) / step).abs().max(1e-12);
+                            v = v.min((STEERING_MARGIN * limit.accel / curvature).sqrt());
+                        }
+                    }
+                    cap[i] = cap[i].min(v);
+                    cap[i + 1] = cap[i + 1].min(v);
+                }
+            }
+        }
+        // Forward (acceleration) and backward (deceleration) passes from rest to rest.
+        let mut speed = cap;
+        speed[0] = 0.0;
+        speed[cells] = 0.0;
+        for i in 0..cells {
+            speed[i + 1] = speed[i + 1].min((speed[i] * speed[i] + 2.0 * path.accel * step).sqrt());
+        }
+        for i in (0..cells).rev() {
+            speed[i] = speed[i].min((speed[i + 1] * speed[i + 1] + 2.0 * path.decel * step).sqrt());
+        }
+        let mut time = Vec::with_capacity(cells + 1);
+        let mut t = 0.0;
+        time.push(t);
+        for i in 0..cells {
+            let mean = 0.5 * (speed[i] + speed[i + 1]);
+            t += if mean > 0.0 { step / mean } else { 0.0 };
+            time.push(t);
+        }
+        SpeedProfile { step, speed, time }
+    }
+
+    /// Duration (s) from rest to rest.
+    pub fn duration(&self) -> f64 {
+        self.time[self.time.len() - 1]
+    }
+
+    /// The speed (m/s) at arc length `s`.
+    pub fn speed_at(&self, s: f64) -> f64 {
+        let x = (s / self.step).clamp(0.0, (self.speed.len() - 1) as f64);
+        let i = (x.floor() as usize).min(self.speed.len() - 2);
+        let (a, b) = (self.speed[i], self.speed[i + 1]);
+        // Constant acceleration in the cell: v² is linear in s.
+        (a * a + (b * b - a * a) * (x - i as f64)).max(0.0).sqrt()
+    }
+
+    /// Arc length (m) reached at time `t` (s).
+    pub fn s_at(&self, t: f64) -> f64 {
+        let t = t.clamp(0.0, self.duration());
+        let i = self.time.partition_point(|&ti| ti <= t).clamp(1, self.time.len() - 1) - 1;
+        let (v0, v1) = (self.speed[i], self.speed[i + 1]);
+        let cell = self.time[i + 1] - self.time[i];
+        let tau = t - self.time[i];
+        let s = if cell > 0.0 {
+            let a = (v1 - v0) / cell;
+            (v0 * tau + 0.5 * a * tau * tau).clamp(0.0, self.step)
+        } else {
+            0.0
+        };
+        i as f64 * self.step + s
     }
 }
 
@@ -374,7 +690,7 @@ mod tests {
         assert!((end.x - 2.0).abs() < 1e-9, "{end:?}");
         // A short path never reaches the travel speed: a triangular profile.
         let short = Path::new(Pose2::IDENTITY, vec![Piece::Line { length: 0.1 }], 1.0, 0.5, 0.5).expect("valid");
-        assert!((short.duration() - 2.0 * (0.1f64 / 0.5).sqrt()).abs() < 1e-9);
+        assert!((short.duration(DriveMode::FixedTheta(0.0)) - 2.0 * (0.1f64 / 0.5).sqrt()).abs() < 1e-9);
     }
 
     #[test]
@@ -431,10 +747,87 @@ mod tests {
     fn waypoints_are_blended() {
         let text =
             "speed = 0.3\naccel = 0.3\ndecel = 0.3\n[[segment]]\nwaypoints = [[1.0, 0.0], [1.0, 1.0]]\nblend = 0.2\n";
-        let p = Path::from_toml_str(text, "p.toml").expect("valid");
+        let p = Path::from_toml_str(&format!("transition = 0.0\n{text}"), "p.toml").expect("valid");
         assert_eq!(p.pieces.len(), 3);
         let end = p.pose_at(p.length());
         assert!((end.x - 1.0).abs() < 1e-9 && (end.y - 1.0).abs() < 1e-9 && (end.theta - FRAC_PI_2).abs() < 1e-9);
+        // With the default transitions: line, clothoid, arc, clothoid, line; same end heading,
+        // the arc moved inwards by about L²/(24·R) = 8 mm.
+        let p = Path::from_toml_str(text, "p.toml").expect("valid");
+        assert_eq!(p.pieces.len(), 5);
+        let end = p.pose_at(p.length());
+        assert!((end.theta - FRAC_PI_2).abs() < 1e-9 && (end.x - 1.0).hypot(end.y - 1.0) < 0.015, "{end:?}");
+    }
+
+    #[test]
+    fn transitions_make_the_curvature_continuous_and_keep_the_headings() {
+        let pieces = vec![
+            Piece::Line { length: 0.5 },
+            Piece::Arc { radius: 0.6, angle: FRAC_PI_2 },
+            Piece::Arc { radius: 0.5, angle: -1.0 },
+            Piece::Line { length: 0.05 },
+        ];
+        let smooth = insert_transitions(&pieces, 0.2);
+        assert_eq!(smooth.len(), 7, "{smooth:?}");
+        for w in smooth.windows(2) {
+            assert!((w[0].end_curvature() - w[1].start_curvature()).abs() < 1e-12, "{w:?}");
+        }
+        // The last joint is short: at most 90 % of the short line.
+        assert!(matches!(smooth[5], Piece::Clothoid { length, .. } if (length - 0.045).abs() < 1e-12));
+        let (a, b) = (
+            Path::new(Pose2::IDENTITY, pieces, 0.3, 0.3, 0.3).expect("valid"),
+            Path::new(Pose2::IDENTITY, smooth, 0.3, 0.3, 0.3).expect("valid"),
+        );
+        let (ea, eb) = (a.pose_at(a.length()), b.pose_at(b.length()));
+        assert!(wrap_angle(ea.theta - eb.theta).abs() < 1e-12);
+        assert!((ea.x - eb.x).hypot(ea.y - eb.y) < 0.01, "{ea:?} {eb:?}");
+        // A clothoid's pose: its heading is exact, its position matches a fine integration.
+        let c = Piece::Clothoid { length: 0.3, from: 0.0, to: 2.0 };
+        let end = c.pose_at(Pose2::IDENTITY, 0.3);
+        assert!((end.theta - 0.3).abs() < 1e-12);
+        let mut p = Pose2::IDENTITY;
+        let n = 30_000;
+        for i in 0..n {
+            let u = (i as f64 + 0.5) * 0.3 / n as f64;
+            p = p.integrate(Twist::new(1.0, 0.0, 2.0 * u / 0.3), 0.3 / n as f64);
+        }
+        assert!((p.x - end.x).hypot(p.y - end.y) < 1e-8, "{p:?} {end:?}");
+    }
+
+    #[test]
+    fn the_speed_profile_keeps_every_wheel_within_its_steering_limits() {
+        // A car-like formation in tangent mode: the front wheels 0.52 m ahead of p0,m steer
+        // through 40° into each arc.
+        let text = "speed = 0.5\naccel = 0.5\ndecel = 0.5\ntransition = 0.1\n[[segment]]\nline = 0.5\n\
+                    [[segment]]\narc = { radius = 0.5, angle = 1.5 }\n[[segment]]\nline = 0.5\n";
+        let limits = [SteeringLimit { x: 0.52, y: 0.26, rate: 1.0, accel: 10.0 }];
+        let free = Path::from_toml_str(text, "p.toml").expect("valid");
+        let limited = free.clone().with_steering(&limits).expect("valid limits");
+        let dt = 0.01;
+        let steering_rate = |path: &Path| -> f64 {
+            let poses = path.sample(dt, DriveMode::Tangent);
+            let mut worst: f64 = 0.0;
+            let mut previous: Option<f64> = None;
+            for w in poses.windows(2) {
+                let xi = w[0].twist_to(w[1], dt);
+                let (vx, vy) = xi.point_velocity(0.52, 0.26);
+                if vx.hypot(vy) < 1e-3 {
+                    previous = None;
+                    continue;
+                }
+                let a = vy.atan2(vx);
+                if let Some(b) = previous {
+                    worst = worst.max(wrap_angle(a - b).abs() / dt);
+                }
+                previous = Some(a);
+            }
+            worst
+        };
+        let (fast, slow) = (steering_rate(&free), steering_rate(&limited));
+        assert!(fast > 1.0, "without limits the wheel steers at {fast} rad/s");
+        assert!(slow <= 1.0, "with them at {slow} rad/s");
+        assert!(limited.duration(DriveMode::Tangent) > free.duration(DriveMode::Tangent));
+        assert!(free.clone().with_steering(&[SteeringLimit { rate: 0.0, ..limits[0] }]).is_err());
     }
 
     #[test]
@@ -457,5 +850,6 @@ mod tests {
             e("speed = 0.0\naccel = 0.3\ndecel = 0.3\n[[segment]]\nline = 1.0\n").contains("speed must be a positive")
         );
         assert!(e(&format!("{head}[[segment]]\nlien = 1.0\n")).starts_with("p.toml:5:"));
+        assert!(e(&format!("transition = -1.0\n{head}[[segment]]\nline = 1.0\n")).contains("transition"));
     }
 }

@@ -8,12 +8,23 @@
 //!   consecutive planned poses (θ from the plan, so no drift and no lag in the heading); on top,
 //!   a feedback on the odometry error with the delay modelled: the latest measured pose is
 //!   predicted forward through the commands already sent but not yet visible in it, and the
-//!   predicted deviation from the plan is removed over a time horizon.
+//!   predicted deviation from the plan is removed over a time horizon. How the deviation is
+//!   removed depends on what the formation can do ([`FeedbackLaw::for_space`], from B_m):
+//!   - dim B_m = 3: every component at once (holonomic);
+//!   - dim B_m = 2 with one translation direction and rotation (car-like, or a unicycle, about a
+//!     point on the line of its instantaneous centres): Kanayama's nonholonomic law (Kanayama et
+//!     al. 1990) at that point, which removes lateral error through the heading;
+//!   - anything else: the holonomic feedback projected onto B_m, with the plan re-timed along the
+//!     path (the reference is the planned pose nearest to where the formation will be).
+//!
+//!   Every command of the planned law lies in B_m by construction.
 //!
 //! The tracker is pure: its result depends only on the plan, the commands it returned before,
 //! and the odometry it is given.
 
+use crate::subspace::Subspace;
 use crate::twist::{wrap_angle, Pose2, Twist};
+use nalgebra::{Matrix3, Vector3};
 
 /// Which law turns the plan into commands.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -29,6 +40,82 @@ pub enum TrackingMethod {
     },
 }
 
+/// How the planned law removes a deviation, chosen from B_m's structure.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FeedbackLaw {
+    /// dim B_m = 3: the deviation of every component is removed at once.
+    Holonomic,
+    /// dim B_m = 2, one translation direction plus rotation: Kanayama's law for a unicycle whose
+    /// reference point is `point` (m, in Σ_R,m; on the line of the formation's instantaneous
+    /// centres, nearest p0,m) and whose forward direction is `heading` (rad, in Σ_R,m).
+    Nonholonomic {
+        /// The virtual axle point in Σ_R,m (m).
+        point: (f64, f64),
+        /// Direction of the translation B_m allows, in Σ_R,m (rad).
+        heading: f64,
+    },
+    /// Any other B_m: the holonomic feedback projected onto B_m (`projector`, in the metric
+    /// diag(1, 1, L²)), the reference re-timed to the planned pose nearest the formation.
+    Projected {
+        /// The weighted projector onto B_m.
+        projector: Matrix3<f64>,
+        /// Characteristic length L (m) of the metric that compares poses when re-timing.
+        characteristic_length: f64,
+    },
+}
+
+impl FeedbackLaw {
+    /// The law for a formation whose admissible and controllable motions are `b` (at p0,m in
+    /// Σ_R,m); `characteristic_length` (m) weighs rotation against translation where it projects.
+    pub fn for_space(b: &Subspace, characteristic_length: f64) -> FeedbackLaw {
+        const SMALL: f64 = 1e-9;
+        let basis = b.basis();
+        match basis.len() {
+            3 => FeedbackLaw::Holonomic,
+            2 if basis[0].z.abs().max(basis[1].z.abs()) > SMALL => {
+                // The translation in B: the combination with no rotation component.
+                let (b0, b1) = (basis[0], basis[1]);
+                let t = b0 * b1.z - b1 * b0.z;
+                let t = t / t.norm();
+                // A rotation in B without a component along t: (c_y, −c_x, 1) rotates about c.
+                let b = if b0.z.abs() >= b1.z.abs() { b0 } else { b1 };
+                let r = (b - t * b.dot(&t)) / b.z;
+                FeedbackLaw::Nonholonomic { point: (-r.y, r.x), heading: t.y.atan2(t.x) }
+            }
+            _ => {
+                let l2 = characteristic_length * characteristic_length;
+                let w = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, l2));
+                let mut m = Matrix3::zeros();
+                for (i, v) in basis.iter().enumerate() {
+                    m.set_column(i, v);
+                }
+                let mut gram = m.transpose() * w * m;
+                for i in basis.len()..3 {
+                    gram[(i, i)] = 1.0;
+                }
+                let projector = gram.try_inverse().map_or(Matrix3::zeros(), |inv| m * inv * m.transpose() * w);
+                FeedbackLaw::Projected { projector, characteristic_length }
+            }
+        }
+    }
+
+    /// A short name for reports: `holonomic`, `nonholonomic` or `projected`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            FeedbackLaw::Holonomic => "holonomic",
+            FeedbackLaw::Nonholonomic { .. } => "nonholonomic",
+            FeedbackLaw::Projected { .. } => "projected",
+        }
+    }
+}
+
+/// Speed (m/s) below which the nonholonomic gains stop growing: they are scaled to the planned
+/// speed so that a deviation decays over the horizon at any speed above it.
+const NONHOLONOMIC_SPEED_FLOOR: f64 = 0.05;
+
+/// Planned cycles searched on either side when the projected law re-times the reference.
+const RETIME_WINDOW: usize = 25;
+
 /// The tracker of one drive.
 #[derive(Debug, Clone)]
 pub struct Tracker {
@@ -36,15 +123,27 @@ pub struct Tracker {
     dt: f64,
     lag: usize,
     method: TrackingMethod,
+    law: FeedbackLaw,
     sent: Vec<Twist>,
 }
 
 impl Tracker {
     /// A tracker for planned poses `plan` (one per cycle of `dt` s, in Σ_I) whose commands take
     /// effect `lag` cycles after the cycle they are issued for (drive and measurement delay).
+    /// Its feedback is holonomic until [`Tracker::set_space`] says otherwise.
     pub fn new(plan: Vec<Pose2>, dt: f64, lag: usize, method: TrackingMethod) -> Self {
         let n = plan.len();
-        Tracker { plan, dt, lag, method, sent: vec![Twist::ZERO; n] }
+        Tracker { plan, dt, lag, method, law: FeedbackLaw::Holonomic, sent: vec![Twist::ZERO; n] }
+    }
+
+    /// Chooses the feedback law for a formation with motions `b` (B_m at p0,m in Σ_R,m).
+    pub fn set_space(&mut self, b: &Subspace, characteristic_length: f64) {
+        self.law = FeedbackLaw::for_space(b, characteristic_length);
+    }
+
+    /// The feedback law in use.
+    pub fn law(&self) -> FeedbackLaw {
+        self.law
     }
 
     /// Cycles of the drive (one command per planned step).
@@ -63,9 +162,9 @@ impl Tracker {
         if k >= self.cycles() {
             return Twist::ZERO;
         }
-        let (p, next) = (self.plan[k], self.plan[k + 1]);
         let xi = match self.method {
             TrackingMethod::Predecessor => {
+                let (p, next) = (self.plan[k], self.plan[k + 1]);
                 // Global velocity of the plan, turned into the frame of the measured heading.
                 let theta = odometry.map_or(p.theta, |(_, o)| o.theta);
                 let global = Twist::new(
@@ -76,35 +175,97 @@ impl Tracker {
                 Pose2::new(0.0, 0.0, theta).to_local(global)
             }
             TrackingMethod::Planned { horizon } => {
-                let feed_forward = p.twist_to(next, self.dt);
-                match odometry {
-                    Some((j, measured)) if horizon > 0.0 => {
-                        // The measured pose after cycle j shows commands up to j − lag; carry it
-                        // forward through the ones sent since, to where the formation will be when
-                        // this command acts.
-                        let mut predicted = measured;
-                        let first = (j + 1).saturating_sub(self.lag);
-                        for c in first..k {
-                            predicted = predicted.integrate(self.sent[c], self.dt);
-                        }
-                        let target = self.plan[k];
-                        let (s, c) = target.theta.sin_cos();
-                        let (dx, dy) = (predicted.x - target.x, predicted.y - target.y);
-                        let ex = c * dx + s * dy;
-                        let ey = -s * dx + c * dy;
-                        let et = wrap_angle(predicted.theta - target.theta);
-                        Twist::new(
-                            feed_forward.vx - ex / horizon,
-                            feed_forward.vy - ey / horizon,
-                            feed_forward.omega - et / horizon,
-                        )
-                    }
-                    _ => feed_forward,
-                }
+                let predicted = match odometry {
+                    Some((j, measured)) if horizon > 0.0 => Some(self.predict(k, j, measured)),
+                    _ => None,
+                };
+                self.planned_command(k, predicted, horizon)
             }
         };
         self.sent[k] = xi;
         xi
+    }
+
+    /// The measured pose after cycle `j` carried forward through the commands sent since it
+    /// (those from j + 1 − lag on are not visible in it yet) to the start of cycle `k`.
+    fn predict(&self, k: usize, j: usize, measured: Pose2) -> Pose2 {
+        let mut predicted = measured;
+        let first = (j + 1).saturating_sub(self.lag);
+        for c in first..k {
+            predicted = predicted.integrate(self.sent[c], self.dt);
+        }
+        predicted
+    }
+
+    /// The planned law's command for cycle `k` (< cycles), the formation predicted at
+    /// `predicted` when it acts (no feedback without one).
+    fn planned_command(&self, k: usize, predicted: Option<Pose2>, horizon: f64) -> Twist {
+        match self.law {
+            FeedbackLaw::Holonomic => {
+                let feed_forward = self.plan[k].twist_to(self.plan[k + 1], self.dt);
+                let Some(predicted) = predicted else { return feed_forward };
+                let e = self.plan[k].relative(predicted);
+                Twist::new(
+                    feed_forward.vx - e.x / horizon,
+                    feed_forward.vy - e.y / horizon,
+                    feed_forward.omega - e.theta / horizon,
+                )
+            }
+            FeedbackLaw::Nonholonomic { point: (cx, cy), heading } => {
+                // The virtual unicycle at c, heading along the translation B_m allows.
+                let axle = Pose2::new(cx, cy, heading);
+                let reference = self.plan[k].compose(axle);
+                let ff = reference.twist_to(self.plan[k + 1].compose(axle), self.dt);
+                let (v_r, w_r) = (ff.vx, ff.omega);
+                let (v, w) = match predicted {
+                    None => (v_r, w_r),
+                    Some(p) => {
+                        // Kanayama's error: the reference seen from the vehicle.
+                        let e = p.compose(axle).relative(reference);
+                        let rate = 1.0 / horizon;
+                        let v_gain = v_r.abs().max(NONHOLONOMIC_SPEED_FLOOR);
+                        let k_y = rate * rate / (v_gain * v_gain);
+                        let k_theta = 2.0 * rate / v_gain;
+                        (v_r * e.theta.cos() + rate * e.x, w_r + v_r * k_y * e.y + v_r.abs() * k_theta * e.theta.sin())
+                    }
+                };
+                // Back to p0,m: translation along the heading plus rotation about c.
+                let (s, c) = heading.sin_cos();
+                Twist::new(v * c + w * cy, v * s - w * cx, w)
+            }
+            FeedbackLaw::Projected { projector, characteristic_length } => {
+                let i = predicted.map_or(k, |p| self.retimed(k, p, characteristic_length));
+                let feed_forward = self.plan[i].twist_to(self.plan[i + 1], self.dt);
+                let xi = match predicted {
+                    None => feed_forward,
+                    Some(p) => {
+                        let e = self.plan[i].relative(p);
+                        Twist::new(
+                            feed_forward.vx - e.x / horizon,
+                            feed_forward.vy - e.y / horizon,
+                            feed_forward.omega - e.theta / horizon,
+                        )
+                    }
+                };
+                Twist::from_vector(projector * xi.to_vector())
+            }
+        }
+    }
+
+    /// The planned cycle near `k` whose pose is nearest `predicted` (position, and heading
+    /// weighted by `length` m): the formation's progress along the path.
+    fn retimed(&self, k: usize, predicted: Pose2, length: f64) -> usize {
+        let last = self.cycles() - 1;
+        let (lo, hi) = (k.saturating_sub(RETIME_WINDOW), (k + RETIME_WINDOW).min(last));
+        let mut best = (k.min(last), f64::INFINITY);
+        for i in lo..=hi {
+            let e = self.plan[i].relative(predicted);
+            let d = e.x * e.x + e.y * e.y + length * length * e.theta * e.theta;
+            if d < best.1 {
+                best = (i, d);
+            }
+        }
+        best.0
     }
 }
 
@@ -159,6 +320,41 @@ mod tests {
         assert!(new_rms < 0.5 * old_rms, "mprd {new_rms} vs predecessor {old_rms}");
         assert!(new_max < 0.5 * old_max, "mprd {new_max} vs predecessor {old_max}");
         assert!(new_rms < ff_rms, "feedback helps: {new_rms} vs {ff_rms}");
+    }
+
+    #[test]
+    fn a_car_like_formation_removes_lateral_error_through_its_heading() {
+        use crate::subspace::{Subspace, DEFAULT_TOLERANCE};
+        use nalgebra::Vector3;
+        let path = Path::new(
+            Pose2::IDENTITY,
+            vec![Piece::Line { length: 1.0 }, Piece::Arc { radius: 0.8, angle: 1.2 }, Piece::Line { length: 1.0 }],
+            0.3,
+            0.3,
+            0.3,
+        )
+        .expect("valid");
+        let dt = 0.02;
+        let plan = path.sample(dt, DriveMode::Tangent);
+        // B_m = span(ẋ, θ̇) at p0,m: no sideways motion at all.
+        let b = Subspace::span(&[Vector3::x(), Vector3::z()], DEFAULT_TOLERANCE);
+        let mut tracker = Tracker::new(plan.clone(), dt, 0, TrackingMethod::Planned { horizon: 0.4 });
+        tracker.set_space(&b, 0.5);
+        let FeedbackLaw::Nonholonomic { point, heading } = tracker.law() else { panic!("{:?}", tracker.law()) };
+        assert!(point.0.hypot(point.1) < 1e-12 && heading.abs() < 1e-12, "{point:?} {heading}");
+        // Start 3 cm to the left of the path.
+        let mut pose = Pose2::new(0.0, 0.03, 0.0);
+        let mut late = 0.0f64;
+        for k in 0..tracker.cycles() {
+            let xi = tracker.command(k, Some((k, pose)));
+            assert!(xi.vy.abs() < 1e-12, "cycle {k}: {xi:?}");
+            pose = pose.integrate(xi, dt);
+            if k as f64 * dt > 4.0 {
+                let lateral = tracker.planned(k + 1).relative(pose).y.abs();
+                late = late.max(lateral);
+            }
+        }
+        assert!(late < 1e-3, "lateral error after 4 s: {late}");
     }
 
     #[test]

@@ -135,7 +135,7 @@ proptest! {
         }
     }
 
-    /// Reconfigured commands lie in B, and feasible ones are not touched.
+    /// Reconfigured commands lie in B, and feasible ones change by no more than the tolerance.
     #[test]
     fn reconfigured_commands_lie_in_b(
         positions in lattice_positions(5),
@@ -153,7 +153,12 @@ proptest! {
         let check = CommandSpace::new(b, TOL, length).check(xi);
         prop_assert!(b.contains(&check.executed.to_vector(), 1e-6), "{:?} not in B", check.executed);
         if check.feasible {
-            prop_assert_eq!(check.executed, xi);
+            let change = (check.executed.to_vector() - xi.to_vector()).norm();
+            prop_assert!(change <= 1e-6 * (1.0 + length) * xi.to_vector().norm() + 1e-9, "changed by {change}");
+        }
+        // What is counted as changed was changed beyond the tolerance.
+        if !check.feasible {
+            prop_assert!(check.distance > 0.0);
         }
     }
 
@@ -240,4 +245,73 @@ fn fixed_and_swedish_wheels_in_forward_kinematics() {
         next.wheels.iter().map(|s| WheelMeasurement { beta: s.beta, omega: s.omega }).collect();
     let est = forward(&model.wheels, &measured).expect("consistent");
     assert!(close(est.twist, xi, 1e-9), "{:?}", est.twist);
+}
+
+/// B_m of a car-like (or unicycle) formation: translation along `heading`, rotation about `c`.
+fn car_like() -> impl Strategy<Value = Subspace> {
+    (-1.0..1.0f64, -1.0..1.0f64, -3.2..3.2f64).prop_map(|(cx, cy, heading)| {
+        let t = Vector3::new(heading.cos(), heading.sin(), 0.0);
+        Subspace::span(&[t, Vector3::new(cy, -cx, 1.0)], TOL)
+    })
+}
+
+/// A path of three to five pieces (lines, arcs, the clothoids between them) from a random pose.
+fn any_path() -> impl Strategy<Value = mprd_common::path::Path> {
+    use mprd_common::path::{insert_transitions, Path, Piece};
+    let piece = prop_oneof![
+        (0.1..1.0f64).prop_map(|length| Piece::Line { length }),
+        (0.3..2.0f64, -2.0..2.0f64)
+            .prop_filter("turns", |(_, a)| a.abs() > 0.05)
+            .prop_map(|(radius, angle)| Piece::Arc { radius, angle }),
+    ];
+    (prop::collection::vec(piece, 3..=5), -1.0..1.0f64, -1.0..1.0f64, -3.0..3.0f64, 0.1..0.5f64).prop_filter_map(
+        "valid path",
+        |(pieces, x, y, theta, speed)| {
+            Path::new(Pose2::new(x, y, theta), insert_transitions(&pieces, 0.2), speed, 0.5, 0.5).ok()
+        },
+    )
+}
+
+fn drive_mode() -> impl Strategy<Value = mprd_common::path::DriveMode> {
+    use mprd_common::path::DriveMode;
+    prop_oneof![
+        (-3.0..3.0f64).prop_map(DriveMode::FixedTheta),
+        Just(DriveMode::Tangent),
+        (-3.0..3.0f64, -3.0..3.0f64).prop_map(|(x, y)| DriveMode::EyeCatcher(x, y)),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Whatever B_m is (omnidirectional, car-like about any point in any direction, or any other
+    /// subspace), every ξ_m the planned tracker issues lies in it, with or without odometry and
+    /// however far the formation is off its plan.
+    #[test]
+    fn the_tracker_only_asks_for_motions_in_b(
+        b in prop_oneof![Just(Subspace::full()), car_like(), any_subspace()],
+        path in any_path(),
+        mode in drive_mode(),
+        offsets in prop::collection::vec((-0.05..0.05f64, -0.05..0.05f64, -0.2..0.2f64), 8),
+        lag in 0usize..4,
+    ) {
+        use mprd_common::tracking::{Tracker, TrackingMethod};
+        let dt = 0.02;
+        let plan = path.sample(dt, mode);
+        let mut tracker = Tracker::new(plan.clone(), dt, lag, TrackingMethod::Planned { horizon: 0.4 });
+        tracker.set_space(&b, 0.5);
+        for k in 0..tracker.cycles() {
+            let (ox, oy, ot) = offsets[k % offsets.len()];
+            let odometry = (k % 3 != 0).then(|| {
+                let j = k.saturating_sub(1);
+                let p = tracker.planned(j);
+                (j, Pose2::new(p.x + ox, p.y + oy, p.theta + ot))
+            });
+            let xi = tracker.command(k, odometry);
+            prop_assert!(xi.is_finite(), "cycle {k}: {xi:?}");
+            let v = xi.to_vector();
+            let off = (v - b.project(&v)).norm();
+            prop_assert!(off <= 1e-9 * (1.0 + v.norm()), "cycle {k}: {xi:?} is {off} off B ({:?}, law {})", b.basis(), tracker.law().name());
+        }
+    }
 }

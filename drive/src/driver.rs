@@ -226,6 +226,8 @@ impl Axis {
 struct Cell {
     id: u32,
     offset: f64,
+    /// Drive angle (rad) the reference run ends at: the wheel's rest β plus β_os.
+    rest: f64,
     steer: Axis,
     wheel: Axis,
 }
@@ -268,6 +270,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             cells.push(Cell {
                 id: w.id,
                 offset: w.offset,
+                rest: w.rest_beta() + w.offset,
                 steer: Axis::new(steer, steer_counts_per_rev / TAU, cfg.steer_following_limit),
                 wheel: Axis::new(drive, wheel_counts_per_rev / TAU, cfg.wheel_following_limit),
             });
@@ -401,7 +404,8 @@ impl<B: CanBus> WheelCellDriver<B> {
         Err(DriverError::ClockNotLocked { node: nodes[i], pairs: self.cfg.max_sync_pairs, residual_us: worst })
     }
 
-    /// Homes every steering axis on its light barrier and moves it to β = 0.
+    /// Homes every steering axis on its light barrier and moves it to its rest angle
+    /// ([`mprd_common::model::Wheel::rest_beta`]).
     pub async fn reference(&mut self) -> Result<(), DriverError> {
         if !self.initialised {
             return Err(DriverError::State("reference before init".into()));
@@ -463,13 +467,14 @@ impl<B: CanBus> WheelCellDriver<B> {
         if let Some(i) = found.iter().position(|f| !f) {
             return Err(DriverError::ReferenceNotFound { wheel: self.cells[i].id, node: speeds[i].0 });
         }
-        // Move to β = 0: drive angle β_os.
+        // A profiled move (the drive's own speed limit SP) to the rest angle: β = 0 for a wheel
+        // that steers, the fixed or blocked angle for one that does not (never a table step).
         let targets: Vec<(u8, i32, i32)> = self
             .cells
             .iter()
             .map(|c| {
                 let k = c.steer.counts_per_rad;
-                (c.steer.node, (c.offset * k).round() as i32, (self.cfg.reference_speed * 4.0 * k).round() as i32)
+                (c.steer.node, (c.rest * k).round() as i32, (self.cfg.reference_speed * 4.0 * k).round() as i32)
             })
             .collect();
         for &(node, target, speed) in &targets {
@@ -487,7 +492,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 }
                 if Instant::now() > move_deadline {
                     return Err(DriverError::State(format!(
-                        "steering node {node} did not reach β = 0 (at {px}, target {target})"
+                        "steering node {node} did not reach its rest angle (at {px}, target {target})"
                     )));
                 }
                 tokio::time::sleep(poll).await;

@@ -231,6 +231,7 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
                 mode,
                 tracking,
                 initial_heading: raw.initial_heading,
+                steering: Vec::new(),
             })
         }
         None => None,

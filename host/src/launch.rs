@@ -325,7 +325,9 @@ fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out
     let planned = path.sample(dt, plan.mode);
     let initial = report::initial_pose(plan, &planned);
     let tracks = report::tracks(data, &scenario.fleet, initial);
-    let summary = report::summarize(&scenario.name, plan, &planned, data, &scenario.fleet, &tracks, figures);
+    let lag_cycles = mprd_node::robot::drive_lag_cycles(scenario.settings.lead_rows);
+    let summary =
+        report::summarize(&scenario.name, plan, &planned, data, &scenario.fleet, &tracks, figures, lag_cycles);
     let title = format!("{} — tracking: {}", scenario.name, summary.tracking);
     let lag_s = mprd_node::robot::drive_lag_cycles(scenario.settings.lead_rows) as f64 * dt;
     let fleet = &scenario.fleet;
@@ -449,6 +451,8 @@ mod tests {
             pt_underruns: 0,
             rows_behind: 0,
             reconfigured: 0,
+            reconfigured_max_distance: 0.0,
+            tracking_law: None,
             bus_load_max: None,
             stall_max_us: 0,
             stalls: 0,

@@ -43,8 +43,17 @@ pub struct Summary {
     pub missing_commands: u64,
     /// Underruns of the drives' position tables.
     pub pt_underruns: u64,
-    /// Cycles whose ξ_m the master reconfigured onto B_m (infeasible for the formation).
+    /// Cycles whose ξ_m the master reconfigured onto B_m (infeasible for the formation beyond
+    /// the feasibility tolerance).
     pub reconfigured_commands: u64,
+    /// The largest change of a reconfigured ξ_m (m/s, in the metric diag(1, 1, L²), L = 0.5 m).
+    pub reconfigured_max_distance: f64,
+    /// How the master's tracking removed deviations, chosen from B_m: `holonomic`,
+    /// `nonholonomic` or `projected`.
+    pub tracking_law: Option<String>,
+    /// Largest difference of any wheel's actual steering angle from its set value of the drive
+    /// lag before (rad), over align and drive: how far the wheels were behind their commands.
+    pub steer_error_max_rad: f64,
     /// RMS distance of p0,m from the planned path (m).
     pub tracking_rms_m: f64,
     /// Largest distance of p0,m from the planned path (m).
@@ -248,6 +257,7 @@ pub fn summarize(
     fleet: &Fleet,
     tracks: &Tracks,
     run: &RunFigures,
+    lag_cycles: usize,
 ) -> Summary {
     let e = errors(planned, fleet, tracks);
     let (mut sum_d, mut max_d, mut sum_h, mut max_h, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0usize);
@@ -278,7 +288,7 @@ pub fn summarize(
         scenario: scenario.to_string(),
         tracking,
         mode: ModeSummary::of(plan.mode),
-        mode_text: mode_name(plan.mode),
+        mode_text: plan.mode.to_string(),
         cycle_ms: data.cycle_us as f64 / 1000.0,
         cycles: tracks.align.iter().filter(|a| !**a).count() as u64,
         align_cycles: tracks.align.iter().filter(|a| **a).count() as u64,
@@ -286,6 +296,9 @@ pub fn summarize(
         missing_commands: run.statuses.iter().map(|s| s.missing).sum(),
         pt_underruns: run.statuses.iter().map(|s| s.pt_underruns).sum(),
         reconfigured_commands: run.statuses.iter().map(|s| s.reconfigured).sum(),
+        reconfigured_max_distance: run.statuses.iter().map(|s| s.reconfigured_max_distance).fold(0.0, f64::max),
+        tracking_law: run.statuses.iter().find_map(|s| s.tracking_law.clone()),
+        steer_error_max_rad: steer_error_max(data, fleet, lag_cycles),
         tracking_rms_m: rms(sum_d),
         tracking_max_m: max_d,
         heading_rms_rad: rms(sum_h),
@@ -305,13 +318,30 @@ pub fn summarize(
     }
 }
 
-/// The drive mode's name.
-pub fn mode_name(mode: DriveMode) -> String {
-    match mode {
-        DriveMode::FixedTheta(t) => format!("fixed θ = {t:.3} rad"),
-        DriveMode::EyeCatcher(x, y) => format!("eye-catcher p_eye = ({x}, {y})"),
-        DriveMode::Tangent => "tangent".to_string(),
+/// The largest |β_actual(k) − β_set(k − lag)| of any wheel with a steering axis (rad).
+fn steer_error_max(data: &DriveData, fleet: &Fleet, lag: usize) -> f64 {
+    let records = in_order(data);
+    let mut worst: f64 = 0.0;
+    for robot in &fleet.robots {
+        for (j, wheel) in robot.model.wheels.iter().enumerate() {
+            if wheel.steer_node.is_none() {
+                continue;
+            }
+            let beta = |r: &&CycleRecord| {
+                r.robots
+                    .iter()
+                    .find(|s| s.robot == robot.name)
+                    .and_then(|s| s.wheels.get(j))
+                    .map(|w| (w.beta_set, w.beta_actual))
+            };
+            for pair in records.windows(lag + 1) {
+                if let (Some((set, _)), Some((_, actual))) = (beta(&pair[0]), beta(&pair[lag])) {
+                    worst = worst.max(wrap_angle(actual - set).abs());
+                }
+            }
+        }
     }
+    worst
 }
 
 /// `drive.csv`: one row per cycle and wheel — time, phase, ξ_m, the pose of p0,m, the planned
@@ -470,19 +500,36 @@ pub fn table(s: &Summary) -> String {
     };
     let rows: Vec<(&str, String)> = vec![
         ("scenario", s.scenario.clone()),
-        ("tracking", s.tracking.clone()),
+        (
+            "tracking",
+            match &s.tracking_law {
+                Some(law) => format!("{} ({law} feedback)", s.tracking),
+                None => s.tracking.clone(),
+            },
+        ),
         ("mode", s.mode_text.clone()),
         ("T_d", format!("{:.1} ms", s.cycle_ms)),
         ("cycles (align + drive)", format!("{} + {}", s.align_cycles, s.cycles)),
         ("late / missing commands", format!("{} / {}", s.late_commands, s.missing_commands)),
         ("PT underruns", s.pt_underruns.to_string()),
-        ("reconfigured ξ_m", s.reconfigured_commands.to_string()),
+        (
+            "reconfigured ξ_m",
+            if s.reconfigured_commands == 0 {
+                "0".to_string()
+            } else {
+                format!("{} (largest change {:.4} m/s)", s.reconfigured_commands, s.reconfigured_max_distance)
+            },
+        ),
         ("tracking RMS / max", format!("{:.1} / {:.1} mm", s.tracking_rms_m * 1e3, s.tracking_max_m * 1e3)),
         (
             "heading RMS / max",
             format!("{:.2} / {:.2} °", s.heading_rms_rad.to_degrees(), s.heading_max_rad.to_degrees()),
         ),
         ("formation max", format!("{:.1} mm", s.formation_max_m * 1e3)),
+        (
+            "steering error max",
+            format!("{:.1} ° (actual vs set, drive lag aligned)", s.steer_error_max_rad.to_degrees()),
+        ),
         ("end error", format!("{:.1} mm", s.end_error_m * 1e3)),
         ("start skew", opt(s.start_skew_max_us, "µs", 1.0, 0)),
         ("clock offset error max", opt(s.clock_offset_error_max_us, "µs", 1.0, 0)),
@@ -561,6 +608,7 @@ mod tests {
             mode: DriveMode::FixedTheta(0.0),
             tracking: mprd_common::tracking::TrackingMethod::Planned { horizon: 0.3 },
             initial_heading: None,
+            steering: Vec::new(),
         }
     }
 
@@ -570,14 +618,14 @@ mod tests {
         let planned: Vec<Pose2> = (0..=200).map(|k| Pose2::new(k as f64 * 0.005, 0.0, 0.0)).collect();
         let d = data(100, 0.5, 1.0);
         let t = tracks(&d, &fleet, Pose2::IDENTITY);
-        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default());
+        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default(), 3);
         assert_eq!((s.cycles, s.align_cycles), (98, 2));
         assert!(s.tracking_max_m < 1e-12 && s.formation_max_m < 1e-12, "{s:?}");
         assert!((t.t[2] - 0.0).abs() < 1e-12 && t.t[0] < 0.0);
         // The right robot rolls 2 % slower: after 1 s at 0.5 m/s it is 10 mm behind.
         let d = data(100, 0.5, 0.98);
         let t = tracks(&d, &fleet, Pose2::IDENTITY);
-        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default());
+        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default(), 3);
         assert!((s.formation_max_m - 0.01).abs() < 1e-9, "{}", s.formation_max_m);
         let csv = csv(&d, &fleet, &t, &planned);
         assert_eq!(csv.lines().count(), 1 + 100 * 2);

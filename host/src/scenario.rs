@@ -122,7 +122,9 @@ impl Scenario {
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let fleet_file = dir.join(&raw.fleet);
         let fleet = mprd_node::files::load_fleet(&fleet_file).map_err(|e| anyhow!("{}: fleet: {e}", path.display()))?;
-        let settings = settings_from(raw.drive, path)?;
+        // The speed profile respects the fleet's steering, as the master's plan will.
+        let settings = settings_from(raw.drive, path)?.for_fleet(&fleet);
+        settings.validate().map_err(|e| anyhow!("{}: [drive]: {e}", path.display()))?;
         if settings.plan().is_none() {
             bail!("{}: [drive] needs a path: a scenario drives a planned path", path.display());
         }

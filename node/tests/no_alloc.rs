@@ -52,6 +52,7 @@ fn planners() -> Vec<Planner> {
         mode: DriveMode::Tangent,
         tracking: TrackingMethod::Planned { horizon: 0.3 },
         initial_heading: Some(0.5),
+        steering: Vec::new(),
     };
     let sources = [
         CommandSource::Path(path),
@@ -63,7 +64,7 @@ fn planners() -> Vec<Planner> {
     sources
         .into_iter()
         .map(|s| {
-            let mut p = Planner::new(&settings(s), AlignLimits::default(), 4).unwrap_or_else(|e| panic!("{e}"));
+            let mut p = Planner::new(&settings(s), AlignLimits::default(), 4, None).unwrap_or_else(|e| panic!("{e}"));
             p.set_command_space(CommandSpace::new(b, DEFAULT_TOLERANCE, 0.5));
             p
         })

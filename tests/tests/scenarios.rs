@@ -24,6 +24,10 @@ use std::sync::Mutex;
 /// directly as well.
 const FORMATION_BOUND_M: f64 = 0.025;
 
+/// Drive cycles of the short path for an omnidirectional formation: 1.5 m at 0.3 m/s with
+/// 0.4 m/s² ramps, 5.75 s = 288 cycles of 20 ms, plus the run-out.
+const HOLONOMIC_CYCLES: std::ops::RangeInclusive<u64> = 288..=300;
+
 /// Each drive runs three real-time processes on two cores: one drive at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -152,15 +156,21 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
 }
 
 /// What every drive must meet, and the report files every launch writes.
-fn check_common(s: &Value, out: &std::path::Path, wheels: usize, robots: &[&str]) {
+fn check_common(
+    s: &Value,
+    out: &std::path::Path,
+    wheels: usize,
+    robots: &[&str],
+    cycles: std::ops::RangeInclusive<u64>,
+) {
     assert_eq!(s["late_commands"], 0, "{s}");
     assert_eq!(s["missing_commands"], 0, "{s}");
     assert_eq!(s["pt_underruns"], 0, "{s}");
-    assert_eq!(s["reconfigured_commands"], 0, "every example formation is omnidirectional: {s}");
+    assert_eq!(s["reconfigured_commands"], 0, "every plan lies in its formation's B_m: {s}");
+    assert_eq!(s["reconfigured_max_distance"], 0.0, "{s}");
     assert!(s["faults"].as_array().is_some_and(|a| a.is_empty()), "{s}");
-    let cycles = s["cycles"].as_u64().unwrap_or(0);
-    // 1.5 m at 0.3 m/s with 0.4 m/s² ramps: 5.75 s = 288 cycles of 20 ms, plus the run-out.
-    assert!((288..=300).contains(&cycles), "{cycles} drive cycles");
+    let n = s["cycles"].as_u64().unwrap_or(0);
+    assert!(cycles.contains(&n), "{n} drive cycles, expected {cycles:?}");
     assert!(f(s, "end_error_m") < 0.01, "{s}");
     // The drives start within a fraction of a cycle of each other, on true time.
     assert!(f(s, "start_skew_max_us") < 5000.0, "{s}");
@@ -193,7 +203,7 @@ fn check_common(s: &Value, out: &std::path::Path, wheels: usize, robots: &[&str]
 #[test]
 fn drive1_five_wheels_fixed_theta() {
     let (s, out) = launch("drive1-five-wheels.toml", None);
-    check_common(&s, &out, 5, &["robot5"]);
+    check_common(&s, &out, 5, &["robot5"], HOLONOMIC_CYCLES);
     assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
     assert!(f(&s, "heading_rms_rad") < 0.01, "{s}");
     assert_eq!(f(&s, "formation_max_m"), 0.0, "one robot is its own formation");
@@ -202,7 +212,7 @@ fn drive1_five_wheels_fixed_theta() {
 #[test]
 fn drive2_pair_fixed_theta_keeps_the_formation() {
     let (s, out) = launch("drive2-pair.toml", None);
-    check_common(&s, &out, 5, &["master", "slave"]);
+    check_common(&s, &out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
     assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
     assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
     assert!(f(&s, "clock_offset_error_max_us") < 3000.0, "{s}");
@@ -211,7 +221,7 @@ fn drive2_pair_fixed_theta_keeps_the_formation() {
 #[test]
 fn drive3_distributed_eye_catcher_beats_the_predecessor() {
     let (s, out) = launch("drive3-distributed.toml", None);
-    check_common(&s, &out, 2, &["left", "right"]);
+    check_common(&s, &out, 2, &["left", "right"], HOLONOMIC_CYCLES);
     // The formation stood at θ = 0; align turned it to face p_eye from the start point.
     let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
     let theta = first_drive_rows(&csv)[0]["theta_rad"];
@@ -243,53 +253,54 @@ fn a_bad_scenario_is_refused_with_its_file_and_line() {
     assert!(err.contains("bad.toml: line 5") && err.contains("lookahead"), "{err}");
 }
 
-/// A formation that cannot translate sideways: the slave's two wheels are steer-blocked rolling
-/// along x_R (a differential drive whose axle is 0.39 m ahead of p0,m). B_m is then
-/// {ξ : ẏ + 0.39·θ̇ = 0}; the master must execute every ξ_m of the path inside it.
+/// The car-like formation (two steered wheels in front, two fixed wheels with collinear axles
+/// behind; B_m = span(ẋ, θ̇) at the rear axle) in tangent mode: the nonholonomic law keeps it on
+/// the path without ever asking for sideways motion, the clothoid joints and the steering-aware
+/// speed profile keep the front wheels with their setpoints, and the fixed wheel at −120° was
+/// brought there without a following error.
 #[test]
-fn infeasible_commands_are_reconfigured_onto_b_m() {
-    let dir = std::env::temp_dir().join(format!("mprd-blocked-{}", std::process::id()));
+fn a_car_like_formation_drives_tangent_inside_its_b_m() {
+    let (s, out) = launch("car-tangent.toml", None);
+    // The S-bend of the short path turns the front wheels from +46° to −46°: the steering
+    // limits slow the formation there (328 cycles here).
+    check_common(&s, &out, 4, &["front-left", "front-right", "rear-left", "rear-right"], 300..=360);
+    assert_eq!(s["tracking_law"], "nonholonomic", "{s}");
+    assert!(f(&s, "tracking_rms_m") < 0.003 && f(&s, "tracking_max_m") < 0.008, "{s}");
+    assert!(f(&s, "heading_max_rad") < 1f64.to_radians(), "{s}");
+    assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+    assert!(f(&s, "steer_error_max_rad") < 3f64.to_radians(), "{s}");
+    // Every executed ξ_m (drive.csv columns 4–6) lies in B_m: no ẏ at p0,m.
+    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
+    for line in csv.lines().skip(1) {
+        let c: Vec<f64> = line.split(',').skip(3).take(3).map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+        assert!(c[1].abs() < 1e-9, "ξ_m {c:?} is not in B_m: {line}");
+    }
+}
+
+/// A plan the formation cannot follow is refused at settings, before anything moves: the car
+/// in fixed θ would have to move sideways in every arc.
+#[test]
+fn a_plan_outside_b_m_is_refused_at_settings() {
+    let dir = std::env::temp_dir().join(format!("mprd-refused-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
-    let examples = workspace_root().join("deploy").join("examples");
-    std::fs::copy(examples.join("robot3.toml"), dir.join("robot3.toml")).expect("copy");
-    let robot2 = std::fs::read_to_string(examples.join("robot2.toml")).expect("robot2");
-    // Wheel 12 at α = 1.382 rad rolls along +x at β = π/2 − α; wheel 13 along −x at β = −(π/2 − α).
-    let blocked = robot2.replacen("mode = \"ok\"", "mode = \"steer_blocked\"\nbeta = 0.19012385027187362", 1).replacen(
-        "mode = \"ok\"",
-        "mode = \"steer_blocked\"\nbeta = -0.19012385027187362",
-        1,
-    );
-    assert_ne!(blocked, robot2);
-    std::fs::write(dir.join("blocked2.toml"), blocked).expect("write");
-    let fleet =
-        std::fs::read_to_string(examples.join("pair.toml")).expect("pair").replace("robot2.toml", "blocked2.toml");
-    std::fs::write(dir.join("pair.toml"), fleet).expect("write");
-    let short = scenario("../paths/short.toml").display().to_string();
-    std::fs::write(
-        dir.join("blocked.toml"),
-        format!("name = \"blocked\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 20\npath = {short:?}\nmode = \"fixed_theta\"\n"),
-    )
-    .expect("write");
+    let car = std::fs::read_to_string(scenario("car-tangent.toml")).expect("car scenario");
+    let fleet = workspace_root().join("deploy/examples/car.toml").display().to_string();
+    let path = scenario("../paths/short.toml").display().to_string();
+    let fixed = car
+        .replace("mode = \"tangent\"", "mode = \"fixed_theta\"\ntheta = 0.0")
+        .replace("\"../../examples/car.toml\"", &format!("{fleet:?}"))
+        .replace("\"../paths/short.toml\"", &format!("{path:?}"));
+    assert!(fixed.contains("fixed_theta"));
+    std::fs::write(dir.join("fixed.toml"), fixed).expect("write");
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let out = dir.join("out");
     let o = run(
         "mprd-host",
-        &["launch", &dir.join("blocked.toml").display().to_string(), "--out", &out.display().to_string()],
+        &["launch", &dir.join("fixed.toml").display().to_string(), "--out", &out.display().to_string()],
     );
     let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    assert!(o.status.success(), "{text}");
-    let summary: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("JSON");
-    let events = summary["events"].to_string();
-    assert!(events.contains("is not in B_m"), "{events}");
-    assert!(summary["reconfigured_commands"].as_u64().is_some_and(|n| n > 10), "{summary}");
-    // Every executed ξ_m (drive.csv columns 4–6) lies in B_m.
-    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
-    let mut checked = 0;
-    for line in csv.lines().skip(1) {
-        let c: Vec<f64> = line.split(',').skip(3).take(3).map(|v| v.parse().unwrap_or(f64::NAN)).collect();
-        assert!((c[1] + 0.39 * c[2]).abs() < 1e-4, "ξ_m {c:?} is not in B_m: {line}");
-        checked += 1;
-    }
-    assert!(checked > 100);
+    assert!(!o.status.success(), "{text}");
+    assert!(text.contains("segment 2 (arc)") && text.contains("needs ẏ"), "{text}");
+    assert!(text.contains("translate along x_R,m and rotate about p0,m"), "{text}");
+    assert!(!out.join("drive.csv").exists(), "nothing drove");
 }

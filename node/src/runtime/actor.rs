@@ -290,6 +290,8 @@ impl NodeActor {
             pt_underruns: c.underruns,
             rows_behind: c.rows_behind,
             reconfigured: c.reconfigured,
+            reconfigured_max_distance: c.reconfigured_max_distance,
+            tracking_law: c.tracking_law.map(str::to_string),
             bus_load_max: c.bus_load_max,
             stall_max_us: c.stall_max_us,
             stalls: c.stalls,
@@ -462,7 +464,10 @@ impl NodeActor {
         let planner = match (&self.cfg.fleet_def, self.cfg.role) {
             (Some(fleet), Role::Master) => {
                 let limits = align_limits(fleet.robots.iter().map(|r| (&r.model, r.pose)));
-                match Planner::new(&settings, limits, (self.cfg.drive_lag)(settings.lead_rows)) {
+                // B_m of the fleet as defined: a plan outside it is refused before anything moves.
+                let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
+                let space = CommandSpace::new(b, DEFAULT_TOLERANCE, CHARACTERISTIC_LENGTH);
+                match Planner::new(&settings, limits, (self.cfg.drive_lag)(settings.lead_rows), Some(space)) {
                     Ok(p) => Some(Box::new(p)),
                     Err(r) => return self.refuse(r),
                 }
@@ -773,6 +778,11 @@ impl NodeActor {
             },
             other => other,
         };
+        // Every node samples the same plan: its speed profile bound to this fleet's steering.
+        let command = match command {
+            Command::Settings { settings, pose } => Command::Settings { settings: settings.for_fleet(&fleet), pose },
+            other => other,
+        };
         let own = match &command {
             Command::Settings { settings, .. } => {
                 let pose = fleet.robots[0].pose;
@@ -880,7 +890,7 @@ impl NodeActor {
             members.push((robot.name.clone(), robot.pose, spaces));
         }
         let formation = Formation::new(&members, DEFAULT_TOLERANCE);
-        let space = CommandSpace::new(formation.spaces.b, DEFAULT_TOLERANCE, 0.5);
+        let space = CommandSpace::new(formation.spaces.b, DEFAULT_TOLERANCE, CHARACTERISTIC_LENGTH);
         let _ = self.cycle.requests.try_send(CycleRequest::CommandSpace(Box::new(space)));
         format!(
             "B_m has dimension {}: {}",
@@ -889,6 +899,10 @@ impl NodeActor {
         )
     }
 }
+
+/// Characteristic length (m) that weighs rotation against translation when ξ_m is compared with
+/// or projected onto B_m (SPEC §3).
+const CHARACTERISTIC_LENGTH: f64 = 0.5;
 
 /// Runs futures concurrently and collects their outputs in order (tasks on the runtime).
 async fn futures_join_all<F, T>(futures: impl IntoIterator<Item = F>) -> Vec<T>

@@ -114,6 +114,10 @@ pub struct Counters {
     pub dropped_publications: u64,
     /// Cycles whose ξ_m the master reconfigured onto B_m.
     pub reconfigured: u64,
+    /// The largest change (m/s, weighted metric) of a reconfigured ξ_m.
+    pub reconfigured_max_distance: f64,
+    /// The feedback law of the master's path tracking, chosen from B_m.
+    pub tracking_law: Option<&'static str>,
 }
 
 /// What the cycle thread tells the actor. The state travels by value, inline: boxing it would
@@ -514,6 +518,8 @@ impl CycleThread {
             }
             c.dropped_publications = self.cfg.outbox.dropped();
             c.reconfigured = self.planner.as_ref().map_or(0, |p| p.reconfigured());
+            c.reconfigured_max_distance = self.planner.as_ref().map_or(0.0, |p| p.reconfigured_max_distance());
+            c.tracking_law = self.planner.as_ref().and_then(|p| p.tracking_law());
             let first_reconfiguration = match self.planner.as_ref().and_then(|p| p.first_reconfiguration()) {
                 Some(f) if !self.reported_first_reconfiguration => {
                     self.reported_first_reconfiguration = true;

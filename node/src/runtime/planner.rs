@@ -5,10 +5,12 @@
 //! after [`Planner::new`] nothing allocates.
 
 use mprd_common::align::{AlignLimits, AlignPlan};
+use mprd_common::describe::{describe, FORMATION_FRAME};
 use mprd_common::messages::{
     CommandSource, CycleCommand, Refusal, Settings, TeleopCommand, TeleopSettings, COMMAND_RING,
 };
 use mprd_common::motion::CommandSpace;
+use mprd_common::path::{DriveMode, Path};
 use mprd_common::tracking::Tracker;
 use mprd_common::{Pose2, RobotModel, Twist};
 use std::time::{Duration, Instant};
@@ -93,18 +95,59 @@ pub struct Planner {
     issued: [Option<CycleCommand>; COMMAND_RING],
     command_space: Option<CommandSpace>,
     reconfigured: u64,
+    reconfigured_max_distance: f64,
     first_reconfiguration: Option<(u64, [f64; 3], [f64; 3])>,
     teleop: TeleopInput,
 }
 
+/// Why the formation cannot follow a plan: the mode, where and when, the motion needed, and
+/// what B_m allows.
+fn plan_refusal(what: &str, needed: Twist, space: &CommandSpace) -> Refusal {
+    let v = needed.to_vector();
+    let r = v - space.subspace().project(&v);
+    let l = space.characteristic_length();
+    let missing = [("ẋ", r.x.abs()), ("ẏ", r.y.abs()), ("θ̇", l * r.z.abs())]
+        .into_iter()
+        .fold(("ẋ", -1.0), |best, c| if c.1 > best.1 { c } else { best })
+        .0;
+    Refusal::Settings(format!(
+        "the formation cannot follow this plan: {what} needs {missing} (ξ_m ∝ ({:.3}, {:.3}, {:.3})), but B_m allows only: {}",
+        needed.vx,
+        needed.vy,
+        needed.omega,
+        describe(space.subspace(), &FORMATION_FRAME)
+    ))
+}
+
+/// Refuses a path whose motions (with θ from `mode`) leave B_m anywhere.
+fn check_path(path: &Path, mode: DriveMode, space: &CommandSpace) -> Result<(), Refusal> {
+    match path.first_infeasible(mode, |xi| space.excess(xi)) {
+        None => Ok(()),
+        Some((s, t, xi)) => {
+            Err(plan_refusal(&format!("{mode} on {} at t = {t:.2} s (s = {s:.2} m)", path.segment_at(s)), xi, space))
+        }
+    }
+}
+
 impl Planner {
     /// The plan for `settings` (already validated), with align `limits` and commands that take
-    /// effect `drive_lag` cycles after the cycle they are issued for.
-    pub fn new(settings: &Settings, limits: AlignLimits, drive_lag: usize) -> Result<Self, Refusal> {
+    /// effect `drive_lag` cycles after the cycle they are issued for. With the formation's B_m
+    /// (`space`), a plan it cannot follow is refused here, naming where and why: a path whose
+    /// motion leaves B_m, a segment outside it, or an align turn about p0,m it cannot make.
+    /// Teleoperation is live input: it is reconfigured cycle by cycle instead.
+    pub fn new(
+        settings: &Settings,
+        limits: AlignLimits,
+        drive_lag: usize,
+        space: Option<CommandSpace>,
+    ) -> Result<Self, Refusal> {
         let dt = settings.cycle_us as f64 * 1e-6;
         let (align, source, initial) = match &settings.source {
             CommandSource::Path(p) => {
                 let path = p.path().map_err(|e| Refusal::Settings(format!("path: {e}")))?;
+                if let Some(space) = &space {
+                    check_path(&path, p.mode, space)?;
+                }
                 let tracker = Tracker::new(path.sample(dt, p.mode), dt, drive_lag, p.tracking);
                 let start = tracker.planned(0);
                 let heading = p.initial_heading.unwrap_or(start.theta);
@@ -120,12 +163,26 @@ impl Planner {
             CommandSource::Teleop(t) => {
                 (AlignPlan::new(0.0, 0.0, Twist::new(1.0, 0.0, 0.0), dt, limits), Source::Teleop(*t), Pose2::IDENTITY)
             }
-            CommandSource::Segments(_) => {
+            CommandSource::Segments(segments) => {
+                if let Some(space) = &space {
+                    for (i, seg) in segments.iter().enumerate() {
+                        let xi = Twist::new(seg.xi[0], seg.xi[1], seg.xi[2]);
+                        if !space.is_feasible(xi) {
+                            return Err(plan_refusal(&format!("segment {}", i + 1), xi, space));
+                        }
+                    }
+                }
                 let [x, y, w] = settings.xi(0).unwrap_or([0.0; 3]);
                 (AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits), Source::Segments, Pose2::IDENTITY)
             }
         };
-        Ok(Planner {
+        if let Some(space) = &space {
+            let turn = Twist::new(0.0, 0.0, 1.0);
+            if align.turns() && !space.is_feasible(turn) {
+                return Err(plan_refusal("align's turn about p0,m to the start heading", turn, space));
+            }
+        }
+        let mut planner = Planner {
             settings: settings.clone(),
             align,
             source,
@@ -135,9 +192,14 @@ impl Planner {
             issued: [None; COMMAND_RING],
             command_space: None,
             reconfigured: 0,
+            reconfigured_max_distance: 0.0,
             first_reconfiguration: None,
             teleop: TeleopInput::default(),
-        })
+        };
+        if let Some(space) = space {
+            planner.set_command_space(space);
+        }
+        Ok(planner)
     }
 
     /// The settings planned for.
@@ -160,16 +222,34 @@ impl Planner {
         self.align.cycles() as u64
     }
 
-    /// The formation's B_m (from init): every ξ_m is checked against it from now on.
+    /// The formation's B_m: every ξ_m is checked against it from now on, and the tracking law
+    /// is chosen by its structure.
     pub fn set_command_space(&mut self, space: CommandSpace) {
+        if let Source::Path(tracker) = &mut self.source {
+            tracker.set_space(space.subspace(), space.characteristic_length());
+        }
         self.command_space = Some(space);
         self.reconfigured = 0;
+        self.reconfigured_max_distance = 0.0;
         self.first_reconfiguration = None;
+    }
+
+    /// The tracking feedback law of a path drive ("holonomic", "nonholonomic", "projected").
+    pub fn tracking_law(&self) -> Option<&'static str> {
+        match &self.source {
+            Source::Path(tracker) => Some(tracker.law().name()),
+            _ => None,
+        }
     }
 
     /// Cycles whose ξ_m had to be reconfigured onto B_m.
     pub fn reconfigured(&self) -> u64 {
         self.reconfigured
+    }
+
+    /// The largest change (m/s, in the metric diag(1, 1, L²)) of a reconfigured ξ_m.
+    pub fn reconfigured_max_distance(&self) -> f64 {
+        self.reconfigured_max_distance
     }
 
     /// The first reconfigured command: (cycle, requested, executed).
@@ -237,11 +317,12 @@ impl Planner {
     fn feasible(&mut self, k: u64, xi: [f64; 3]) -> [f64; 3] {
         let Some(space) = &self.command_space else { return xi };
         let check = space.check(Twist::new(xi[0], xi[1], xi[2]));
-        if check.feasible {
-            return xi;
-        }
         let executed = arr(check.executed);
+        if check.feasible {
+            return executed;
+        }
         self.reconfigured += 1;
+        self.reconfigured_max_distance = self.reconfigured_max_distance.max(check.distance);
         self.first_reconfiguration.get_or_insert((k, xi, executed));
         executed
     }
@@ -287,8 +368,9 @@ mod tests {
     #[test]
     fn only_the_planned_end_may_end_a_drive() {
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
-        let mut p =
-            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+            .map_err(|e| e.to_string())
+            .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
         // Started at cycle 10: the planner's own end (cycle 13) is accepted, nothing before it.
         let end = p.command(13, 1_000_000, Some(10), None, now);
@@ -308,8 +390,9 @@ mod tests {
     #[test]
     fn segments_follow_align_and_a_cycle_is_fixed_once_issued() {
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
-        let mut p =
-            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+            .map_err(|e| e.to_string())
+            .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
         let a = p.command(0, 1_000_000, None, None, now);
         assert!(a.align && !a.roll && a.t_us == 1_000_000);
@@ -327,8 +410,9 @@ mod tests {
         use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
         use nalgebra::Vector3;
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.1, 0.0], cycles: 4 }]));
-        let mut p =
-            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+            .map_err(|e| e.to_string())
+            .unwrap_or_else(|e| panic!("{e}"));
         // B_m: forward motion and rotation only (no ẏ).
         let b = Subspace::span(&[Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 1.0)], DEFAULT_TOLERANCE);
         p.set_command_space(CommandSpace::new(b, DEFAULT_TOLERANCE, 0.5));
@@ -341,6 +425,41 @@ mod tests {
         p.command(0, 0, Some(2), None, now);
         assert_eq!(p.reconfigured(), 2);
         assert!(p.first_reconfiguration().is_some_and(|(k, _, _)| k == 3));
+    }
+
+    #[test]
+    fn a_plan_outside_b_m_is_refused_naming_where_and_why() {
+        use mprd_common::messages::PlanSettings;
+        use mprd_common::path::Piece;
+        use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
+        use mprd_common::tracking::TrackingMethod;
+        use nalgebra::Vector3;
+        let car = Subspace::span(&[Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 1.0)], DEFAULT_TOLERANCE);
+        let space = CommandSpace::new(car, DEFAULT_TOLERANCE, 0.5);
+        let plan = |mode| {
+            settings(CommandSource::Path(PlanSettings {
+                start: [0.0; 3],
+                pieces: vec![Piece::Line { length: 0.5 }, Piece::Arc { radius: 0.5, angle: 1.0 }],
+                speed: 0.3,
+                accel: 0.3,
+                decel: 0.3,
+                mode,
+                tracking: TrackingMethod::Planned { horizon: 0.4 },
+                initial_heading: None,
+                steering: Vec::new(),
+            }))
+        };
+        let refusal =
+            |s: &Settings| Planner::new(s, AlignLimits::default(), 3, Some(space)).err().map(|r| r.to_string());
+        let why = refusal(&plan(DriveMode::FixedTheta(0.0))).unwrap_or_default();
+        assert!(why.contains("fixed θ") && why.contains("segment 2 (arc)") && why.contains("needs ẏ"), "{why}");
+        assert!(why.contains("translate along x_R,m and rotate about p0,m"), "{why}");
+        // Tangent mode is what this formation can do; teleop is live input, checked per cycle.
+        assert_eq!(refusal(&plan(DriveMode::Tangent)), None);
+        let t = settings(CommandSource::Teleop(TeleopSettings { max: [0.5; 3], accel: [1.0; 3], timeout_ms: 500 }));
+        assert_eq!(refusal(&t), None);
+        let sideways = settings(CommandSource::Segments(vec![Segment { xi: [0.0, 0.2, 0.0], cycles: 4 }]));
+        assert!(refusal(&sideways).is_some_and(|w| w.contains("segment 1 needs ẏ")));
     }
 
     #[test]
@@ -368,8 +487,9 @@ mod tests {
     fn teleop_ramps_within_the_limits() {
         let t = TeleopSettings { max: [0.5, 0.5, 1.0], accel: [1.0, 1.0, 2.0], timeout_ms: 500 };
         let s = settings(CommandSource::Teleop(t));
-        let mut p =
-            Planner::new(&s, AlignLimits::default(), 4).map_err(|e| e.to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+            .map_err(|e| e.to_string())
+            .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
         p.teleop_input(TeleopCommand { session: 7, seq: 1, sent_us: 0.0, xi: [2.0, 0.0, 0.0], end: false }, now);
         let mut last = 0.0;
