@@ -208,6 +208,18 @@ impl InverseKinematics {
         InverseKinematics { wheels, limits: model.limits, config }
     }
 
+    /// Treats wheel `index` (model order) as `wheel` from now on: a fault its robot classified
+    /// during a drive ([`crate::model::Wheel::with_fault`]). False if there is no such wheel.
+    /// Does not allocate.
+    pub fn set_wheel(&mut self, index: usize, wheel: &crate::model::Wheel) -> bool {
+        let Some(w) = self.wheels.get_mut(index) else { return false };
+        w.kind = wheel.kind;
+        w.mode = wheel.mode;
+        w.beta = wheel.beta;
+        w.rest_beta = wheel.rest_beta();
+        true
+    }
+
     /// Number of wheels.
     pub fn wheel_count(&self) -> usize {
         self.wheels.len()

@@ -575,6 +575,11 @@ pub struct WheelSample {
     /// Mean measured steering angle over the cycle (rad): the direction the wheel rolled in
     /// while it turned `omega_actual`, for odometry.
     pub beta_mean: f64,
+    /// The wheel's operating mode as its robot has classified it (SPEC §3): `ok` until a drive
+    /// fault changes it during a drive.
+    pub mode: crate::model::WheelMode,
+    /// The steering angle β (rad) a `steer_blocked` or `free_steer_blocked` wheel is blocked at.
+    pub mode_beta: f64,
 }
 
 /// What a robot did in one cycle, published every cycle.
@@ -763,4 +768,32 @@ pub struct DriveData {
     pub cycles: Vec<CycleRecord>,
     /// Events (a robot left, a fault, a stop).
     pub events: Vec<String>,
+    /// Wheel faults during the drive and what the master decided.
+    pub fault_events: Vec<FaultEvent>,
+}
+
+/// What the master decided about a wheel fault (SPEC §3 fault modes, online).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct FaultEvent {
+    /// The cycle (from align) of the robot's state that first reported the mode.
+    pub cycle: u64,
+    /// Robot.
+    pub robot: String,
+    /// Wheel (cell) id.
+    pub wheel: u32,
+    /// The mode the robot classified the fault as.
+    pub mode: crate::model::WheelMode,
+    /// The steering angle (rad) it is blocked at, for the blocked-steering modes.
+    pub beta_rad: f64,
+    /// dim B_m before the fault.
+    pub dim_b_before: usize,
+    /// dim B_m with the wheel in its new mode.
+    pub dim_b_after: usize,
+    /// `continue` (the rest of the plan lies in the new B_m) or `stop` (brake to a standstill).
+    pub decision: String,
+    /// Cycles from the report to the decision.
+    pub reaction_cycles: u64,
+    /// Why, for people.
+    pub reason: String,
 }

@@ -25,10 +25,12 @@ pub enum WheelKind {
 }
 
 /// Operating mode of a steered wheel (SPEC §3 table).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum WheelMode {
     /// Drive and steering work.
+    #[default]
     Ok,
     /// Fault 1: drive works, steering blocked at `beta`.
     SteerBlocked,
@@ -117,6 +119,36 @@ impl Wheel {
             | (WheelKind::Castor, _) => 0.0,
             _ => self.beta,
         }
+    }
+
+    /// The wheel as it is once a fault has put it in `mode` (SPEC §3), its steering measured at
+    /// `beta` (rad) when it blocked: a steered wheel takes the mode (blocked at `beta` for the
+    /// blocked-steering modes); a fixed wheel, already steer-blocked by construction, becomes a
+    /// steered wheel blocked at its own angle (`free` → `free_steer_blocked`); a swedish wheel
+    /// whose drive is gone rolls like a castor. `ok` changes nothing.
+    pub fn with_fault(&self, mode: WheelMode, beta: f64) -> Wheel {
+        let mut w = self.clone();
+        match (self.kind, mode) {
+            (_, WheelMode::Ok) => {}
+            (WheelKind::Steered, m) => {
+                w.mode = m;
+                if matches!(m, WheelMode::SteerBlocked | WheelMode::FreeSteerBlocked) {
+                    w.beta = beta;
+                }
+            }
+            (WheelKind::Fixed, WheelMode::SteerBlocked) | (WheelKind::Castor, _) => {}
+            (WheelKind::Fixed, m) => {
+                w.kind = WheelKind::Steered;
+                w.mode = if m == WheelMode::Free { WheelMode::FreeSteerBlocked } else { m };
+            }
+            (WheelKind::Swedish, WheelMode::SteerBlocked) => {}
+            (WheelKind::Swedish, WheelMode::WheelBlocked) => {
+                w.kind = WheelKind::Steered;
+                w.mode = WheelMode::WheelBlocked;
+            }
+            (WheelKind::Swedish, _) => w.kind = WheelKind::Castor,
+        }
+        w
     }
 
     /// Whether the wheel's drive motor can be commanded.

@@ -441,12 +441,19 @@ impl Path {
     /// arc length (m), time (s) and the twist per metre there (at p0,m in Σ_R,m). The motion is
     /// checked at every point of the speed profile's grid, from the path's geometry (not from
     /// chords between samples, whose numerical error would refuse every clothoid).
-    pub fn first_infeasible(&self, mode: DriveMode, distance: impl Fn(Twist) -> f64) -> Option<(f64, f64, Twist)> {
+    /// Only the path from arc length `from` (m) on is checked.
+    pub fn first_infeasible(
+        &self,
+        mode: DriveMode,
+        from: f64,
+        distance: impl Fn(Twist) -> f64,
+    ) -> Option<(f64, f64, Twist)> {
         let profile = self.profile(mode);
         let n = profile.time.len() - 1;
         let piece_of = |s: f64| self.starts.iter().rposition(|(s0, _)| *s0 <= s).unwrap_or(0);
         let mut worst: Option<(usize, f64, f64, f64, Twist)> = None;
-        for i in 0..=n {
+        let first = ((from / profile.step).floor().max(0.0) as usize).min(n);
+        for i in first..=n {
             let s = i as f64 * profile.step;
             let piece = piece_of(s);
             if worst.is_some_and(|w| w.0 != piece) {

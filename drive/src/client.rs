@@ -98,6 +98,8 @@ pub struct NodeStatus {
     pub tpdo1_count: u64,
     /// The last heartbeat state.
     pub state: Option<NmtState>,
+    /// The drive sent an emergency (any code but the error reset) since the bus was opened.
+    pub faulted: bool,
 }
 
 /// The clock the bus master uses for SYNC time stamps and time-triggered commands: by default
@@ -224,6 +226,7 @@ impl<B: CanBus> DriveBus<B> {
             CobKind::Emergency(n) => {
                 if let Some(e) = canopen::parse_emergency(&f) {
                     if e.code != 0 {
+                        self.nodes[n as usize].faulted = true;
                         self.report(DriveFault::Emergency { node: n, emergency: e });
                     }
                 }

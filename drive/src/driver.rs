@@ -204,6 +204,8 @@ struct Axis {
     previous_position: Option<(i32, u64)>,
     following_count: u32,
     following_reported: bool,
+    /// Its drive faulted (EMCY, motor off): no rows are written to it, nothing is checked.
+    retired: bool,
 }
 
 impl Axis {
@@ -218,6 +220,7 @@ impl Axis {
             previous_position: None,
             following_count: 0,
             following_reported: false,
+            retired: false,
         }
     }
 }
@@ -301,6 +304,21 @@ impl<B: CanBus> WheelCellDriver<B> {
     /// Actual values of every wheel cell, in model order, as of the last cycle.
     pub fn actuals(&self) -> &[WheelActual] {
         &self.actual
+    }
+
+    /// Retires the axis of node `node` for the rest of the drive (its drive faulted: EMCY,
+    /// amplifier off): no more table rows are written to it, its underruns and following errors
+    /// are not checked, and the cycle does not wait for its actual values (they are still read
+    /// when they come). False if no axis has that node id.
+    pub fn retire(&mut self, node: u8) -> bool {
+        let axis = self.cells.iter_mut().flat_map(|c| [&mut c.steer, &mut c.wheel]).find(|a| a.node == node);
+        match axis {
+            Some(a) => {
+                a.retired = true;
+                true
+            }
+            None => false,
+        }
     }
 
     /// Takes the next reported fault.
@@ -575,11 +593,16 @@ impl<B: CanBus> WheelCellDriver<B> {
         self.batch.clear();
         // Whether this cycle sets the next row for the first time (not again, as a cycle repeated
         // before the drive moved on does): only then is a late write an underrun.
-        let first_setting = self.cells.first().is_some_and(|c| c.steer.rows.first_setting(lead));
+        // (Judged on the first axis still driven: a retired one's rows stand still.)
+        let pilot = |cells: &[Cell]| cells.iter().flat_map(|c| [c.steer, c.wheel]).find(|a| !a.retired);
+        let first_setting = pilot(&self.cells).is_some_and(|a| a.rows.first_setting(lead));
         let mut filled = 0u64;
         for (i, cell) in self.cells.iter_mut().enumerate() {
             let command = setpoints.map(|s| s[i]);
             for (axis, steering) in [(&mut cell.steer, true), (&mut cell.wheel, false)] {
+                if axis.retired {
+                    continue;
+                }
                 let row_command = match command {
                     Some(c) if steering => RowCommand::Position(c.drive_angle * axis.counts_per_rad),
                     Some(c) => RowCommand::Step(c.omega * td * axis.counts_per_rad),
@@ -600,13 +623,13 @@ impl<B: CanBus> WheelCellDriver<B> {
         let last_sent = self.bus.elmo_batch(&self.batch, self.cfg.answer_timeout).await?;
         // A row that reached the drive after it entered that segment was replayed.
         let done_us = self.bus.micros_at(last_sent);
-        if let Some(c) = self.cells.first().filter(|_| first_setting) {
-            if let Some(deadline) = self.deadline_us(c.steer.rows.next_row(self.cfg.lead_rows)) {
+        if let Some(a) = pilot(&self.cells).filter(|_| first_setting) {
+            if let Some(deadline) = self.deadline_us(a.rows.next_row(self.cfg.lead_rows)) {
                 if done_us > deadline {
                     report.underruns += 1;
                     report.rows_lost = report.rows_lost.max(1);
                     report.held = true;
-                    self.bus.report(DriveFault::Underrun { node: c.steer.node, missing_rows: 1 });
+                    self.bus.report(DriveFault::Underrun { node: a.node, missing_rows: 1 });
                 }
             }
         }
@@ -619,14 +642,13 @@ impl<B: CanBus> WheelCellDriver<B> {
     pub async fn read_actuals(&mut self) -> Result<CycleReport, DriverError> {
         let sync_at = self.bus.sync_with_time_stamp().await?;
         let deadline = sync_at + self.cfg.cycle / 2;
-        let expected = self.cells.len() * 2;
         let cells = &self.cells;
+        let active = |c: &Cell| [c.steer, c.wheel].into_iter().filter(|a| !a.retired).map(|a| a.node);
+        let expected = cells.iter().flat_map(active).count();
         let fresh = |b: &DriveBus<B>, n: u8| b.node(n).tpdo1.is_some_and(|(_, at)| at >= sync_at);
         let complete = self
             .bus
-            .pump_until(deadline, |b| {
-                cells.iter().flat_map(|c| [c.steer.node, c.wheel.node]).filter(|&n| fresh(b, n)).count() == expected
-            })
+            .pump_until(deadline, |b| cells.iter().flat_map(active).filter(|&n| fresh(b, n)).count() == expected)
             .await?;
         if complete {
             self.late_actuals = 0;
@@ -634,7 +656,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             // Once the table motion runs, a late answer must not stop the rows: the drives follow
             // the time-triggered schedule, so the rows they have read are known without it. The
             // late axes keep their last values this cycle; a drive silent for several cycles fails.
-            let missing = self.nodes().find(|&n| !fresh(&self.bus, n)).unwrap_or(0);
+            let missing = self.cells.iter().flat_map(active).find(|&n| !fresh(&self.bus, n)).unwrap_or(0);
             self.late_actuals += 1;
             if self.start_us.is_none() || self.late_actuals >= LATE_ACTUALS_LIMIT {
                 return Err(CanOpenError::Timeout {
@@ -680,6 +702,11 @@ impl<B: CanBus> WheelCellDriver<B> {
                 axis.previous_position = Some((axis.position, axis.position_at_us));
                 axis.position = t.position;
                 axis.position_at_us = now_us;
+                // A drive that sent an emergency stopped its table: its rows are not an underrun.
+                axis.retired |= self.bus.node(axis.node).faulted;
+                if axis.retired {
+                    continue;
+                }
                 if let Some(missed) = axis.rows.observe_head(t.head, rows_by_time) {
                     let missing_rows = missed.rows();
                     underruns += missing_rows;

@@ -119,10 +119,11 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str) -> Result<Nodes>
             .arg(format!("--sim-delay-ms={}", net.delay_ms))
             .arg(format!("--sim-jitter-ms={}", net.jitter_ms))
             .arg(format!("--sim-loss={}", net.loss))
-            .arg(format!("--sim-seed={}", net.seed.wrapping_add(i as u64 * 7919)))
-            .stdin(Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log);
+            .arg(format!("--sim-seed={}", net.seed.wrapping_add(i as u64 * 7919)));
+        for (_, fault) in scenario.faults.iter().filter(|(r, _)| *r == robot.name) {
+            cmd.arg(format!("--sim-fault={}", fault.to_arg()));
+        }
+        cmd.stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log);
         let child = cmd.spawn().with_context(|| format!("cannot start the node of robot '{}'", robot.name))?;
         nodes.children.push((robot.name.clone(), child));
     }
@@ -420,6 +421,9 @@ pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<S
         out.display()
     );
     outcome?;
+    if let Some(why) = &summary.stop_reason {
+        bail!("the drive was stopped (the report has what was recorded): {why}");
+    }
     let planned = scenario.settings.drive_cycles();
     if summary.cycles < planned {
         bail!(

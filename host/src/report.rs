@@ -13,10 +13,10 @@
 
 use crate::svg::{self, Marker, Panel, Series, PALETTE};
 use mprd_common::fleet::Fleet;
-use mprd_common::messages::{CycleRecord, DriveData, PlanSettings, Status};
+use mprd_common::messages::{CycleRecord, DriveData, FaultEvent, PlanSettings, Status};
 use mprd_common::path::DriveMode;
 use mprd_common::twist::wrap_angle;
-use mprd_common::{Pose2, Twist};
+use mprd_common::{Pose2, Twist, WheelMode};
 use serde::Serialize;
 use std::fmt::Write;
 
@@ -87,6 +87,11 @@ pub struct Summary {
     pub realtime: Vec<String>,
     /// Faults the robots reported.
     pub faults: Vec<String>,
+    /// Wheel faults during the drive: the mode each was classified as, B_m before and after,
+    /// and what the master decided (`continue` or `stop`) how many cycles after the report.
+    pub fault_events: Vec<FaultEvent>,
+    /// Why the drive was stopped before its end, if it was.
+    pub stop_reason: Option<String>,
     /// Events the master recorded.
     pub events: Vec<String>,
 }
@@ -159,9 +164,20 @@ pub fn tracks(data: &DriveData, fleet: &Fleet, initial: Pose2) -> Tracks {
         out.align.push(r.align);
         out.formation.push(pose);
         for (i, robot) in fleet.robots.iter().enumerate() {
-            let own = r.robots.iter().find(|s| s.robot == robot.name).map_or([0.0; 3], |s| s.odometry_twist);
-            let omega = if robot.model.wheels.len() < 2 { fused_omega } else { own[2] };
-            robot_pose[i] = robot_pose[i].integrate(Twist::new(own[0], own[1], omega), dt);
+            let state = r.robots.iter().find(|s| s.robot == robot.name);
+            // A robot none of whose wheels still rolls driven (all faulted free or blocked) has
+            // no odometry of its own: it is carried along where the formation puts it.
+            let measures = state
+                .is_none_or(|s| s.wheels.iter().any(|w| matches!(w.mode, WheelMode::Ok | WheelMode::SteerBlocked)));
+            if measures {
+                let own = state.map_or([0.0; 3], |s| s.odometry_twist);
+                let omega = if robot.model.wheels.len() < 2 { fused_omega } else { own[2] };
+                robot_pose[i] = robot_pose[i].integrate(Twist::new(own[0], own[1], omega), dt);
+            } else {
+                let first = fleet.robots[0].pose;
+                robot_pose[i] =
+                    if i == 0 { pose.compose(first) } else { robot_pose[0].compose(first.relative(robot.pose)) };
+            }
             out.robots[i].push(robot_pose[i]);
         }
     }
@@ -315,6 +331,8 @@ pub fn summarize(
         realtime: run.statuses.iter().map(|s| format!("{}: {}", s.robot, s.realtime)).collect(),
         faults: run.statuses.iter().flat_map(|s| s.faults.iter().map(move |f| format!("{}: {f}", s.robot))).collect(),
         events: data.events.clone(),
+        fault_events: data.fault_events.clone(),
+        stop_reason: run.statuses.iter().find_map(|s| s.stop_reason.clone()),
     }
 }
 
@@ -327,11 +345,13 @@ fn steer_error_max(data: &DriveData, fleet: &Fleet, lag: usize) -> f64 {
             if wheel.steer_node.is_none() {
                 continue;
             }
+            // A wheel that has faulted out of `ok` no longer follows its set angle.
             let beta = |r: &&CycleRecord| {
                 r.robots
                     .iter()
                     .find(|s| s.robot == robot.name)
                     .and_then(|s| s.wheels.get(j))
+                    .filter(|w| w.mode == wheel.mode)
                     .map(|w| (w.beta_set, w.beta_actual))
             };
             for pair in records.windows(lag + 1) {
@@ -543,6 +563,30 @@ pub fn table(s: &Summary) -> String {
         ),
         ("scheduling", s.realtime.join("; ")),
         ("faults", if s.faults.is_empty() { "none".into() } else { s.faults.join("; ") }),
+        (
+            "wheel faults",
+            if s.fault_events.is_empty() {
+                "none".into()
+            } else {
+                s.fault_events
+                    .iter()
+                    .map(|e| {
+                        format!(
+                            "cycle {}: {} wheel {} {}, dim B_m {} → {}: {} after {} cycles",
+                            e.cycle,
+                            e.robot,
+                            e.wheel,
+                            e.mode.name(),
+                            e.dim_b_before,
+                            e.dim_b_after,
+                            e.decision,
+                            e.reaction_cycles
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            },
+        ),
         ("events", if s.events.is_empty() { "none".into() } else { s.events.join("; ") }),
     ];
     let mut out = String::new();
@@ -582,6 +626,7 @@ mod tests {
                     beta_actual: 0.1,
                     omega_actual: 2.0,
                     beta_mean: 0.1,
+                    ..WheelSample::default()
                 }],
                 odometry_twist: [vx, 0.0, 0.0],
             };
@@ -595,7 +640,13 @@ mod tests {
                 twist: [v, 0.0, 0.0],
             });
         }
-        DriveData { cycle_us: 10_000, robots: vec!["left".into(), "right".into()], cycles, events: vec![] }
+        DriveData {
+            cycle_us: 10_000,
+            robots: vec!["left".into(), "right".into()],
+            cycles,
+            events: vec![],
+            fault_events: vec![],
+        }
     }
 
     fn plan() -> PlanSettings {

@@ -19,6 +19,11 @@
 //! [simulation.clock.slave]               # per robot; others run on true time
 //! offset_ms = 350.0
 //! drift_ppm = -80.0
+//! [[simulation.fault]]                   # a wheel fault during the drive (any number)
+//! robot = "slave"
+//! wheel = 13                             # wheel (cell) id
+//! at_s = 5.0                             # seconds after the drive's start
+//! kind = "free"                          # steer_blocked | wheel_blocked | free
 //! ```
 
 use crate::fleet_cmd::{settings_from, RawSettings};
@@ -26,6 +31,7 @@ use anyhow::{anyhow, bail, Result};
 use mprd_common::fleet::Fleet;
 use mprd_common::messages::Settings;
 use mprd_node::impair::Impairment;
+use mprd_node::wheel_faults::InjectedFault;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -65,6 +71,17 @@ struct RawSimulation {
     loss: f64,
     #[serde(default)]
     clock: BTreeMap<String, RawClock>,
+    #[serde(default)]
+    fault: Vec<RawFault>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFault {
+    robot: String,
+    wheel: u32,
+    at_s: f64,
+    kind: String,
 }
 
 fn one() -> u64 {
@@ -103,6 +120,8 @@ pub struct Scenario {
     pub fleet_file: PathBuf,
     /// The fleet.
     pub fleet: Fleet,
+    /// Wheel faults the simulated drives inject during the drive: (robot, fault).
+    pub faults: Vec<(String, InjectedFault)>,
     /// The drive settings (path, mode, tracking, T_d, lookahead).
     pub settings: Settings,
     /// Network impairment of every node's received messages.
@@ -148,7 +167,34 @@ impl Scenario {
             }
             clocks.insert(robot, ClockError { offset_ms: c.offset_ms, drift_ppm: c.drift_ppm });
         }
-        Ok(Scenario { name: raw.name, description: raw.description, fleet_file, fleet, settings, network, clocks })
+        let mut faults = Vec::new();
+        for (i, f) in sim.fault.iter().enumerate() {
+            let at = format!("{}: [[simulation.fault]] {}", path.display(), i + 1);
+            let Some(robot) = fleet.robots.iter().find(|r| r.name == f.robot) else {
+                bail!("{at}: the fleet has no robot '{}'", f.robot);
+            };
+            if robot.model.wheel(f.wheel).is_none() {
+                let ids: Vec<String> = robot.model.wheels.iter().map(|w| w.id.to_string()).collect();
+                bail!("{at}: robot '{}' has no wheel {} (its wheels: {})", f.robot, f.wheel, ids.join(", "));
+            }
+            if !(f.at_s.is_finite() && f.at_s >= 0.0) {
+                bail!("{at}: at_s {} must be a non-negative number of seconds", f.at_s);
+            }
+            let Some(kind) = InjectedFault::kind(&f.kind) else {
+                bail!("{at}: kind '{}': expected steer_blocked, wheel_blocked or free", f.kind);
+            };
+            faults.push((f.robot.clone(), InjectedFault { wheel: f.wheel, at_s: f.at_s, kind }));
+        }
+        Ok(Scenario {
+            name: raw.name,
+            description: raw.description,
+            fleet_file,
+            fleet,
+            faults,
+            settings,
+            network,
+            clocks,
+        })
     }
 
     /// The clock error of `robot`.

@@ -23,7 +23,8 @@ struct Cli {
 }
 
 async fn run(cli: Cli) -> Result<()> {
-    let drive = DriveSpec::parse(&cli.node.drive).map_err(|e| anyhow!(e))?;
+    let drive =
+        DriveSpec::parse(&cli.node.drive).and_then(|d| d.with_faults(&cli.node.sim_fault)).map_err(|e| anyhow!(e))?;
     let fleet = mprd_node::files::load_fleet(&cli.fleet).map_err(|e| anyhow!(e))?;
     mprd_node::keys::check_fleet(&fleet.name).map_err(|e| anyhow!("{}: {e}", cli.fleet.display()))?;
     let args = &cli.node;

@@ -35,6 +35,11 @@ pub struct NodeArgs {
     /// Simulated network: probability that a received real-time message is lost.
     #[arg(long, default_value_t = 0.0)]
     pub sim_loss: f64,
+    /// Simulated drive fault `WHEEL:AT_S:KIND` (repeatable): at AT_S seconds after the drive's
+    /// start, wheel WHEEL's steering blocks (`steer_blocked`), its wheel axis locks
+    /// (`wheel_blocked`) or both amplifiers go off (`free`). Simulated drives only.
+    #[arg(long = "sim-fault", value_name = "WHEEL:AT_S:KIND")]
+    pub sim_fault: Vec<String>,
     /// Seed of the simulated network's random draws.
     #[arg(long, default_value_t = 1)]
     pub sim_seed: u64,

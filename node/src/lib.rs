@@ -19,4 +19,5 @@ pub mod runtime;
 pub mod secure;
 pub mod session;
 pub mod stall;
+pub mod wheel_faults;
 pub mod wire;

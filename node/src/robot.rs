@@ -2,13 +2,15 @@
 //! an in-process bus, or SocketCAN), and forward kinematics from what the drives measure.
 
 use crate::clock::MasterTime;
+use crate::wheel_faults::{FaultClassifier, InjectedFault, WheelAxes};
 use mprd_common::forward::{forward, WheelMeasurement};
 use mprd_common::inverse::{IkConfig, InverseKinematics, SteeringState};
 use mprd_common::messages::WheelSample;
 use mprd_common::twist::wrap_angle;
-use mprd_common::{RobotModel, Twist};
+use mprd_common::{RobotModel, Twist, WheelMode};
 use mprd_drive::client::DriveFault;
 use mprd_drive::driver::{DriverConfig, DriverError, WheelCellDriver, WheelCommand};
+use mprd_drive::sim::SimFault;
 use mprd_drive::sim::{spawn_axis, LightBarrier, SimAxisConfig, SimAxisHandle};
 #[cfg(target_os = "linux")]
 use mprd_drive::socketcan_bus::SocketCanBus;
@@ -18,10 +20,11 @@ use std::time::Duration;
 use tokio::time::Instant;
 
 /// Which drives a node commands.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum DriveSpec {
-    /// Simulated Elmo drives on an in-process virtual CAN bus at 1 Mbit/s.
-    Sim,
+    /// Simulated Elmo drives on an in-process virtual CAN bus at 1 Mbit/s, with the faults to
+    /// inject into them during the drive.
+    Sim(Vec<InjectedFault>),
     /// A SocketCAN interface.
     SocketCan(String),
 }
@@ -30,9 +33,22 @@ impl DriveSpec {
     /// Parses `sim` or `socketcan:IFACE`.
     pub fn parse(s: &str) -> Result<Self, String> {
         match s.split_once(':') {
-            None if s == "sim" => Ok(DriveSpec::Sim),
+            None if s == "sim" => Ok(DriveSpec::Sim(Vec::new())),
             Some(("socketcan", iface)) if !iface.is_empty() => Ok(DriveSpec::SocketCan(iface.to_string())),
             _ => Err(format!("--drive '{s}': expected 'sim' or 'socketcan:IFACE'")),
+        }
+    }
+
+    /// The spec with `faults` (`--sim-fault WHEEL:AT_S:KIND`) to inject: simulated drives only.
+    pub fn with_faults(self, faults: &[String]) -> Result<Self, String> {
+        let parsed = faults.iter().map(|f| InjectedFault::parse(f)).collect::<Result<Vec<_>, _>>()?;
+        match self {
+            DriveSpec::Sim(mut list) => {
+                list.extend(parsed);
+                Ok(DriveSpec::Sim(list))
+            }
+            other if parsed.is_empty() => Ok(other),
+            _ => Err("--sim-fault needs --drive sim: faults are injected into simulated drives".into()),
         }
     }
 }
@@ -132,6 +148,10 @@ pub struct RobotDrive {
     samples: Vec<WheelSample>,
     dt: f64,
     faults: Vec<String>,
+    /// Classifies the drives' faults into wheel modes.
+    classifier: FaultClassifier,
+    /// Faults to inject into the simulated drives: (wheel index, fault, injected yet).
+    injections: Vec<(usize, InjectedFault, bool)>,
     bus: Option<VirtualBus>,
     /// Whether `samples` hold a previous cycle's measurement.
     sampled: bool,
@@ -158,8 +178,18 @@ impl RobotDrive {
         let cfg = driver_config(cycle, lead_rows);
         let mut sims = Vec::new();
         let mut sim_thread = None;
+        let mut injections = Vec::new();
         let (driver, bus) = match spec {
-            DriveSpec::Sim => {
+            DriveSpec::Sim(faults) => {
+                for f in faults {
+                    let Some(i) = model.wheels.iter().position(|w| w.id == f.wheel) else {
+                        return Err(DriverError::Config(format!(
+                            "--sim-fault: robot '{}' has no wheel {}",
+                            model.name, f.wheel
+                        )));
+                    };
+                    injections.push((i, *f, false));
+                }
                 let thread = sim_thread.insert(SimThread::spawn(rt_priority)?);
                 // The bus's scheduler and every axis are spawned on the simulation's thread.
                 let _on_sim_thread = thread.handle.enter();
@@ -199,6 +229,14 @@ impl RobotDrive {
         let ik = InverseKinematics::new(model, IkConfig::default());
         let state = ik.initial_state();
         let n = model.wheels.len();
+        let axes = model
+            .wheels
+            .iter()
+            .map(|w| match (w.drive_node, w.steer_node) {
+                (Some(drive), Some(steer)) => Some(WheelAxes { drive, steer }),
+                _ => None,
+            })
+            .collect();
         Ok(RobotDrive {
             model: model.clone(),
             next: state.clone(),
@@ -208,9 +246,15 @@ impl RobotDrive {
             sims,
             commands: vec![WheelCommand::default(); n],
             measured: vec![WheelMeasurement::default(); n],
-            samples: model.wheels.iter().map(|w| WheelSample { id: w.id, ..WheelSample::default() }).collect(),
+            samples: model
+                .wheels
+                .iter()
+                .map(|w| WheelSample { id: w.id, mode: w.mode, mode_beta: w.beta, ..WheelSample::default() })
+                .collect(),
             dt: cycle.as_secs_f64(),
             faults: Vec::new(),
+            classifier: FaultClassifier::new(axes),
+            injections,
             bus,
             sampled: false,
             stale_seen: 0,
@@ -250,6 +294,42 @@ impl RobotDrive {
         driver!(self, d => d.cycle_instant(k))
     }
 
+    /// Injects the simulated faults that are due `drive_s` seconds after the drive's start
+    /// (`None`: not started).
+    pub fn inject_due(&mut self, drive_s: Option<f64>) {
+        let Some(t) = drive_s else { return };
+        for (i, f, done) in self.injections.iter_mut().filter(|(_, f, done)| !*done && t >= f.at_s) {
+            *done = true;
+            let Some((drive, steer)) = self.sims.get(*i) else { continue };
+            match f.kind {
+                WheelMode::SteerBlocked => steer.set_fault(SimFault::Blocked),
+                WheelMode::WheelBlocked => drive.set_fault(SimFault::Blocked),
+                _ => {
+                    // Both amplifiers off: an EMCY from each, the motors give no torque.
+                    drive.set_fault(SimFault::DriveFault(AMPLIFIER_OFF));
+                    steer.set_fault(SimFault::DriveFault(AMPLIFIER_OFF));
+                }
+            }
+            tracing::warn!("{}: simulated fault: wheel {} {} at {t:.2} s", self.model.name, f.wheel, f.kind.name());
+        }
+    }
+
+    /// Puts wheel `i` in `mode` (the drives said so): the IK and the odometry treat it by its
+    /// mode from the next cycle on, blocked at the angle it stands at.
+    fn apply_mode(&mut self, i: usize, mode: WheelMode) {
+        let beta = self.samples.get(i).map_or(0.0, |s| s.beta_actual);
+        let wheel = self.model.wheels[i].with_fault(mode, beta);
+        tracing::warn!(
+            "{}: wheel {} is now {} (steering at {:.1}°)",
+            self.model.name,
+            wheel.id,
+            wheel.mode.name(),
+            beta.to_degrees()
+        );
+        self.ik.set_wheel(i, &wheel);
+        self.model.wheels[i] = wheel;
+    }
+
     /// One cycle: IK for `xi` (own frame; `None` holds), rolling only if `roll`, then the drives'
     /// cycle and the odometry from what they measured.
     pub async fn step(&mut self, xi: Option<Twist>, roll: bool) -> Result<Step, DriverError> {
@@ -286,12 +366,31 @@ impl RobotDrive {
                 beta_actual: a.beta,
                 omega_actual: a.omega,
                 beta_mean,
+                mode: sample.mode,
+                mode_beta: sample.mode_beta,
             };
             *m = WheelMeasurement { beta: beta_mean, omega: a.omega };
         }
         while let Some(f) = driver!(self, d => d.take_fault()) {
             if self.faults.len() < 64 {
                 self.faults.push(describe(&f));
+            }
+            // An axis whose drive is off gets no more rows (and is not checked).
+            if let DriveFault::Emergency { node, emergency } = f {
+                if emergency.code != 0 {
+                    driver!(self, d => d.retire(node));
+                }
+            }
+            if let DriveFault::State { node, .. } = f {
+                driver!(self, d => d.retire(node));
+            }
+            // Never ignored: a fault of a wheel's drive changes how the wheel is treated.
+            if let Some((i, mode)) = self.classifier.note(&f) {
+                self.apply_mode(i, mode);
+                if let Some(s) = self.samples.get_mut(i) {
+                    s.mode = self.model.wheels[i].mode;
+                    s.mode_beta = self.model.wheels[i].beta;
+                }
             }
         }
         // The simulator knows what a real drive would not tell: rows it replayed from the
@@ -336,6 +435,10 @@ impl RobotDrive {
         self.sims.iter().flat_map(|(d, s)| [d.observe().began_at, s.observe().began_at]).flatten().min()
     }
 }
+
+/// The EMCY code the simulation sends when it switches a wheel's amplifiers off (any code but
+/// 0, the error reset, says the drive has faulted).
+const AMPLIFIER_OFF: u16 = 0x5441;
 
 fn describe(f: &DriveFault) -> String {
     match f {

@@ -32,7 +32,8 @@ struct Cli {
 }
 
 async fn run(cli: Cli) -> Result<()> {
-    let drive = DriveSpec::parse(&cli.node.drive).map_err(|e| anyhow!(e))?;
+    let drive =
+        DriveSpec::parse(&cli.node.drive).and_then(|d| d.with_faults(&cli.node.sim_fault)).map_err(|e| anyhow!(e))?;
     mprd_node::keys::check_fleet(&cli.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
     let model = match (&cli.model, &cli.cells) {
         (Some(path), _) => mprd_node::files::load_model(path).map_err(|e| anyhow!(e))?,

@@ -39,6 +39,13 @@ fn scenario(name: &str) -> PathBuf {
 /// again if the machine held a node's process for two cycles or more (whether or not the launch
 /// succeeded: a held robot may have made the master stop the formation).
 fn launch(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
+    let (summary, out, _) = launch_expecting(name, tracking, true);
+    (summary, out)
+}
+
+/// As [`launch`], for a launch that must succeed (`succeeds`) or fail after writing its report;
+/// also returns its output.
+fn launch_expecting(name: &str, tracking: Option<&str>, succeeds: bool) -> (Value, PathBuf, String) {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let mut attempt = 1;
     loop {
@@ -55,9 +62,9 @@ fn launch(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
             attempt += 1;
             continue;
         }
-        assert!(ok, "launch {name} failed:\n{text}");
+        assert_eq!(ok, succeeds, "launch {name}:\n{text}");
         let summary = summary.unwrap_or_else(|| panic!("launch {name} wrote no summary.json:\n{text}"));
-        return (summary, out);
+        return (summary, out, text);
     }
 }
 
@@ -275,6 +282,83 @@ fn a_car_like_formation_drives_tangent_inside_its_b_m() {
         let c: Vec<f64> = line.split(',').skip(3).take(3).map(|v| v.parse().unwrap_or(f64::NAN)).collect();
         assert!(c[1].abs() < 1e-9, "ξ_m {c:?} is not in B_m: {line}");
     }
+}
+
+/// Test drive 1's robot loses wheel 3 to `free` (both amplifiers off) 2 s into the drive: it
+/// classifies the fault, the master finds B_m unchanged (four wheels are left) and the drive goes
+/// on to its end, the IK no longer driving or steering that wheel.
+#[test]
+fn a_robot_that_loses_a_wheel_drives_on() {
+    let (s, out) = launch("fault-free-wheel.toml", None);
+    let events = s["fault_events"].as_array().cloned().unwrap_or_default();
+    assert_eq!(events.len(), 1, "{s}");
+    let e = &events[0];
+    assert_eq!(
+        (e["robot"].as_str(), e["wheel"].as_u64(), e["mode"].as_str()),
+        (Some("robot5"), Some(3), Some("free")),
+        "{e}"
+    );
+    assert_eq!((e["dim_b_before"].as_u64(), e["dim_b_after"].as_u64()), (Some(3), Some(3)), "{e}");
+    assert_eq!(e["decision"], "continue", "{e}");
+    assert!(e["reaction_cycles"].as_u64().is_some_and(|n| n <= 2), "{e}");
+    assert!(s["stop_reason"].is_null(), "{s}");
+    assert_eq!(s["late_commands"], 0, "{s}");
+    assert_eq!(s["missing_commands"], 0, "{s}");
+    assert_eq!(s["pt_underruns"], 0, "the faulted axes' stopped tables are not underruns: {s}");
+    assert!(HOLONOMIC_CYCLES.contains(&s["cycles"].as_u64().unwrap_or(0)), "{s}");
+    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "end_error_m") < 0.01, "{s}");
+    // After the fault, wheel 3 is neither driven nor steered.
+    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
+    let rows = csv_rows(&csv);
+    let late: Vec<_> = rows.iter().filter(|r| r["wheel"] == 3.0 && r["t_s"] > 2.5).collect();
+    assert!(late.len() > 100);
+    assert!(late.iter().all(|r| r["omega_set_radps"] == 0.0), "wheel 3 still driven");
+    assert!(late.windows(2).all(|w| w[0]["beta_set_rad"] == w[1]["beta_set_rad"]), "wheel 3 still steered");
+}
+
+/// Test drive 1's robot: the steering of wheel 1 blocks in the first curve. Its drive reports
+/// a following error, the robot classifies it as `steer_blocked`, the master finds dim B_m 3 → 2
+/// and the rest of the path outside it, and the formation brakes to a standstill within its
+/// limits; `launch` writes every report and fails.
+#[test]
+fn a_robot_whose_steering_blocks_mid_curve_stops() {
+    let (s, out, text) = launch_expecting("fault-steer-blocked.toml", None, false);
+    assert!(text.contains("the drive was stopped") && text.contains("steer_blocked"), "{text}");
+    let events = s["fault_events"].as_array().cloned().unwrap_or_default();
+    assert_eq!(events.len(), 1, "{s}");
+    let e = &events[0];
+    assert_eq!((e["wheel"].as_u64(), e["mode"].as_str()), (Some(1), Some("steer_blocked")), "{e}");
+    assert_eq!((e["dim_b_before"].as_u64(), e["dim_b_after"].as_u64()), (Some(3), Some(2)), "{e}");
+    assert_eq!(e["decision"], "stop", "{e}");
+    assert!(e["reaction_cycles"].as_u64().is_some_and(|n| n <= 2), "{e}");
+    assert!(s["stop_reason"].as_str().is_some_and(|r| r.contains("braked to a standstill")), "{s}");
+    assert!(s["cycles"].as_u64().unwrap_or(0) < 288, "it stopped before the end: {s}");
+    for file in ["drive.csv", "path.svg", "errors.svg", "steering.svg", "speeds.svg", "drive.mcap"] {
+        assert!(out.join(file).exists(), "{file} was not written");
+    }
+    // It braked: ξ_m falls by at most the path's deceleration (0.4 m/s²) per cycle, to zero.
+    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
+    let rows: Vec<_> = csv_rows(&csv).into_iter().filter(|r| r["wheel"] == 1.0).collect();
+    let fault_t = e["cycle"].as_f64().unwrap_or(0.0);
+    let speeds: Vec<f64> =
+        rows.iter().filter(|r| r["k"] >= fault_t).map(|r| r["xi_x_mps"].hypot(r["xi_y_mps"])).collect();
+    assert!(speeds.windows(2).all(|w| w[0] - w[1] <= 0.4 * 0.02 + 1e-6), "{speeds:?}");
+    assert_eq!(speeds.last().copied(), Some(0.0), "{speeds:?}");
+}
+
+/// Every row of a `drive.csv` by column name (the phase column as 0, drive, or 1, align).
+fn csv_rows(csv: &str) -> Vec<std::collections::BTreeMap<String, f64>> {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .zip(l.split(','))
+                .map(|(h, v)| (h.to_string(), v.parse().unwrap_or(if v == "align" { 1.0 } else { 0.0 })))
+                .collect()
+        })
+        .collect()
 }
 
 /// A plan the formation cannot follow is refused at settings, before anything moves: the car

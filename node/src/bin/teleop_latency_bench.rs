@@ -45,7 +45,7 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
         robot: robot.clone(),
         role: Role::Master,
         model: fleet.robots[0].model.clone(),
-        drive: DriveSpec::Sim,
+        drive: DriveSpec::Sim(Vec::new()),
         clock: NodeClock::new(0.0, 0.0),
         fleet_def: Some(fleet),
         impairment: Impairment::default(),

@@ -5,7 +5,8 @@
 //! master's questions to the slaves run in tasks of their own that post their results back as
 //! events), so `stop` and `status` are answered whatever the drives or the network are doing.
 
-use super::cycle::{Counters, CycleEvent, CycleHandle, CycleRequest, Inbound};
+use super::cycle::{Counters, CycleEvent, CycleHandle, CycleRequest, FaultResponse, Inbound};
+use super::faults::FaultMonitor;
 use super::machine;
 use super::outbox::{Encoded, Outbox, Publication, Topic};
 use super::planner::{align_limits, Planner};
@@ -157,6 +158,12 @@ pub struct NodeActor {
     /// Every robot's pose in Σ_R,m (master), for the odometry messages.
     robot_poses: Vec<(String, [f64; 3])>,
     watch: Option<FormationWatch>,
+    /// The master's view of the wheels' modes during a drive.
+    fault_monitor: Option<FaultMonitor>,
+    /// Why the master braked the formation after a wheel fault, once it did.
+    fault_stop: Option<String>,
+    /// The newest cycle the cycle thread ran (from align).
+    latest_k: u64,
 }
 
 impl NodeActor {
@@ -198,6 +205,9 @@ impl NodeActor {
             odometry_published: 0,
             robot_poses,
             watch: None,
+            fault_monitor: None,
+            fault_stop: None,
+            latest_k: 0,
         }
     }
 
@@ -480,6 +490,11 @@ impl NodeActor {
             r.reset(settings.cycle_us, p.initial());
             self.odometry_published = 0;
         }
+        self.fault_monitor = match (&self.cfg.fleet_def, self.cfg.role) {
+            (Some(fleet), Role::Master) => Some(FaultMonitor::new(fleet, CHARACTERISTIC_LENGTH)),
+            _ => None,
+        };
+        self.fault_stop = None;
         if let Some(fleet) = &self.cfg.fleet_def {
             let slaves = fleet.robots.iter().skip(1).map(|r| r.name.clone()).collect();
             self.watch = Some(FormationWatch::new(slaves, settings.state_timeout_cycles, settings.max_rows_behind));
@@ -570,11 +585,13 @@ impl NodeActor {
         match event {
             CycleEvent::Cycle { k, command, counters, state, began_true_us, first_reconfiguration } => {
                 self.counters = counters;
+                self.latest_k = k;
                 self.began_true_us = self.began_true_us.or(began_true_us);
                 if command.is_some_and(|c| !c.align) && self.state == NodeState::Aligned {
                     self.state = NodeState::Driving;
                 }
                 let Ok(own) = wire::decode::<RobotState>(state.bytes(), "own state") else { return };
+                self.check_wheel_modes(&own);
                 if self.wheels.len() == own.wheels.len() {
                     self.wheels.copy_from_slice(&own.wheels);
                 } else {
@@ -598,6 +615,11 @@ impl NodeActor {
                 let halt = self.watch.as_mut().and_then(|w| w.on_cycle(k));
                 if let Some(reason) = halt {
                     self.halt(reason);
+                }
+                if counters.braked {
+                    if let Some(why) = self.fault_stop.take() {
+                        self.halt(HaltReason::Fault(why));
+                    }
                 }
             }
             CycleEvent::DriveFaults(list) => self.drive_faults = list,
@@ -662,6 +684,7 @@ impl NodeActor {
         if s.robot == self.cfg.robot {
             return;
         }
+        self.check_wheel_modes(&s);
         let halt = self.watch.as_mut().and_then(|w| w.on_state(&s.robot, s.k, s.rows_behind));
         if let Some(r) = self.recorder.as_mut() {
             let fused = r.state(s);
@@ -669,6 +692,34 @@ impl NodeActor {
         }
         if let Some(reason) = halt {
             self.halt(reason);
+        }
+    }
+
+    /// A robot's state may report a wheel in a new mode (a drive fault its robot classified):
+    /// the master decides at once whether the drive continues inside the new B_m or brakes, and
+    /// tells the planner (SPEC §3 fault modes, online).
+    fn check_wheel_modes(&mut self, state: &RobotState) {
+        if !machine::moving(self.state) {
+            return;
+        }
+        let (Some(monitor), Some(settings)) = (self.fault_monitor.as_mut(), self.settings.as_ref()) else { return };
+        let dt = settings.cycle_us as f64 * 1e-6;
+        let drive_s = self.start_k.filter(|&s| self.latest_k >= s).map(|s| (self.latest_k - s) as f64 * dt);
+        for d in monitor.observe(state, self.latest_k, drive_s, settings) {
+            tracing::warn!("{}", d.event.reason);
+            if matches!(d.response, FaultResponse::Brake) {
+                let e = &d.event;
+                self.fault_stop
+                    .get_or_insert_with(|| format!("robot '{}' wheel {} is {}", e.robot, e.wheel, e.mode.name()));
+            }
+            if self.cycle.requests.try_send(CycleRequest::Fault(d.response)).is_err() {
+                // The planner must hear it: without it the formation would fight the wheel.
+                self.halt(HaltReason::Fault(format!("{} (the cycle thread did not take it)", d.event.reason)));
+            }
+            if let Some(r) = self.recorder.as_mut() {
+                r.event(d.event.reason.clone());
+                r.fault_event(d.event);
+            }
         }
     }
 

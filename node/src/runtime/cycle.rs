@@ -66,8 +66,18 @@ pub enum CycleRequest {
     },
     /// The formation's B_m (master).
     CommandSpace(Box<CommandSpace>),
+    /// A wheel fault changed B_m during the drive (master): go on inside the new one, or brake.
+    Fault(FaultResponse),
     /// Stop every motion; answered when the drives are stopped.
     Stop(Option<oneshot::Sender<()>>),
+}
+
+/// The master's decision on a wheel fault, for its planner.
+pub enum FaultResponse {
+    /// The rest of the plan lies in the new B_m: every later ξ_m is checked against it.
+    Continue(Box<CommandSpace>),
+    /// It does not: brake to a standstill within the limits.
+    Brake,
 }
 
 /// Inputs from the network, forwarded by the Zenoh callbacks.
@@ -118,6 +128,8 @@ pub struct Counters {
     pub reconfigured_max_distance: f64,
     /// The feedback law of the master's path tracking, chosen from B_m.
     pub tracking_law: Option<&'static str>,
+    /// The master braked the formation to a standstill after a wheel fault.
+    pub braked: bool,
 }
 
 /// What the cycle thread tells the actor. The state travels by value, inline: boxing it would
@@ -316,6 +328,14 @@ impl CycleThread {
                     p.set_command_space(*space);
                 }
             }
+            CycleRequest::Fault(response) => {
+                if let Some(p) = self.planner.as_mut() {
+                    match response {
+                        FaultResponse::Continue(space) => p.update_command_space(*space),
+                        FaultResponse::Brake => p.brake(),
+                    }
+                }
+            }
             CycleRequest::Stop(done) => {
                 self.stop.store(true, Ordering::SeqCst);
                 if let Some(d) = self.drive.as_mut() {
@@ -464,6 +484,8 @@ impl CycleThread {
                 command.map_or((Twist::ZERO, false), |c| (Twist::new(c.xi[0], c.xi[1], c.xi[2]), c.roll));
             let xi_i = command.map(|_| self.shift.apply(xi_m));
             let drive = self.drive.as_mut()?;
+            let drive_s = self.start_k.filter(|&s| k >= s).map(|s| (k - s) as f64 * cycle.as_secs_f64());
+            drive.inject_due(drive_s);
             let step = drive.step(xi_i, roll).await;
             // Bus load over windows of ten cycles (a single cycle's frames may straddle the
             // cycle boundary).
@@ -520,6 +542,7 @@ impl CycleThread {
             c.reconfigured = self.planner.as_ref().map_or(0, |p| p.reconfigured());
             c.reconfigured_max_distance = self.planner.as_ref().map_or(0.0, |p| p.reconfigured_max_distance());
             c.tracking_law = self.planner.as_ref().and_then(|p| p.tracking_law());
+            c.braked = self.planner.as_ref().is_some_and(|p| p.braked_by(k));
             let first_reconfiguration = match self.planner.as_ref().and_then(|p| p.first_reconfiguration()) {
                 Some(f) if !self.reported_first_reconfiguration => {
                     self.reported_first_reconfiguration = true;

@@ -15,6 +15,7 @@
 
 pub mod actor;
 pub mod cycle;
+pub mod faults;
 pub mod machine;
 pub mod outbox;
 pub mod planner;

@@ -219,6 +219,8 @@ mod tests {
             beta_actual: 0.09,
             omega_actual: 1.9,
             beta_mean: 0.095,
+            mode: mprd_common::WheelMode::SteerBlocked,
+            mode_beta: 0.09,
         }];
         let view = RobotStateView {
             robot: "rear",

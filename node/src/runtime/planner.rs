@@ -98,6 +98,10 @@ pub struct Planner {
     reconfigured_max_distance: f64,
     first_reconfiguration: Option<(u64, [f64; 3], [f64; 3])>,
     teleop: TeleopInput,
+    /// Braking after a wheel fault: from which cycle on, and the first cycle whose ξ_m is zero.
+    braking: Option<(u64, Option<u64>)>,
+    /// Deceleration (m/s², and rad/s² for rotation) when braking.
+    brake_decel: (f64, f64),
 }
 
 /// Why the formation cannot follow a plan: the mode, where and when, the motion needed, and
@@ -121,7 +125,7 @@ fn plan_refusal(what: &str, needed: Twist, space: &CommandSpace) -> Refusal {
 
 /// Refuses a path whose motions (with θ from `mode`) leave B_m anywhere.
 fn check_path(path: &Path, mode: DriveMode, space: &CommandSpace) -> Result<(), Refusal> {
-    match path.first_infeasible(mode, |xi| space.excess(xi)) {
+    match path.first_infeasible(mode, 0.0, |xi| space.excess(xi)) {
         None => Ok(()),
         Some((s, t, xi)) => {
             Err(plan_refusal(&format!("{mode} on {} at t = {t:.2} s (s = {s:.2} m)", path.segment_at(s)), xi, space))
@@ -195,6 +199,12 @@ impl Planner {
             reconfigured_max_distance: 0.0,
             first_reconfiguration: None,
             teleop: TeleopInput::default(),
+            braking: None,
+            brake_decel: match &settings.source {
+                CommandSource::Path(p) => (p.decel, limits.turn_accel),
+                CommandSource::Teleop(t) => (t.accel[0].min(t.accel[1]), t.accel[2]),
+                CommandSource::Segments(_) => (limits.turn_accel * 0.3, limits.turn_accel),
+            },
         };
         if let Some(space) = space {
             planner.set_command_space(space);
@@ -232,6 +242,29 @@ impl Planner {
         self.reconfigured = 0;
         self.reconfigured_max_distance = 0.0;
         self.first_reconfiguration = None;
+    }
+
+    /// A wheel fault changed B_m and the rest of the plan lies in the new one: every later ξ_m is
+    /// checked against it and the tracking law follows its structure. The counts go on.
+    pub fn update_command_space(&mut self, space: CommandSpace) {
+        if let Source::Path(tracker) = &mut self.source {
+            tracker.set_space(space.subspace(), space.characteristic_length());
+        }
+        self.command_space = Some(space);
+    }
+
+    /// A wheel fault left a B_m the rest of the plan does not fit: from the next cycle issued on,
+    /// ξ_m brakes along its direction to a standstill within the deceleration limits.
+    pub fn brake(&mut self) {
+        if self.braking.is_none() {
+            let next = self.issued.iter().flatten().map(|c| c.k + 1).max().unwrap_or(0);
+            self.braking = Some((next, None));
+        }
+    }
+
+    /// Whether the formation, braking after a fault, stands in cycle `k` (its ξ_m is zero).
+    pub fn braked_by(&self, k: u64) -> bool {
+        self.braking.and_then(|(_, stands)| stands).is_some_and(|s| k >= s)
     }
 
     /// The tracking feedback law of a path drive ("holonomic", "nonholonomic", "projected").
@@ -281,6 +314,16 @@ impl Planner {
             return c;
         }
         let t_us = align_at_us.saturating_add(k.saturating_mul(self.settings.cycle_us as u64));
+        if let Some((from, _)) = self.braking.filter(|(from, _)| k >= *from) {
+            let previous = self.issued_xi(k.saturating_sub(1));
+            let xi = braked_step(previous, self.brake_decel, self.dt);
+            if xi == [0.0; 3] && self.braking.is_some_and(|(_, s)| s.is_none()) {
+                self.braking = Some((from, Some(k)));
+            }
+            let c = CycleCommand { k, t_us, xi, align: start_k.is_none_or(|s| k < s), roll: true, last: false };
+            self.issued[slot] = Some(c);
+            return c;
+        }
         let c = match start_k {
             Some(start) if k >= start => {
                 let j = k - start;
@@ -340,6 +383,20 @@ fn teleop_step(previous: [f64; 3], input: &TeleopInput, t: &TeleopSettings, dt: 
         xi[a] = previous[a] + (target - previous[a]).clamp(-step, step);
     }
     (xi, ended && xi == [0.0; 3])
+}
+
+/// One cycle of braking from `previous` ξ_m: the whole twist scaled down (its direction kept),
+/// the translation by at most `decel.0` m/s² and the rotation by `decel.1` rad/s².
+fn braked_step(previous: [f64; 3], decel: (f64, f64), dt: f64) -> [f64; 3] {
+    // The time to a standstill at the limits, for translation and rotation: the slower decides.
+    let v = previous[0].hypot(previous[1]);
+    let w = previous[2].abs();
+    let remaining = (v / decel.0.max(1e-9)).max(w / decel.1.max(1e-9));
+    if remaining <= dt {
+        return [0.0; 3];
+    }
+    let scale = 1.0 - dt / remaining;
+    previous.map(|c| c * scale)
 }
 
 fn arr(t: Twist) -> [f64; 3] {
@@ -481,6 +538,23 @@ mod tests {
         let mut nan = input(2, 9, 0.0);
         nan.xi[2] = f64::NAN;
         assert!(!i.offer(nan, t0 + Duration::from_millis(720), timeout));
+    }
+
+    #[test]
+    fn braking_keeps_the_direction_within_the_limits_and_stands() {
+        let mut xi = [0.3, 0.0, 0.6];
+        let mut cycles = 0;
+        while xi != [0.0; 3] {
+            let next = braked_step(xi, (0.3, 1.0), 0.02);
+            assert!(xi[0] - next[0] <= 0.3 * 0.02 + 1e-12 && xi[2] - next[2] <= 1.0 * 0.02 + 1e-12);
+            assert!(next[0] * xi[2] - next[2] * xi[0] < 1e-12, "direction kept");
+            xi = next;
+            cycles += 1;
+            assert!(cycles < 100);
+        }
+        // 0.3 m/s at 0.3 m/s²: one second.
+        assert!((49..=51).contains(&cycles), "{cycles}");
+        assert_eq!(braked_step([1e-9, 0.0, 0.0], (0.3, 1.0), 0.02), [0.0; 3]);
     }
 
     #[test]

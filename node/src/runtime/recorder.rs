@@ -4,7 +4,7 @@
 
 use mprd_common::fleet::Fleet;
 use mprd_common::forward::{forward, WheelMeasurement};
-use mprd_common::messages::{CycleCommand, CycleRecord, DriveData, RobotState};
+use mprd_common::messages::{CycleCommand, CycleRecord, DriveData, FaultEvent, RobotState};
 use mprd_common::model::Wheel;
 use mprd_common::{Pose2, Twist};
 use std::collections::BTreeMap;
@@ -43,6 +43,7 @@ impl Recorder {
     pub fn reset(&mut self, cycle_us: u32, initial: Pose2) {
         self.data.cycles.clear();
         self.data.events.clear();
+        self.data.fault_events.clear();
         self.data.cycle_us = cycle_us;
         self.pending.clear();
         self.pose = initial;
@@ -60,6 +61,13 @@ impl Recorder {
             if let Some(last) = self.data.events.last_mut() {
                 *last = format!("… and {} more events", self.events_dropped);
             }
+        }
+    }
+
+    /// Records the master's decision on a wheel fault (at most [`MAX_EVENTS`] per drive).
+    pub fn fault_event(&mut self, e: FaultEvent) {
+        if self.data.fault_events.len() < MAX_EVENTS {
+            self.data.fault_events.push(e);
         }
     }
 
@@ -145,7 +153,8 @@ pub fn fused_twist(fleet: &Fleet, states: &BTreeMap<String, RobotState>) -> Twis
         let (s, c) = p.theta.sin_cos();
         for (w, sample) in robot.model.wheels.iter().zip(&state.wheels) {
             let (x, y) = (p.x + c * w.x - s * w.y, p.y + s * w.x + c * w.y);
-            let mut moved = w.clone();
+            // A wheel its robot classified as faulted measures by its mode (a free one not at all).
+            let mut moved = if sample.mode == w.mode { w.clone() } else { w.with_fault(sample.mode, sample.mode_beta) };
             moved.x = x;
             moved.y = y;
             let alpha_m = if x.hypot(y) < 1e-12 { 0.0 } else { y.atan2(x) };

@@ -19,6 +19,9 @@ pub enum HaltReason {
         /// The newest cycle it reported, if any.
         last: Option<u64>,
     },
+    /// A wheel fault (named: robot, wheel, mode) left a B_m the rest of the plan does not fit,
+    /// and the formation braked to a standstill.
+    Fault(String),
     /// The robot lost this many cycles of motion (more than the limit).
     Behind {
         /// Robot.
@@ -34,6 +37,7 @@ impl std::fmt::Display for HaltReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             HaltReason::Left(robot) => write!(f, "robot '{robot}' left"),
+            HaltReason::Fault(what) => write!(f, "{what}: the formation braked to a standstill"),
             HaltReason::Silent { robot, cycles, last } => {
                 let last = last.map_or("none yet".to_string(), |k| format!("the newest is of cycle {k}"));
                 write!(f, "robot '{robot}' sent no state for {cycles} cycles ({last})")
