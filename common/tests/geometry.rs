@@ -188,11 +188,19 @@ fn a_cell_added_and_removed_leads_to_the_new_model() {
     let file = CellsFile::from_toml_str(SPEC4, "spec4.toml").expect("valid");
     let mut agents: Vec<CellAgent> = file.cells.iter().map(|c| CellAgent::new(c.clone(), "robot3")).collect();
     let mut queue: Vec<CellMessage> = Vec::new();
-    let run = |agents: &mut Vec<CellAgent>, queue: &mut Vec<CellMessage>| {
+    // Deliver everything (in any order), then let every cell flush what it learned; again until
+    // nothing is sent.
+    let run = |agents: &mut Vec<CellAgent>, queue: &mut Vec<CellMessage>| loop {
         while let Some(m) = queue.pop() {
             if let Some(a) = agents.iter_mut().find(|a| a.id() == m.to) {
                 a.receive(&m, queue);
             }
+        }
+        for a in agents.iter_mut() {
+            a.flush(queue);
+        }
+        if queue.is_empty() {
+            break;
         }
     };
     for a in agents.iter_mut() {

@@ -117,9 +117,19 @@ pub async fn run_in_memory(file: &CellsFile, delays: Option<Delays>) -> Result<G
                 tokio::select! {
                     m = rx.recv() => {
                         let Some(m) = m else { break };
+                        // Everything waiting now, then one flush: one message per link.
                         agent.receive(&m, &mut out);
+                        let mut taken = 1;
+                        while let Ok(m) = rx.try_recv() {
+                            agent.receive(&m, &mut out);
+                            taken += 1;
+                        }
+                        agent.flush(&mut out);
                         dispatch(&mut out);
-                        in_flight.done();
+                        // Done only after the flush is in flight: idle means nothing is pending.
+                        for _ in 0..taken {
+                            in_flight.done();
+                        }
                     }
                     c = ctl.recv() => match c {
                         Some(Control::Stop) | None => break,
@@ -288,10 +298,19 @@ impl ZenohCells {
                 tokio::select! {
                     m = rx.recv() => {
                         let Some(m) = m else { break };
-                        let counted = local.lock().map(|l| l.contains_key(&m.from)).unwrap_or(false);
+                        let is_local = |m: &CellMessage| local.lock().map(|l| l.contains_key(&m.from)).unwrap_or(false);
+                        // Everything waiting now, then one flush: one message per link.
+                        let mut counted = usize::from(is_local(&m));
                         agent.receive(&m, &mut out);
+                        while let Ok(m) = rx.try_recv() {
+                            counted += usize::from(is_local(&m));
+                            agent.receive(&m, &mut out);
+                        }
+                        agent.flush(&mut out);
                         publish(&mut out, &links, &in_flight, &local).await;
-                        if counted { in_flight.done(); }
+                        for _ in 0..counted {
+                            in_flight.done();
+                        }
                     }
                     c = ctl.recv() => match c {
                         Some(Control::Stop) | None => break,

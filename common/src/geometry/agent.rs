@@ -13,7 +13,13 @@
 //! every neighbour those descriptions name: its knowledge is closed under adjacency, so it knows
 //! its whole connected robot. This needs no guess of the robot's size and no global detector;
 //! each cell decides for itself after (its eccentricity + 1) hops, and the flood stops by itself
-//! because an entry is forwarded at most once per link and direction (messages ≤ cells × links).
+//! because an entry is forwarded at most once per link and direction.
+//!
+//! **Batching:** what a cell learns is not forwarded message by message. [`CellAgent::receive`]
+//! only notes, per link, which entries the neighbour there has not been sent; the transport calls
+//! [`CellAgent::flush`] once it has handed over every message waiting for the cell, and each
+//! link gets one message with all of them. Messages then grow with links × rounds, not with
+//! cells × links: in a lock-step run a link carries at most one message per round and direction.
 //!
 //! **Recomputation:** every message carries a generation. A cell whose contacts change starts
 //! generation g + 1 from scratch; a cell that hears of a newer generation drops what it knew and
@@ -30,8 +36,9 @@ use crate::constraints::WheelRows;
 use crate::model::{DriveConstants, MotionLimits, RobotModel, Wheel, WheelKind, WheelMode};
 use crate::twist::wrap_angle;
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::f64::consts::FRAC_PI_2;
+use std::sync::Arc;
 
 /// What a cell says about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,8 +64,9 @@ pub struct Entry {
     pub position: Lattice,
     /// Orientation of the cell's frame in the sender's frame (sixths of a turn).
     pub orientation: u8,
-    /// The cell's description, once the sender has it.
-    pub info: Option<CellInfo>,
+    /// The cell's description, once the sender has it (shared: the same description goes to
+    /// every neighbour, unchanged).
+    pub info: Option<Arc<CellInfo>>,
 }
 
 /// A wheel cell's model, sent towards the master.
@@ -183,8 +191,11 @@ pub enum GeometryError {
 struct Known {
     position: Lattice,
     orientation: u8,
-    info: Option<CellInfo>,
+    info: Option<Arc<CellInfo>>,
     via: u32,
+    /// The links (bits by this cell's side index) whose neighbour has its description: it sent
+    /// it here, or was sent it. Nothing is forwarded to them again.
+    shared: u8,
 }
 
 /// What a complete cell knows.
@@ -210,8 +221,8 @@ pub struct CellAgent {
     def: CellDef,
     robot_name: String,
     generation: u64,
-    known: BTreeMap<u32, Known>,
-    occupied: BTreeMap<Lattice, u32>,
+    known: HashMap<u32, Known>,
+    occupied: HashMap<Lattice, u32>,
     errors: Vec<GeometryError>,
     reported: bool,
     pending_reports: Vec<(WheelReport, u32)>,
@@ -219,9 +230,12 @@ pub struct CellAgent {
     sent: u64,
     max_round: u32,
     /// Known ids whose description has arrived.
-    described: BTreeSet<u32>,
+    described: HashSet<u32>,
     /// Ids named as neighbours by some description but not described yet.
-    awaited: BTreeSet<u32>,
+    awaited: HashSet<u32>,
+    /// Entries to forward at the next [`CellAgent::flush`], per neighbour (ids, in any order and
+    /// perhaps twice), and the round.
+    pending: BTreeMap<u32, (Vec<u32>, u32)>,
 }
 
 /// Distance at which two floating-point coordinates count as equal (m).
@@ -234,16 +248,17 @@ impl CellAgent {
             def,
             robot_name: robot_name.to_string(),
             generation: 0,
-            known: BTreeMap::new(),
-            occupied: BTreeMap::new(),
+            known: HashMap::new(),
+            occupied: HashMap::new(),
             errors: Vec::new(),
             reported: false,
             pending_reports: Vec::new(),
             reports: BTreeMap::new(),
             sent: 0,
             max_round: 0,
-            described: BTreeSet::new(),
-            awaited: BTreeSet::new(),
+            described: HashSet::new(),
+            awaited: HashSet::new(),
+            pending: BTreeMap::new(),
         }
     }
 
@@ -337,14 +352,19 @@ impl CellAgent {
         self.reported = false;
         self.described.clear();
         self.awaited.clear();
+        self.pending.clear();
         let me = self.def.id;
         let info = self.info();
         self.described_now(me, &info);
-        self.known.insert(me, Known { position: Lattice::ORIGIN, orientation: 0, info: Some(info), via: me });
+        self.known.insert(
+            me,
+            Known { position: Lattice::ORIGIN, orientation: 0, info: Some(Arc::new(info)), via: me, shared: 0 },
+        );
         self.occupied.insert(Lattice::ORIGIN, me);
         for (&s, &(n, t)) in &self.def.contacts {
             let position = s.offset();
-            self.known.insert(n, Known { position, orientation: relative_rotation(s, t), info: None, via: n });
+            self.known
+                .insert(n, Known { position, orientation: relative_rotation(s, t), info: None, via: n, shared: 0 });
             self.occupied.insert(position, n);
         }
         let ids: Vec<u32> = self.known.keys().copied().collect();
@@ -354,6 +374,36 @@ impl CellAgent {
             self.send(n, 1, Payload::Positions(entries), out);
         }
         self.after_change(1, out);
+    }
+
+    /// Sends what [`CellAgent::receive`] noted: one message per link with every entry the
+    /// neighbour there has not been sent yet (as this cell knows it now). The transport calls it
+    /// after handing over every message waiting for this cell.
+    pub fn flush(&mut self, out: &mut Vec<CellMessage>) {
+        for (n, (mut ids, round)) in std::mem::take(&mut self.pending) {
+            let Some(side) = self.def.contacts.iter().find(|(_, (m, _))| *m == n).map(|(s, _)| *s) else { continue };
+            let link = 1u8 << side.index();
+            ids.sort_unstable();
+            ids.dedup();
+            // Not what the neighbour there already has; from now on it has the rest.
+            ids.retain(|id| match self.known.get_mut(id) {
+                Some(k) if k.shared & link == 0 => {
+                    k.shared |= link;
+                    true
+                }
+                _ => false,
+            });
+            if ids.is_empty() {
+                continue;
+            }
+            let entries = self.entries(&ids);
+            self.send(n, round, Payload::Positions(entries), out);
+        }
+    }
+
+    /// Whether [`CellAgent::flush`] has something to send.
+    pub fn has_pending(&self) -> bool {
+        !self.pending.is_empty()
     }
 
     /// The contacts changed (a neighbour docked or left): start a new generation.
@@ -390,17 +440,23 @@ impl CellAgent {
                 let (s, t) = (msg.to_side, neighbour_side);
                 let theta = relative_rotation(s, t);
                 let mut changed = Vec::new();
+                let link = 1u8 << s.index();
                 for e in entries {
                     let position = e.position.from_neighbour(s, t);
                     let orientation = (theta + e.orientation) % 6;
                     self.merge(e.id, position, orientation, e.info.as_ref(), neighbour, &mut changed);
+                    if e.info.is_some() {
+                        if let Some(k) = self.known.get_mut(&e.id) {
+                            k.shared |= link;
+                        }
+                    }
                 }
                 if !changed.is_empty() {
-                    let forward = self.entries(&changed);
-                    let targets: Vec<u32> =
-                        self.def.contacts.values().map(|(n, _)| *n).filter(|&n| n != neighbour).collect();
-                    for n in targets {
-                        self.send(n, msg.round + 1, Payload::Positions(forward.clone()), out);
+                    // Noted per link; sent by the next flush, all at once.
+                    for n in self.def.contacts.values().map(|(n, _)| *n).filter(|&n| n != neighbour) {
+                        let (ids, round) = self.pending.entry(n).or_insert_with(|| (Vec::new(), 0));
+                        ids.extend_from_slice(&changed);
+                        *round = (*round).max(msg.round + 1);
                     }
                 }
                 self.after_change(msg.round + 1, out);
@@ -421,7 +477,7 @@ impl CellAgent {
         id: u32,
         position: Lattice,
         orientation: u8,
-        info: Option<&CellInfo>,
+        info: Option<&Arc<CellInfo>>,
         via: u32,
         changed: &mut Vec<u32>,
     ) {
@@ -448,12 +504,15 @@ impl CellAgent {
                     }
                     return;
                 }
-                self.known.insert(id, Known { position, orientation, info: info.cloned(), via });
+                self.known.insert(id, Known { position, orientation, info: info.cloned(), via, shared: 0 });
                 self.occupied.insert(position, id);
+                // Only described entries travel on: a cell's description floods out from the
+                // cell itself (its neighbours hear it first hand), so a bare position would only
+                // be followed by the same entry again.
                 if let Some(i) = info {
                     self.described_now(id, i);
+                    changed.push(id);
                 }
-                changed.push(id);
             }
         }
     }
@@ -468,6 +527,9 @@ impl CellAgent {
     }
 
     fn flush_reports(&mut self, out: &mut Vec<CellMessage>) {
+        if self.pending_reports.is_empty() {
+            return; // (finding the route looks at every known cell)
+        }
         let Some(next) = self.route_to_master() else { return };
         for (report, round) in std::mem::take(&mut self.pending_reports) {
             self.send(next, round, Payload::Wheel(report), out);
@@ -684,33 +746,37 @@ pub fn collect(agents: &[CellAgent]) -> Result<GeometryOutcome, RunError> {
     })
 }
 
-/// Runs every cell of `file` in one thread, delivering pending messages in an order chosen by
-/// `seed` (0: first in, first out). For tests and analysis; transports run the same agents.
+/// Runs every cell of `file` in one thread in lock-step rounds: every message of a round is
+/// delivered (in an order chosen by `seed`; 0: first in, first out), then every cell flushes
+/// what it learned. For tests and analysis; transports run the same agents.
 pub fn simulate(file: &CellsFile, seed: u64) -> Result<GeometryOutcome, RunError> {
     let mut agents: Vec<CellAgent> = file.cells.iter().map(|c| CellAgent::new(c.clone(), &file.name)).collect();
     let index: BTreeMap<u32, usize> = agents.iter().enumerate().map(|(i, a)| (a.id(), i)).collect();
-    let mut queue = std::collections::VecDeque::new();
-    let mut out = Vec::new();
+    let mut round = Vec::new();
     for a in agents.iter_mut() {
-        a.start(&mut out);
+        a.start(&mut round);
     }
-    queue.extend(out.drain(..));
+    let mut next = Vec::new();
     let mut rng = seed | 1;
-    while !queue.is_empty() {
-        let msg = if seed == 0 {
-            queue.pop_front()
-        } else {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            let pick = (rng % queue.len() as u64) as usize;
-            queue.swap_remove_back(pick)
-        };
-        let Some(msg) = msg else { break };
-        if let Some(&i) = index.get(&msg.to) {
-            agents[i].receive(&msg, &mut out);
-            queue.extend(out.drain(..));
+    while !round.is_empty() {
+        if seed != 0 {
+            // Fisher–Yates with xorshift: the order within a round.
+            for i in (1..round.len()).rev() {
+                rng ^= rng << 13;
+                rng ^= rng >> 7;
+                rng ^= rng << 17;
+                round.swap(i, (rng % (i as u64 + 1)) as usize);
+            }
         }
+        for msg in round.drain(..) {
+            if let Some(&i) = index.get(&msg.to) {
+                agents[i].receive(&msg, &mut next);
+            }
+        }
+        for a in agents.iter_mut() {
+            a.flush(&mut next);
+        }
+        std::mem::swap(&mut round, &mut next);
     }
     collect(&agents)
 }

@@ -35,7 +35,19 @@ fn main() {
     for n in [10usize, 100, 1000] {
         let file = shape(n);
         let links: usize = file.cells.iter().map(|c| c.contacts.len()).sum::<usize>() / 2;
+        let start = Instant::now();
         let lockstep = simulate(&file, 0);
+        let lockstep_time = start.elapsed();
+        if let Ok(ls) = &lockstep {
+            println!(
+                "| lock-step (one thread) | {n} | {links} | {} | {:.1} ms | {} | {:.3} | {} | — |",
+                diameter(&file),
+                lockstep_time.as_secs_f64() * 1e3,
+                ls.messages,
+                ls.messages as f64 / (n * links) as f64,
+                ls.rounds
+            );
+        }
         let start = Instant::now();
         let out = runtime.block_on(run_in_memory(&file, None));
         let elapsed = start.elapsed();
