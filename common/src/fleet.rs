@@ -6,12 +6,16 @@
 //! name = "pair"
 //! [[robot]]
 //! name = "master"
-//! model = "robot3.toml"        # relative to the fleet file, or inline [[robot.wheel]] tables
+//! model = "robot3.toml"        # relative to the fleet file, or inline [[robot.wheel]] tables,
+//!                              # or cells = "robot3-cells.toml": its contact tables (SPEC §4),
+//!                              # the model then found by the geometry protocol
 //! pose = [0.0, 0.39, 0.0]      # x (m), y (m), theta (rad) of Σ_R,i in Σ_R,m
 //! ```
 //!
 //! This module does no I/O: the caller passes a loader that turns a `model` path into text.
 
+use crate::geometry::agent::model_of;
+use crate::geometry::table::CellsFile;
 use crate::model::{build_model, DefinitionError, RawDrive, RawLimits, RawWheel, RobotModel, Source};
 use crate::twist::Pose2;
 use serde::Deserialize;
@@ -26,6 +30,17 @@ pub struct FleetRobot {
     pub model: RobotModel,
     /// Pose (x m, y m, θ rad) of Σ_R,i in Σ_R,m: the shift parameters.
     pub pose: Pose2,
+    /// The contact tables the model was found from, for a robot given by `cells = "…"`.
+    pub cells: Option<RobotCells>,
+}
+
+/// A robot's contact tables (SPEC §4) as its fleet names them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotCells {
+    /// The tables.
+    pub file: CellsFile,
+    /// Where they came from (the loader's name for the file, e.g. its path).
+    pub origin: String,
 }
 
 /// A validated fleet.
@@ -42,6 +57,7 @@ pub struct Fleet {
 struct RawRobot {
     name: Option<String>,
     model: Option<String>,
+    cells: Option<String>,
     pose: Spanned<[f64; 3]>,
     drive: Option<Spanned<RawDrive>>,
     limits: Option<Spanned<RawLimits>>,
@@ -95,33 +111,53 @@ impl Fleet {
         for (index, spanned) in raw.robot.iter().enumerate() {
             let at = spanned.span().start;
             let r = spanned.get_ref();
-            let model = match (&r.model, &r.wheel) {
-                (Some(path), None) => {
-                    if r.drive.is_some() || r.limits.is_some() {
-                        return Err(src.error(
-                            Some(at),
-                            format!("robot {}: [drive] and [limits] belong in the model file '{path}'", index + 1),
-                        ));
-                    }
-                    let (model_text, model_origin) = load(path).map_err(|e| {
-                        src.error(Some(at), format!("robot {}: cannot read model '{path}': {e}", index + 1))
-                    })?;
-                    RobotModel::from_toml_str(&model_text, &model_origin)?
+            let mut cells = None;
+            // A model file or the contact tables: read through the loader, with no [drive] or
+            // [limits] beside them (those belong in the file).
+            let mut read = |kind: &str, path: &str| -> Result<LoadedText, DefinitionError> {
+                if r.drive.is_some() || r.limits.is_some() {
+                    return Err(src.error(
+                        Some(at),
+                        format!("robot {}: [drive] and [limits] belong in the {kind} file '{path}'", index + 1),
+                    ));
                 }
-                (None, Some(wheels)) => {
+                load(path)
+                    .map_err(|e| src.error(Some(at), format!("robot {}: cannot read {kind} '{path}': {e}", index + 1)))
+            };
+            let model = match (&r.model, &r.cells, &r.wheel) {
+                (None, None, Some(wheels)) => {
                     let name = r.name.clone().unwrap_or_else(|| format!("robot{}", index + 1));
                     build_model(&src, name, r.drive.as_ref(), r.limits.as_ref(), wheels)?
                 }
-                (Some(_), Some(_)) => {
-                    return Err(src.error(
-                        Some(at),
-                        format!("robot {}: give either model = \"…\" or [[robot.wheel]] tables, not both", index + 1),
-                    ))
+                (Some(path), None, None) => {
+                    let (text, origin) = read("model", path)?;
+                    RobotModel::from_toml_str(&text, &origin)?
                 }
-                (None, None) => {
+                (None, Some(path), None) => {
+                    // The robot describes itself by its contact tables: its model is what the
+                    // geometry protocol of its cells finds (SPEC §4).
+                    let (text, origin) = read("cells", path)?;
+                    let file = CellsFile::from_toml_str(&text, &origin)?;
+                    let model = model_of(&file).map_err(|e| {
+                        src.error(Some(at), format!("robot {}: the cells of '{origin}' give no model: {e}", index + 1))
+                    })?;
+                    cells = Some(RobotCells { file, origin });
+                    model
+                }
+                (None, None, None) => return Err(src.error(
+                    Some(at),
+                    format!(
+                        "robot {}: needs model = \"…\", cells = \"…\" (its contact tables) or [[robot.wheel]] tables",
+                        index + 1
+                    ),
+                )),
+                _ => {
                     return Err(src.error(
                         Some(at),
-                        format!("robot {}: needs model = \"…\" or [[robot.wheel]] tables", index + 1),
+                        format!(
+                            "robot {}: give only one of model = \"…\", cells = \"…\" and [[robot.wheel]] tables",
+                            index + 1
+                        ),
                     ))
                 }
             };
@@ -135,7 +171,7 @@ impl Fleet {
             if robots.iter().any(|o| o.name == name) {
                 return Err(src.error(Some(at), format!("robot name '{name}' is used twice")));
             }
-            robots.push(FleetRobot { name, model, pose: Pose2::new(x, y, theta) });
+            robots.push(FleetRobot { name, model, pose: Pose2::new(x, y, theta), cells });
         }
         Ok(Fleet { name: raw.name, robots })
     }
@@ -191,6 +227,35 @@ radius = 0.05
         };
         let e = Fleet::from_toml_str(text, "f.toml", &mut load).expect_err("radius 0");
         assert!(e.to_string().starts_with("dir/m.toml:"), "{e}");
+    }
+
+    #[test]
+    fn a_robot_given_by_its_contact_tables_gets_the_model_its_cells_find() {
+        let text = "name = \"f\"\n[[robot]]\nname = \"r\"\ncells = \"c.toml\"\npose = [0.0, 0.0, 0.0]\n";
+        let cells = "name = \"three\"\n[limits]\nsteer_rate = 2.5\n\
+                     [[cell]]\nid = 1\nkind = \"cpu\"\nmaster = true\ncontacts = { b = [2, \"a\"], d = [3, \"a\"], f = [4, \"c\"] }\n\
+                     [[cell]]\nid = 2\nkind = \"wheel\"\ncockpit = true\ncontacts = { a = [1, \"b\"] }\n\
+                     [[cell]]\nid = 3\nkind = \"wheel\"\ncontacts = { a = [1, \"d\"] }\n\
+                     [[cell]]\nid = 4\nkind = \"wheel\"\ncontacts = { c = [1, \"f\"] }\n";
+        let mut load = |_: &str| -> Result<LoadedText, String> { Ok((cells.to_string(), "dir/c.toml".into())) };
+        let f = Fleet::from_toml_str(text, "f.toml", &mut load).unwrap_or_else(|e| panic!("{e}"));
+        let r = &f.robots[0];
+        assert_eq!((r.name.as_str(), r.model.wheels.len(), r.model.limits.steer_rate), ("r", 3, 2.5));
+        assert_eq!(r.cells.as_ref().map(|c| c.origin.as_str()), Some("dir/c.toml"));
+        // SPEC §4's worked example: the cockpit wheel at (0.26, 0).
+        let w2 = r.model.wheel(2).expect("wheel 2");
+        assert!((w2.x - 0.26).abs() < 1e-9 && w2.y.abs() < 1e-9, "{w2:?}");
+        // Tables that disagree, and two sources at once, are refused naming the robot.
+        let bad = cells.replace("contacts = { a = [1, \"d\"] }", "contacts = { b = [1, \"d\"] }");
+        let mut load_bad = |_: &str| -> Result<LoadedText, String> { Ok((bad.clone(), "dir/c.toml".into())) };
+        let e = Fleet::from_toml_str(text, "f.toml", &mut load_bad).expect_err("disagreeing tables").to_string();
+        assert!(e.contains("dir/c.toml") && e.contains("3"), "{e}");
+        let both = text.replace("cells = \"c.toml\"", "cells = \"c.toml\"\nmodel = \"m.toml\"");
+        let e = Fleet::from_toml_str(&both, "f.toml", &mut load).expect_err("two sources").to_string();
+        assert!(e.contains("give only one of"), "{e}");
+        let limits = format!("{text}[robot.limits]\nsteer_rate = 1.0\n");
+        let e = Fleet::from_toml_str(&limits, "f.toml", &mut load).expect_err("limits beside cells").to_string();
+        assert!(e.contains("belong in the cells file 'c.toml'"), "{e}");
     }
 
     #[test]

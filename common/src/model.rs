@@ -387,20 +387,11 @@ fn positive(src: &Source, at: usize, field: &str, value: f64) -> Result<f64, Def
     }
 }
 
-/// Validates the parts of a model (shared by model files and inline fleet robots).
-pub(crate) fn build_model(
+/// The drive constants of a `[drive]` table (defaults where it is silent), checked.
+pub(crate) fn drive_constants(
     src: &Source,
-    name: String,
     drive: Option<&Spanned<RawDrive>>,
-    limits: Option<&Spanned<RawLimits>>,
-    raw_wheels: &[Spanned<RawWheel>],
-) -> Result<RobotModel, DefinitionError> {
-    if name.trim().is_empty() {
-        return Err(src.error(None, "name must not be empty"));
-    }
-    if raw_wheels.is_empty() {
-        return Err(src.error(None, format!("robot '{name}' has no [[wheel]] tables")));
-    }
+) -> Result<DriveConstants, DefinitionError> {
     let mut constants = DriveConstants::default();
     if let Some(d) = drive {
         let at = d.span().start;
@@ -411,6 +402,14 @@ pub(crate) fn build_model(
             constants.steer_counts_per_rev = positive(src, at, "drive.steer_counts_per_rev", v)?;
         }
     }
+    Ok(constants)
+}
+
+/// The motion limits of a `[limits]` table (defaults where it is silent), checked.
+pub(crate) fn motion_limits(
+    src: &Source,
+    limits: Option<&Spanned<RawLimits>>,
+) -> Result<MotionLimits, DefinitionError> {
     let mut lim = MotionLimits::default();
     if let Some(l) = limits {
         let at = l.span().start;
@@ -442,6 +441,25 @@ pub(crate) fn build_model(
             lim.steer_range = Some((lo, hi));
         }
     }
+    Ok(lim)
+}
+
+/// Validates the parts of a model (shared by model files and inline fleet robots).
+pub(crate) fn build_model(
+    src: &Source,
+    name: String,
+    drive: Option<&Spanned<RawDrive>>,
+    limits: Option<&Spanned<RawLimits>>,
+    raw_wheels: &[Spanned<RawWheel>],
+) -> Result<RobotModel, DefinitionError> {
+    if name.trim().is_empty() {
+        return Err(src.error(None, "name must not be empty"));
+    }
+    if raw_wheels.is_empty() {
+        return Err(src.error(None, format!("robot '{name}' has no [[wheel]] tables")));
+    }
+    let constants = drive_constants(src, drive)?;
+    let lim = motion_limits(src, limits)?;
     let mut wheels: Vec<Wheel> = Vec::with_capacity(raw_wheels.len());
     for spanned in raw_wheels {
         let at = spanned.span().start;

@@ -209,6 +209,11 @@ pub struct FleetRobotReport {
     /// dim B_i of the robot alone.
     #[serde(rename = "dim_B_local")]
     pub dim_b_local: usize,
+    /// Where its model came from: `model` (a model file or inline wheels), or `cells` (its
+    /// contact tables, the model found by the geometry protocol).
+    pub source: &'static str,
+    /// Wheels of its model.
+    pub wheels: usize,
 }
 
 /// One wheel's answer to a command.
@@ -303,7 +308,8 @@ pub fn analyse_fleet(fleet: &Fleet, command: Option<Twist>, settings: &AnalysisS
     let robots = formation
         .members
         .iter()
-        .map(|m| {
+        .zip(&fleet.robots)
+        .map(|(m, r)| {
             let shift = ShiftParameters::of(m.pose);
             FleetRobotReport {
                 name: m.name.clone(),
@@ -314,6 +320,8 @@ pub fn analyse_fleet(fleet: &Fleet, command: Option<Twist>, settings: &AnalysisS
                 z_local: m.local.z.basis_arrays(),
                 s_bar_local: m.local.s_bar.basis_arrays(),
                 dim_b_local: m.local.b.dim(),
+                source: if r.cells.is_some() { "cells" } else { "model" },
+                wheels: r.model.wheels.len(),
             }
         })
         .collect();

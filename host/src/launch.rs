@@ -106,11 +106,18 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str) -> Result<Nodes>
             c.arg("--fleet").arg(&scenario.fleet_file).arg("--listen").arg(endpoint);
             c
         } else {
-            let model = models.join(format!("{}.toml", robot.name));
-            std::fs::write(&model, robot.model.to_toml())
-                .with_context(|| format!("cannot write {}", model.display()))?;
             let mut c = std::process::Command::new(&slave_bin);
-            c.arg("--model").arg(&model).arg("--robot").arg(&robot.name);
+            match &robot.cells {
+                // A robot given by its contact tables works its model out itself.
+                Some(cells) => c.arg("--cells").arg(&cells.origin),
+                None => {
+                    let model = models.join(format!("{}.toml", robot.name));
+                    std::fs::write(&model, robot.model.to_toml())
+                        .with_context(|| format!("cannot write {}", model.display()))?;
+                    c.arg("--model").arg(&model)
+                }
+            };
+            c.arg("--robot").arg(&robot.name);
             c.arg("--fleet").arg(&scenario.fleet.name).arg("--connect").arg(endpoint);
             c
         };

@@ -90,6 +90,13 @@ pub fn fleet(r: &FleetReport) -> String {
             robot.dim_b_local
         );
     }
+    for robot in r.robots.iter().filter(|robot| robot.source == "cells") {
+        let _ = writeln!(
+            out,
+            "  {}: model of {} wheels found from its contact tables by the geometry protocol (SPEC §4)",
+            robot.name, robot.wheels
+        );
+    }
     basis(&mut out, "Z_m (admissible):", &r.z);
     basis(&mut out, "S̄_m (not controllable):", &r.s_bar);
     basis(&mut out, "B_m (admissible and controllable):", &r.b);

@@ -41,7 +41,9 @@ async fn run(cli: Cli) -> Result<()> {
             let text = mprd_node::files::read_text(path).map_err(|e| anyhow!(e))?;
             let file = mprd_common::geometry::table::CellsFile::from_toml_str(&text, &path.display().to_string())
                 .map_err(|e| anyhow!(e))?;
-            mprd_common::geometry::agent::simulate(&file, 0).map_err(|e| anyhow!("{}: {e}", path.display()))?.model
+            // The cells' geometry protocol (SPEC §4) finds the model, as the master's does from
+            // the same tables in the fleet.
+            mprd_common::geometry::agent::model_of(&file).map_err(|e| anyhow!("{}: {e}", path.display()))?
         }
         (None, None) => return Err(anyhow!("give --model or --cells")),
     };

@@ -346,6 +346,20 @@ fn a_robot_whose_steering_blocks_mid_curve_stops() {
     assert_eq!(speeds.last().copied(), Some(0.0), "{speeds:?}");
 }
 
+/// Test drive 2 with both robots given only by their contact tables: the master's fleet and the
+/// slave node (started with `--cells`, no model file) find the models by the geometry protocol,
+/// and the drive is as good as with the model files.
+#[test]
+fn robots_given_by_their_contact_tables_drive_end_to_end() {
+    let (s, out) = launch("drive2-pair-cells.toml", None);
+    check_common(&s, &out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
+    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
+    assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+    assert!(!out.join("models").join("slave.toml").exists(), "the slave was handed a model file");
+    let log = std::fs::read_to_string(out.join("logs").join("slave.log")).unwrap_or_default();
+    assert!(log.contains("ready"), "{log}");
+}
+
 /// Every row of a `drive.csv` by column name (the phase column as 0, drive, or 1, align).
 fn csv_rows(csv: &str) -> Vec<std::collections::BTreeMap<String, f64>> {
     let mut lines = csv.lines();

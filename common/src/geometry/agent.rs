@@ -746,6 +746,15 @@ pub fn collect(agents: &[CellAgent]) -> Result<GeometryOutcome, RunError> {
     })
 }
 
+/// The robot model the cells of `file` find by the geometry protocol (SPEC §4; run in
+/// lock-step, [`simulate`]), with the file's encoder constants and motion limits.
+pub fn model_of(file: &CellsFile) -> Result<RobotModel, RunError> {
+    let mut model = simulate(file, 0)?.model;
+    model.drive = file.drive;
+    model.limits = file.limits;
+    Ok(model)
+}
+
 /// Runs every cell of `file` in one thread in lock-step rounds: every message of a round is
 /// delivered (in an order chosen by `seed`; 0: first in, first out), then every cell flushes
 /// what it learned. For tests and analysis; transports run the same agents.

@@ -56,7 +56,13 @@ pub fn random_shape(n: usize, seed: u64) -> (CellsFile, BTreeMap<u32, CellPose>)
             (kind == CellKind::Wheel).then_some(WheelParams { radius: DEFAULT_RADIUS, ..WheelParams::default() });
         defs.push(CellDef { id, kind, master: id == 1, cockpit: id == 2, contacts, wheel });
     }
-    (CellsFile { name: format!("shape{n}"), cells: defs }, poses)
+    let file = CellsFile {
+        name: format!("shape{n}"),
+        cells: defs,
+        drive: crate::model::DriveConstants::default(),
+        limits: crate::model::MotionLimits::default(),
+    };
+    (file, poses)
 }
 
 /// The hop diameter of the cell graph of `file`: the largest number of links between two cells.

@@ -14,10 +14,17 @@
 //! cockpit = true
 //! contacts = { a = [1, "b"] }
 //! radius = 0.05            # wheel cells, optional: wheel radius (m), default 0.05
+//! drive_node = 1           # wheel cells, optional: CANopen node ids of the two axes
+//! steer_node = 2
 //! ```
+//!
+//! Optional `[drive]` and `[limits]` tables, as in a model file, give the robot's encoder
+//! constants and motion limits (defaults where absent).
 
 use super::Side;
-use crate::model::{DefinitionError, Source};
+use crate::model::{
+    drive_constants, motion_limits, DefinitionError, DriveConstants, MotionLimits, RawDrive, RawLimits, Source,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use toml::Spanned;
@@ -90,6 +97,10 @@ pub struct CellsFile {
     pub name: String,
     /// Cells, in file order.
     pub cells: Vec<CellDef>,
+    /// The robot's encoder constants (`[drive]`).
+    pub drive: DriveConstants,
+    /// The robot's motion limits (`[limits]`).
+    pub limits: MotionLimits,
 }
 
 #[derive(Deserialize)]
@@ -113,6 +124,8 @@ struct RawCell {
 #[serde(deny_unknown_fields)]
 struct RawCells {
     name: Option<String>,
+    drive: Option<Spanned<RawDrive>>,
+    limits: Option<Spanned<RawLimits>>,
     #[serde(default)]
     cell: Vec<Spanned<RawCell>>,
 }
@@ -160,7 +173,9 @@ impl CellsFile {
             };
             cells.push(CellDef { id: r.id, kind: r.kind, master: r.master, cockpit: r.cockpit, contacts, wheel });
         }
-        let file = CellsFile { name: raw.name.unwrap_or_else(|| "robot".to_string()), cells };
+        let drive = drive_constants(&src, raw.drive.as_ref())?;
+        let limits = motion_limits(&src, raw.limits.as_ref())?;
+        let file = CellsFile { name: raw.name.unwrap_or_else(|| "robot".to_string()), cells, drive, limits };
         file.validate().map_err(|message| src.error(None, message))?;
         Ok(file)
     }

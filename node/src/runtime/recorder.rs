@@ -157,7 +157,9 @@ pub fn fused_twist(fleet: &Fleet, states: &BTreeMap<String, RobotState>) -> Twis
             let mut moved = if sample.mode == w.mode { w.clone() } else { w.with_fault(sample.mode, sample.mode_beta) };
             moved.x = x;
             moved.y = y;
-            let alpha_m = if x.hypot(y) < 1e-12 { 0.0 } else { y.atan2(x) };
+            // The polar angle exactly as the forward kinematics will take it from the moved
+            // position (only α + β matters; a wheel at p0,m must not get two different ones).
+            let alpha_m = moved.alpha();
             // α_m + β_m = θ_i + α_i + β_i: the rolling direction seen in Σ_R,m.
             let beta = p.theta + w.alpha() + sample.beta_mean - alpha_m;
             wheels.push(moved);
@@ -260,5 +262,28 @@ radius = 0.05
         let (k, pose) = last.unwrap_or((0, Pose2::IDENTITY));
         assert_eq!(k, 99);
         assert!((pose.x - 0.1).abs() < 1e-6 && pose.y.abs() < 1e-9, "{pose:?}");
+    }
+
+    /// A wheel that lands on p0,m up to rounding (a model found from contact tables has such
+    /// noise) still counts in the direction it rolls.
+    #[test]
+    fn a_wheel_at_the_formation_centre_keeps_its_direction() {
+        let text = "name = \"c\"\n[[robot]]\nname = \"a\"\npose = [-0.26, 0.0, 0.0]\n\
+                    [[robot.wheel]]\nid = 1\nkind = \"steered\"\nx = 0.26\ny = 1.3877787807814457e-17\nradius = 0.05\n\
+                    [[robot.wheel]]\nid = 2\nkind = \"steered\"\nx = -0.26\ny = 0.0\nradius = 0.05\n";
+        let mut none = |p: &str| -> Result<(String, String), String> { Err(p.to_string()) };
+        let fleet = Fleet::from_toml_str(text, "c.toml", &mut none).unwrap_or_else(|e| panic!("{e}"));
+        // Both wheels roll along +x at 0.1 m/s: β = π/2 − α in the robot's frame.
+        let wheel = |id: u32, alpha: f64| WheelSample {
+            id,
+            beta_mean: std::f64::consts::FRAC_PI_2 - alpha,
+            omega_actual: 2.0,
+            ..WheelSample::default()
+        };
+        let a = fleet.robots[0].model.wheels[0].alpha();
+        let s = RobotState { wheels: vec![wheel(1, a), wheel(2, std::f64::consts::PI)], ..state("a", 0, &[], 0.0) };
+        let states = BTreeMap::from([("a".to_string(), s)]);
+        let xi = fused_twist(&fleet, &states);
+        assert!((xi.vx - 0.1).abs() < 1e-9 && xi.vy.abs() < 1e-9 && xi.omega.abs() < 1e-9, "{xi:?}");
     }
 }
