@@ -144,13 +144,15 @@ impl Fleet {
                     cells = Some(RobotCells { file, origin });
                     model
                 }
-                (None, None, None) => return Err(src.error(
-                    Some(at),
-                    format!(
+                (None, None, None) => {
+                    return Err(src.error(
+                        Some(at),
+                        format!(
                         "robot {}: needs model = \"…\", cells = \"…\" (its contact tables) or [[robot.wheel]] tables",
                         index + 1
                     ),
-                )),
+                    ))
+                }
                 _ => {
                     return Err(src.error(
                         Some(at),

@@ -146,6 +146,11 @@ impl Tracker {
         self.law
     }
 
+    /// The feedback law of the planned method (`None` for the predecessor's, which has none).
+    pub fn feedback(&self) -> Option<FeedbackLaw> {
+        matches!(self.method, TrackingMethod::Planned { .. }).then_some(self.law)
+    }
+
     /// Cycles of the drive (one command per planned step).
     pub fn cycles(&self) -> usize {
         self.plan.len().saturating_sub(1)

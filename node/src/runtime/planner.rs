@@ -270,7 +270,7 @@ impl Planner {
     /// The tracking feedback law of a path drive ("holonomic", "nonholonomic", "projected").
     pub fn tracking_law(&self) -> Option<&'static str> {
         match &self.source {
-            Source::Path(tracker) => Some(tracker.law().name()),
+            Source::Path(tracker) => tracker.feedback().map(|law| law.name()),
             _ => None,
         }
     }
