@@ -72,7 +72,8 @@ fn tools_mprd_did_not_write_inspect_record_and_drive_a_fleet() {
             assert!(enc.starts_with("application/json;mprd."), "{key}: {enc}");
             assert_eq!(s["invalid"], Value::Null, "{key}: {s}");
         } else {
-            assert!(enc.starts_with("application/octet-stream;mprd.") && enc.ends_with(".v5"), "{key}: {enc}");
+            let version = format!(".v{}", mprd_node::wire::SCHEMA_VERSION);
+            assert!(enc.starts_with("application/octet-stream;mprd.") && enc.ends_with(&version), "{key}: {enc}");
         }
     }
     for (key, ty) in [
