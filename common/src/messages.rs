@@ -110,6 +110,8 @@ pub const COMMAND_RING: usize = 64;
 /// The most cycles ahead the master may publish ξ_m: every command from the cycle executing now
 /// to the newest one published must fit the ring at once, with room for late arrivals.
 pub const MAX_LOOKAHEAD: u32 = (COMMAND_RING / 2) as u32;
+/// The most steered wheels a plan's speed profile considers (`PlanSettings::steering`).
+pub const MAX_STEERED_WHEELS: usize = 1024;
 /// The most cycles one drive may have (a path, segments or align): about 11.6 days at 1 ms.
 pub const MAX_DRIVE_CYCLES: u64 = 1_000_000_000;
 
@@ -330,6 +332,12 @@ impl Settings {
                 }
             }
             CommandSource::Path(plan) => {
+                if plan.steering.len() > MAX_STEERED_WHEELS {
+                    return Err(refuse(
+                        "steering",
+                        format!("{} wheels: at most {MAX_STEERED_WHEELS}", plan.steering.len()),
+                    ));
+                }
                 plan.path().map_err(|e| refuse("path", e))?;
                 if plan.initial_heading.is_some_and(|h| !h.is_finite()) {
                     return Err(refuse("initial_heading", "must be finite"));

@@ -104,6 +104,10 @@ pub struct Planner {
     brake_decel: (f64, f64),
 }
 
+/// Deceleration (m/s²) with which a drive of segments, which name no limits, brakes after a
+/// wheel fault: that of the repository's test paths.
+const SEGMENTS_BRAKE_DECEL: f64 = 0.3;
+
 /// Why the formation cannot follow a plan: the mode, where and when, the motion needed, and
 /// what B_m allows.
 fn plan_refusal(what: &str, needed: Twist, space: &CommandSpace) -> Refusal {
@@ -203,7 +207,7 @@ impl Planner {
             brake_decel: match &settings.source {
                 CommandSource::Path(p) => (p.decel, limits.turn_accel),
                 CommandSource::Teleop(t) => (t.accel[0].min(t.accel[1]), t.accel[2]),
-                CommandSource::Segments(_) => (limits.turn_accel * 0.3, limits.turn_accel),
+                CommandSource::Segments(_) => (SEGMENTS_BRAKE_DECEL, limits.turn_accel),
             },
         };
         if let Some(space) = space {
