@@ -133,7 +133,16 @@ impl RowLedger {
             None if head != 1 => {
                 self.consumed = ROWS_AT_BEGIN + (head as u64 + TABLE_ROWS - 1 - ROWS_AT_BEGIN) % TABLE_ROWS
             }
-            None => {}
+            // Still on row 1: the drive has not begun yet by its own clock (a few hundred µs of
+            // clock error can put this cycle's SYNC just before the begin). With the begin armed
+            // it reads rows 1 to 3 the moment it begins, so they are spent already: this cycle's
+            // setpoint goes after them, not into the rows the drive interpolates first.
+            None => {
+                if rows_by_time.is_some() {
+                    self.consumed = self.consumed.max(ROWS_AT_BEGIN);
+                }
+                return None;
+            }
         }
         if self.consumed > 0 {
             self.last_head = Some(head);
@@ -260,6 +269,22 @@ mod tests {
             assert_eq!(rows[0].1, rows[1].1);
             assert_eq!(rows[0].1, 100.0 + 10.0 * (k + 1) as f64);
         }
+    }
+
+    #[test]
+    fn a_cycle_that_runs_just_before_the_drive_begins_writes_after_the_rows_read_at_begin() {
+        let mut l = RowLedger::default();
+        l.arm(ROWS_AT_BEGIN + 1 + 2, 100.0);
+        // The drive's clock is a little behind: its pointer is still on row 1 at this SYNC.
+        assert_eq!(l.observe_head(1, Some(ROWS_AT_BEGIN)), None);
+        let (rows, _) = cycle(&mut l, RowCommand::Position(200.0), 2);
+        // Not row 3, which the drive interpolates towards the moment it begins.
+        assert_eq!(rows.first().map(|r| r.0), Some(row_index(ROWS_AT_BEGIN + 1 + 2)), "{rows:?}");
+        // It has begun by the next SYNC: the pointer is counted from the begin, as usual.
+        assert_eq!(l.observe_head(head(ROWS_AT_BEGIN + 1), Some(ROWS_AT_BEGIN + 1)), None);
+        assert_eq!(l.consumed(), ROWS_AT_BEGIN + 1);
+        let (rows, _) = cycle(&mut l, RowCommand::Position(300.0), 2);
+        assert_eq!(rows.first().map(|r| r.0), Some(row_index(ROWS_AT_BEGIN + 2 + 2)), "{rows:?}");
     }
 
     #[test]
