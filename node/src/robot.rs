@@ -79,6 +79,15 @@ pub fn driver_config(cycle: Duration, lead_rows: u32) -> DriverConfig {
     cfg
 }
 
+/// How far ahead (in cycles) the steering row leads the IK's angle: half a cycle. A table row
+/// holds the steering angle at the row's time, but a wheel's row adds the cycle's whole step, so
+/// the wheel rolls at the cycle's speed across the segment that ends there, while its steering
+/// moves from the previous row's angle to this one: it would roll half a cycle behind its own
+/// steering command (on a car-like formation, 0.5° in the clothoids, 5 mm of formation figure
+/// over the test path). Leading the steering row by half a cycle of its rate makes the mean
+/// angle over the segment the IK's angle. Applied only while the wheels roll.
+pub const STEERING_LEAD: f64 = 0.5;
+
 /// Cycles between the cycle a command is issued for and its effect in the measured wheel
 /// motion, for a driver with `lead_rows` lead rows: derived from the driver's configuration.
 pub fn drive_lag_cycles(lead_rows: u32) -> usize {
@@ -340,8 +349,14 @@ impl RobotDrive {
             self.next.clone_from(&self.state);
         }
         std::mem::swap(&mut self.state, &mut self.next);
+        // Only while the wheels roll: a steering move with the wheels standing (align) has no
+        // rolling to keep in step with, and leading its rate-limited stop would overshoot it.
+        let lead_s = if roll { STEERING_LEAD * self.dt } else { 0.0 };
         for (c, s) in self.commands.iter_mut().zip(&self.state.wheels) {
-            *c = WheelCommand { drive_angle: s.drive_angle, omega: if roll { s.omega } else { 0.0 } };
+            *c = WheelCommand {
+                drive_angle: s.drive_angle + s.beta_rate * lead_s,
+                omega: if roll { s.omega } else { 0.0 },
+            };
         }
         let r = driver!(self, d => d.cycle(Some(&self.commands)).await)?;
         // Borrow the driver's actual values in place (no per-cycle copy).
@@ -361,7 +376,7 @@ impl RobotDrive {
                 if sampled { sample.beta_actual + 0.5 * wrap_angle(a.beta - sample.beta_actual) } else { a.beta };
             *sample = WheelSample {
                 id: s.id,
-                beta_set: s.beta,
+                beta_set: s.beta + s.beta_rate * lead_s,
                 omega_set: if roll { s.omega } else { 0.0 },
                 beta_actual: a.beta,
                 omega_actual: a.omega,
