@@ -76,6 +76,31 @@ impl StallWatch {
     }
 }
 
+/// How late a cycle woke beyond what the machine's holds explain, judged one cycle late: a watch
+/// thread learns of a hold only when it runs again, which can be after the cycle thread (the
+/// higher priority) has already woken late and taken the gaps. So the lateness of cycle k is
+/// set against the holds taken in cycles k − 1, k and k + 1 (a run's last cycle, one of the
+/// run-out after its end, is not judged).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LatenessJudge {
+    /// The previous cycle's lateness and the holds that explained it so far (µs).
+    pending: Option<(u64, u64)>,
+    /// The holds taken in the previous cycle (µs).
+    held_before_us: u64,
+}
+
+impl LatenessJudge {
+    /// This cycle woke `woke_late_us` late and took `held_us` of holds (µs). Returns the previous
+    /// cycle's lateness that no hold explains (µs), now that every hold that could explain it is
+    /// known.
+    pub fn cycle(&mut self, woke_late_us: u64, held_us: u64) -> Option<u64> {
+        let judged = self.pending.map(|(late, explained)| late.saturating_sub(explained + held_us));
+        self.pending = Some((woke_late_us, held_us + self.held_before_us));
+        self.held_before_us = held_us;
+        judged
+    }
+}
+
 /// Pins the calling thread to `cpu` (best effort: unpinned where not permitted).
 fn pin_to_cpu(cpu: usize) {
     #[cfg(target_os = "linux")]
@@ -95,6 +120,23 @@ fn pin_to_cpu(cpu: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_hold_the_watch_reports_a_cycle_late_still_explains_the_lateness() {
+        let mut j = LatenessJudge::default();
+        assert_eq!(j.cycle(0, 0), None);
+        // Cycle 1 wakes 18 ms late; the watch threads report the 19 ms hold only in cycle 2.
+        assert_eq!(j.cycle(18_000, 0), Some(0));
+        assert_eq!(j.cycle(0, 19_000), Some(0), "the hold taken next explains it");
+        // A late wake that no hold explains, before or after, counts in full.
+        assert_eq!(j.cycle(0, 0), Some(0));
+        assert_eq!(j.cycle(3_000, 0), Some(0));
+        assert_eq!(j.cycle(0, 0), Some(3_000));
+        // Partly explained by the hold of the cycle before.
+        assert_eq!(j.cycle(0, 1_000), Some(0));
+        assert_eq!(j.cycle(2_500, 0), Some(0));
+        assert_eq!(j.cycle(0, 0), Some(1_500));
+    }
 
     #[test]
     fn the_gaps_are_taken_once() {

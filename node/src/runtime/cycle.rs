@@ -430,7 +430,7 @@ impl CycleThread {
         let mut ended_at: Option<u64> = None;
         let mut failures = 0u32;
         let mut missing_run = 0u64;
-        let mut held_before_us = 0u64;
+        let mut lateness = crate::stall::LatenessJudge::default();
         let ends_refused = RateLimited::default();
         let mut k = 0u64;
         loop {
@@ -526,11 +526,12 @@ impl CycleThread {
             c.stall_max_us = c.stall_max_us.max(held_us);
             // What the machine held of any CPU during this cycle and the previous one may have
             // delayed this wake (one CPU after the other; the previous cycle's step waited on
-            // drives that ran on a held CPU): all of it explains lateness.
+            // drives that ran on a held CPU): all of it explains lateness, and so does what the
+            // watch threads report only in the next cycle (`LatenessJudge`).
             let held_now_us = held.total_us.max(held_us);
-            let explained_us = held_now_us + held_before_us;
-            held_before_us = held_now_us;
-            c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(woke_late_us.saturating_sub(explained_us));
+            if let Some(blocked) = lateness.cycle(woke_late_us, held_now_us) {
+                c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(blocked);
+            }
             if held_us > cycle.as_micros() as u64 {
                 c.stalls += 1;
                 tracing::warn!(
