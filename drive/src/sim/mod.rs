@@ -393,7 +393,12 @@ async fn run_axis(
     let mut next_heartbeat = Instant::now();
     loop {
         let heartbeat_period = Duration::from_millis(axis.heartbeat_ms as u64);
+        // Received frames first: after the thread was held, a SYNC already on the bus must latch
+        // the position of its own time. A heartbeat due meanwhile would advance the axis to now
+        // first, and the SYNC would then report where the axis is after the hold (the measured
+        // speeds of the next cycles jumped by ±6 rad/s after a 26 ms hold of the machine).
         tokio::select! {
+            biased;
             received = endpoint.recv() => {
                 let Ok(tf) = received else { return };
                 axis.advance_to(tf.at);
