@@ -4,7 +4,7 @@
 use crate::clock::MasterTime;
 use crate::wheel_faults::{FaultClassifier, InjectedFault, WheelAxes};
 use mprd_common::forward::{forward, WheelMeasurement};
-use mprd_common::inverse::{IkConfig, InverseKinematics, SteeringState};
+use mprd_common::inverse::{IkConfig, InverseKinematics, SteeringState, WheelSetpoint};
 use mprd_common::messages::WheelSample;
 use mprd_common::twist::wrap_angle;
 use mprd_common::{RobotModel, Twist, WheelMode};
@@ -84,9 +84,24 @@ pub fn driver_config(cycle: Duration, lead_rows: u32) -> DriverConfig {
 /// the wheel rolls at the cycle's speed across the segment that ends there, while its steering
 /// moves from the previous row's angle to this one: it would roll half a cycle behind its own
 /// steering command (on a car-like formation, 0.5° in the clothoids, 5 mm of formation figure
-/// over the test path). Leading the steering row by half a cycle of its rate makes the mean
-/// angle over the segment the IK's angle. Applied only while the wheels roll.
+/// over the test path). Leading the steering row by half a cycle makes the mean angle over the
+/// segment the IK's angle. Applied only while the wheels roll.
 pub const STEERING_LEAD: f64 = 0.5;
+
+/// The lead (rad) of wheel setpoint `now`'s steering row ([`STEERING_LEAD`]): towards where the
+/// IK takes the wheel in the next cycle (`next`, when that cycle's twist is known), else along
+/// its steering rate. None while the wheels stand: a steering move with nothing rolling has no
+/// rolling to keep in step with. Leading towards the next angle rather than along the rate never
+/// overshoots a rate-limited move's stop.
+pub fn steering_lead(now: &WheelSetpoint, next: Option<&WheelSetpoint>, roll: bool, dt: f64) -> f64 {
+    if !roll {
+        return 0.0;
+    }
+    match next {
+        Some(n) => STEERING_LEAD * (n.drive_angle - now.drive_angle),
+        None => STEERING_LEAD * now.beta_rate * dt,
+    }
+}
 
 /// Cycles between the cycle a command is issued for and its effect in the measured wheel
 /// motion, for a driver with `lead_rows` lead rows: derived from the driver's configuration.
@@ -340,8 +355,9 @@ impl RobotDrive {
     }
 
     /// One cycle: IK for `xi` (own frame; `None` holds), rolling only if `roll`, then the drives'
-    /// cycle and the odometry from what they measured.
-    pub async fn step(&mut self, xi: Option<Twist>, roll: bool) -> Result<Step, DriverError> {
+    /// cycle and the odometry from what they measured. `next_xi` is the next cycle's twist if it
+    /// is known already (the steering rows lead towards it, [`STEERING_LEAD`]).
+    pub async fn step(&mut self, xi: Option<Twist>, next_xi: Option<Twist>, roll: bool) -> Result<Step, DriverError> {
         let xi = xi.unwrap_or(Twist::ZERO);
         let report = self.ik.solve(&self.state, xi, self.dt, &mut self.next);
         if report.is_err() {
@@ -349,14 +365,17 @@ impl RobotDrive {
             self.next.clone_from(&self.state);
         }
         std::mem::swap(&mut self.state, &mut self.next);
-        // Only while the wheels roll: a steering move with the wheels standing (align) has no
-        // rolling to keep in step with, and leading its rate-limited stop would overshoot it.
-        let lead_s = if roll { STEERING_LEAD * self.dt } else { 0.0 };
-        for (c, s) in self.commands.iter_mut().zip(&self.state.wheels) {
-            *c = WheelCommand {
-                drive_angle: s.drive_angle + s.beta_rate * lead_s,
-                omega: if roll { s.omega } else { 0.0 },
-            };
+        // `next` is free until the next cycle's solve: it holds where the IK will take each
+        // wheel in the next cycle, if that cycle's twist is known.
+        let ahead = roll
+            && next_xi.is_some_and(|n| {
+                self.ik.solve(&self.state, n, self.dt, &mut self.next).is_ok()
+                    && self.next.flipped == self.state.flipped
+                    && self.next.wheels.len() == self.state.wheels.len()
+            });
+        for (i, (c, s)) in self.commands.iter_mut().zip(&self.state.wheels).enumerate() {
+            let lead = steering_lead(s, ahead.then(|| &self.next.wheels[i]), roll, self.dt);
+            *c = WheelCommand { drive_angle: s.drive_angle + lead, omega: if roll { s.omega } else { 0.0 } };
         }
         let r = driver!(self, d => d.cycle(Some(&self.commands)).await)?;
         // Borrow the driver's actual values in place (no per-cycle copy).
@@ -367,8 +386,12 @@ impl RobotDrive {
         };
         let sampled = self.sampled;
         self.sampled = true;
-        for ((sample, (m, s)), a) in
-            self.samples.iter_mut().zip(self.measured.iter_mut().zip(&self.state.wheels)).zip(actuals)
+        for (((sample, (m, s)), a), c) in self
+            .samples
+            .iter_mut()
+            .zip(self.measured.iter_mut().zip(&self.state.wheels))
+            .zip(actuals)
+            .zip(&self.commands)
         {
             // The wheel rolled between the previous sample and this one: in the direction of
             // the mean of the two steering angles.
@@ -376,7 +399,7 @@ impl RobotDrive {
                 if sampled { sample.beta_actual + 0.5 * wrap_angle(a.beta - sample.beta_actual) } else { a.beta };
             *sample = WheelSample {
                 id: s.id,
-                beta_set: s.beta + s.beta_rate * lead_s,
+                beta_set: s.beta + (c.drive_angle - s.drive_angle),
                 omega_set: if roll { s.omega } else { 0.0 },
                 beta_actual: a.beta,
                 omega_actual: a.omega,
@@ -463,5 +486,38 @@ fn describe(f: &DriveFault) -> String {
             format!("node {node}: following error {error_counts} counts")
         }
         DriveFault::Underrun { node, missing_rows } => format!("node {node}: PT underrun, {missing_rows} rows"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setpoint(drive_angle: f64, beta_rate: f64) -> WheelSetpoint {
+        WheelSetpoint {
+            id: 1,
+            beta: drive_angle,
+            beta_rate,
+            beta_target: drive_angle,
+            omega: 1.0,
+            drive_angle,
+            sliding: 0.0,
+            driven: true,
+        }
+    }
+
+    #[test]
+    fn the_steering_row_leads_half_way_to_the_next_angle_and_never_past_a_stop() {
+        let dt = 0.02;
+        let now = setpoint(1.0, 2.0);
+        // Towards the next cycle's angle, half of the way.
+        assert!((steering_lead(&now, Some(&setpoint(1.04, 2.0)), true, dt) - 0.02).abs() < 1e-12);
+        // A rate-limited move that stops here: no lead past its end, though its rate is high.
+        assert_eq!(steering_lead(&now, Some(&setpoint(1.0, 0.0)), true, dt), 0.0);
+        // The next twist unknown: along the rate.
+        assert!((steering_lead(&now, None, true, dt) - 0.02).abs() < 1e-12);
+        // Wheels standing: no lead.
+        assert_eq!(steering_lead(&now, Some(&setpoint(1.04, 2.0)), false, dt), 0.0);
+        assert_eq!(steering_lead(&now, None, false, dt), 0.0);
     }
 }

@@ -483,10 +483,23 @@ impl CycleThread {
             let (xi_m, roll) =
                 command.map_or((Twist::ZERO, false), |c| (Twist::new(c.xi[0], c.xi[1], c.xi[2]), c.roll));
             let xi_i = command.map(|_| self.shift.apply(xi_m));
+            // The next cycle's ξ_m if it is here already (the slaves get `lookahead` cycles
+            // ahead; the master has planned them with the window, and plans none early): the
+            // steering rows lead towards it.
+            let next = if self.cfg.master {
+                if lookahead >= 1 {
+                    self.plan(k + 1, at_us)
+                } else {
+                    None
+                }
+            } else {
+                self.ring[((k + 1) % COMMAND_RING as u64) as usize].filter(|c| c.k == k + 1)
+            };
+            let next_xi_i = next.map(|c| self.shift.apply(Twist::new(c.xi[0], c.xi[1], c.xi[2])));
             let drive = self.drive.as_mut()?;
             let drive_s = self.start_k.filter(|&s| k >= s).map(|s| (k - s) as f64 * cycle.as_secs_f64());
             drive.inject_due(drive_s);
-            let step = drive.step(xi_i, roll).await;
+            let step = drive.step(xi_i, next_xi_i, roll).await;
             // Bus load over windows of ten cycles (a single cycle's frames may straddle the
             // cycle boundary).
             // The first window (k = 0..9) also holds what init and arm sent: read, not counted.
