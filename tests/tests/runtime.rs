@@ -239,8 +239,18 @@ fn until_master_stopped(f: &Fleet, within: Duration) {
 /// Waits until every robot drives (the align sequence's pre-steering is over).
 fn until_driving(f: &Fleet) {
     let deadline = Instant::now() + Duration::from_secs(20);
-    while !status(&f.endpoint).iter().all(|r| r["state"] == "driving") {
-        assert!(Instant::now() < deadline, "the formation never started driving");
+    loop {
+        let statuses = status(&f.endpoint);
+        if statuses.iter().all(|r| r["state"] == "driving") {
+            return;
+        }
+        let summary: Vec<String> = statuses
+            .iter()
+            .map(|r| {
+                format!("{}: {} (stop reason {}, cycles {})", r["robot"], r["state"], r["stop_reason"], r["cycles"])
+            })
+            .collect();
+        assert!(Instant::now() < deadline, "the formation never started driving: {summary:?}");
         std::thread::sleep(Duration::from_millis(100));
     }
 }
