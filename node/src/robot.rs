@@ -90,7 +90,7 @@ pub const STEERING_LEAD: f64 = 0.5;
 
 /// The lead (rad) of wheel setpoint `now`'s steering row ([`STEERING_LEAD`]): towards where the
 /// IK takes the wheel in the next cycle (`next`, when that cycle's twist is known), else along
-/// its steering rate. None while the wheels stand: a steering move with nothing rolling has no
+/// its steering rate. No lead while the wheels stand: a steering move with nothing rolling has no
 /// rolling to keep in step with. Leading towards the next angle rather than along the rate never
 /// overshoots a rate-limited move's stop.
 pub fn steering_lead(now: &WheelSetpoint, next: Option<&WheelSetpoint>, roll: bool, dt: f64) -> f64 {
