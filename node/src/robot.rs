@@ -371,10 +371,9 @@ impl RobotDrive {
             && next_xi.is_some_and(|n| {
                 self.ik.solve(&self.state, n, self.dt, &mut self.next).is_ok()
                     && self.next.flipped == self.state.flipped
-                    && self.next.wheels.len() == self.state.wheels.len()
             });
         for (i, (c, s)) in self.commands.iter_mut().zip(&self.state.wheels).enumerate() {
-            let lead = steering_lead(s, ahead.then(|| &self.next.wheels[i]), roll, self.dt);
+            let lead = steering_lead(s, self.next.wheels.get(i).filter(|_| ahead), roll, self.dt);
             *c = WheelCommand { drive_angle: s.drive_angle + lead, omega: if roll { s.omega } else { 0.0 } };
         }
         let r = driver!(self, d => d.cycle(Some(&self.commands)).await)?;
@@ -400,7 +399,7 @@ impl RobotDrive {
             *sample = WheelSample {
                 id: s.id,
                 beta_set: s.beta + (c.drive_angle - s.drive_angle),
-                omega_set: if roll { s.omega } else { 0.0 },
+                omega_set: c.omega,
                 beta_actual: a.beta,
                 omega_actual: a.omega,
                 beta_mean,

@@ -419,6 +419,16 @@ impl CycleThread {
         Some(p.command(k, align_at_us, start_k, odometry, Instant::now()))
     }
 
+    /// The command of cycle `j`: the master plans it (once; a planned cycle's command is
+    /// fixed), a slave finds it in its ring if it has arrived.
+    fn command_of(&mut self, j: u64, align_at_us: u64) -> Option<CycleCommand> {
+        if self.cfg.master {
+            self.plan(j, align_at_us)
+        } else {
+            self.ring[(j % COMMAND_RING as u64) as usize].filter(|c| c.k == j)
+        }
+    }
+
     /// Runs the cycles from align at master time `at_us` until the drive ends, a stop, or a
     /// fault; returns why it stopped on its own, if it did.
     async fn run(&mut self, at_us: u64, requests: &mut mpsc::Receiver<CycleRequest>) -> Option<String> {
@@ -456,11 +466,7 @@ impl CycleThread {
             sleep_until_precisely(at).await;
             let woke_late_us = tokio::time::Instant::now().saturating_duration_since(at).as_micros() as u64;
             self.drain_inbox();
-            let command = if self.cfg.master {
-                self.plan(k, at_us)
-            } else {
-                self.ring[(k % COMMAND_RING as u64) as usize].filter(|c| c.k == k)
-            };
+            let command = self.command_of(k, at_us);
             self.consumed = Some(k);
             match command {
                 None => {
@@ -480,22 +486,13 @@ impl CycleThread {
                     }
                 }
             }
-            let (xi_m, roll) =
-                command.map_or((Twist::ZERO, false), |c| (Twist::new(c.xi[0], c.xi[1], c.xi[2]), c.roll));
-            let xi_i = command.map(|_| self.shift.apply(xi_m));
+            let roll = command.is_some_and(|c| c.roll);
             // The next cycle's ξ_m if it is here already (the slaves get `lookahead` cycles
             // ahead; the master has planned them with the window, and plans none early): the
             // steering rows lead towards it.
-            let next = if self.cfg.master {
-                if lookahead >= 1 {
-                    self.plan(k + 1, at_us)
-                } else {
-                    None
-                }
-            } else {
-                self.ring[((k + 1) % COMMAND_RING as u64) as usize].filter(|c| c.k == k + 1)
-            };
-            let next_xi_i = next.map(|c| self.shift.apply(Twist::new(c.xi[0], c.xi[1], c.xi[2])));
+            let next = if !self.cfg.master || lookahead >= 1 { self.command_of(k + 1, at_us) } else { None };
+            let own_twist = |c: CycleCommand| self.shift.apply(Twist::new(c.xi[0], c.xi[1], c.xi[2]));
+            let (xi_i, next_xi_i) = (command.map(own_twist), next.map(own_twist));
             let drive = self.drive.as_mut()?;
             let drive_s = self.start_k.filter(|&s| k >= s).map(|s| (k - s) as f64 * cycle.as_secs_f64());
             drive.inject_due(drive_s);
