@@ -336,12 +336,21 @@ fn a_robot_whose_steering_blocks_mid_curve_stops() {
     for file in ["drive.csv", "path.svg", "errors.svg", "steering.svg", "speeds.svg", "drive.mcap"] {
         assert!(out.join(file).exists(), "{file} was not written");
     }
-    // It braked: ξ_m falls by at most the path's deceleration (0.4 m/s²) per cycle, to zero.
-    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
-    let rows: Vec<_> = csv_rows(&csv).into_iter().filter(|r| r["wheel"] == 1.0).collect();
-    let fault_t = e["cycle"].as_f64().unwrap_or(0.0);
-    let speeds: Vec<f64> =
-        rows.iter().filter(|r| r["k"] >= fault_t).map(|r| r["xi_x_mps"].hypot(r["xi_y_mps"])).collect();
+    // It braked: ξ_m falls by at most the path's deceleration (0.4 m/s²) per cycle, to zero. (From
+    // the recorded data at full precision: drive.csv's six decimals alone move a difference of
+    // two speeds by up to 1.4e-6 m/s.)
+    let data: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("drive-data.json")).expect("drive data"))
+            .expect("drive data is JSON");
+    let fault_k = e["cycle"].as_u64().unwrap_or(0);
+    let mut cycles: Vec<&serde_json::Value> = data["cycles"]
+        .as_array()
+        .map(|c| c.iter().filter(|r| r["k"].as_u64().is_some_and(|k| k >= fault_k)).collect())
+        .unwrap_or_default();
+    cycles.sort_by_key(|r| r["k"].as_u64());
+    let xi = |r: &serde_json::Value, i: usize| r["xi_m"][i].as_f64().unwrap_or(f64::NAN);
+    let speeds: Vec<f64> = cycles.iter().map(|r| xi(r, 0).hypot(xi(r, 1))).collect();
+    assert!(speeds.len() > 10, "{speeds:?}");
     assert!(speeds.windows(2).all(|w| w[0] - w[1] <= 0.4 * 0.02 + 1e-6), "{speeds:?}");
     assert_eq!(speeds.last().copied(), Some(0.0), "{speeds:?}");
 }
