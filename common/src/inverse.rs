@@ -5,7 +5,11 @@
 //! wheel turns its rolling direction u = (sin(α+β), −cos(α+β)) along v, so
 //! β = atan2(v_y, v_x) − (α − π/2) and ω = |v| / r. On top of that formula this module does what
 //! the predecessor did not:
-//! - below a speed ε a wheel holds its angle and stops (no snapping at standstill or at the ICR);
+//! - standstill and the ICR never make a wheel snap: when every contact point of the robot moves
+//!   slower than ε the robot stands (every wheel holds its angle, none is driven); otherwise a
+//!   working wheel holds its angle only where it sits at the ICR, judged with the same relative
+//!   tolerance as the rank decisions of the motion spaces (SPEC §3), so that a command in B never
+//!   makes a wheel slide by more than that tolerance allows;
 //! - optional flip (β ± π with −ω), decided once per robot with hysteresis so that all wheels agree;
 //! - a configured steering range, and steering rate and acceleration limits;
 //! - cosine scaling while the wheels are still steering towards their targets — applied to the
@@ -19,14 +23,21 @@
 
 use crate::constraints::{rolling_row, sliding_row};
 use crate::model::{MotionLimits, RobotModel, WheelKind, WheelMode};
+use crate::subspace::DEFAULT_TOLERANCE;
 use crate::twist::Twist;
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
 /// Settings of the inverse kinematics.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IkConfig {
-    /// Contact-point speed (m/s) below which a steered wheel holds its angle and stops.
+    /// Standstill speed ε (m/s): when no contact point of the robot moves faster, the robot
+    /// stands still (every wheel holds its angle and stops).
     pub epsilon: f64,
+    /// Relative tolerance (SPEC §3) below which a moving robot's working wheel counts as sitting
+    /// at the ICR and holds its angle: its contact speed at most this times the robot's fastest
+    /// contact speed. The same tolerance as the motion spaces' rank decisions
+    /// ([`DEFAULT_TOLERANCE`]), so that the IK and B agree on what slides.
+    pub icr_tolerance: f64,
     /// Allow β ± π with −ω when that turns the steering less.
     pub flip: bool,
     /// The robot flips only when that saves more than this much steering (rad).
@@ -39,7 +50,14 @@ pub struct IkConfig {
 
 impl Default for IkConfig {
     fn default() -> Self {
-        IkConfig { epsilon: 1e-4, flip: true, flip_hysteresis: 0.1, rate_limits: true, cosine_scaling: true }
+        IkConfig {
+            epsilon: 1e-4,
+            icr_tolerance: DEFAULT_TOLERANCE,
+            flip: true,
+            flip_hysteresis: 0.1,
+            rate_limits: true,
+            cosine_scaling: true,
+        }
     }
 }
 
@@ -86,6 +104,12 @@ pub struct SteeringState {
 pub struct IkReport {
     /// Desaturation factor applied to the whole twist (1 when no wheel hit its speed limit).
     pub scale: f64,
+    /// Whether the robot stands still: no contact point moved faster than ε (m/s), so every
+    /// wheel holds its angle and no wheel is driven ([`IkReport::executed`] is zero).
+    pub standstill: bool,
+    /// The fastest contact point's speed (m/s) under the desaturated twist, before holds: the
+    /// scale against which the ICR (and so a wheel's allowed sliding) is judged.
+    pub speed_scale: f64,
     /// Cosine factor applied to all wheel speeds (1 when all wheels are at their targets).
     pub cosine_scale: f64,
     /// Whether the robot is flipped.
@@ -94,6 +118,18 @@ pub struct IkReport {
     pub max_sliding: f64,
     /// Wheels whose target lay outside the steering range and were clamped.
     pub out_of_range: usize,
+}
+
+impl IkReport {
+    /// The twist the wheels execute for the command `xi` of this solve: `xi` desaturated, or
+    /// zero when the robot stands still (same frame and units as `xi`).
+    pub fn executed(&self, xi: Twist) -> Twist {
+        if self.standstill {
+            Twist::ZERO
+        } else {
+            xi.scaled(self.scale)
+        }
+    }
 }
 
 /// Bad input to [`InverseKinematics::solve`].
@@ -245,6 +281,12 @@ impl InverseKinematics {
         SteeringState { flipped: false, wheels }
     }
 
+    /// The speed (m/s) of the wheel's contact point under `xi`.
+    fn contact_speed(w: &WheelGeometry, xi: Twist) -> f64 {
+        let (vx, vy) = xi.point_velocity(w.x, w.y);
+        vx.hypot(vy)
+    }
+
     /// The wheel speed (rad/s) a driven wheel needs for `xi`, before flip and scaling.
     fn needed_speed(w: &WheelGeometry, xi: Twist) -> f64 {
         let v = xi.to_vector();
@@ -293,6 +335,11 @@ impl InverseKinematics {
         let scale = if worst > self.limits.wheel_speed { self.limits.wheel_speed / worst } else { 1.0 };
         let xi = xi.scaled(scale);
 
+        // Standstill and the ICR, judged once for the whole robot.
+        let speed_scale = self.wheels.iter().map(|w| Self::contact_speed(w, xi)).fold(0.0, f64::max);
+        let standstill = speed_scale < cfg.epsilon;
+        let at_icr = |speed: f64| standstill || speed <= cfg.icr_tolerance * speed_scale;
+
         // Robot-level flip decision: the largest steering move of any moving wheel, both ways.
         let mut flipped = false;
         if cfg.flip {
@@ -302,7 +349,7 @@ impl InverseKinematics {
                     continue;
                 }
                 let (vx, vy) = xi.point_velocity(w.x, w.y);
-                if vx.hypot(vy) < cfg.epsilon {
+                if at_icr(vx.hypot(vy)) {
                     continue;
                 }
                 let heading = vy.atan2(vx) - (w.alpha - FRAC_PI_2);
@@ -327,7 +374,7 @@ impl InverseKinematics {
             let speed = vx.hypot(vy);
             let (target, omega, driven) = match (w.kind, w.mode) {
                 (WheelKind::Steered, WheelMode::Ok) => {
-                    if speed < cfg.epsilon {
+                    if at_icr(speed) {
                         (p.beta_target, 0.0, true)
                     } else {
                         let heading = vy.atan2(vx) - (w.alpha - FRAC_PI_2) + if flipped { PI } else { 0.0 };
@@ -347,6 +394,8 @@ impl InverseKinematics {
                     (p.beta, 0.0, false)
                 }
             };
+            // A robot that stands still drives no wheel (every steered one holds: `at_icr`).
+            let omega = if standstill { 0.0 } else { omega };
             let steerable = w.kind == WheelKind::Steered && w.mode == WheelMode::Ok;
             let (beta, beta_rate) = if steerable && cfg.rate_limits {
                 limited_step(p.beta, p.beta_rate, target, dt, &self.limits)
@@ -357,6 +406,7 @@ impl InverseKinematics {
                 cosine_scale = cosine_scale.min((target - beta).cos().max(0.0));
             }
             let sliding = match (w.kind, w.mode) {
+                _ if standstill => 0.0,
                 (WheelKind::Swedish, _) | (WheelKind::Castor, _) | (WheelKind::Steered, WheelMode::Free) => 0.0,
                 (WheelKind::Steered, WheelMode::WheelBlocked) => speed,
                 _ => (sliding_row(w.l, w.alpha, beta) * v)[0],
@@ -380,7 +430,7 @@ impl InverseKinematics {
             max_sliding = max_sliding.max(s.sliding.abs());
         }
         next.flipped = flipped;
-        Ok(IkReport { scale, cosine_scale, flipped, max_sliding, out_of_range })
+        Ok(IkReport { scale, standstill, speed_scale, cosine_scale, flipped, max_sliding, out_of_range })
     }
 }
 
@@ -514,6 +564,72 @@ mod tests {
         assert!((next.wheels[0].omega - 10.0).abs() < 1e-9 && next.wheels[0].sliding.abs() < 1e-12);
         let r = ik.solve(&prev, Twist::new(0.0, 0.5, 0.0), 0.01, &mut next).expect("solves");
         assert!((r.max_sliding - 0.5).abs() < 1e-12);
+    }
+
+    /// A robot of one working wheel at (−0.26, 0) and two wheels blocked at the angles that make
+    /// their axles meet at (−1.97, −1.35) m (the first counterexample of issue 18).
+    fn two_blocked_one_free() -> RobotModel {
+        model(concat!(
+            "name = \"blocked\"\n",
+            "[[wheel]]\nid = 1\nkind = \"fixed\"\nx = -1.17\ny = -0.6754998149518622\nbeta = 0.17582235107256527\nradius = 0.05\n",
+            "[[wheel]]\nid = 2\nkind = \"steered\"\nx = -0.26\ny = 0.0\nradius = 0.05\n",
+            "[[wheel]]\nid = 3\nkind = \"fixed\"\nx = 0.65\ny = 0.22516660498395405\nbeta = 0.20716852990278178\nradius = 0.05\n",
+        ))
+    }
+
+    /// The one motion the two fixed wheels admit: rotation about their axles' intersection.
+    fn admitted(model: &RobotModel, size: f64) -> Twist {
+        let b = crate::motion::MotionSpaces::of(model, DEFAULT_TOLERANCE).b;
+        assert_eq!(b.dim(), 1);
+        Twist::from_vector(b.basis()[0] * size)
+    }
+
+    #[test]
+    fn a_slow_wheel_of_a_moving_robot_steers_instead_of_sliding() {
+        // Wheel speeds around 1e-4 m/s, the slowest working wheel below ε: it must still steer.
+        let model = two_blocked_one_free();
+        let xi = admitted(&model, 1.1e-4);
+        let ik = InverseKinematics::new(&model, IkConfig::targets_only());
+        let prev = ik.initial_state();
+        let mut next = prev.clone();
+        let r = ik.solve(&prev, xi, 0.01, &mut next).expect("solves");
+        let (vx, vy) = xi.point_velocity(-0.26, 0.0);
+        assert!(vx.hypot(vy) < IkConfig::default().epsilon, "the case needs a wheel slower than ε");
+        assert!(!r.standstill);
+        assert!(r.max_sliding <= 1e-18, "a command in B slides by {}", r.max_sliding);
+        assert!(next.wheels[1].omega != 0.0);
+    }
+
+    #[test]
+    fn a_robot_slower_than_epsilon_everywhere_stands_still() {
+        let model = two_blocked_one_free();
+        let xi = admitted(&model, 1e-6);
+        let ik = InverseKinematics::new(&model, IkConfig::targets_only());
+        let prev = ik.initial_state();
+        let mut next = prev.clone();
+        let r = ik.solve(&prev, xi, 0.01, &mut next).expect("solves");
+        assert!(r.standstill && r.speed_scale < IkConfig::default().epsilon);
+        assert_eq!(r.executed(xi), Twist::ZERO);
+        assert_eq!(r.max_sliding, 0.0);
+        for (w, s) in model.wheels.iter().zip(&next.wheels) {
+            assert_eq!(s.omega, 0.0, "wheel {} is driven at standstill", w.id);
+            assert_eq!(s.beta, w.rest_beta(), "wheel {} moved its steering at standstill", w.id);
+        }
+    }
+
+    #[test]
+    fn a_wheel_at_the_icr_holds_its_angle() {
+        // Rotation about wheel 2 of a two-wheel robot: wheel 2 holds, wheel 1 steers.
+        let text = "name = \"two\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.3\ny = 0.0\nradius = 0.05\n[[wheel]]\nid = 2\nkind = \"steered\"\nx = -0.3\ny = 0.0\nradius = 0.05\n";
+        let ik = InverseKinematics::new(&model(text), IkConfig::targets_only());
+        let prev = ik.initial_state();
+        let mut next = prev.clone();
+        let r = ik.solve(&prev, Twist::new(0.0, 0.3 * 0.5, 0.5), 0.01, &mut next).expect("solves");
+        assert!(!r.standstill);
+        assert_eq!(next.wheels[1].beta, prev.wheels[1].beta);
+        assert_eq!(next.wheels[1].omega, 0.0);
+        assert!(next.wheels[0].omega.abs() > 1.0);
+        assert!(r.max_sliding <= DEFAULT_TOLERANCE * r.speed_scale);
     }
 
     #[test]

@@ -2,6 +2,8 @@
 //! the lattice with random cell orientations against direct computation, delivery order, every
 //! validation error, and recomputation when contacts change.
 
+mod support;
+
 use mprd_common::geometry::agent::{simulate, CellAgent, CellMessage, GeometryError, RunError};
 #[allow(unused_imports)]
 use mprd_common::geometry::table::WheelParams;
@@ -57,7 +59,7 @@ fn shape(n: usize, seed: u64) -> (CellsFile, BTreeMap<u32, (Lattice, u8)>) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(support::proptest_cases(64))]
 
     /// Every cell's result equals the direct computation from the global shape.
     #[test]

@@ -53,7 +53,7 @@ fn close(a: Twist, b: Twist, tol: f64) -> bool {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(support::proptest_cases(256))]
 
     /// Every axle of an IK result points at the ICR.
     #[test]
@@ -63,7 +63,7 @@ proptest! {
         let prev = ik.initial_state();
         let mut next = prev.clone();
         let report = ik.solve(&prev, xi, 0.01, &mut next).expect("solves");
-        let xi = xi.scaled(report.scale);
+        let xi = report.executed(xi);
         for (w, s) in model.wheels.iter().zip(&next.wheels) {
             let (vx, vy) = xi.point_velocity(w.x, w.y);
             if vx.hypot(vy) < 1e-3 { continue; }
@@ -91,7 +91,7 @@ proptest! {
         let measured: Vec<WheelMeasurement> = next.wheels.iter().map(|s| WheelMeasurement { beta: s.beta, omega: s.omega }).collect();
         let est = forward(&model.wheels, &measured).expect("consistent");
         prop_assert_eq!(est.unobservable, 0);
-        prop_assert!(close(est.twist, xi.scaled(report.scale), 1e-6), "{:?} vs {:?}", est.twist, xi);
+        prop_assert!(close(est.twist, report.executed(xi), 1e-6), "{:?} vs {:?}", est.twist, xi);
         prop_assert!(est.residual_rms < 1e-6);
     }
 
@@ -118,7 +118,7 @@ proptest! {
         let measured: Vec<WheelMeasurement> = next.wheels.iter().map(|s| WheelMeasurement { beta: s.beta, omega: s.omega }).collect();
         let est = forward(&model.wheels, &measured).expect("consistent");
         if est.unobservable == 0 {
-            prop_assert!(close(est.twist, xi.scaled(report.scale), 1e-6), "{:?} vs {:?}", est.twist, xi);
+            prop_assert!(close(est.twist, report.executed(xi), 1e-6), "{:?} vs {:?}", est.twist, xi);
         }
     }
 
@@ -171,7 +171,7 @@ proptest! {
         for xi in path {
             let mut next = state.clone();
             let report = ik.solve(&state, xi, 0.01, &mut next).expect("solves");
-            let xi = xi.scaled(report.scale);
+            let xi = report.executed(xi);
             for (w, s) in model.wheels.iter().zip(&next.wheels) {
                 let (vx, vy) = xi.point_velocity(w.x, w.y);
                 if vx.hypot(vy) < 1e-3 { continue; }
@@ -282,7 +282,7 @@ fn drive_mode() -> impl Strategy<Value = mprd_common::path::DriveMode> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(support::proptest_cases(64))]
 
     /// Whatever B_m is (omnidirectional, car-like about any point in any direction, or any other
     /// subspace), every ξ_m the planned tracker issues lies in it, with or without odometry and

@@ -242,6 +242,9 @@ pub struct RobotCommandReport {
     pub flipped: bool,
     /// Desaturation factor (1 = none).
     pub scale: f64,
+    /// Whether the robot stands still: no contact point would move faster than the IK's
+    /// standstill speed ε, so every wheel holds its angle and none is driven.
+    pub standstill: bool,
     /// Per wheel.
     pub wheels: Vec<WheelCommandReport>,
 }
@@ -366,9 +369,9 @@ fn command_report(fleet: &Fleet, formation: &Formation, xi: Twist, settings: &An
             let ik = InverseKinematics::new(&robot.model, IkConfig { flip: false, ..IkConfig::targets_only() });
             let rest = ik.initial_state();
             let mut next = rest.clone();
-            let (flipped, scale) = match ik.solve(&rest, xi_i, 1.0, &mut next) {
-                Ok(r) => (r.flipped, r.scale),
-                Err(_) => (false, f64::NAN),
+            let (flipped, scale, standstill) = match ik.solve(&rest, xi_i, 1.0, &mut next) {
+                Ok(r) => (r.flipped, r.scale, r.standstill),
+                Err(_) => (false, f64::NAN, false),
             };
             let icr = match xi_i.icr(1e-9) {
                 Icr::Point { x, y } => Some([x, y]),
@@ -380,6 +383,7 @@ fn command_report(fleet: &Fleet, formation: &Formation, xi: Twist, settings: &An
                 icr,
                 flipped,
                 scale,
+                standstill,
                 wheels: next
                     .wheels
                     .iter()

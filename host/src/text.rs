@@ -124,7 +124,13 @@ pub fn fleet(r: &FleetReport) -> String {
                 robot.name,
                 v(robot.xi),
                 if robot.flipped { ", flipped" } else { "" },
-                if robot.scale < 1.0 { format!(", desaturated ×{:.3}", robot.scale) } else { String::new() }
+                if robot.standstill {
+                    ", standing still (every wheel slower than the IK's ε)".to_string()
+                } else if robot.scale < 1.0 {
+                    format!(", desaturated ×{:.3}", robot.scale)
+                } else {
+                    String::new()
+                }
             );
             let _ = writeln!(out, "    {:>5} {:>9} {:>11} {:>15}", "wheel", "β [°]", "ω [rad/s]", "drive angle [°]");
             for w in &robot.wheels {

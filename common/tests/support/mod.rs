@@ -36,3 +36,11 @@ pub fn spec_example() -> RobotModel {
     let s = 0.26 * (60f64.to_radians()).sin();
     robot("spec4", vec![wheel(2, 0.26, 0.0), wheel(3, -0.13, s), wheel(4, -0.13, -s)])
 }
+
+/// The proptest config with `default` cases, or as many as `PROPTEST_CASES` says (a long
+/// search for counterexamples: `PROPTEST_CASES=100000 cargo test -p mprd-common`). Proptest reads
+/// that variable only for its default config, not for an explicit `with_cases`.
+pub fn proptest_cases(default: u32) -> proptest::test_runner::Config {
+    let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(default);
+    proptest::test_runner::Config::with_cases(cases)
+}
