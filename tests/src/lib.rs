@@ -15,7 +15,12 @@ pub fn example(name: &str) -> PathBuf {
     workspace_root().join("deploy").join("examples").join(name)
 }
 
-/// Builds the workspace binaries once per test process, in the profile the tests run in.
+/// Builds the workspace binaries once per test process, in the profile the tests run in, and
+/// with the test targets selected too (`--tests`): the features cargo unifies are then those of
+/// `cargo test --workspace` itself (the drives' tests add tokio's `test-util`), so the binaries
+/// reuse every library the test build made instead of building Zenoh, tokio and mprd's crates
+/// a second time in another feature set (which took ~2 minutes of the first test that needs a
+/// binary on a fresh clone).
 fn build_binaries() -> Result<PathBuf, String> {
     static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     BUILT
@@ -28,7 +33,21 @@ fn build_binaries() -> Result<PathBuf, String> {
                 .ok_or_else(|| format!("unexpected test executable path {}", exe.display()))?
                 .to_path_buf();
             let mut cmd = Command::new(env!("CARGO"));
-            cmd.current_dir(workspace_root()).args(["build", "--quiet", "--workspace", "--bins"]);
+            cmd.current_dir(workspace_root()).args(["build", "--quiet", "--workspace", "--bins", "--tests"]);
+            // Not the variables cargo set for this test process: build scripts that track them
+            // (ring's reads CARGO_MANIFEST_DIR and CARGO_PKG_*) would see other values than in
+            // the `cargo test` that built the libraries, rerun, and rebuild everything above them
+            // (rustls, QUIC, Zenoh, mprd: ~2 minutes of every test run, both ways).
+            for (key, _) in std::env::vars_os() {
+                let key = key.to_string_lossy();
+                let per_crate = ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_CRATE_", "CARGO_BIN_", "CARGO_TARGET_TMPDIR"]
+                    .iter()
+                    .any(|p| key.starts_with(p))
+                    || key == "CARGO_PRIMARY_PACKAGE";
+                if per_crate {
+                    cmd.env_remove(key.as_ref());
+                }
+            }
             if profile_dir.file_name().is_some_and(|n| n == "release") {
                 cmd.arg("--release");
             }
