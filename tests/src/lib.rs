@@ -112,18 +112,17 @@ pub struct Node {
     child: std::process::Child,
     /// What was started, for messages.
     pub name: String,
+    /// Where its stdout and stderr go (none for [`Node::start_unread`]).
+    log: Option<PathBuf>,
 }
 
 impl Node {
     /// Starts workspace binary `name` with `args`, output to files under the temp dir.
     pub fn start(name: &str, args: &[&str]) -> Node {
+        static STARTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
         let path = binary(name);
-        let log = std::env::temp_dir().join(format!(
-            "mprd-test-{}-{}-{}.log",
-            name,
-            std::process::id(),
-            args.join("_").len()
-        ));
+        let n = STARTED.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let log = std::env::temp_dir().join(format!("mprd-test-{}-{}-{n}.log", name, std::process::id()));
         let out = std::fs::File::create(&log).ok();
         let mut cmd = Command::new(&path);
         cmd.args(args).stdin(std::process::Stdio::null());
@@ -133,8 +132,49 @@ impl Node {
             }
         }
         match cmd.spawn() {
-            Ok(child) => Node { child, name: name.to_string() },
+            Ok(child) => Node { child, name: name.to_string(), log: Some(log) },
             Err(e) => panic!("cannot start {}: {e}", path.display()),
+        }
+    }
+
+    /// What the process has written to its log so far (empty for [`Node::start_unread`]).
+    pub fn log_text(&self) -> String {
+        self.log
+            .as_ref()
+            .and_then(|p| std::fs::read(p).ok())
+            .map(|b| String::from_utf8_lossy(&b).into_owned())
+            .unwrap_or_default()
+    }
+
+    /// Waits up to `within` until the process listens on `port` (TCP or UDP, e.g. for QUIC),
+    /// failing with its log if it exits first or never does.
+    pub fn wait_listening(&mut self, port: u16, within: std::time::Duration) {
+        let deadline = std::time::Instant::now() + within;
+        while !self.listen_ports().contains(&port) {
+            assert!(self.running(), "{} exited before it listened on port {port}:\n{}", self.name, self.log_text());
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{} did not listen on port {port} within {within:?}:\n{}",
+                self.name,
+                self.log_text()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+
+    /// Waits up to `within` until the process's log contains `text`, failing with the log if it
+    /// exits first or never writes it.
+    pub fn wait_log(&mut self, text: &str, within: std::time::Duration) {
+        let deadline = std::time::Instant::now() + within;
+        while !self.log_text().contains(text) {
+            assert!(self.running(), "{} exited before it logged '{text}':\n{}", self.name, self.log_text());
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{} did not log '{text}' within {within:?}:\n{}",
+                self.name,
+                self.log_text()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
         }
     }
 
@@ -149,7 +189,7 @@ impl Node {
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped());
         match cmd.spawn() {
-            Ok(child) => Node { child, name: name.to_string() },
+            Ok(child) => Node { child, name: name.to_string(), log: None },
             Err(e) => panic!("cannot start {}: {e}", path.display()),
         }
     }
@@ -160,9 +200,23 @@ impl Node {
         let _ = self.child.wait();
     }
 
+    /// The TCP ports the process listens on and the UDP ports it has bound (read from Linux's
+    /// /proc: its socket descriptors against /proc/net/{tcp,tcp6,udp,udp6}).
+    pub fn listen_ports(&self) -> Vec<u16> {
+        let mut ports = self.tcp_listen_ports();
+        ports.extend(self.sockets_in(&["/proc/net/udp", "/proc/net/udp6"], None));
+        ports
+    }
+
     /// The TCP ports the process listens on (read from Linux's /proc: its socket descriptors
     /// against the listening sockets of /proc/net/tcp and tcp6).
     pub fn tcp_listen_ports(&self) -> Vec<u16> {
+        self.sockets_in(&["/proc/net/tcp", "/proc/net/tcp6"], Some("0A"))
+    }
+
+    /// The local ports of the process's sockets listed in the /proc/net `tables`, in socket state
+    /// `state` if given (0A: LISTEN).
+    fn sockets_in(&self, tables: &[&str], state: Option<&str>) -> Vec<u16> {
         let pid = self.child.id();
         let mut inodes = std::collections::HashSet::new();
         for entry in std::fs::read_dir(format!("/proc/{pid}/fd")).into_iter().flatten().flatten() {
@@ -174,11 +228,11 @@ impl Node {
             }
         }
         let mut ports = Vec::new();
-        for table in ["/proc/net/tcp", "/proc/net/tcp6"] {
+        for table in tables {
             for line in std::fs::read_to_string(table).unwrap_or_default().lines().skip(1) {
                 let f: Vec<&str> = line.split_whitespace().collect();
                 // local_address is field 1 (ADDR:PORT in hex), st field 3 (0A: LISTEN), inode 9.
-                if f.len() > 9 && f[3] == "0A" && inodes.contains(f[9]) {
+                if f.len() > 9 && state.is_none_or(|s| f[3] == s) && inodes.contains(f[9]) {
                     if let Some(port) = f[1].rsplit(':').next().and_then(|p| u16::from_str_radix(p, 16).ok()) {
                         ports.push(port);
                     }
@@ -333,9 +387,35 @@ impl Drop for LinkCut {
     }
 }
 
-/// A TCP port for a test's Zenoh listener, different per test process and `salt` (below 40).
+/// The ports tests hand out: below Linux's ephemeral range (`ip_local_port_range`, 32768–60999
+/// by default), so that the OS never gives one of them to an outgoing connection or to a
+/// listener on port 0 meanwhile.
+const TEST_PORTS: std::ops::Range<u16> = 20_000..32_000;
+
+/// A loopback port for a test's listener (Zenoh, a proxy): the same for the same `salt` within
+/// one test process, different for different salts, and free for TCP and UDP (QUIC) when it is
+/// first handed out. Each test process starts at its own place in [`TEST_PORTS`] and takes the
+/// next free port from there.
 pub fn port(salt: u16) -> u16 {
-    20_000 + ((std::process::id() % 1000) as u16) * 40 + salt % 40
+    static GIVEN: std::sync::Mutex<std::collections::BTreeMap<u16, u16>> =
+        std::sync::Mutex::new(std::collections::BTreeMap::new());
+    let mut given = GIVEN.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(&p) = given.get(&salt) {
+        return p;
+    }
+    let span = TEST_PORTS.end - TEST_PORTS.start;
+    let start = ((std::process::id() % 300) as u16) * 40 + salt % 40;
+    let free = |p: u16| {
+        std::net::TcpListener::bind(("127.0.0.1", p)).is_ok() && std::net::UdpSocket::bind(("127.0.0.1", p)).is_ok()
+    };
+    for i in 0..span {
+        let p = TEST_PORTS.start + (start + i) % span;
+        if !given.values().any(|&q| q == p) && free(p) {
+            given.insert(salt, p);
+            return p;
+        }
+    }
+    panic!("no free loopback port in {TEST_PORTS:?}")
 }
 
 /// How a [`Trio`] is started.
@@ -371,12 +451,12 @@ impl Trio {
         let extra: Vec<&str> = o.extra.iter().map(String::as_str).collect();
         let mut master_args = vec!["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0"];
         master_args.extend(&extra);
-        let master = if o.master_unread {
+        let mut master = if o.master_unread {
             Node::start_unread("mprd-master", &master_args, &[("RUST_LOG", "debug")])
         } else {
             Node::start("mprd-master", &master_args)
         };
-        std::thread::sleep(std::time::Duration::from_millis(500));
+        master.wait_listening(port(o.salt), std::time::Duration::from_secs(20));
         let slave = |robot: &str, connect: &str, offset: &str, drift: &str| {
             let mut args = vec!["--model", &robot2, "--robot", robot, "--fleet", "trio", "--connect", connect];
             args.extend(["--clock-offset-ms", offset, "--clock-drift-ppm", drift]);
@@ -387,7 +467,6 @@ impl Trio {
         let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&endpoint), "-500", "-100");
         let fleet = Trio { endpoint, nodes: vec![master, front, rear] };
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
-        std::thread::sleep(std::time::Duration::from_secs(2));
         loop {
             let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint, "--json"]);
             let settled = ok
@@ -454,4 +533,56 @@ pub fn python_with_zenoh() -> PathBuf {
         Ok(p) => p.clone(),
         Err(e) => panic!("{e}"),
     }
+}
+
+/// The text of a caught panic (an assertion's message).
+pub fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_else(|| "a panic without a message".to_string())
+}
+
+/// Runs one test drive with `drive(attempt)` (attempt 1, then 2) and judges it with `judge`, whose
+/// assertions panic on failure. The simulated drives run inside the node processes, so a machine
+/// that stops running a process stops its "hardware" too, which real drives never do: when a run
+/// fails and `stall(&run)` shows such a stall (two cycles or more), the failure and the stall are
+/// printed and the drive runs once more, and that run is judged just as fully. A run that fails
+/// without a stall shown fails at once, and a run that passes is never run again: a rerun can
+/// only follow a failure that a stall explains, and never hides why the first run failed.
+pub fn rerun_once_on_stall<R>(
+    what: &str,
+    mut drive: impl FnMut(u32) -> R,
+    stall: impl Fn(&R) -> Option<String>,
+    judge: impl Fn(&R),
+) -> R {
+    let first = drive(1);
+    let failure = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| judge(&first))) {
+        Ok(()) => return first,
+        Err(p) => p,
+    };
+    let Some(cause) = stall(&first) else { std::panic::resume_unwind(failure) };
+    eprintln!(
+        "RERUN {what}: run 1 failed while {cause}; running it once more. Run 1 failed with:\n{}",
+        panic_text(failure.as_ref())
+    );
+    drop(first);
+    let second = drive(2);
+    judge(&second);
+    eprintln!("RERUN {what}: run 2 passed");
+    second
+}
+
+/// The longest machine stall the nodes' `statuses` (as `mprd-host status --json` gives them)
+/// report, in words, if it reached `limit_us` µs (two cycles, say) for a robot not in
+/// `held_on_purpose` (robots a test holds itself): what a failure of the drive may be blamed on.
+pub fn stall_in_statuses(statuses: &[serde_json::Value], held_on_purpose: &[&str], limit_us: u64) -> Option<String> {
+    statuses
+        .iter()
+        .filter(|s| !held_on_purpose.iter().any(|r| s["robot"] == *r))
+        .filter_map(|s| Some((s["robot"].to_string(), s["stall_max_us"].as_u64()?)))
+        .filter(|&(_, us)| us >= limit_us)
+        .max_by_key(|&(_, us)| us)
+        .map(|(robot, us)| format!("the machine held robot {robot}'s process for {} ms", us / 1000))
 }

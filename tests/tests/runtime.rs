@@ -4,7 +4,7 @@
 //! recorded: a slave killed, frozen (SIGSTOP), cut off by a proxy, or stopped by SIGTERM; a peer
 //! that stops reading does not hold the master up; `stop` is answered while the nodes are busy.
 
-use mprd_tests::{example, host, port, Node, Trio, TrioOptions};
+use mprd_tests::{example, host, port, rerun_once_on_stall, run, stall_in_statuses, Node, Trio, TrioOptions};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -43,28 +43,72 @@ fn sequence_with_file(f: &Fleet, settings: &std::path::Path, steps: &[&str]) {
 }
 
 /// The simulated drives run inside the node processes: when the machine does not run a process
-/// for a while, its "hardware" stops too, which real drives never do. A drive during which a
-/// node's process was held for this long (two cycles of the 10 ms drives, one of the 20 ms teleop
-/// drive; normally 2–10 ms here) measured the machine, not mprd, and is run again.
+/// for a while, its "hardware" stops too, which real drives never do. A node's process held for
+/// this long (two cycles of the 10 ms drives, one of the 20 ms teleop drive; normally 2–10 ms
+/// here) measured the machine, not mprd: a drive that failed during such a stall runs once more
+/// ([`rerun_once_on_stall`]).
 const STALL_LIMIT_US: u64 = 20_000;
 
+/// The port salt of a test's second run: its own ports, never those the first run just left.
+const RERUN_SALT: u16 = 100;
+
+/// The statuses of the nodes that answer (stdout only: a robot that is gone is named on stderr),
+/// empty if the master does not answer.
+fn answering_statuses(f: &Fleet) -> Vec<Value> {
+    let out = run("mprd-host", &["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+    serde_json::from_slice(&out.stdout).unwrap_or_default()
+}
+
+/// The machine stall, if any, that a failure of this drive may be blamed on: a process of the
+/// robots not in `held_on_purpose` held for [`STALL_LIMIT_US`] or more, in words.
+fn stall_of(statuses: &[Value], held_on_purpose: &[&str]) -> Option<String> {
+    stall_in_statuses(statuses, held_on_purpose, STALL_LIMIT_US)
+}
+
+/// The machine stall of a fleet's drive as its nodes report it now (see [`stall_of`]).
+fn fleet_stall(f: &Fleet, held_on_purpose: &[&str]) -> Option<String> {
+    stall_of(&answering_statuses(f), held_on_purpose)
+}
+
 /// Starts a fleet (port `salt`), runs the sequence with `settings`, and `drive` to the end of
-/// the drive, which returns the final statuses; on a fresh fleet again while the machine held a
-/// node's process for [`STALL_LIMIT_US`] or more (three runs at most; the last is judged
-/// whatever happened).
-fn unstalled_drive(salt: u16, settings: &str, drive: impl Fn(&Fleet) -> Vec<Value>) -> (Fleet, Vec<Value>) {
-    let mut attempt = 0;
-    loop {
-        let f = start_fleet(salt + 10 * attempt);
-        sequence_with(&f, settings, &["settings", "init", "reference", "align", "start"]);
-        let statuses = drive(&f);
-        let held = statuses.iter().filter_map(|s| s["stall_max_us"].as_u64()).max().unwrap_or(0);
-        if held < STALL_LIMIT_US || attempt == 2 {
-            return (f, statuses);
-        }
-        eprintln!("the machine held a node's process for {} ms (run {}): running it again", held / 1000, attempt + 1);
-        attempt += 1;
-    }
+/// the drive, which returns the final statuses; `judge` asserts what the drive must meet. A run
+/// that fails while the machine held a node's process for [`STALL_LIMIT_US`] or more runs once
+/// more on a fresh fleet, and that run is judged as fully.
+fn judged_drive(
+    salt: u16,
+    settings: &str,
+    drive: impl Fn(&Fleet) -> Vec<Value>,
+    judge: impl Fn(&Fleet, &[Value]),
+) -> (Fleet, Vec<Value>) {
+    rerun_once_on_stall(
+        &format!("the drive of {settings}"),
+        |attempt| {
+            let f = start_fleet(salt + RERUN_SALT * (attempt as u16 - 1));
+            sequence_with(&f, settings, &["settings", "init", "reference", "align", "start"]);
+            let statuses = drive(&f);
+            (f, statuses)
+        },
+        |(_, statuses)| stall_of(statuses, &[]),
+        |(f, statuses)| judge(f, statuses),
+    )
+}
+
+/// Runs `flow` (which starts its own fleet from the port salt it is given and returns it) and
+/// judges it with `judge`; once more if it failed while the machine held the process of a robot
+/// not in `held_on_purpose` for [`STALL_LIMIT_US`] or more.
+fn judged_flow(
+    what: &str,
+    salt: u16,
+    held_on_purpose: &[&str],
+    flow: impl Fn(u16) -> Fleet,
+    judge: impl Fn(&Fleet),
+) -> Fleet {
+    rerun_once_on_stall(
+        what,
+        |attempt| flow(salt + RERUN_SALT * (attempt as u16 - 1)),
+        |f| fleet_stall(f, held_on_purpose),
+        judge,
+    )
 }
 
 /// Waits until every robot has stopped (the drive and its run-out ended) and returns the statuses.
@@ -96,13 +140,16 @@ fn drive_data(f: &Fleet, name: &str) -> Value {
 fn master_and_two_slaves_drive_in_step() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     // The drive: 250 cycles after 30 align cycles, then the run-out.
-    let (f, statuses) = unstalled_drive(1, "drive-short.toml", |f| until_stopped(f, Duration::from_millis(3500)));
+    judged_drive(1, "drive-short.toml", |f| until_stopped(f, Duration::from_millis(3500)), judge_drive_in_step);
+}
+
+fn judge_drive_in_step(f: &Fleet, statuses: &[Value]) {
     assert_eq!(statuses.len(), 3);
-    for s in &statuses {
+    for s in statuses {
         let figures = ["late", "missing", "stall_max_us", "cycle_late_max_us"].map(|k| format!("{k} {}", s[k]));
         eprintln!("{}: {}", s["robot"], figures.join(", "));
     }
-    for s in &statuses {
+    for s in statuses {
         assert_eq!(s["late"], 0, "late commands at {}: {s}", s["robot"]);
         assert!(s["cycle_blocked_max_us"].as_u64().unwrap_or(u64::MAX) <= 2000, "{s}");
         assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{s}");
@@ -115,7 +162,7 @@ fn master_and_two_slaves_drive_in_step() {
     let skew =
         begins.iter().copied().fold(f64::NEG_INFINITY, f64::max) - begins.iter().copied().fold(f64::INFINITY, f64::min);
     eprintln!("start skew in true time: {skew:.0} µs");
-    for s in &statuses {
+    for s in statuses {
         eprintln!(
             "  {} began {} offset {} ± {}",
             s["robot"], s["began_true_us"], s["clock_offset_us"], s["clock_uncertainty_us"]
@@ -124,7 +171,7 @@ fn master_and_two_slaves_drive_in_step() {
     assert!(skew <= 1000.0, "start skew {skew} µs");
 
     // The recorded data has every cycle, in order, with the robots' states.
-    let data = drive_data(&f, "data");
+    let data = drive_data(f, "data");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master_cycles = statuses[0]["cycles"].as_u64().unwrap_or(0) as usize;
     assert_eq!(cycles.len(), master_cycles, "one record per cycle");
@@ -153,16 +200,21 @@ fn master_and_two_slaves_drive_in_step() {
 #[test]
 fn a_slave_that_dies_stops_the_formation() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let mut f = start_fleet(3);
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    // Kill the slave once the formation rolls (after the align sequence's pre-steering).
-    until_driving(&f);
-    f.nodes[2].kill();
-    until_master_stopped(&f, Duration::from_secs(20));
-    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint]);
-    assert!(ok, "{text}");
-    // Whichever the master noticed first: the token gone, or the states missing.
-    assert!(text.contains("robot 'rear'") && text.contains("stopping the formation"), "{text}");
+    let flow = |salt| {
+        let mut f = start_fleet(salt);
+        sequence(&f, &["settings", "init", "reference", "align", "start"]);
+        // Kill the slave once the formation rolls (after the align sequence's pre-steering).
+        until_driving(&f);
+        f.nodes[2].kill();
+        until_master_stopped(&f, Duration::from_secs(20));
+        f
+    };
+    let mut f = judged_flow("a slave that dies", 3, &["rear"], flow, |f| {
+        let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint]);
+        assert!(ok, "{text}");
+        // Whichever the master noticed first: the token gone, or the states missing.
+        assert!(text.contains("robot 'rear'") && text.contains("stopping the formation"), "{text}");
+    });
     assert!(f.nodes[0].running(), "the master keeps running");
 }
 
@@ -170,9 +222,12 @@ fn a_slave_that_dies_stops_the_formation() {
 fn the_formation_tracks_a_planned_path() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     // s-curve.toml: 2.05 m at 0.3 m/s with 0.3 m/s² ramps ≈ 7.8 s.
-    let (f, s) = unstalled_drive(5, "drive-path.toml", |f| until_stopped(f, Duration::from_secs(9)));
+    judged_drive(5, "drive-path.toml", |f| until_stopped(f, Duration::from_secs(9)), judge_tracked_path);
+}
+
+fn judge_tracked_path(f: &Fleet, s: &[Value]) {
     assert!(s.iter().all(|r| r["late"] == 0), "{s:?}");
-    let data = drive_data(&f, "path");
+    let data = drive_data(f, "path");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let end = &cycles[cycles.len() - 1]["pose"];
     let (x, y, theta) =
@@ -196,14 +251,18 @@ fn the_formation_tracks_a_planned_path() {
 #[test]
 fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let (f, s) = unstalled_drive(7, "teleop.toml", |f| {
+    let drive = |f: &Fleet| {
         let script = example("teleop-script.txt").display().to_string();
         let (ok, text) = host(&["teleop", "--fleet", "trio", "--connect", &f.endpoint, "--script", &script]);
         assert!(ok, "teleop failed:\n{text}");
         status(&f.endpoint)
-    });
+    };
+    judged_drive(7, "teleop.toml", drive, judge_teleop);
+}
+
+fn judge_teleop(f: &Fleet, s: &[Value]) {
     assert!(s.iter().all(|r| r["state"] == "stopped" && r["late"] == 0), "{s:?}");
-    let data = drive_data(&f, "teleop");
+    let data = drive_data(f, "teleop");
     let drive: Vec<&Value> =
         data["cycles"].as_array().map(|c| c.iter().filter(|r| r["align"] == false).collect()).unwrap_or_default();
     let xi = |r: &Value, i: usize| r["xi_m"][i].as_f64().unwrap_or(f64::NAN);
@@ -282,7 +341,6 @@ fn events_of(f: &Fleet, name: &str) -> String {
 #[test]
 fn a_briefly_held_slave_reports_the_stall_and_catches_up() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let f = start_fleet(9);
     // With the formation stop for lost motion off and the longest state timeout (32 cycles),
     // a slave held for 20 cycles catches up and the drive ends.
     let dir = std::env::temp_dir().join(format!("mprd-runtime-held-{}", std::process::id()));
@@ -291,10 +349,19 @@ fn a_briefly_held_slave_reports_the_stall_and_catches_up() {
         "drive-short-tolerant.toml",
         &[("max_rows_behind = 5", "max_rows_behind = 0"), ("state_timeout_cycles = 3", "state_timeout_cycles = 32")],
     );
-    sequence_with_file(&f, &tolerant, &["settings", "init", "reference", "align", "start"]);
-    // Twenty cycles of 10 ms: longer than the drives' table lead and the master's lookahead.
-    hold_while_driving(&f, 2, Duration::from_millis(200));
-    let statuses = until_stopped(&f, Duration::from_secs(1));
+    let flow = |salt| {
+        let f = start_fleet(salt);
+        sequence_with_file(&f, &tolerant, &["settings", "init", "reference", "align", "start"]);
+        // Twenty cycles of 10 ms: longer than the drives' table lead and the master's lookahead.
+        hold_while_driving(&f, 2, Duration::from_millis(200));
+        f
+    };
+    judged_flow("a briefly held slave", 9, &["rear"], flow, judge_held_slave);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn judge_held_slave(f: &Fleet) {
+    let statuses = until_stopped(f, Duration::from_secs(1));
     let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("no rear: {statuses:?}"));
     eprintln!("the held slave: {rear}");
     let n = |key: &str| rear[key].as_u64().unwrap_or_else(|| panic!("no number '{key}': {rear}"));
@@ -313,7 +380,7 @@ fn a_briefly_held_slave_reports_the_stall_and_catches_up() {
     // not on: the driver found the table's lap again.
     assert!(n("pt_underruns") <= 4 * 30 && n("rows_behind") <= 30, "{rear}");
     // The drive ran to its end, and every cycle is recorded, in order.
-    let data = drive_data(&f, "held");
+    let data = drive_data(f, "held");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
     let full = master["cycles"].as_u64().unwrap_or(0);
@@ -322,7 +389,6 @@ fn a_briefly_held_slave_reports_the_stall_and_catches_up() {
     assert!(cycles.iter().enumerate().all(|(i, c)| c["k"].as_u64() == Some(i as u64)));
     assert!(cycles.last().is_some_and(|c| c["xi_m"] == serde_json::json!([0.0, 0.0, 0.0])), "the drive ends standing");
     assert!(!data["events"].to_string().contains("stopping"), "{}", data["events"]);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The cycles named in the master's "sent no state for N cycles" event.
@@ -336,13 +402,21 @@ fn silent_cycles(events: &str, robot: &str) -> u64 {
 #[test]
 fn a_frozen_slave_stops_the_formation_within_the_state_timeout() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let f = start_fleet(11);
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    // Frozen for 2 s (SIGSTOP): far longer than the liveliness lease would need to notice…
-    let held = Instant::now();
-    hold_while_driving(&f, 2, Duration::from_millis(2000));
-    let statuses = until_stopped(&f, Duration::from_millis(200));
-    let events = events_of(&f, "frozen");
+    let flow = |salt| {
+        let f = start_fleet(salt);
+        sequence(&f, &["settings", "init", "reference", "align", "start"]);
+        // Frozen for 2 s (SIGSTOP): far longer than the liveliness lease would need to notice…
+        let held = Instant::now();
+        hold_while_driving(&f, 2, Duration::from_millis(2000));
+        assert!(held.elapsed() < Duration::from_secs(20));
+        f
+    };
+    judged_flow("a frozen slave", 11, &["rear"], flow, judge_frozen_slave);
+}
+
+fn judge_frozen_slave(f: &Fleet) {
+    let statuses = until_stopped(f, Duration::from_millis(200));
+    let events = events_of(f, "frozen");
     eprintln!("events: {events}");
     // …but the master stopped the formation after state_timeout_cycles = 3 silent cycles.
     assert!(events.contains("stopping the formation"), "{events}");
@@ -353,26 +427,35 @@ fn a_frozen_slave_stops_the_formation_within_the_state_timeout() {
     // The frozen slave, once it runs again, has no ξ_m and stops its own wheels too.
     let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("{statuses:?}"));
     assert_eq!(rear["state"], "stopped", "{rear}");
-    assert!(held.elapsed() < Duration::from_secs(20));
 }
 
 #[test]
 fn a_cut_link_stops_the_slave_and_the_formation() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    // The rear slave reaches the master through a proxy that can cut the link.
-    let endpoint_port = port(13);
-    let proxy = mprd_tests::LinkCut::new(port(14), &format!("127.0.0.1:{endpoint_port}"));
-    let f = start_fleet_with(13, &format!("tcp/127.0.0.1:{}", proxy.port));
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    until_driving(&f);
-    proxy.set_cut(true);
-    std::thread::sleep(Duration::from_secs(3));
-    // While cut, the master has stopped the formation; the slave stopped its wheels itself.
-    let (_, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
-    assert!(text.contains("stopped"), "{text}");
-    proxy.set_cut(false);
-    let statuses = until_stopped(&f, Duration::from_millis(500));
-    let events = events_of(&f, "cut");
+    let flow = |salt| {
+        // The rear slave reaches the master through a proxy that can cut the link.
+        let endpoint_port = port(salt);
+        let proxy = mprd_tests::LinkCut::new(port(salt + 1), &format!("127.0.0.1:{endpoint_port}"));
+        let f = start_fleet_with(salt, &format!("tcp/127.0.0.1:{}", proxy.port));
+        sequence(&f, &["settings", "init", "reference", "align", "start"]);
+        until_driving(&f);
+        proxy.set_cut(true);
+        // While cut, the master stops the formation; the slave stops its wheels itself.
+        until_master_stopped(&f, Duration::from_secs(20));
+        proxy.set_cut(false);
+        (f, proxy)
+    };
+    rerun_once_on_stall(
+        "a cut link",
+        |attempt| flow(13 + RERUN_SALT * (attempt as u16 - 1)),
+        |(f, _)| fleet_stall(f, &[]),
+        |(f, _)| judge_cut_link(f),
+    );
+}
+
+fn judge_cut_link(f: &Fleet) {
+    let statuses = until_stopped(f, Duration::from_millis(500));
+    let events = events_of(f, "cut");
     eprintln!("events: {events}");
     let silent = silent_cycles(&events, "rear");
     assert!((4..=8).contains(&silent), "stopped after {silent} silent cycles");
@@ -384,24 +467,30 @@ fn a_cut_link_stops_the_slave_and_the_formation() {
 #[test]
 fn a_subscriber_that_stops_reading_does_not_hold_the_master() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let (f, statuses) = unstalled_drive(15, "drive-path.toml", |f| {
+    let drive = |f: &Fleet| {
         // A peer that subscribes to everything and then stops reading (frozen) for the drive.
-        let reader = Node::start("mprd-host", &["echo", "mprd/trio/**", "--fleet", "trio", "--connect", &f.endpoint]);
-        std::thread::sleep(Duration::from_millis(500));
+        let mut reader =
+            Node::start("mprd-host", &["echo", "mprd/trio/**", "--fleet", "trio", "--connect", &f.endpoint]);
+        // Frozen once it receives: its subscription reaches the nodes.
+        reader.wait_log("mprd/trio/", Duration::from_secs(20));
         reader.freeze();
         let s = until_stopped(f, Duration::from_secs(9));
         reader.resume();
         s
-    });
-    for s in &statuses {
+    };
+    judged_drive(15, "drive-path.toml", drive, judge_unread_subscriber);
+}
+
+fn judge_unread_subscriber(f: &Fleet, statuses: &[Value]) {
+    for s in statuses {
         eprintln!("{}: cycle late {} µs, blocked {} µs", s["robot"], s["cycle_late_max_us"], s["cycle_blocked_max_us"]);
     }
-    for s in &statuses {
+    for s in statuses {
         assert_eq!(s["missing"], 0, "{s}");
         assert_eq!(s["late"], 0, "{s}");
         assert!(s["cycle_blocked_max_us"].as_u64().unwrap_or(u64::MAX) <= 2000, "{s}");
     }
-    let events = events_of(&f, "reader");
+    let events = events_of(f, "reader");
     assert!(!events.contains("stopping"), "{events}");
 }
 
@@ -410,30 +499,40 @@ fn a_master_whose_log_nobody_reads_drives_on() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     // At debug level Zenoh alone logs far more than a pipe holds: every thread that logs would
     // block on the full pipe if logging wrote in place, the cycle thread among them.
-    let f = Trio::start(&TrioOptions { salt: 23, master_unread: true, ..TrioOptions::default() });
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    let statuses = until_stopped(&f, Duration::from_millis(3500));
-    for s in &statuses {
-        assert_eq!(s["missing"], 0, "{s}");
-        assert_eq!(s["late"], 0, "{s}");
-        assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{s}");
-    }
-    let events = events_of(&f, "unread-log");
-    assert!(!events.contains("stopping"), "{events}");
+    let flow = |salt| {
+        let f = Trio::start(&TrioOptions { salt, master_unread: true, ..TrioOptions::default() });
+        sequence(&f, &["settings", "init", "reference", "align", "start"]);
+        f
+    };
+    judged_flow("a master whose log nobody reads", 23, &[], flow, |f| {
+        let statuses = until_stopped(f, Duration::from_millis(3500));
+        for s in &statuses {
+            assert_eq!(s["missing"], 0, "{s}");
+            assert_eq!(s["late"], 0, "{s}");
+            assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{s}");
+        }
+        let events = events_of(f, "unread-log");
+        assert!(!events.contains("stopping"), "{events}");
+    });
 }
 
 #[test]
 fn a_slave_that_stops_on_its_own_stops_the_formation_and_sigterm_stops_its_drives() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let mut f = start_fleet(17);
-    sequence(&f, &["settings", "init", "reference", "align", "start"]);
-    until_driving(&f);
-    // What `systemctl stop` does: the slave stops its drives and exits cleanly.
-    let exit = f.nodes[1].terminate(Duration::from_secs(10));
-    assert!(exit.is_some_and(|e| e.success()), "the slave did not exit cleanly on SIGTERM: {exit:?}");
-    until_master_stopped(&f, Duration::from_secs(10));
-    let events = events_of(&f, "sigterm");
-    assert!(events.contains("robot 'front'") && events.contains("stopping the formation"), "{events}");
+    let flow = |salt| {
+        let mut f = start_fleet(salt);
+        sequence(&f, &["settings", "init", "reference", "align", "start"]);
+        until_driving(&f);
+        // What `systemctl stop` does: the slave stops its drives and exits cleanly.
+        let exit = f.nodes[1].terminate(Duration::from_secs(10));
+        assert!(exit.is_some_and(|e| e.success()), "the slave did not exit cleanly on SIGTERM: {exit:?}");
+        until_master_stopped(&f, Duration::from_secs(10));
+        f
+    };
+    judged_flow("a slave stopped by SIGTERM", 17, &["front"], flow, |f| {
+        let events = events_of(f, "sigterm");
+        assert!(events.contains("robot 'front'") && events.contains("stopping the formation"), "{events}");
+    });
 }
 
 #[test]

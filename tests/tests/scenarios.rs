@@ -8,13 +8,14 @@
 //!
 //! The simulated drives run inside the node processes: when the machine does not run a process
 //! for a while, its "hardware" stops too, which real drives never do. Every node watches for that
-//! (`mprd_node::stall`), and a drive during which a process was held for two cycles or more is
-//! run again (three runs at most; the last is judged whatever happened): such a run measured the
-//! machine, not mprd. Here processes are held for 2–10 ms normally.
+//! (`mprd_node::stall`): a drive that fails while a process was held for two cycles or more is
+//! run once more, the first failure and the stall printed, and the second run is judged as fully
+//! (`mprd_tests::rerun_once_on_stall`). A drive that passes, or fails without such a stall, is
+//! never run again. Here processes are held for 2–10 ms normally.
 
-use mprd_tests::{binary, run, workspace_root};
+use mprd_tests::{binary, rerun_once_on_stall, run, workspace_root};
 use serde_json::Value;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 /// Formations stay within about 1 mm here; a stall of this shared machine (a process or the
@@ -35,46 +36,60 @@ fn scenario(name: &str) -> PathBuf {
     workspace_root().join("deploy").join("scenarios").join("ci").join(name)
 }
 
-/// Launches `name` (with `tracking`, if given) and returns summary.json and the output directory;
-/// again if the machine held a node's process for two cycles or more (whether or not the launch
-/// succeeded: a held robot may have made the master stop the formation).
-fn launch(name: &str, tracking: Option<&str>) -> (Value, PathBuf) {
-    let (summary, out, _) = launch_expecting(name, tracking, true);
+/// Launches `name` (with `tracking`, if given), which must succeed, and judges its summary.json
+/// and output directory with `judge`; returns them.
+fn launch(name: &str, tracking: Option<&str>, judge: impl Fn(&Value, &Path)) -> (Value, PathBuf) {
+    let (summary, out, _) = launch_expecting(name, tracking, true, |s, out, _| judge(s, out));
     (summary, out)
 }
 
-/// As [`launch`], for a launch that must succeed (`succeeds`) or fail after writing its report;
-/// also returns its output.
-fn launch_expecting(name: &str, tracking: Option<&str>, succeeds: bool) -> (Value, PathBuf, String) {
-    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let mut attempt = 1;
-    loop {
-        let (ok, text, summary, out) = launch_once(name, tracking);
-        let held = summary.as_ref().map_or(0.0, |s| f(s, "process_stall_max_ms"));
-        let limit = summary.as_ref().map_or(f64::INFINITY, |s| 2.0 * f(s, "cycle_ms"));
-        // A cycle loop late by more than 2 ms while the machine held one of its CPUs even longer:
-        // the stall watch saw the machine, whose holds the blocked figure cannot always tell
-        // apart (which cycle a held vCPU delayed). Blocked without such a stall fails at once.
-        let blocked = summary.as_ref().map_or(0.0, |s| f(s, "cycle_blocked_max_ms"));
-        let machine_blocked = blocked > 2.0 && held >= blocked;
-        if (held >= limit || machine_blocked) && attempt < 3 {
-            eprintln!("{name}: the machine held a node's process for {held:.0} ms (run {attempt}): running it again");
-            attempt += 1;
-            continue;
-        }
-        assert_eq!(ok, succeeds, "launch {name}:\n{text}");
-        let summary = summary.unwrap_or_else(|| panic!("launch {name} wrote no summary.json:\n{text}"));
-        return (summary, out, text);
+/// The machine stall a failed launch may be blamed on, in words: a node's process held for two
+/// cycles or more, or a cycle loop late by more than 2 ms while the machine held one of its CPUs
+/// even longer (the stall watch saw the machine, whose holds the blocked figure cannot always
+/// tell apart: which cycle a held vCPU delayed). `None` without a summary or such a stall.
+fn stall_in(summary: Option<&Value>) -> Option<String> {
+    let s = summary?;
+    let (held, cycle, blocked) = (f(s, "process_stall_max_ms"), f(s, "cycle_ms"), f(s, "cycle_blocked_max_ms"));
+    if held >= 2.0 * cycle {
+        Some(format!("the machine held a node's process for {held:.0} ms ({:.1} cycles)", held / cycle))
+    } else if blocked > 2.0 && held >= blocked {
+        Some(format!("a cycle loop was held {blocked:.1} ms while the machine held a CPU for {held:.0} ms"))
+    } else {
+        None
     }
 }
 
-/// One launch of `name`: whether it succeeded, its output, summary.json if it wrote one, and the
-/// output directory.
-fn launch_once(name: &str, tracking: Option<&str>) -> (bool, String, Option<Value>, PathBuf) {
+/// As [`launch`], for a launch that must succeed (`succeeds`) or fail after writing its report;
+/// `judge` also gets its output, which is returned too. A launch that fails (its exit or
+/// `judge`) while [`stall_in`] shows a stall runs once more and is judged as fully.
+fn launch_expecting(
+    name: &str,
+    tracking: Option<&str>,
+    succeeds: bool,
+    judge: impl Fn(&Value, &Path, &str),
+) -> (Value, PathBuf, String) {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let (_, text, summary, out) = rerun_once_on_stall(
+        &format!("launch {name}"),
+        |attempt| launch_once(name, tracking, attempt),
+        |(_, _, summary, _)| stall_in(summary.as_ref()),
+        |(ok, text, summary, out)| {
+            assert_eq!(*ok, succeeds, "launch {name}:\n{text}");
+            let summary = summary.as_ref().unwrap_or_else(|| panic!("launch {name} wrote no summary.json:\n{text}"));
+            judge(summary, out, text);
+        },
+    );
+    let summary = summary.unwrap_or_default();
+    (summary, out, text)
+}
+
+/// Launch `attempt` of `name`: whether it succeeded, its output, summary.json if it wrote one,
+/// and the output directory (one per attempt, so that a rerun keeps the first run's files).
+fn launch_once(name: &str, tracking: Option<&str>, attempt: u32) -> (bool, String, Option<Value>, PathBuf) {
     // The node binaries must exist next to mprd-host.
     let _ = binary("mprd-master");
     let out = std::env::temp_dir().join(format!(
-        "mprd-scenario-{}-{}-{}",
+        "mprd-scenario-{}-{}-{}-run{attempt}",
         name,
         tracking.unwrap_or("default"),
         std::process::id()
@@ -209,42 +224,46 @@ fn check_common(
 
 #[test]
 fn drive1_five_wheels_fixed_theta() {
-    let (s, out) = launch("drive1-five-wheels.toml", None);
-    check_common(&s, &out, 5, &["robot5"], HOLONOMIC_CYCLES);
-    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
-    assert!(f(&s, "heading_rms_rad") < 0.01, "{s}");
-    assert_eq!(f(&s, "formation_max_m"), 0.0, "one robot is its own formation");
+    launch("drive1-five-wheels.toml", None, |s, out| {
+        check_common(s, out, 5, &["robot5"], HOLONOMIC_CYCLES);
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
+        assert!(f(s, "heading_rms_rad") < 0.01, "{s}");
+        assert_eq!(f(s, "formation_max_m"), 0.0, "one robot is its own formation");
+    });
 }
 
 #[test]
 fn drive2_pair_fixed_theta_keeps_the_formation() {
-    let (s, out) = launch("drive2-pair.toml", None);
-    check_common(&s, &out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
-    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
-    assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
-    assert!(f(&s, "clock_offset_error_max_us") < 3000.0, "{s}");
+    launch("drive2-pair.toml", None, |s, out| {
+        check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
+        assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
+        assert!(f(s, "clock_offset_error_max_us") < 3000.0, "{s}");
+    });
 }
 
 #[test]
 fn drive3_distributed_eye_catcher_beats_the_predecessor() {
-    let (s, out) = launch("drive3-distributed.toml", None);
-    check_common(&s, &out, 2, &["left", "right"], HOLONOMIC_CYCLES);
-    // The formation stood at θ = 0; align turned it to face p_eye from the start point.
-    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
-    let theta = first_drive_rows(&csv)[0]["theta_rad"];
-    assert!((theta - (-0.5f64).atan2(1.0)).abs() < 0.01, "started at θ = {theta} rad");
-    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
-    assert!(f(&s, "heading_rms_rad") < 0.02, "{s}");
-    assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+    let (s, _) = launch("drive3-distributed.toml", None, |s, out| {
+        check_common(s, out, 2, &["left", "right"], HOLONOMIC_CYCLES);
+        // The formation stood at θ = 0; align turned it to face p_eye from the start point.
+        let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
+        let theta = first_drive_rows(&csv)[0]["theta_rad"];
+        assert!((theta - (-0.5f64).atan2(1.0)).abs() < 0.01, "started at θ = {theta} rad");
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
+        assert!(f(s, "heading_rms_rad") < 0.02, "{s}");
+        assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+    });
     // The same drive with the predecessor's law (θ from the lagging odometry, open loop).
-    let (old, _) = launch("drive3-distributed.toml", Some("predecessor"));
-    assert_eq!(old["tracking"], "predecessor");
-    assert!(
-        f(&s, "tracking_rms_m") < 0.5 * f(&old, "tracking_rms_m"),
-        "mprd {} m vs predecessor {} m",
-        f(&s, "tracking_rms_m"),
-        f(&old, "tracking_rms_m")
-    );
+    launch("drive3-distributed.toml", Some("predecessor"), |old, _| {
+        assert_eq!(old["tracking"], "predecessor");
+        assert!(
+            f(&s, "tracking_rms_m") < 0.5 * f(old, "tracking_rms_m"),
+            "mprd {} m vs predecessor {} m",
+            f(&s, "tracking_rms_m"),
+            f(old, "tracking_rms_m")
+        );
+    });
 }
 
 #[test]
@@ -267,21 +286,22 @@ fn a_bad_scenario_is_refused_with_its_file_and_line() {
 /// brought there without a following error.
 #[test]
 fn a_car_like_formation_drives_tangent_inside_its_b_m() {
-    let (s, out) = launch("car-tangent.toml", None);
-    // The S-bend of the short path turns the front wheels from +46° to −46°: the steering
-    // limits slow the formation there (328 cycles here).
-    check_common(&s, &out, 4, &["front-left", "front-right", "rear-left", "rear-right"], 300..=360);
-    assert_eq!(s["tracking_law"], "nonholonomic", "{s}");
-    assert!(f(&s, "tracking_rms_m") < 0.003 && f(&s, "tracking_max_m") < 0.008, "{s}");
-    assert!(f(&s, "heading_max_rad") < 1f64.to_radians(), "{s}");
-    assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
-    assert!(f(&s, "steer_error_max_rad") < 3f64.to_radians(), "{s}");
-    // Every executed ξ_m (drive.csv columns 4–6) lies in B_m: no ẏ at p0,m.
-    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
-    for line in csv.lines().skip(1) {
-        let c: Vec<f64> = line.split(',').skip(3).take(3).map(|v| v.parse().unwrap_or(f64::NAN)).collect();
-        assert!(c[1].abs() < 1e-9, "ξ_m {c:?} is not in B_m: {line}");
-    }
+    launch("car-tangent.toml", None, |s, out| {
+        // The S-bend of the short path turns the front wheels from +46° to −46°: the steering
+        // limits slow the formation there (328 cycles here).
+        check_common(s, out, 4, &["front-left", "front-right", "rear-left", "rear-right"], 300..=360);
+        assert_eq!(s["tracking_law"], "nonholonomic", "{s}");
+        assert!(f(s, "tracking_rms_m") < 0.003 && f(s, "tracking_max_m") < 0.008, "{s}");
+        assert!(f(s, "heading_max_rad") < 1f64.to_radians(), "{s}");
+        assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+        assert!(f(s, "steer_error_max_rad") < 3f64.to_radians(), "{s}");
+        // Every executed ξ_m (drive.csv columns 4–6) lies in B_m: no ẏ at p0,m.
+        let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
+        for line in csv.lines().skip(1) {
+            let c: Vec<f64> = line.split(',').skip(3).take(3).map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+            assert!(c[1].abs() < 1e-9, "ξ_m {c:?} is not in B_m: {line}");
+        }
+    });
 }
 
 /// Test drive 1's robot loses wheel 3 to `free` (both amplifiers off) 2 s into the drive: it
@@ -289,31 +309,32 @@ fn a_car_like_formation_drives_tangent_inside_its_b_m() {
 /// on to its end, the IK no longer driving or steering that wheel.
 #[test]
 fn a_robot_that_loses_a_wheel_drives_on() {
-    let (s, out) = launch("fault-free-wheel.toml", None);
-    let events = s["fault_events"].as_array().cloned().unwrap_or_default();
-    assert_eq!(events.len(), 1, "{s}");
-    let e = &events[0];
-    assert_eq!(
-        (e["robot"].as_str(), e["wheel"].as_u64(), e["mode"].as_str()),
-        (Some("robot5"), Some(3), Some("free")),
-        "{e}"
-    );
-    assert_eq!((e["dim_b_before"].as_u64(), e["dim_b_after"].as_u64()), (Some(3), Some(3)), "{e}");
-    assert_eq!(e["decision"], "continue", "{e}");
-    assert!(e["reaction_cycles"].as_u64().is_some_and(|n| n <= 2), "{e}");
-    assert!(s["stop_reason"].is_null(), "{s}");
-    assert_eq!(s["late_commands"], 0, "{s}");
-    assert_eq!(s["missing_commands"], 0, "{s}");
-    assert_eq!(s["pt_underruns"], 0, "the faulted axes' stopped tables are not underruns: {s}");
-    assert!(HOLONOMIC_CYCLES.contains(&s["cycles"].as_u64().unwrap_or(0)), "{s}");
-    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "end_error_m") < 0.01, "{s}");
-    // After the fault, wheel 3 is neither driven nor steered.
-    let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
-    let rows = csv_rows(&csv);
-    let late: Vec<_> = rows.iter().filter(|r| r["wheel"] == 3.0 && r["t_s"] > 2.5).collect();
-    assert!(late.len() > 100);
-    assert!(late.iter().all(|r| r["omega_set_radps"] == 0.0), "wheel 3 still driven");
-    assert!(late.windows(2).all(|w| w[0]["beta_set_rad"] == w[1]["beta_set_rad"]), "wheel 3 still steered");
+    launch("fault-free-wheel.toml", None, |s, out| {
+        let events = s["fault_events"].as_array().cloned().unwrap_or_default();
+        assert_eq!(events.len(), 1, "{s}");
+        let e = &events[0];
+        assert_eq!(
+            (e["robot"].as_str(), e["wheel"].as_u64(), e["mode"].as_str()),
+            (Some("robot5"), Some(3), Some("free")),
+            "{e}"
+        );
+        assert_eq!((e["dim_b_before"].as_u64(), e["dim_b_after"].as_u64()), (Some(3), Some(3)), "{e}");
+        assert_eq!(e["decision"], "continue", "{e}");
+        assert!(e["reaction_cycles"].as_u64().is_some_and(|n| n <= 2), "{e}");
+        assert!(s["stop_reason"].is_null(), "{s}");
+        assert_eq!(s["late_commands"], 0, "{s}");
+        assert_eq!(s["missing_commands"], 0, "{s}");
+        assert_eq!(s["pt_underruns"], 0, "the faulted axes' stopped tables are not underruns: {s}");
+        assert!(HOLONOMIC_CYCLES.contains(&s["cycles"].as_u64().unwrap_or(0)), "{s}");
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "end_error_m") < 0.01, "{s}");
+        // After the fault, wheel 3 is neither driven nor steered.
+        let csv = std::fs::read_to_string(out.join("drive.csv")).expect("csv");
+        let rows = csv_rows(&csv);
+        let late: Vec<_> = rows.iter().filter(|r| r["wheel"] == 3.0 && r["t_s"] > 2.5).collect();
+        assert!(late.len() > 100);
+        assert!(late.iter().all(|r| r["omega_set_radps"] == 0.0), "wheel 3 still driven");
+        assert!(late.windows(2).all(|w| w[0]["beta_set_rad"] == w[1]["beta_set_rad"]), "wheel 3 still steered");
+    });
 }
 
 /// Test drive 1's robot: the steering of wheel 1 blocks in the first curve. Its drive reports
@@ -322,37 +343,38 @@ fn a_robot_that_loses_a_wheel_drives_on() {
 /// limits; `launch` writes every report and fails.
 #[test]
 fn a_robot_whose_steering_blocks_mid_curve_stops() {
-    let (s, out, text) = launch_expecting("fault-steer-blocked.toml", None, false);
-    assert!(text.contains("the drive was stopped") && text.contains("steer_blocked"), "{text}");
-    let events = s["fault_events"].as_array().cloned().unwrap_or_default();
-    assert_eq!(events.len(), 1, "{s}");
-    let e = &events[0];
-    assert_eq!((e["wheel"].as_u64(), e["mode"].as_str()), (Some(1), Some("steer_blocked")), "{e}");
-    assert_eq!((e["dim_b_before"].as_u64(), e["dim_b_after"].as_u64()), (Some(3), Some(2)), "{e}");
-    assert_eq!(e["decision"], "stop", "{e}");
-    assert!(e["reaction_cycles"].as_u64().is_some_and(|n| n <= 2), "{e}");
-    assert!(s["stop_reason"].as_str().is_some_and(|r| r.contains("braked to a standstill")), "{s}");
-    assert!(s["cycles"].as_u64().unwrap_or(0) < 288, "it stopped before the end: {s}");
-    for file in ["drive.csv", "path.svg", "errors.svg", "steering.svg", "speeds.svg", "drive.mcap"] {
-        assert!(out.join(file).exists(), "{file} was not written");
-    }
-    // It braked: ξ_m falls by at most the path's deceleration (0.4 m/s²) per cycle, to zero. (From
-    // the recorded data at full precision: drive.csv's six decimals alone move a difference of
-    // two speeds by up to 1.4e-6 m/s.)
-    let data: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("drive-data.json")).expect("drive data"))
-            .expect("drive data is JSON");
-    let fault_k = e["cycle"].as_u64().unwrap_or(0);
-    let mut cycles: Vec<&serde_json::Value> = data["cycles"]
-        .as_array()
-        .map(|c| c.iter().filter(|r| r["k"].as_u64().is_some_and(|k| k >= fault_k)).collect())
-        .unwrap_or_default();
-    cycles.sort_by_key(|r| r["k"].as_u64());
-    let xi = |r: &serde_json::Value, i: usize| r["xi_m"][i].as_f64().unwrap_or(f64::NAN);
-    let speeds: Vec<f64> = cycles.iter().map(|r| xi(r, 0).hypot(xi(r, 1))).collect();
-    assert!(speeds.len() > 10, "{speeds:?}");
-    assert!(speeds.windows(2).all(|w| w[0] - w[1] <= 0.4 * 0.02 + 1e-6), "{speeds:?}");
-    assert_eq!(speeds.last().copied(), Some(0.0), "{speeds:?}");
+    launch_expecting("fault-steer-blocked.toml", None, false, |s, out, text| {
+        assert!(text.contains("the drive was stopped") && text.contains("steer_blocked"), "{text}");
+        let events = s["fault_events"].as_array().cloned().unwrap_or_default();
+        assert_eq!(events.len(), 1, "{s}");
+        let e = &events[0];
+        assert_eq!((e["wheel"].as_u64(), e["mode"].as_str()), (Some(1), Some("steer_blocked")), "{e}");
+        assert_eq!((e["dim_b_before"].as_u64(), e["dim_b_after"].as_u64()), (Some(3), Some(2)), "{e}");
+        assert_eq!(e["decision"], "stop", "{e}");
+        assert!(e["reaction_cycles"].as_u64().is_some_and(|n| n <= 2), "{e}");
+        assert!(s["stop_reason"].as_str().is_some_and(|r| r.contains("braked to a standstill")), "{s}");
+        assert!(s["cycles"].as_u64().unwrap_or(0) < 288, "it stopped before the end: {s}");
+        for file in ["drive.csv", "path.svg", "errors.svg", "steering.svg", "speeds.svg", "drive.mcap"] {
+            assert!(out.join(file).exists(), "{file} was not written");
+        }
+        // It braked: ξ_m falls by at most the path's deceleration (0.4 m/s²) per cycle, to zero. (From
+        // the recorded data at full precision: drive.csv's six decimals alone move a difference of
+        // two speeds by up to 1.4e-6 m/s.)
+        let data: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("drive-data.json")).expect("drive data"))
+                .expect("drive data is JSON");
+        let fault_k = e["cycle"].as_u64().unwrap_or(0);
+        let mut cycles: Vec<&serde_json::Value> = data["cycles"]
+            .as_array()
+            .map(|c| c.iter().filter(|r| r["k"].as_u64().is_some_and(|k| k >= fault_k)).collect())
+            .unwrap_or_default();
+        cycles.sort_by_key(|r| r["k"].as_u64());
+        let xi = |r: &serde_json::Value, i: usize| r["xi_m"][i].as_f64().unwrap_or(f64::NAN);
+        let speeds: Vec<f64> = cycles.iter().map(|r| xi(r, 0).hypot(xi(r, 1))).collect();
+        assert!(speeds.len() > 10, "{speeds:?}");
+        assert!(speeds.windows(2).all(|w| w[0] - w[1] <= 0.4 * 0.02 + 1e-6), "{speeds:?}");
+        assert_eq!(speeds.last().copied(), Some(0.0), "{speeds:?}");
+    });
 }
 
 /// Test drive 2 with both robots given only by their contact tables: the master's fleet and the
@@ -360,13 +382,14 @@ fn a_robot_whose_steering_blocks_mid_curve_stops() {
 /// and the drive is as good as with the model files.
 #[test]
 fn robots_given_by_their_contact_tables_drive_end_to_end() {
-    let (s, out) = launch("drive2-pair-cells.toml", None);
-    check_common(&s, &out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
-    assert!(f(&s, "tracking_rms_m") < 0.006 && f(&s, "tracking_max_m") < 0.015, "{s}");
-    assert!(f(&s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
-    assert!(!out.join("models").join("slave.toml").exists(), "the slave was handed a model file");
-    let log = std::fs::read_to_string(out.join("logs").join("slave.log")).unwrap_or_default();
-    assert!(log.contains("ready"), "{log}");
+    launch("drive2-pair-cells.toml", None, |s, out| {
+        check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
+        assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+        assert!(!out.join("models").join("slave.toml").exists(), "the slave was handed a model file");
+        let log = std::fs::read_to_string(out.join("logs").join("slave.log")).unwrap_or_default();
+        assert!(log.contains("ready"), "{log}");
+    });
 }
 
 /// Every row of a `drive.csv` by column name (the phase column as 0, drive, or 1, align).

@@ -6,7 +6,7 @@
 
 use mprd_common::messages::{Command, CycleCommand, RobotState, XiWindow};
 use mprd_node::wire;
-use mprd_tests::{example, host, port, python_with_zenoh, run, Node};
+use mprd_tests::{example, host, port, python_with_zenoh, rerun_once_on_stall, run, stall_in_statuses, Node};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -14,6 +14,10 @@ use std::time::{Duration, Instant};
 
 /// The fleets of these tests share two cores: one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// A node's process held this long (two cycles of the 10 ms drive) measured the machine, not
+/// mprd: a drive that failed during such a stall runs once more.
+const STALL_LIMIT_US: u64 = 20_000;
 
 /// A PKI for fleet `trio` in a fresh temporary directory: the CA, the three robots and operator
 /// alice; and beside it a second CA (same fleet name) with its own operator mallory.
@@ -57,8 +61,8 @@ impl Fleet {
         let robot2 = example("robot2.toml").display().to_string();
         let mut args: Vec<String> = ["--fleet", &trio, "--listen", &endpoint].map(String::from).to_vec();
         args.extend(tls("master"));
-        let master = Node::start("mprd-master", &args.iter().map(String::as_str).collect::<Vec<_>>());
-        std::thread::sleep(Duration::from_millis(500));
+        let mut master = Node::start("mprd-master", &args.iter().map(String::as_str).collect::<Vec<_>>());
+        master.wait_listening(port(salt), Duration::from_secs(20));
         let mut nodes = vec![master];
         for (robot, offset) in [("front", "500"), ("rear", "-500")] {
             let mut args: Vec<String> = [
@@ -243,17 +247,45 @@ fn assert_unharmed(statuses: &[Value], events: &str) {
 fn a_secured_fleet_drives_and_refuses_everything_beyond_each_role() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let (pki, other) = make_pki("refuses");
-    let f = Fleet::start(31, Some(&pki));
-    f.drive("drive-path.toml");
-    let k = f.statuses()[0]["cycles"].as_u64().unwrap_or(0);
-    let ep = f.endpoint.clone();
-    let nobody = attack("nobody", &ep, None, json!([{"name": "status", "kind": "get", "key": "mprd/trio/status/*"}]));
-    let stranger = attack("stranger", &ep, Some((&other, "mallory")), json!([]));
-    let operator = attack("operator", &ep, Some((&pki, "alice")), operator_attacks(k));
-    let slave = attack("slave", &ep, Some((&pki, "rear")), slave_attacks());
-    let statuses = f.until_stopped();
-    let events = f.events("refuses");
-    eprintln!("nobody: {nobody}\nstranger: {stranger}\noperator: {operator}\nslave: {slave}");
+    let drive = |attempt: u32| {
+        let f = Fleet::start(31 + 100 * (attempt as u16 - 1), Some(&pki));
+        f.drive("drive-path.toml");
+        let k = f.statuses()[0]["cycles"].as_u64().unwrap_or(0);
+        let ep = f.endpoint.clone();
+        let nobody =
+            attack("nobody", &ep, None, json!([{"name": "status", "kind": "get", "key": "mprd/trio/status/*"}]));
+        let stranger = attack("stranger", &ep, Some((&other, "mallory")), json!([]));
+        let operator = attack("operator", &ep, Some((&pki, "alice")), operator_attacks(k));
+        let slave = attack("slave", &ep, Some((&pki, "rear")), slave_attacks());
+        let statuses = f.until_stopped();
+        let events = f.events("refuses");
+        eprintln!("nobody: {nobody}\nstranger: {stranger}\noperator: {operator}\nslave: {slave}");
+        Attacked { fleet: f, statuses, events, nobody, stranger, operator, slave }
+    };
+    // The attacks are judged on every run; the drive's own figures may meet a machine stall.
+    rerun_once_on_stall(
+        "the secured drive under attack",
+        drive,
+        |a| stall_in_statuses(&a.statuses, &[], STALL_LIMIT_US),
+        judge_secured_drive,
+    );
+}
+
+/// What a secured drive under attack left: its fleet, the final statuses and events, and what
+/// each attacker saw.
+struct Attacked {
+    #[allow(dead_code)] // kept running until judged
+    fleet: Fleet,
+    statuses: Vec<Value>,
+    events: String,
+    nobody: Value,
+    stranger: Value,
+    operator: Value,
+    slave: Value,
+}
+
+fn judge_secured_drive(a: &Attacked) {
+    let Attacked { statuses, events, nobody, stranger, operator, slave, .. } = a;
     // No certificate of the fleet's CA: no session at all.
     assert_eq!(nobody["opened"], false, "{nobody}");
     assert_eq!(stranger["opened"], false, "{stranger}");
@@ -267,8 +299,8 @@ fn a_secured_fleet_drives_and_refuses_everything_beyond_each_role() {
     assert_eq!(slave["stop_fleet"], json!([]), "{slave}");
     assert_eq!(slave["stop_front"], json!([]), "{slave}");
     // The forged ξ_m, states and clock answers never arrived: the drive went on to its end.
-    assert_unharmed(&statuses, &events);
-    for s in &statuses {
+    assert_unharmed(statuses, events);
+    for s in statuses {
         assert!(s["cycles"].as_u64().unwrap_or(0) > 800, "the drive did not run to its end: {s}");
     }
     // Forged clock answers 20 ms off would have moved front's estimate by ten milliseconds
