@@ -563,15 +563,22 @@ pub fn rerun_once_on_stall<R>(
         Err(p) => p,
     };
     let Some(cause) = stall(&first) else { std::panic::resume_unwind(failure) };
-    eprintln!(
+    uncaptured(&format!(
         "RERUN {what}: run 1 failed while {cause}; running it once more. Run 1 failed with:\n{}",
         panic_text(failure.as_ref())
-    );
+    ));
     drop(first);
     let second = drive(2);
     judge(&second);
-    eprintln!("RERUN {what}: run 2 passed");
+    uncaptured(&format!("RERUN {what}: run 2 passed"));
     second
+}
+
+/// Writes `line` to the test process's stderr past the test harness's output capture (which
+/// only takes `print!` and `eprint!`), so that it shows in the output of a passing test too.
+fn uncaptured(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
 }
 
 /// The longest machine stall the nodes' `statuses` (as `mprd-host status --json` gives them)
