@@ -149,28 +149,24 @@ impl Node {
     /// Waits up to `within` until the process listens on `port` (TCP or UDP, e.g. for QUIC),
     /// failing with its log if it exits first or never does.
     pub fn wait_listening(&mut self, port: u16, within: std::time::Duration) {
-        let deadline = std::time::Instant::now() + within;
-        while !self.listen_ports().contains(&port) {
-            assert!(self.running(), "{} exited before it listened on port {port}:\n{}", self.name, self.log_text());
-            assert!(
-                std::time::Instant::now() < deadline,
-                "{} did not listen on port {port} within {within:?}:\n{}",
-                self.name,
-                self.log_text()
-            );
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
+        self.wait_until(&format!("listened on port {port}"), within, |node| node.listen_ports().contains(&port));
     }
 
     /// Waits up to `within` until the process's log contains `text`, failing with the log if it
     /// exits first or never writes it.
     pub fn wait_log(&mut self, text: &str, within: std::time::Duration) {
+        self.wait_until(&format!("logged '{text}'"), within, |node| node.log_text().contains(text));
+    }
+
+    /// Waits up to `within` until `done` holds for the process (polled every 20 ms), failing
+    /// with its log and `what` never happened if it exits first or the time runs out.
+    fn wait_until(&mut self, what: &str, within: std::time::Duration, done: impl Fn(&Node) -> bool) {
         let deadline = std::time::Instant::now() + within;
-        while !self.log_text().contains(text) {
-            assert!(self.running(), "{} exited before it logged '{text}':\n{}", self.name, self.log_text());
+        while !done(self) {
+            assert!(self.running(), "{} exited before it {what}:\n{}", self.name, self.log_text());
             assert!(
                 std::time::Instant::now() < deadline,
-                "{} did not log '{text}' within {within:?}:\n{}",
+                "{} never {what} within {within:?}:\n{}",
                 self.name,
                 self.log_text()
             );
