@@ -291,10 +291,7 @@ impl InverseKinematics {
     fn needed_speed(w: &WheelGeometry, xi: Twist) -> f64 {
         let v = xi.to_vector();
         match (w.kind, w.mode) {
-            (WheelKind::Steered, WheelMode::Ok) => {
-                let (vx, vy) = xi.point_velocity(w.x, w.y);
-                vx.hypot(vy) / w.radius
-            }
+            (WheelKind::Steered, WheelMode::Ok) => Self::contact_speed(w, xi) / w.radius,
             (WheelKind::Steered, WheelMode::SteerBlocked) | (WheelKind::Fixed, _) => {
                 (rolling_row(w.l, w.alpha, w.beta) * v)[0] / w.radius
             }

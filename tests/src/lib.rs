@@ -577,15 +577,20 @@ fn uncaptured(line: &str) {
     let _ = writeln!(std::io::stderr().lock(), "{line}");
 }
 
+/// A node's process held this long (µs; two cycles of the 10 ms fleet drives, one of the 20 ms
+/// teleop drive; normally 2–10 ms here) measured the machine, not mprd: a fleet drive that failed
+/// during such a stall runs once more ([`rerun_once_on_stall`]).
+pub const STALL_LIMIT_US: u64 = 20_000;
+
 /// The longest machine stall the nodes' `statuses` (as `mprd-host status --json` gives them)
-/// report, in words, if it reached `limit_us` µs (two cycles, say) for a robot not in
-/// `held_on_purpose` (robots a test holds itself): what a failure of the drive may be blamed on.
-pub fn stall_in_statuses(statuses: &[serde_json::Value], held_on_purpose: &[&str], limit_us: u64) -> Option<String> {
+/// report, in words, if it reached [`STALL_LIMIT_US`] for a robot not in `held_on_purpose`
+/// (robots a test holds itself): what a failure of the drive may be blamed on.
+pub fn stall_in_statuses(statuses: &[serde_json::Value], held_on_purpose: &[&str]) -> Option<String> {
     statuses
         .iter()
         .filter(|s| !held_on_purpose.iter().any(|r| s["robot"] == *r))
         .filter_map(|s| Some((s["robot"].to_string(), s["stall_max_us"].as_u64()?)))
-        .filter(|&(_, us)| us >= limit_us)
+        .filter(|&(_, us)| us >= STALL_LIMIT_US)
         .max_by_key(|&(_, us)| us)
         .map(|(robot, us)| format!("the machine held robot {robot}'s process for {} ms", us / 1000))
 }

@@ -42,13 +42,6 @@ fn sequence_with_file(f: &Fleet, settings: &std::path::Path, steps: &[&str]) {
     f.sequence(settings, steps)
 }
 
-/// The simulated drives run inside the node processes: when the machine does not run a process
-/// for a while, its "hardware" stops too, which real drives never do. A node's process held for
-/// this long (two cycles of the 10 ms drives, one of the 20 ms teleop drive; normally 2–10 ms
-/// here) measured the machine, not mprd: a drive that failed during such a stall runs once more
-/// ([`rerun_once_on_stall`]).
-const STALL_LIMIT_US: u64 = 20_000;
-
 /// The port salt of a test's second run: its own ports, never those the first run just left.
 const RERUN_SALT: u16 = 100;
 
@@ -59,20 +52,14 @@ fn answering_statuses(f: &Fleet) -> Vec<Value> {
     serde_json::from_slice(&out.stdout).unwrap_or_default()
 }
 
-/// The machine stall, if any, that a failure of this drive may be blamed on: a process of the
-/// robots not in `held_on_purpose` held for [`STALL_LIMIT_US`] or more, in words.
-fn stall_of(statuses: &[Value], held_on_purpose: &[&str]) -> Option<String> {
-    stall_in_statuses(statuses, held_on_purpose, STALL_LIMIT_US)
-}
-
-/// The machine stall of a fleet's drive as its nodes report it now (see [`stall_of`]).
+/// The machine stall of a fleet's drive as its nodes report it now ([`stall_in_statuses`]).
 fn fleet_stall(f: &Fleet, held_on_purpose: &[&str]) -> Option<String> {
-    stall_of(&answering_statuses(f), held_on_purpose)
+    stall_in_statuses(&answering_statuses(f), held_on_purpose)
 }
 
 /// Starts a fleet (port `salt`), runs the sequence with `settings`, and `drive` to the end of
 /// the drive, which returns the final statuses; `judge` asserts what the drive must meet. A run
-/// that fails while the machine held a node's process for [`STALL_LIMIT_US`] or more runs once
+/// that fails while the machine held a node's process for [`mprd_tests::STALL_LIMIT_US`] or more runs once
 /// more on a fresh fleet, and that run is judged as fully.
 fn judged_drive(
     salt: u16,
@@ -88,14 +75,14 @@ fn judged_drive(
             let statuses = drive(&f);
             (f, statuses)
         },
-        |(_, statuses)| stall_of(statuses, &[]),
+        |(_, statuses)| stall_in_statuses(statuses, &[]),
         |(f, statuses)| judge(f, statuses),
     )
 }
 
 /// Runs `flow` (which starts its own fleet from the port salt it is given and returns it) and
 /// judges it with `judge`; once more if it failed while the machine held the process of a robot
-/// not in `held_on_purpose` for [`STALL_LIMIT_US`] or more.
+/// not in `held_on_purpose` for [`mprd_tests::STALL_LIMIT_US`] or more.
 fn judged_flow(
     what: &str,
     salt: u16,

@@ -15,10 +15,6 @@ use std::time::{Duration, Instant};
 /// The fleets of these tests share two cores: one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// A node's process held this long (two cycles of the 10 ms drive) measured the machine, not
-/// mprd: a drive that failed during such a stall runs once more.
-const STALL_LIMIT_US: u64 = 20_000;
-
 /// A PKI for fleet `trio` in a fresh temporary directory: the CA, the three robots and operator
 /// alice; and beside it a second CA (same fleet name) with its own operator mallory.
 fn make_pki(name: &str) -> (PathBuf, PathBuf) {
@@ -266,7 +262,7 @@ fn a_secured_fleet_drives_and_refuses_everything_beyond_each_role() {
     rerun_once_on_stall(
         "the secured drive under attack",
         drive,
-        |a| stall_in_statuses(&a.statuses, &[], STALL_LIMIT_US),
+        |a| stall_in_statuses(&a.statuses, &[]),
         judge_secured_drive,
     );
 }
