@@ -11,6 +11,7 @@ pub mod formation;
 pub mod forward;
 pub mod geometry;
 pub mod inverse;
+pub mod limits;
 pub mod messages;
 pub mod model;
 pub mod motion;

@@ -112,6 +112,10 @@ pub const COMMAND_RING: usize = 64;
 pub const MAX_LOOKAHEAD: u32 = (COMMAND_RING / 2) as u32;
 /// The most steered wheels a plan's speed profile considers (`PlanSettings::steering`).
 pub const MAX_STEERED_WHEELS: usize = 1024;
+/// The most poses a [`PlannedPath`] reply holds (a longer plan is sent every n-th cycle).
+pub const MAX_PLAN_POSES: usize = 100_000;
+/// The most segments of constant ξ_m one drive may have (each is checked against every wheel).
+pub const MAX_SEGMENTS: usize = 100_000;
 /// The most cycles one drive may have (a path, segments or align): about 11.6 days at 1 ms.
 pub const MAX_DRIVE_CYCLES: u64 = 1_000_000_000;
 
@@ -157,7 +161,43 @@ pub struct Settings {
     /// [`MAX_LEAD_ROWS`]): each is one cycle of tolerance for a late cycle and one cycle of delay,
     /// which the tracking law models. Every robot of a formation uses the same.
     pub lead_rows: u32,
+    /// The formation speed limit (m/s): no plan may move p0,m or any wheel's contact point
+    /// faster (besides every wheel's own wheel-speed limit from its model).
+    pub max_speed: f64,
+    /// Characteristic length L (m) that weighs rotation against translation when ξ_m is
+    /// compared with or projected onto B_m, in the metric diag(1, 1, L²) (SPEC §3).
+    pub characteristic_length: f64,
 }
+
+impl Default for Settings {
+    /// The defaults of every field a settings file may leave out (the one source of them), with
+    /// T_d = 20 ms and a single zero segment as placeholders for what a file must give.
+    fn default() -> Self {
+        Settings {
+            cycle_us: 20_000,
+            lookahead: 3,
+            schedule_lead_us: 300_000,
+            max_uncertainty_us: 2000.0,
+            align_cycles: 50,
+            source: CommandSource::Segments(vec![Segment { xi: [0.0; 3], cycles: 1 }]),
+            // Five cycles: 30 mm of formation error at 0.3 m/s and T_d = 20 ms.
+            max_rows_behind: 5,
+            state_timeout_cycles: 3,
+            // One lead row: enough for a node whose cycle runs real-time (README, "Real-time
+            // scheduling").
+            lead_rows: 1,
+            max_speed: DEFAULT_MAX_SPEED,
+            characteristic_length: DEFAULT_CHARACTERISTIC_LENGTH,
+        }
+    }
+}
+
+/// The formation speed limit (m/s) of settings that give none.
+pub const DEFAULT_MAX_SPEED: f64 = 1.0;
+/// The fastest formation speed limit settings may give (m/s).
+pub const MAX_SPEED_LIMIT: f64 = 10.0;
+/// The characteristic length (m) of settings that give none.
+pub const DEFAULT_CHARACTERISTIC_LENGTH: f64 = 0.5;
 
 /// The most lead rows: the 10-row table must hold the rows being interpolated, the lead rows
 /// and the guard copy.
@@ -279,6 +319,51 @@ impl Settings {
         }
     }
 
+    /// Checks that no motion of the plan asks more of the wheels than `limits` allow (SPEC §3):
+    /// every segment, the path at its profile's speed everywhere, teleop's largest inputs.
+    /// The refusal names the part of the plan, the wheel and the limit.
+    pub fn check_limits(&self, limits: &crate::limits::FormationLimits) -> Result<(), SettingsError> {
+        let limits = &limits.with_max_speed(self.max_speed);
+        match &self.source {
+            CommandSource::Segments(segments) => {
+                for (i, seg) in segments.iter().enumerate() {
+                    let xi = crate::twist::Twist::new(seg.xi[0], seg.xi[1], seg.xi[2]);
+                    if let Err(e) = limits.check(xi) {
+                        return Err(refuse(
+                            "segment",
+                            format!("segment {}: ξ_m {:?} drives {}", i + 1, seg.xi, e.what),
+                        ));
+                    }
+                }
+            }
+            CommandSource::Path(plan) => {
+                let path = plan.path().map_err(|e| refuse("path", e))?;
+                if let Some((s, t, e)) = path.first_over_limits(plan.mode, limits) {
+                    return Err(refuse(
+                        "path",
+                        format!(
+                            "{} at t = {t:.2} s (s = {s:.2} m), at the path's speed {} m/s, drives {}",
+                            path.segment_at(s),
+                            plan.speed,
+                            e.what
+                        ),
+                    ));
+                }
+            }
+            // Each axis alone must be drivable; where they add up beyond the limits, the master
+            // scales the operator's twist down cycle by cycle (its direction kept).
+            CommandSource::Teleop(t) => {
+                let axes = [[t.max[0], 0.0, 0.0], [0.0, t.max[1], 0.0], [0.0, 0.0, t.max[2]]];
+                for (name, [x, y, w]) in ["ẋ", "ẏ", "θ̇"].into_iter().zip(axes) {
+                    if let Err(e) = limits.check(crate::twist::Twist::new(x, y, w)) {
+                        return Err(refuse("teleop.max", format!("{name} = {} alone drives {}", x + y + w, e.what)));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Checks everything a node relies on: the cycle time on the drives' grid, a lookahead that
     /// fits the command ring, positive finite limits, a drive of bounded length, a valid path or
     /// teleop limits. Host and nodes use this one check.
@@ -317,10 +402,25 @@ impl Settings {
         if self.lead_rows > MAX_LEAD_ROWS {
             return Err(refuse("lead_rows", format!("{}: must be 0 to {MAX_LEAD_ROWS}", self.lead_rows)));
         }
+        if !(self.max_speed.is_finite() && self.max_speed > 0.0 && self.max_speed <= MAX_SPEED_LIMIT) {
+            return Err(refuse(
+                "max_speed",
+                format!("{} m/s: must be above 0 and at most {MAX_SPEED_LIMIT}", self.max_speed),
+            ));
+        }
+        if !(self.characteristic_length.is_finite() && (0.01..=100.0).contains(&self.characteristic_length)) {
+            return Err(refuse(
+                "characteristic_length",
+                format!("{} m: must be from 0.01 to 100", self.characteristic_length),
+            ));
+        }
         match &self.source {
             CommandSource::Segments(segments) => {
                 if segments.is_empty() {
                     return Err(refuse("segment", "a drive of segments needs at least one"));
+                }
+                if segments.len() > MAX_SEGMENTS {
+                    return Err(refuse("segment", format!("{} segments: at most {MAX_SEGMENTS}", segments.len())));
                 }
                 for (i, s) in segments.iter().enumerate() {
                     if !s.xi.iter().all(|v| v.is_finite()) || s.cycles == 0 {
@@ -669,9 +769,10 @@ pub struct FormationOdometry {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct PlannedPath {
-    /// Cycle time (µs) of the samples.
+    /// Time (µs) between samples: the cycle time, or a whole multiple of it for a path of more
+    /// than [`MAX_PLAN_POSES`] cycles.
     pub cycle_us: u32,
-    /// Planned poses [x m, y m, θ rad] of p0,m in Σ_I, one per drive cycle.
+    /// Planned poses [x m, y m, θ rad] of p0,m in Σ_I, one per `cycle_us`.
     pub poses: Vec<[f64; 3]>,
 }
 

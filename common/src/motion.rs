@@ -131,6 +131,18 @@ pub struct CommandSpace {
     characteristic_length: f64,
 }
 
+/// `xi` as a vector for the relative feasibility tests: `None` if it is not finite; scaled down
+/// when it is so large that its squares would overflow (the tests are relative to its size, so
+/// the answer is the same).
+fn judged(xi: Twist) -> Option<Vector3<f64>> {
+    let v = xi.to_vector();
+    let m = v.amax();
+    if !m.is_finite() {
+        return None;
+    }
+    Some(if m > 1e6 { v / m } else { v })
+}
+
 impl CommandSpace {
     /// The command space for `b`: a command is feasible when its distance from B is at most
     /// `tolerance` times its size (both in the metric diag(1, 1, L²) with L =
@@ -162,7 +174,8 @@ impl CommandSpace {
         (v.x * v.x + v.y * v.y + l * l * v.z * v.z).sqrt()
     }
 
-    /// The distance (m/s, weighted metric) of `v` from B, and its projection onto B.
+    /// The distance (m/s, weighted metric) of `v` from B, and its projection onto B. Only for
+    /// vectors of [`judged`] size: larger ones would overflow the squares.
     fn off_b(&self, v: Vector3<f64>) -> (f64, Vector3<f64>) {
         let projected = self.weighted_projector * v;
         (self.weighted_norm(v - projected), projected)
@@ -181,14 +194,14 @@ impl CommandSpace {
     /// Whether `xi` is executable: its distance from B is within the tolerance relative to its
     /// size.
     pub fn is_feasible(&self, xi: Twist) -> bool {
-        let v = xi.to_vector();
+        let Some(v) = judged(xi) else { return false };
         self.off_b(v).0 <= self.tolerance * self.weighted_norm(v) + FEASIBLE_FLOOR
     }
 
     /// How far `xi` lies outside B beyond the tolerance, relative to its size (0 when it is
     /// executable): a measure to find the worst of several infeasible commands.
     pub fn excess(&self, xi: Twist) -> f64 {
-        let v = xi.to_vector();
+        let Some(v) = judged(xi) else { return f64::INFINITY };
         let size = self.weighted_norm(v);
         let allowed = self.tolerance * size + FEASIBLE_FLOOR;
         let distance = self.off_b(v).0;

@@ -233,7 +233,12 @@ pub struct Path {
     pub decel: f64,
     /// The wheels whose steering limits the speed (none: only speed, accel and decel do).
     pub steering: Vec<SteeringLimit>,
+    /// Arc length (m) and pose at the start of every piece, in order.
     starts: Vec<(f64, Pose2)>,
+    /// How many pieces as written (not transitions) end at or before each piece: names pieces.
+    written: Vec<usize>,
+    /// Total length (m).
+    total: f64,
 }
 
 /// A steered wheel of the formation, for the speed profile: where its steering axis sits and how
@@ -293,8 +298,12 @@ impl Path {
         if pieces.is_empty() {
             return Err("the path has no segments".into());
         }
+        if pieces.len() > MAX_PIECES {
+            return Err(format!("the path has {} pieces: at most {MAX_PIECES}", pieces.len()));
+        }
         let mut starts = Vec::with_capacity(pieces.len());
-        let (mut s, mut pose) = (0.0, start);
+        let mut written = Vec::with_capacity(pieces.len());
+        let (mut s, mut pose, mut count) = (0.0, start, 0);
         for (i, p) in pieces.iter().enumerate() {
             match *p {
                 Piece::Line { length } if !(length.is_finite() && length > 0.0) => {
@@ -313,10 +322,17 @@ impl Path {
                 _ => {}
             }
             starts.push((s, pose));
+            if !matches!(p, Piece::Clothoid { .. }) {
+                count += 1;
+            }
+            written.push(count);
             pose = p.pose_at(pose, p.length());
             s += p.length();
         }
-        Ok(Path { start, pieces, speed, accel, decel, steering: Vec::new(), starts })
+        if !(s.is_finite() && s <= MAX_LENGTH) {
+            return Err(format!("the path is {s:.0} m long: at most {MAX_LENGTH} m"));
+        }
+        Ok(Path { start, pieces, speed, accel, decel, steering: Vec::new(), starts, written, total: s })
     }
 
     /// The path whose speed also respects the steering of `wheels` (see [`SpeedProfile`]).
@@ -385,13 +401,19 @@ impl Path {
 
     /// Total length (m).
     pub fn length(&self) -> f64 {
-        self.pieces.iter().map(Piece::length).sum()
+        self.total
+    }
+
+    /// The piece that arc length `s` lies on (binary search: the plan check is linear in the
+    /// path's size).
+    fn piece_of(&self, s: f64) -> usize {
+        self.starts.partition_point(|(s0, _)| *s0 <= s).saturating_sub(1)
     }
 
     /// Pose at arc length `s` (clamped to the path), heading = tangent.
     pub fn pose_at(&self, s: f64) -> Pose2 {
         let s = s.clamp(0.0, self.length());
-        let i = self.starts.iter().rposition(|(s0, _)| *s0 <= s).unwrap_or(0);
+        let i = self.piece_of(s);
         let (s0, p0) = self.starts[i];
         self.pieces[i].pose_at(p0, s - s0)
     }
@@ -423,11 +445,10 @@ impl Path {
     /// pieces as written (a clothoid is "the transition from segment 1 (line) into segment 2
     /// (arc)").
     pub fn segment_at(&self, s: f64) -> String {
-        let i = self.starts.iter().rposition(|(s0, _)| *s0 <= s).unwrap_or(0);
-        let written = |i: usize| self.pieces[..=i].iter().filter(|p| !matches!(p, Piece::Clothoid { .. })).count();
+        let i = self.piece_of(s);
         let name = |i: usize| match self.pieces.get(i) {
-            Some(Piece::Line { .. }) => format!("segment {} (line)", written(i)),
-            Some(Piece::Arc { .. }) => format!("segment {} (arc)", written(i)),
+            Some(Piece::Line { .. }) => format!("segment {} (line)", self.written[i]),
+            Some(Piece::Arc { .. }) => format!("segment {} (arc)", self.written[i]),
             _ => "the end".to_string(),
         };
         match self.pieces[i] {
@@ -448,9 +469,19 @@ impl Path {
         from: f64,
         distance: impl Fn(Twist) -> f64,
     ) -> Option<(f64, f64, Twist)> {
-        let profile = self.profile(mode);
+        self.first_infeasible_on(&self.profile(mode), mode, from, distance)
+    }
+
+    /// [`Path::first_infeasible`] on this path's `profile` for `mode`, already built.
+    pub fn first_infeasible_on(
+        &self,
+        profile: &SpeedProfile,
+        mode: DriveMode,
+        from: f64,
+        distance: impl Fn(Twist) -> f64,
+    ) -> Option<(f64, f64, Twist)> {
         let n = profile.time.len() - 1;
-        let piece_of = |s: f64| self.starts.iter().rposition(|(s0, _)| *s0 <= s).unwrap_or(0);
+        let piece_of = |s: f64| self.piece_of(s);
         let mut worst: Option<(usize, f64, f64, f64, Twist)> = None;
         let first = ((from / profile.step).floor().max(0.0) as usize).min(n);
         for i in first..=n {
@@ -468,6 +499,25 @@ impl Path {
         worst.map(|(_, _, s, t, xi)| (s, t, xi))
     }
 
+    /// Where the drive along the path (θ from `mode`, at the speed of its profile) first asks
+    /// for more than `limits` allow: arc length (m), time (s) and the worst excess there. Every
+    /// point of the profile's grid is checked, in time linear in the grid.
+    pub fn first_over_limits(
+        &self,
+        mode: DriveMode,
+        limits: &crate::limits::FormationLimits,
+    ) -> Option<(f64, f64, crate::limits::LimitExceeded)> {
+        let profile = self.profile(mode);
+        for (i, (&v, &t)) in profile.speed.iter().zip(&profile.time).enumerate() {
+            let s = i as f64 * profile.step;
+            let unit = self.unit_twist(s, mode, 0.5 * profile.step);
+            if let Err(e) = limits.check(Twist::new(unit.vx * v, unit.vy * v, unit.omega * v)) {
+                return Some((s, t, e));
+            }
+        }
+        None
+    }
+
     /// The twist per metre of path at arc length `s` with θ from `mode` (at p0,m in Σ_R,m):
     /// ξ = (cos(ψ − θ), sin(ψ − θ), dθ/ds) with ψ the path's tangent; `h` m is the step of the
     /// difference for dθ/ds.
@@ -481,6 +531,13 @@ impl Path {
         Twist::new(cs, sn, dtheta)
     }
 }
+
+/// The most pieces a path may have (after transitions are inserted): a waypoint gives up to three
+/// (line, clothoid, arc). Chosen from `mprd-plan-bench`: the plan check of a path this size,
+/// with the profile and every limit, takes well under a second (README, "Limits").
+pub const MAX_PIECES: usize = 30_000;
+/// The longest path (m): the profile grid's 200 000 cells then stay 5 cm or finer.
+pub const MAX_LENGTH: f64 = 10_000.0;
 
 /// Arc-length step (m) of the speed profile's grid, and the most grid cells it has.
 const PROFILE_STEP: f64 = 0.005;

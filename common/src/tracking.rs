@@ -22,6 +22,7 @@
 //! The tracker is pure: its result depends only on the plan, the commands it returned before,
 //! and the odometry it is given.
 
+use crate::path::{DriveMode, Path, SpeedProfile};
 use crate::subspace::Subspace;
 use crate::twist::{wrap_angle, Pose2, Twist};
 use nalgebra::{Matrix3, Vector3};
@@ -116,24 +117,95 @@ const NONHOLONOMIC_SPEED_FLOOR: f64 = 0.05;
 /// Planned cycles searched on either side when the projected law re-times the reference.
 const RETIME_WINDOW: usize = 25;
 
+/// Commands the tracker remembers for its prediction: odometry older than this many cycles is
+/// not used for feedback (the master's watchdog stops a drive long before).
+const SENT_RING: usize = 1024;
+
+/// The planned poses of p0,m in Σ_I, one per cycle: a list, or a path sampled as the drive goes
+/// (its memory then does not grow with the drive's length: the profile's grid is bounded).
+#[derive(Debug, Clone)]
+pub enum PlannedPoses {
+    /// Poses given one by one.
+    Poses(Vec<Pose2>),
+    /// A path with θ from `mode`, sampled every `dt` s along its speed profile.
+    Sampled {
+        /// The path.
+        path: Box<Path>,
+        /// Its speed profile for `mode`.
+        profile: Box<SpeedProfile>,
+        /// How θ follows it.
+        mode: DriveMode,
+        /// Cycle time (s).
+        dt: f64,
+        /// Poses: from the start to standstill at the end.
+        len: usize,
+    },
+}
+
+impl PlannedPoses {
+    /// The path sampled every `dt` s with θ from `mode` (the poses of [`Path::sample`], computed
+    /// when asked for).
+    pub fn of_path(path: Path, mode: DriveMode, dt: f64) -> Self {
+        let profile = path.profile(mode);
+        let len = (profile.duration() / dt).ceil() as usize + 1;
+        PlannedPoses::Sampled { path: Box::new(path), profile: Box::new(profile), mode, dt, len }
+    }
+
+    /// Number of poses.
+    pub fn len(&self) -> usize {
+        match self {
+            PlannedPoses::Poses(p) => p.len(),
+            PlannedPoses::Sampled { len, .. } => *len,
+        }
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Pose `k` (the last one past the end).
+    pub fn get(&self, k: usize) -> Pose2 {
+        let k = k.min(self.len().saturating_sub(1));
+        match self {
+            PlannedPoses::Poses(p) => p.get(k).copied().unwrap_or(Pose2::IDENTITY),
+            PlannedPoses::Sampled { path, profile, mode, dt, .. } => {
+                let p = path.pose_at(profile.s_at(k as f64 * dt));
+                Pose2::new(p.x, p.y, mode.theta(p))
+            }
+        }
+    }
+}
+
+impl From<Vec<Pose2>> for PlannedPoses {
+    fn from(p: Vec<Pose2>) -> Self {
+        PlannedPoses::Poses(p)
+    }
+}
+
 /// The tracker of one drive.
 #[derive(Debug, Clone)]
 pub struct Tracker {
-    plan: Vec<Pose2>,
+    plan: PlannedPoses,
     dt: f64,
     lag: usize,
     method: TrackingMethod,
     law: FeedbackLaw,
-    sent: Vec<Twist>,
+    /// The commands sent, by cycle, for the last [`SENT_RING`] cycles.
+    sent: Box<[(usize, Twist)]>,
 }
 
 impl Tracker {
     /// A tracker for planned poses `plan` (one per cycle of `dt` s, in Σ_I) whose commands take
     /// effect `lag` cycles after the cycle they are issued for (drive and measurement delay).
     /// Its feedback is holonomic until [`Tracker::set_space`] says otherwise.
-    pub fn new(plan: Vec<Pose2>, dt: f64, lag: usize, method: TrackingMethod) -> Self {
-        let n = plan.len();
-        Tracker { plan, dt, lag, method, law: FeedbackLaw::Holonomic, sent: vec![Twist::ZERO; n] }
+    pub fn new(plan: impl Into<PlannedPoses>, dt: f64, lag: usize, method: TrackingMethod) -> Self {
+        let sent = vec![(usize::MAX, Twist::ZERO); SENT_RING].into_boxed_slice();
+        Tracker { plan: plan.into(), dt, lag, method, law: FeedbackLaw::Holonomic, sent }
+    }
+
+    fn pose(&self, k: usize) -> Pose2 {
+        self.plan.get(k)
     }
 
     /// Chooses the feedback law for a formation with motions `b` (B_m at p0,m in Σ_R,m).
@@ -158,7 +230,7 @@ impl Tracker {
 
     /// The planned pose of cycle `k`.
     pub fn planned(&self, k: usize) -> Pose2 {
-        self.plan[k.min(self.plan.len() - 1)]
+        self.pose(k)
     }
 
     /// ξ_m (at p0,m in Σ_R,m) for cycle `k`, given the latest odometry: the measured pose after
@@ -169,7 +241,7 @@ impl Tracker {
         }
         let xi = match self.method {
             TrackingMethod::Predecessor => {
-                let (p, next) = (self.plan[k], self.plan[k + 1]);
+                let (p, next) = (self.pose(k), self.pose(k + 1));
                 // Global velocity of the plan, turned into the frame of the measured heading.
                 let theta = odometry.map_or(p.theta, |(_, o)| o.theta);
                 let global = Twist::new(
@@ -181,25 +253,38 @@ impl Tracker {
             }
             TrackingMethod::Planned { horizon } => {
                 let predicted = match odometry {
-                    Some((j, measured)) if horizon > 0.0 => Some(self.predict(k, j, measured)),
+                    Some((j, measured)) if horizon > 0.0 => self.predict(k, j, measured),
                     _ => None,
                 };
                 self.planned_command(k, predicted, horizon)
             }
         };
-        self.sent[k] = xi;
+        self.sent[k % SENT_RING] = (k, xi);
         xi
+    }
+
+    /// The command sent for cycle `c`, if it is still remembered (zero if it was never sent).
+    fn sent_for(&self, c: usize) -> Option<Twist> {
+        match self.sent[c % SENT_RING] {
+            (at, xi) if at == c => Some(xi),
+            (usize::MAX, _) => Some(Twist::ZERO),
+            _ => None,
+        }
     }
 
     /// The measured pose after cycle `j` carried forward through the commands sent since it
     /// (those from j + 1 − lag on are not visible in it yet) to the start of cycle `k`.
-    fn predict(&self, k: usize, j: usize, measured: Pose2) -> Pose2 {
+    /// `None` when the odometry is older than the commands remembered.
+    fn predict(&self, k: usize, j: usize, measured: Pose2) -> Option<Pose2> {
         let mut predicted = measured;
         let first = (j + 1).saturating_sub(self.lag);
-        for c in first..k {
-            predicted = predicted.integrate(self.sent[c], self.dt);
+        if k.saturating_sub(first) >= SENT_RING {
+            return None;
         }
-        predicted
+        for c in first..k {
+            predicted = predicted.integrate(self.sent_for(c).unwrap_or(Twist::ZERO), self.dt);
+        }
+        Some(predicted)
     }
 
     /// The planned law's command for cycle `k` (< cycles), the formation predicted at
@@ -207,9 +292,9 @@ impl Tracker {
     fn planned_command(&self, k: usize, predicted: Option<Pose2>, horizon: f64) -> Twist {
         match self.law {
             FeedbackLaw::Holonomic => {
-                let feed_forward = self.plan[k].twist_to(self.plan[k + 1], self.dt);
+                let feed_forward = self.pose(k).twist_to(self.pose(k + 1), self.dt);
                 let Some(predicted) = predicted else { return feed_forward };
-                let e = self.plan[k].relative(predicted);
+                let e = self.pose(k).relative(predicted);
                 Twist::new(
                     feed_forward.vx - e.x / horizon,
                     feed_forward.vy - e.y / horizon,
@@ -219,8 +304,8 @@ impl Tracker {
             FeedbackLaw::Nonholonomic { point: (cx, cy), heading } => {
                 // The virtual unicycle at c, heading along the translation B_m allows.
                 let axle = Pose2::new(cx, cy, heading);
-                let reference = self.plan[k].compose(axle);
-                let ff = reference.twist_to(self.plan[k + 1].compose(axle), self.dt);
+                let reference = self.pose(k).compose(axle);
+                let ff = reference.twist_to(self.pose(k + 1).compose(axle), self.dt);
                 let (v_r, w_r) = (ff.vx, ff.omega);
                 let (v, w) = match predicted {
                     None => (v_r, w_r),
@@ -240,11 +325,11 @@ impl Tracker {
             }
             FeedbackLaw::Projected { projector, characteristic_length } => {
                 let i = predicted.map_or(k, |p| self.retimed(k, p, characteristic_length));
-                let feed_forward = self.plan[i].twist_to(self.plan[i + 1], self.dt);
+                let feed_forward = self.pose(i).twist_to(self.pose(i + 1), self.dt);
                 let xi = match predicted {
                     None => feed_forward,
                     Some(p) => {
-                        let e = self.plan[i].relative(p);
+                        let e = self.pose(i).relative(p);
                         Twist::new(
                             feed_forward.vx - e.x / horizon,
                             feed_forward.vy - e.y / horizon,
@@ -264,7 +349,7 @@ impl Tracker {
         let (lo, hi) = (k.saturating_sub(RETIME_WINDOW), (k + RETIME_WINDOW).min(last));
         let mut best = (k.min(last), f64::INFINITY);
         for i in lo..=hi {
-            let e = self.plan[i].relative(predicted);
+            let e = self.pose(i).relative(predicted);
             let d = e.x * e.x + e.y * e.y + length * length * e.theta * e.theta;
             if d < best.1 {
                 best = (i, d);

@@ -247,6 +247,8 @@ pub struct WheelCellDriver<B: CanBus> {
     initialised: bool,
     /// Consecutive cycles in which some TPDO1 missed its deadline.
     late_actuals: u32,
+    /// What the driver is doing or did last, for a report when a stop interrupts it.
+    phase: &'static str,
 }
 
 /// Consecutive cycles a drive's actual values may miss their deadline (its rows are written on
@@ -292,6 +294,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             batch,
             start_us: None,
             initialised: false,
+            phase: "idle",
             late_actuals: 0,
         })
     }
@@ -354,6 +357,7 @@ impl<B: CanBus> WheelCellDriver<B> {
 
     /// Parameterises every drive and locks its clock.
     pub async fn init(&mut self) -> Result<InitReport, DriverError> {
+        self.phase = "parameterising the drives and locking their clocks";
         let nodes: Vec<u8> = self.nodes().collect();
         self.bus.nmt(NmtCommand::Start, 0).await?;
         for &node in &nodes {
@@ -431,6 +435,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         let t = self.cfg.answer_timeout;
         let speeds: Vec<(u8, f64)> = self.cells.iter().map(|c| (c.steer.node, c.steer.counts_per_rad)).collect();
         let poll = Duration::from_millis(2);
+        self.phase = "backing the steering out of the light barriers";
         // An axis that starts inside the barrier first backs out of it, so that every axis
         // meets the barrier's edge turning in the positive direction.
         for &(node, k) in &speeds {
@@ -455,6 +460,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             self.bus.elmo(node, Request::set(elmo::JV, 0, int(jog)), t).await?;
             self.bus.elmo(node, Request::set(elmo::BG, 0, int(0)), t).await?;
         }
+        self.phase = "turning the steering towards the light barriers";
         let mut start = vec![None; speeds.len()];
         let mut found = vec![false; speeds.len()];
         let search_limit = |k: f64| 1.5 * TAU * k;
@@ -485,6 +491,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         if let Some(i) = found.iter().position(|f| !f) {
             return Err(DriverError::ReferenceNotFound { wheel: self.cells[i].id, node: speeds[i].0 });
         }
+        self.phase = "moving the steering to its rest angles";
         // A profiled move (the drive's own speed limit SP) to the rest angle: β = 0 for a wheel
         // that steers, the fixed or blocked angle for one that does not (never a table step).
         let targets: Vec<(u8, i32, i32)> = self
@@ -522,6 +529,7 @@ impl<B: CanBus> WheelCellDriver<B> {
     /// Arms a time-triggered begin of every axis at master time `start_us` (µs of this bus's
     /// master clock): the first rows hold the current positions.
     pub async fn arm_start(&mut self, start_us: u64) -> Result<(), DriverError> {
+        self.phase = "arming the time-triggered begin";
         if !self.initialised {
             return Err(DriverError::State("start before init".into()));
         }
@@ -747,6 +755,11 @@ impl<B: CanBus> WheelCellDriver<B> {
     /// Motor on (true) or off (false) for every axis.
     pub async fn enable(&mut self, on: bool) -> Result<(), DriverError> {
         self.all(Request::set(elmo::MO, 0, int(on as i32))).await
+    }
+
+    /// What the driver is doing, or did last (init, reference or arm and their step).
+    pub fn phase(&self) -> &'static str {
+        self.phase
     }
 
     /// Stops every motion and switches the motors off.

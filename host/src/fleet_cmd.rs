@@ -3,18 +3,15 @@
 
 use anyhow::{anyhow, bail, Result};
 use mprd_common::messages::{
-    ClockPing, ClockPong, ClockReport, Command, CommandSource, DriveData, FormationOdometry, PlanSettings, Reply,
-    RobotState, Segment, Settings, Status, TeleopCommand, TeleopSettings, XiWindow,
+    ClockPing, ClockPong, ClockReport, Command, DriveData, FormationOdometry, Reply, RobotState, Status, TeleopCommand,
+    XiWindow,
 };
-use mprd_common::path::{DriveMode, Path as PlannedPath};
-use mprd_common::tracking::TrackingMethod;
 use mprd_node::client::ask;
 use mprd_node::keys;
 use mprd_node::secure;
 use mprd_node::session::{self, Endpoints, Security};
 use mprd_node::wire;
-use serde::Deserialize;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 /// Where the fleet is.
@@ -87,177 +84,6 @@ pub const REACH_TIMEOUT: Duration = Duration::from_secs(3);
 
 async fn open(args: &FleetArgs) -> Result<zenoh::Session> {
     args.open().await
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSegment {
-    xi: [f64; 3],
-    duration_s: f64,
-}
-
-/// The settings of a drive as written in a settings file or a scenario's `[drive]` table.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RawSettings {
-    cycle_ms: f64,
-    #[serde(default = "default_lookahead")]
-    lookahead: u32,
-    #[serde(default = "default_lead")]
-    schedule_lead_ms: f64,
-    #[serde(default = "default_uncertainty")]
-    max_uncertainty_us: f64,
-    #[serde(default = "default_align")]
-    align_cycles: u32,
-    #[serde(default)]
-    segment: Vec<RawSegment>,
-    /// A path file (relative to the settings file) instead of segments.
-    path: Option<String>,
-    /// fixed_theta | eye_catcher | tangent
-    mode: Option<String>,
-    theta: Option<f64>,
-    eye: Option<[f64; 2]>,
-    /// mprd | predecessor
-    pub(crate) tracking: Option<String>,
-    horizon_s: Option<f64>,
-    /// Heading (rad) the formation stands at before align (default: the start heading).
-    initial_heading: Option<f64>,
-    /// A teleoperated drive instead of segments or a path.
-    teleop: Option<RawTeleop>,
-    /// Stop the formation when a robot has lost more cycles of motion than this (0: never).
-    #[serde(default = "default_rows_behind")]
-    max_rows_behind: u32,
-    /// Stop the formation (master) or the robot's wheels (slave) when a robot's state or ξ_m
-    /// has been missing for more than this many cycles.
-    #[serde(default = "default_state_timeout")]
-    state_timeout_cycles: u32,
-    /// Position-table rows written ahead of the one the drives read next.
-    #[serde(default = "default_lead_rows")]
-    lead_rows: u32,
-}
-
-/// One lead row: enough for a node whose cycle runs real-time (README, "Real-time scheduling").
-fn default_lead_rows() -> u32 {
-    1
-}
-
-fn default_state_timeout() -> u32 {
-    3
-}
-
-/// Five cycles: 30 mm of formation error at 0.3 m/s and T_d = 20 ms.
-fn default_rows_behind() -> u32 {
-    5
-}
-
-/// `teleop = { max = [vx, vy, ω], accel = [ax, ay, α], timeout_ms = 500 }`.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawTeleop {
-    max: [f64; 3],
-    accel: [f64; 3],
-    #[serde(default = "default_teleop_timeout")]
-    timeout_ms: u32,
-}
-
-fn default_teleop_timeout() -> u32 {
-    500
-}
-
-fn default_lookahead() -> u32 {
-    3
-}
-fn default_lead() -> f64 {
-    300.0
-}
-fn default_uncertainty() -> f64 {
-    2000.0
-}
-fn default_align() -> u32 {
-    50
-}
-
-/// Reads a settings file (TOML): cycle time, lookahead, and the trajectory as segments of
-/// constant ξ_m.
-pub fn load_settings(path: &Path) -> Result<Settings> {
-    let text = mprd_node::files::read_text(path).map_err(|e| anyhow!(e))?;
-    let raw: RawSettings = toml::from_str(&text).map_err(|e| anyhow!(crate::scenario::toml_error(path, &text, &e)))?;
-    settings_from(raw, path)
-}
-
-/// Checks raw settings and builds [`Settings`]; `path` names the file in errors, and files the
-/// settings name (the path) are relative to it.
-pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
-    let cycle_us = (raw.cycle_ms * 1000.0).round();
-    if !(raw.cycle_ms.is_finite() && (0.0..=u32::MAX as f64).contains(&cycle_us)) {
-        bail!("{}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", path.display(), raw.cycle_ms);
-    }
-    if !(raw.schedule_lead_ms.is_finite() && (0.0..=60_000.0).contains(&raw.schedule_lead_ms)) {
-        bail!("{}: schedule_lead_ms {} must be from 0 to 60 000", path.display(), raw.schedule_lead_ms);
-    }
-    let mut segments = Vec::new();
-    for (i, s) in raw.segment.iter().enumerate() {
-        if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.duration_s < 1e7 && s.xi.iter().all(|v| v.is_finite()))
-        {
-            bail!("{}: segment {}: xi must be finite and duration_s positive", path.display(), i + 1);
-        }
-        segments.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us.max(1.0)).round().max(1.0) as u32 });
-    }
-    let plan = match &raw.path {
-        Some(file) => {
-            let file = path.parent().map(|d| d.join(file)).unwrap_or_else(|| PathBuf::from(file));
-            let text = mprd_node::files::read_text(&file).map_err(|e| anyhow!(e))?;
-            let p = PlannedPath::from_toml_str(&text, &file.display().to_string()).map_err(|e| anyhow!(e))?;
-            let mode = match raw.mode.as_deref().unwrap_or("fixed_theta") {
-                "fixed_theta" => DriveMode::FixedTheta(raw.theta.unwrap_or(0.0)),
-                "tangent" => DriveMode::Tangent,
-                "eye_catcher" => match raw.eye {
-                    Some([x, y]) => DriveMode::EyeCatcher(x, y),
-                    None => bail!("{}: mode eye_catcher needs eye = [x, y]", path.display()),
-                },
-                other => bail!("{}: mode '{other}': expected fixed_theta, eye_catcher or tangent", path.display()),
-            };
-            let tracking = match raw.tracking.as_deref().unwrap_or("mprd") {
-                "mprd" => TrackingMethod::Planned { horizon: raw.horizon_s.unwrap_or(0.3) },
-                "predecessor" => TrackingMethod::Predecessor,
-                other => bail!("{}: tracking '{other}': expected mprd or predecessor", path.display()),
-            };
-            Some(PlanSettings {
-                start: [p.start.x, p.start.y, p.start.theta],
-                pieces: p.pieces.clone(),
-                speed: p.speed,
-                accel: p.accel,
-                decel: p.decel,
-                mode,
-                tracking,
-                initial_heading: raw.initial_heading,
-                steering: Vec::new(),
-            })
-        }
-        None => None,
-    };
-    let teleop = raw.teleop.map(|t| TeleopSettings { max: t.max, accel: t.accel, timeout_ms: t.timeout_ms });
-    let source = match (segments.is_empty(), plan, teleop) {
-        (false, None, None) => CommandSource::Segments(segments),
-        (true, Some(plan), None) => CommandSource::Path(plan),
-        (true, None, Some(teleop)) => CommandSource::Teleop(teleop),
-        (true, None, None) => bail!("{}: no [[segment]], no path and no teleop", path.display()),
-        _ => bail!("{}: give exactly one of [[segment]]s, path and teleop", path.display()),
-    };
-    let settings = Settings {
-        cycle_us: cycle_us as u32,
-        lookahead: raw.lookahead,
-        schedule_lead_us: (raw.schedule_lead_ms * 1000.0).round() as u32,
-        max_uncertainty_us: raw.max_uncertainty_us,
-        align_cycles: raw.align_cycles,
-        source,
-        max_rows_behind: raw.max_rows_behind,
-        state_timeout_cycles: raw.state_timeout_cycles,
-        lead_rows: raw.lead_rows,
-    };
-    // The one check the nodes make too.
-    settings.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    Ok(settings)
 }
 
 fn print_reply(r: &Reply) -> bool {

@@ -13,6 +13,7 @@ mod report;
 mod ros;
 mod scenario;
 mod schemas;
+mod settings_file;
 mod svg;
 mod teleop;
 mod text;
@@ -341,7 +342,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Status { fleet, direct: true, .. } => block_on(fleet_cmd::status_direct(&fleet)).map(|_| ()),
         Command::Status { fleet, json, direct: false } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),
         Command::Settings { file, fleet } => {
-            let settings = fleet_cmd::load_settings(&file)?;
+            let settings = settings_file::load_settings(&file)?;
             block_on(fleet_cmd::command(&fleet, C::Settings { settings, pose: [0.0; 3] }))
         }
         Command::Init { fleet } => block_on(fleet_cmd::command(&fleet, C::Init)),

@@ -26,7 +26,7 @@
 //! kind = "free"                          # steer_blocked | wheel_blocked | free
 //! ```
 
-use crate::fleet_cmd::{settings_from, RawSettings};
+use crate::settings_file::{settings_from, toml_error, RawSettings};
 use anyhow::{anyhow, bail, Result};
 use mprd_common::fleet::Fleet;
 use mprd_common::messages::Settings;
@@ -35,19 +35,6 @@ use mprd_node::wheel_faults::InjectedFault;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-/// A TOML error as "file: line N: message".
-pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> String {
-    match e.span() {
-        Some(span) => {
-            let start = span.start.min(text.len());
-            let line = text[..start].matches('\n').count() + 1;
-            let source = text.lines().nth(line - 1).unwrap_or("").trim();
-            format!("{}: line {line}: `{source}`: {}", path.display(), e.message().trim())
-        }
-        None => format!("{}: {}", path.display(), e.message()),
-    }
-}
 
 #[derive(Debug, Clone, Copy, Default, Deserialize)]
 #[serde(deny_unknown_fields)]

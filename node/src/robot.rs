@@ -307,6 +307,15 @@ impl RobotDrive {
         Ok(())
     }
 
+    /// What the drives are doing, or did last (init, reference or arm and their step).
+    pub fn phase(&self) -> &'static str {
+        match &self.driver {
+            Driver::Sim(d) => d.phase(),
+            #[cfg(target_os = "linux")]
+            Driver::Can(d) => d.phase(),
+        }
+    }
+
     /// Arms the time-triggered begin at master µs `at_us`.
     pub async fn arm(&mut self, at_us: u64) -> Result<(), DriverError> {
         self.sampled = false;

@@ -29,17 +29,7 @@ use counting_alloc::{count, Counting};
 static GLOBAL: Counting = Counting;
 
 fn settings(source: CommandSource) -> Settings {
-    Settings {
-        cycle_us: 10_000,
-        lookahead: 5,
-        schedule_lead_us: 300_000,
-        max_uncertainty_us: 2000.0,
-        align_cycles: 30,
-        source,
-        max_rows_behind: 5,
-        state_timeout_cycles: 3,
-        lead_rows: 1,
-    }
+    Settings { cycle_us: 10_000, lookahead: 5, align_cycles: 30, source, ..Settings::default() }
 }
 
 fn planners() -> Vec<Planner> {
@@ -64,7 +54,8 @@ fn planners() -> Vec<Planner> {
     sources
         .into_iter()
         .map(|s| {
-            let mut p = Planner::new(&settings(s), AlignLimits::default(), 4, None).unwrap_or_else(|e| panic!("{e}"));
+            let mut p =
+                Planner::new(&settings(s), AlignLimits::default(), 4, None, None).unwrap_or_else(|e| panic!("{e}"));
             p.set_command_space(CommandSpace::new(b, DEFAULT_TOLERANCE, 0.5));
             p
         })

@@ -59,17 +59,13 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
     let settings = Settings {
         cycle_us: 10_000,
         lookahead,
-        schedule_lead_us: 300_000,
-        max_uncertainty_us: 2000.0,
         align_cycles: 30,
         source: CommandSource::Teleop(TeleopSettings {
             max: [0.5, 0.5, 1.0],
             accel: [100.0, 100.0, 100.0],
             timeout_ms: 2000,
         }),
-        max_rows_behind: 5,
-        state_timeout_cycles: 3,
-        lead_rows: 1,
+        ..Settings::default()
     };
     let key = keys::master_command(fleet_name);
     for c in [

@@ -9,7 +9,7 @@ use super::cycle::{Counters, CycleEvent, CycleHandle, CycleRequest, FaultRespons
 use super::faults::FaultMonitor;
 use super::machine;
 use super::outbox::{Encoded, Outbox, Publication, Topic};
-use super::planner::{align_limits, Planner};
+use super::prepare::{Prepared, Preparer};
 use super::recorder::Recorder;
 use super::watch::{FormationWatch, HaltReason};
 use crate::client::{ask, ask_within, SLAVE_TIMEOUT, STATUS_TIMEOUT};
@@ -20,7 +20,7 @@ use mprd_common::fleet::Fleet;
 use mprd_common::formation::Formation;
 use mprd_common::messages::{
     Command, FormationOdometry, NodeState, Outcome, PlannedPath, Refusal, Reply, RobotState, Role, Settings,
-    SpacesMessage, Status, WheelSample,
+    SpacesMessage, Status, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH, MAX_PLAN_POSES,
 };
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
@@ -35,7 +35,10 @@ use zenoh::query::Query;
 /// How long `stop` and shutdown wait for the cycle thread to confirm before answering anyway.
 const STOP_CONFIRM: Duration = Duration::from_secs(2);
 
-/// Everything that can happen to a node's state.
+/// Everything that can happen to a node's state. The cycle thread's reports carry its robot's
+/// state inline (boxing it would allocate in every cycle); they travel on a queue of their own
+/// and become an `Event` only in the actor's loop.
+#[allow(clippy::large_enum_variant)]
 pub enum Event {
     /// A command query (host → master, master → slave).
     Command(Query),
@@ -74,6 +77,15 @@ pub enum Event {
         /// The host's query, to answer.
         query: Query,
     },
+    /// New settings were checked and planned off the actor's loop.
+    Prepared {
+        /// Their result: ready to install, or why they are refused.
+        result: Box<Result<Prepared, Refusal>>,
+        /// Where the node's reply goes.
+        reply: oneshot::Sender<Reply>,
+    },
+    /// The cycle thread reported (it has a queue of its own, read first).
+    Cycle(CycleEvent),
     /// SIGTERM or SIGINT: stop the drives, then end.
     Shutdown,
 }
@@ -160,8 +172,9 @@ pub struct NodeActor {
     watch: Option<FormationWatch>,
     /// The master's view of the wheels' modes during a drive.
     fault_monitor: Option<FaultMonitor>,
-    /// Why the master braked the formation after a wheel fault, once it did.
-    fault_stop: Option<String>,
+    /// The wheel faults that made the master brake the formation, each named once: the stop
+    /// reason once it stands.
+    fault_stop: Vec<String>,
     /// The newest cycle the cycle thread ran (from align).
     latest_k: u64,
 }
@@ -206,7 +219,7 @@ impl NodeActor {
             robot_poses,
             watch: None,
             fault_monitor: None,
-            fault_stop: None,
+            fault_stop: Vec::new(),
             latest_k: 0,
         }
     }
@@ -214,13 +227,15 @@ impl NodeActor {
     /// Handles events until shutdown (or until every sender is gone).
     pub async fn run(mut self, mut events: mpsc::Receiver<Event>, mut cycle_events: mpsc::Receiver<CycleEvent>) {
         loop {
-            tokio::select! {
+            let event = tokio::select! {
+                biased;
+                Some(c) = cycle_events.recv() => Event::Cycle(c),
                 e = events.recv() => match e {
                     Some(Event::Shutdown) | None => break,
-                    Some(e) => self.handle(e),
+                    Some(e) => e,
                 },
-                Some(c) = cycle_events.recv() => self.on_cycle_event(c),
-            }
+            };
+            self.handle(event);
         }
         self.stop_drive(None);
         let (tx, rx) = oneshot::channel();
@@ -244,7 +259,11 @@ impl NodeActor {
                 recorder.flush(false);
                 reply_with(query, keys::data(&self.cfg.fleet), recorder.data());
             }
-            Event::PlanQuery(query) => reply_with(query, keys::plan(&self.cfg.fleet), &self.planned_path()),
+            Event::PlanQuery(query) => {
+                // Sampling a long path takes a while: on a blocking thread.
+                let (settings, key) = (self.settings.clone(), keys::plan(&self.cfg.fleet));
+                tokio::task::spawn_blocking(move || reply_with(query, key, &planned_path(settings.as_ref())));
+            }
             Event::RobotState(s) => self.on_robot_state(*s),
             Event::Liveliness { robot, alive } => self.on_liveliness(robot, alive),
             Event::DriveDone { op, result, reply } => {
@@ -252,6 +271,11 @@ impl NodeActor {
                 let _ = reply.send(r);
             }
             Event::FanoutDone { command, own, robots, query } => self.on_fanout_done(*command, *own, robots, query),
+            Event::Prepared { result, reply } => {
+                let r = self.on_prepared(*result);
+                let _ = reply.send(r);
+            }
+            Event::Cycle(c) => self.on_cycle_event(c),
             Event::Shutdown => {}
         }
     }
@@ -266,19 +290,6 @@ impl NodeActor {
 
     fn done(&self, text: impl Into<String>) -> Reply {
         self.reply(Outcome::Done(text.into()))
-    }
-
-    /// The planned path of the current settings (empty without a path).
-    fn planned_path(&self) -> PlannedPath {
-        let Some(settings) = &self.settings else { return PlannedPath::default() };
-        let Some(plan) = settings.plan() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
-        let poses = match plan.path() {
-            Ok(path) => {
-                path.sample(settings.cycle_us as f64 * 1e-6, plan.mode).iter().map(|p| [p.x, p.y, p.theta]).collect()
-            }
-            Err(_) => Vec::new(),
-        };
-        PlannedPath { cycle_us: settings.cycle_us, poses }
     }
 
     /// The node's status now.
@@ -368,19 +379,23 @@ impl NodeActor {
             return Local::Now(self.refuse(r));
         }
         match command {
-            Command::Settings { settings, pose } => Local::Now(self.configure(settings, pose)),
+            Command::Settings { settings, pose } => self.prepare(settings, pose),
             Command::Init => {
                 if self.time.master_now().is_none() {
                     return Local::Now(self.refuse(Refusal::NoClockEstimate));
                 }
                 let (tx, rx) = oneshot::channel();
-                self.drive_op(DriveOp::Init, CycleRequest::Init(tx), async move {
-                    rx.await.unwrap_or(Err("cycle thread gone".into()))
-                })
+                let request = CycleRequest::Init { epoch: self.stops(), done: tx };
+                self.drive_op(
+                    DriveOp::Init,
+                    request,
+                    async move { rx.await.unwrap_or(Err("cycle thread gone".into())) },
+                )
             }
             Command::Reference => {
                 let (tx, rx) = oneshot::channel();
-                self.drive_op(DriveOp::Reference, CycleRequest::Reference(tx), async move {
+                let request = CycleRequest::Reference { epoch: self.stops(), done: tx };
+                self.drive_op(DriveOp::Reference, request, async move {
                     rx.await
                         .unwrap_or(Err("cycle thread gone".into()))
                         .map(|()| "steering referenced at β = 0".to_string())
@@ -391,7 +406,7 @@ impl NodeActor {
                     return Local::Now(self.refuse(why));
                 }
                 let (tx, rx) = oneshot::channel();
-                let request = CycleRequest::Align { at_us, armed: tx };
+                let request = CycleRequest::Align { at_us, epoch: self.stops(), armed: tx };
                 self.drive_op(DriveOp::Align(at_us), request, async move {
                     rx.await
                         .unwrap_or(Err("cycle thread gone".into()))
@@ -424,10 +439,51 @@ impl NodeActor {
         Local::Later(reply_rx)
     }
 
+    /// The stop count now: an operation asked for now ends at any later stop.
+    fn stops(&self) -> u64 {
+        self.cycle.stops.load(Ordering::SeqCst)
+    }
+
+    /// Checks and plans `settings` on a blocking thread (the plan check takes time linear in the
+    /// plan); the reply comes once they are installed, or refused.
+    fn prepare(&mut self, settings: Settings, pose: [f64; 3]) -> Local {
+        let preparer = Preparer {
+            robot: self.cfg.robot.clone(),
+            role: self.cfg.role,
+            model: self.cfg.model.clone(),
+            fleet: self.cfg.fleet_def.clone(),
+            drive_lag: self.cfg.drive_lag,
+        };
+        self.busy = Some("settings");
+        self.stopped_during_op = false;
+        let (reply_tx, reply_rx) = oneshot::channel();
+        let events = self.events.clone();
+        tokio::task::spawn_blocking(move || {
+            let result = Box::new(preparer.prepare(settings, pose));
+            // The actor's own queue: waiting for room there is not waiting on the network.
+            let _ = events.blocking_send(Event::Prepared { result, reply: reply_tx });
+        });
+        Local::Later(reply_rx)
+    }
+
+    fn on_prepared(&mut self, result: Result<Prepared, Refusal>) -> Reply {
+        self.busy = None;
+        if std::mem::take(&mut self.stopped_during_op) {
+            return self.refuse(Refusal::Failed("settings ended by a stop: not installed".into()));
+        }
+        match result {
+            Ok(prepared) => self.configure(prepared),
+            Err(r) => self.refuse(r),
+        }
+    }
+
     fn on_drive_done(&mut self, op: DriveOp, result: Result<String, String>) -> Reply {
         self.busy = None;
         let summary = match result {
             Ok(s) => s,
+            Err(e) if std::mem::take(&mut self.stopped_during_op) => {
+                return self.refuse(Refusal::Failed(format!("{} ended by a stop: {e}", op.name())))
+            }
             Err(e) => return self.refuse(Refusal::Failed(format!("{} failed: {e}", op.name()))),
         };
         // A stop while the operation ran wins (an armed drive is stopped again: the stop may
@@ -463,38 +519,17 @@ impl NodeActor {
         }
     }
 
-    fn configure(&mut self, settings: Settings, pose: [f64; 3]) -> Reply {
-        if let Err(e) = settings.validate() {
-            return self.refuse(Refusal::Settings(e.to_string()));
-        }
-        if !pose.iter().all(|v| v.is_finite()) {
-            return self.refuse(Refusal::Settings(format!("pose {pose:?} must be finite")));
-        }
-        let pose = Pose2::new(pose[0], pose[1], pose[2]);
-        let planner = match (&self.cfg.fleet_def, self.cfg.role) {
-            (Some(fleet), Role::Master) => {
-                let limits = align_limits(fleet.robots.iter().map(|r| (&r.model, r.pose)));
-                // B_m of the fleet as defined: a plan outside it is refused before anything moves.
-                let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
-                let space = CommandSpace::new(b, DEFAULT_TOLERANCE, CHARACTERISTIC_LENGTH);
-                match Planner::new(&settings, limits, (self.cfg.drive_lag)(settings.lead_rows), Some(space)) {
-                    Ok(p) => Some(Box::new(p)),
-                    Err(r) => return self.refuse(r),
-                }
-            }
-            _ => None,
-        };
-        self.align_cycles_needed = planner.as_ref().map_or(0, |p| p.align_cycles());
-        let turn = if planner.as_ref().is_some_and(|p| p.turns()) { ", align turns the formation" } else { "" };
+    /// Installs settings prepared off the loop: the cycle thread gets them (and the master's
+    /// plan), the counters of the last drive are cleared.
+    fn configure(&mut self, prepared: Prepared) -> Reply {
+        let Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, summary } = prepared;
+        self.align_cycles_needed = align_cycles_needed;
         if let (Some(r), Some(p)) = (self.recorder.as_mut(), planner.as_ref()) {
             r.reset(settings.cycle_us, p.initial());
             self.odometry_published = 0;
         }
-        self.fault_monitor = match (&self.cfg.fleet_def, self.cfg.role) {
-            (Some(fleet), Role::Master) => Some(FaultMonitor::new(fleet, CHARACTERISTIC_LENGTH)),
-            _ => None,
-        };
-        self.fault_stop = None;
+        self.fault_monitor = fault_monitor;
+        self.fault_stop.clear();
         if let Some(fleet) = &self.cfg.fleet_def {
             let slaves = fleet.robots.iter().skip(1).map(|r| r.name.clone()).collect();
             self.watch = Some(FormationWatch::new(slaves, settings.state_timeout_cycles, settings.max_rows_behind));
@@ -503,11 +538,6 @@ impl NodeActor {
         if self.cycle.requests.try_send(request).is_err() {
             return self.refuse(Refusal::Busy { running: "the cycle thread".into() });
         }
-        let cycles = match settings.teleop() {
-            Some(_) => "teleoperated".to_string(),
-            None => format!("{} drive cycles", settings.drive_cycles()),
-        };
-        let text = format!("T_d = {:.1} ms, {cycles}{turn}", settings.cycle_us as f64 / 1000.0);
         self.settings = Some(settings);
         self.pose = pose;
         self.state = NodeState::Configured;
@@ -518,7 +548,7 @@ impl NodeActor {
         self.faults.clear();
         self.drive_faults.clear();
         self.began_true_us = None;
-        self.done(text)
+        self.done(summary)
     }
 
     fn start(&mut self, at_us: u64) -> Reply {
@@ -567,7 +597,8 @@ impl NodeActor {
     /// stops on its own.
     fn stop_drive(&mut self, reason: Option<String>) {
         self.stopped_during_op |= self.busy.is_some();
-        self.cycle.stop.store(true, Ordering::SeqCst);
+        // The one stop mechanism: a count nothing can take back (see `CycleHandle::stops`).
+        self.cycle.stops.fetch_add(1, Ordering::SeqCst);
         let _ = self.cycle.requests.try_send(CycleRequest::Stop(None));
         if machine::moving(self.state) && reason.is_some() {
             self.stop_reason = reason;
@@ -616,10 +647,9 @@ impl NodeActor {
                 if let Some(reason) = halt {
                     self.halt(reason);
                 }
-                if counters.braked {
-                    if let Some(why) = self.fault_stop.take() {
-                        self.halt(HaltReason::Fault(why));
-                    }
+                if counters.braked && !self.fault_stop.is_empty() {
+                    let why = std::mem::take(&mut self.fault_stop).join(", ");
+                    self.halt(HaltReason::Fault(why));
                 }
             }
             CycleEvent::DriveFaults(list) => self.drive_faults = list,
@@ -705,12 +735,12 @@ impl NodeActor {
         let (Some(monitor), Some(settings)) = (self.fault_monitor.as_mut(), self.settings.as_ref()) else { return };
         let dt = settings.cycle_us as f64 * 1e-6;
         let drive_s = self.start_k.filter(|&s| self.latest_k >= s).map(|s| (self.latest_k - s) as f64 * dt);
-        for d in monitor.observe(state, self.latest_k, drive_s, settings) {
+        for d in monitor.observe(state, self.latest_k, drive_s) {
             tracing::warn!("{}", d.event.reason);
             if matches!(d.response, FaultResponse::Brake) {
+                // Every wheel that fails before the formation stands is named in the one stop.
                 let e = &d.event;
-                self.fault_stop
-                    .get_or_insert_with(|| format!("robot '{}' wheel {} is {}", e.robot, e.wheel, e.mode.name()));
+                self.fault_stop.push(format!("robot '{}' wheel {} is {}", e.robot, e.wheel, e.mode.name()));
             }
             if self.cycle.requests.try_send(CycleRequest::Fault(d.response)).is_err() {
                 // The planner must hear it: without it the formation would fight the wheel.
@@ -806,7 +836,8 @@ impl NodeActor {
         let now = self.time.master_now().unwrap_or(0.0).max(0.0) as u64;
         let command = match command {
             Command::Align { .. } => {
-                let lead = self.settings.as_ref().map_or(300_000, |s| s.schedule_lead_us as u64);
+                let lead = self.settings.as_ref().map_or(Settings::default().schedule_lead_us, |s| s.schedule_lead_us);
+                let lead = lead as u64;
                 // Midway between two ticks of the drives' 0.4 ms position loop (their clocks are
                 // locked to master time): clock errors below 200 µs cannot split the robots over
                 // two ticks. The cycle grid (T_d a multiple of 0.4 ms) keeps that phase.
@@ -849,6 +880,7 @@ impl NodeActor {
         if !matches!(command, Command::Status) {
             self.fanning_out = Some(command.name());
         }
+        let own_first = matches!(command, Command::Settings { .. });
         let session = self.session.clone();
         let events = self.events.clone();
         let fleet_name = self.cfg.fleet.clone();
@@ -878,21 +910,22 @@ impl NodeActor {
                     })
                 }
             });
-            let (own, robots) = tokio::join!(
-                async move {
-                    match own {
-                        Local::Now(r) => r,
-                        Local::Later(rx) => rx.await.unwrap_or_else(|_| {
-                            Reply::new(
-                                &robot,
-                                NodeState::Stopped,
-                                Outcome::Refused(Refusal::Failed("node ended".into())),
-                            )
-                        }),
-                    }
-                },
-                futures_join_all(asks)
-            );
+            let own = async move {
+                match own {
+                    Local::Now(r) => r,
+                    Local::Later(rx) => rx.await.unwrap_or_else(|_| {
+                        Reply::new(&robot, NodeState::Stopped, Outcome::Refused(Refusal::Failed("node ended".into())))
+                    }),
+                }
+            };
+            let (own, robots) = if own_first {
+                // Settings the master refuses reach no slave.
+                let own = own.await;
+                let robots = if own.ok() { futures_join_all(asks).await } else { Vec::new() };
+                (own, robots)
+            } else {
+                tokio::join!(own, futures_join_all(asks))
+            };
             let _ =
                 events.send(Event::FanoutDone { command: Box::new(command), own: Box::new(own), robots, query }).await;
         });
@@ -941,7 +974,8 @@ impl NodeActor {
             members.push((robot.name.clone(), robot.pose, spaces));
         }
         let formation = Formation::new(&members, DEFAULT_TOLERANCE);
-        let space = CommandSpace::new(formation.spaces.b, DEFAULT_TOLERANCE, CHARACTERISTIC_LENGTH);
+        let length = self.settings.as_ref().map_or(DEFAULT_CHARACTERISTIC_LENGTH, |s| s.characteristic_length);
+        let space = CommandSpace::new(formation.spaces.b, DEFAULT_TOLERANCE, length);
         let _ = self.cycle.requests.try_send(CycleRequest::CommandSpace(Box::new(space)));
         format!(
             "B_m has dimension {}: {}",
@@ -951,9 +985,19 @@ impl NodeActor {
     }
 }
 
-/// Characteristic length (m) that weighs rotation against translation when ξ_m is compared with
-/// or projected onto B_m (SPEC §3).
-const CHARACTERISTIC_LENGTH: f64 = 0.5;
+/// The planned path of `settings` (empty without a path), at most [`MAX_PLAN_POSES`] poses.
+fn planned_path(settings: Option<&Settings>) -> PlannedPath {
+    let Some(settings) = settings else { return PlannedPath::default() };
+    let Some(plan) = settings.plan() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
+    let Ok(path) = plan.path() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
+    let dt = settings.cycle_us as f64 * 1e-6;
+    let poses = mprd_common::tracking::PlannedPoses::of_path(path, plan.mode, dt);
+    let stride = poses.len().div_ceil(MAX_PLAN_POSES).max(1);
+    PlannedPath {
+        cycle_us: settings.cycle_us.saturating_mul(stride as u32),
+        poses: (0..poses.len()).step_by(stride).map(|k| poses.get(k)).map(|p| [p.x, p.y, p.theta]).collect(),
+    }
+}
 
 /// Runs futures concurrently and collects their outputs in order (tasks on the runtime).
 async fn futures_join_all<F, T>(futures: impl IntoIterator<Item = F>) -> Vec<T>

@@ -24,7 +24,7 @@ use crate::stall::{Held, StallWatch};
 use mprd_common::messages::{CycleCommand, Settings, TeleopCommand, COMMAND_RING, MAX_LOOKAHEAD};
 use mprd_common::motion::CommandSpace;
 use mprd_common::{Pose2, RobotModel, Twist, TwistShift};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -48,14 +48,28 @@ pub enum CycleRequest {
         /// The master's plan (`None` on a slave).
         planner: Option<Box<Planner>>,
     },
-    /// Parameterise the drives and lock their clocks; the answer is a summary.
-    Init(oneshot::Sender<Result<String, String>>),
-    /// Reference the steering.
-    Reference(oneshot::Sender<Result<(), String>>),
-    /// Arm the time-triggered begin at master time `at_us` and run the cycles from it.
+    /// Parameterise the drives and lock their clocks; the answer is a summary. Any stop after
+    /// stop count `epoch` ends it.
+    Init {
+        /// The stop count when it was asked for.
+        epoch: u64,
+        /// The summary, or why it failed or was stopped.
+        done: oneshot::Sender<Result<String, String>>,
+    },
+    /// Reference the steering; any stop after stop count `epoch` halts it.
+    Reference {
+        /// The stop count when it was asked for.
+        epoch: u64,
+        /// Done, or why it failed or was stopped.
+        done: oneshot::Sender<Result<(), String>>,
+    },
+    /// Arm the time-triggered begin at master time `at_us` and run the cycles from it, until the
+    /// drive ends or any stop after stop count `epoch`.
     Align {
         /// Master µs of cycle 0.
         at_us: u64,
+        /// The stop count when it was asked for.
+        epoch: u64,
         /// Answered once armed (the cycles then run).
         armed: oneshot::Sender<Result<(), String>>,
     },
@@ -169,8 +183,10 @@ pub struct CycleHandle {
     pub requests: mpsc::Sender<CycleRequest>,
     /// Network inputs (for the callbacks).
     pub inbox: SyncSender<Inbound>,
-    /// Set to stop the cycles at the next cycle (read once per cycle).
-    pub stop: Arc<AtomicBool>,
+    /// The stop count: every stop adds one, and nothing ever takes it back. An operation asked
+    /// for at count e (init, reference, arm, the cycles) ends as soon as the count differs from
+    /// e (read every cycle, and every millisecond while the drives are being set up).
+    pub stops: Arc<AtomicU64>,
     /// How the thread is scheduled.
     pub scheduling: Scheduling,
 }
@@ -201,9 +217,9 @@ pub struct CycleConfig {
 pub fn spawn(cfg: CycleConfig) -> std::io::Result<CycleHandle> {
     let (req_tx, req_rx) = mpsc::channel(16);
     let (in_tx, in_rx) = std::sync::mpsc::sync_channel(INBOX);
-    let stop = Arc::new(AtomicBool::new(false));
+    let stops = Arc::new(AtomicU64::new(0));
     let (sched_tx, sched_rx) = std::sync::mpsc::channel();
-    let flag = stop.clone();
+    let flag = stops.clone();
     std::thread::Builder::new().name("mprd-cycle".into()).spawn(move || {
         let scheduling = make_thread_realtime(cfg.rt_priority);
         let _ = sched_tx.send(scheduling);
@@ -218,13 +234,13 @@ pub fn spawn(cfg: CycleConfig) -> std::io::Result<CycleHandle> {
         rt.block_on(cycle.serve(req_rx));
     })?;
     let scheduling = sched_rx.recv().unwrap_or_else(|_| Scheduling::Normal("the cycle thread did not start".into()));
-    Ok(CycleHandle { requests: req_tx, inbox: in_tx, stop, scheduling })
+    Ok(CycleHandle { requests: req_tx, inbox: in_tx, stops, scheduling })
 }
 
 struct CycleThread {
     cfg: CycleConfig,
     inbox: Receiver<Inbound>,
-    stop: Arc<AtomicBool>,
+    stops: Arc<AtomicU64>,
     drive: Option<RobotDrive>,
     settings: Option<Box<Settings>>,
     shift: TwistShift,
@@ -241,11 +257,11 @@ struct CycleThread {
 }
 
 impl CycleThread {
-    fn new(cfg: CycleConfig, inbox: Receiver<Inbound>, stop: Arc<AtomicBool>) -> Self {
+    fn new(cfg: CycleConfig, inbox: Receiver<Inbound>, stops: Arc<AtomicU64>) -> Self {
         CycleThread {
             cfg,
             inbox,
-            stop,
+            stops,
             drive: None,
             settings: None,
             shift: TwistShift::formation_to_robot(Pose2::IDENTITY),
@@ -264,16 +280,21 @@ impl CycleThread {
     async fn serve(&mut self, mut requests: mpsc::Receiver<CycleRequest>) {
         while let Some(request) = requests.recv().await {
             match request {
-                CycleRequest::Align { at_us, armed } => {
-                    self.stop.store(false, Ordering::SeqCst);
+                CycleRequest::Align { at_us, epoch, armed } => {
+                    let stops = self.stops.clone();
                     let result = match self.drive.as_mut() {
-                        Some(d) => d.arm(at_us).await.map_err(|e| e.to_string()),
+                        Some(d) => {
+                            until_stopped(&stops, epoch, d.arm(at_us), "align").await.map_err(|e| in_phase(e, d))
+                        }
                         None => Err("drives not initialised".into()),
                     };
                     let ok = result.is_ok();
+                    if !ok {
+                        self.halt_drives().await;
+                    }
                     let _ = armed.send(result);
                     if ok {
-                        let reason = self.run(at_us, &mut requests).await;
+                        let reason = self.run(at_us, epoch, &mut requests).await;
                         if let Some(d) = self.drive.as_mut() {
                             let _ = d.stop().await;
                         }
@@ -301,23 +322,35 @@ impl CycleThread {
                 self.odometry = None;
                 self.counters = Counters::default();
                 self.reported_first_reconfiguration = false;
-                self.stop.store(false, Ordering::SeqCst);
                 // Stalls count from the settings of this drive on.
                 if let Some(w) = &self.cfg.stall {
                     w.take();
                 }
                 while self.inbox.try_recv().is_ok() {}
             }
-            CycleRequest::Init(reply) => {
-                let result = self.init().await;
-                let _ = reply.send(result);
+            CycleRequest::Init { epoch, done } => {
+                let stops = self.stops.clone();
+                let result = match self.init(&stops, epoch).await {
+                    Err(e) => {
+                        self.halt_drives().await;
+                        Err(e)
+                    }
+                    ok => ok,
+                };
+                let _ = done.send(result);
             }
-            CycleRequest::Reference(reply) => {
+            CycleRequest::Reference { epoch, done } => {
+                let stops = self.stops.clone();
                 let result = match self.drive.as_mut() {
-                    Some(d) => d.reference().await.map_err(|e| e.to_string()),
+                    Some(d) => {
+                        until_stopped(&stops, epoch, d.reference(), "reference").await.map_err(|e| in_phase(e, d))
+                    }
                     None => Err("drives not initialised".into()),
                 };
-                let _ = reply.send(result);
+                if result.is_err() {
+                    self.halt_drives().await;
+                }
+                let _ = done.send(result);
             }
             CycleRequest::Align { armed, .. } => {
                 let _ = armed.send(Err("already running".into()));
@@ -337,10 +370,7 @@ impl CycleThread {
                 }
             }
             CycleRequest::Stop(done) => {
-                self.stop.store(true, Ordering::SeqCst);
-                if let Some(d) = self.drive.as_mut() {
-                    let _ = d.stop().await;
-                }
+                self.halt_drives().await;
                 if let Some(done) = done {
                     let _ = done.send(());
                 }
@@ -348,7 +378,16 @@ impl CycleThread {
         }
     }
 
-    async fn init(&mut self) -> Result<String, String> {
+    /// Halts every axis and switches the motors off (a failed or stopped operation, a stop).
+    async fn halt_drives(&mut self) {
+        if let Some(d) = self.drive.as_mut() {
+            if let Err(e) = d.stop().await {
+                tracing::warn!("{}: stopping the drives: {e}", self.cfg.robot);
+            }
+        }
+    }
+
+    async fn init(&mut self, stops: &AtomicU64, epoch: u64) -> Result<String, String> {
         let Some(settings) = &self.settings else { return Err("no settings".into()) };
         let cycle = Duration::from_micros(settings.cycle_us as u64);
         // A new drive object: its simulated axes are spawned on this thread's runtime.
@@ -362,9 +401,10 @@ impl CycleThread {
             self.cfg.rt_priority,
         )
         .map_err(|e| e.to_string())?;
-        let summary = drive.init().await.map_err(|e| e.to_string())?;
+        let summary = until_stopped(stops, epoch, drive.init(), "init").await.map_err(|e| in_phase(e, &drive));
+        // The drives stay reachable, to be halted, whether init finished or not.
         self.drive = Some(drive);
-        Ok(summary)
+        summary
     }
 
     /// Drains the network inputs: ξ_m into the ring (counting late ones), teleop inputs and
@@ -431,7 +471,7 @@ impl CycleThread {
 
     /// Runs the cycles from align at master time `at_us` until the drive ends, a stop, or a
     /// fault; returns why it stopped on its own, if it did.
-    async fn run(&mut self, at_us: u64, requests: &mut mpsc::Receiver<CycleRequest>) -> Option<String> {
+    async fn run(&mut self, at_us: u64, epoch: u64, requests: &mut mpsc::Receiver<CycleRequest>) -> Option<String> {
         let settings = self.settings.clone()?;
         let lookahead = settings.lookahead as u64;
         let cycle = Duration::from_micros(settings.cycle_us as u64);
@@ -445,7 +485,7 @@ impl CycleThread {
         let mut k = 0u64;
         loop {
             self.drain_requests(requests).await;
-            if self.stop.load(Ordering::SeqCst) {
+            if self.stops.load(Ordering::SeqCst) != epoch {
                 return None;
             }
             self.drain_inbox();
@@ -623,6 +663,32 @@ async fn sleep_until_precisely(at: tokio::time::Instant) {
     if !left.is_zero() {
         std::thread::sleep(left);
     }
+}
+
+/// Runs a drive operation (`what`: init, reference, align) until it ends or the stop count
+/// leaves `epoch`, whichever comes first; a stop drops the operation where it stands (the
+/// caller then halts the axes) and says what it was doing.
+async fn until_stopped<T>(
+    stops: &AtomicU64,
+    epoch: u64,
+    operation: impl std::future::Future<Output = Result<T, mprd_drive::driver::DriverError>>,
+    what: &str,
+) -> Result<T, String> {
+    let stopped = async {
+        while stops.load(Ordering::SeqCst) == epoch {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    };
+    tokio::select! {
+        biased;
+        () = stopped => Err(format!("{what} stopped by a stop")),
+        r = operation => r.map_err(|e| e.to_string()),
+    }
+}
+
+/// An operation's error with the step the drives were in.
+fn in_phase(e: String, drive: &RobotDrive) -> String {
+    format!("{e} (the drives were {}; every axis halted)", drive.phase())
 }
 
 /// Sends an input to the cycle thread without waiting; false when its queue is full.

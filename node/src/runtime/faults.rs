@@ -9,6 +9,7 @@ use mprd_common::fleet::Fleet;
 use mprd_common::formation::Formation;
 use mprd_common::messages::{CommandSource, FaultEvent, RobotState, Settings};
 use mprd_common::motion::CommandSpace;
+use mprd_common::path::{Path, SpeedProfile};
 use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
 use mprd_common::{Twist, WheelMode};
 
@@ -26,27 +27,43 @@ pub struct Decision {
 pub struct FaultMonitor {
     fleet: Fleet,
     b: Subspace,
-    characteristic_length: f64,
+    settings: Settings,
+    /// The drive's path and its profile (a path drive), built once, before the drive.
+    path: Option<(Path, SpeedProfile)>,
     stopping: bool,
 }
 
 impl FaultMonitor {
-    /// The monitor of a drive of `fleet` (its wheels in the modes its files give).
-    pub fn new(fleet: &Fleet, characteristic_length: f64) -> Self {
+    /// The monitor of a drive of `settings` with `fleet` (its wheels in the modes its files
+    /// give). Builds the path's profile now, so that a decision during the drive only walks it.
+    pub fn new(fleet: &Fleet, settings: &Settings) -> Result<Self, String> {
         let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
-        FaultMonitor { fleet: fleet.clone(), b, characteristic_length, stopping: false }
+        let path = match settings.plan() {
+            Some(plan) => {
+                let path = plan.path()?;
+                let profile = path.profile(plan.mode);
+                Some((path, profile))
+            }
+            None => None,
+        };
+        Ok(FaultMonitor { fleet: fleet.clone(), b, settings: settings.clone(), path, stopping: false })
+    }
+
+    /// B_m with the wheels in the modes known now.
+    pub fn b(&self) -> &Subspace {
+        &self.b
+    }
+
+    /// Whether a decision has stopped the drive (every later one stops it too).
+    pub fn stopping(&self) -> bool {
+        self.stopping
     }
 
     /// Looks at a robot's state of cycle `state.k`; for every wheel whose mode changed, decides
     /// (at the master's cycle `now_k`, `drive_s` seconds into the drive, `None` before its
-    /// start) whether the rest of the drive of `settings` still fits.
-    pub fn observe(
-        &mut self,
-        state: &RobotState,
-        now_k: u64,
-        drive_s: Option<f64>,
-        settings: &Settings,
-    ) -> Vec<Decision> {
+    /// start) whether the rest of the drive still fits: it must lie in the new B_m, which must
+    /// not be empty. Once one decision stopped the drive, every later one stops it too.
+    pub fn observe(&mut self, state: &RobotState, now_k: u64, drive_s: Option<f64>) -> Vec<Decision> {
         let Some(r) = self.fleet.robots.iter().position(|r| r.name == state.robot) else { return Vec::new() };
         let mut out = Vec::new();
         for (w, sample) in state.wheels.iter().enumerate() {
@@ -63,8 +80,12 @@ impl FaultMonitor {
             let before = self.b;
             self.fleet.robots[r].model.wheels[w] = now;
             self.b = Formation::of_fleet(&self.fleet, DEFAULT_TOLERANCE).spaces.b;
-            let space = CommandSpace::new(self.b, DEFAULT_TOLERANCE, self.characteristic_length);
-            let fits = remaining_fits(settings, drive_s, &space);
+            let space = CommandSpace::new(self.b, DEFAULT_TOLERANCE, self.settings.characteristic_length);
+            let fits = if self.b.dim() == 0 {
+                Err("B_m is empty: the formation cannot move at all".to_string())
+            } else {
+                remaining_fits(&self.settings, self.path.as_ref(), drive_s, &space)
+            };
             let stop = self.stopping || fits.is_err();
             self.stopping |= stop;
             let reason = match (&fits, stop) {
@@ -113,13 +134,18 @@ impl FaultMonitor {
 
 /// Whether the drive of `settings` from `drive_s` seconds on (the whole of it before the start)
 /// lies in `space`; if not, where it leaves it.
-fn remaining_fits(settings: &Settings, drive_s: Option<f64>, space: &CommandSpace) -> Result<(), String> {
+fn remaining_fits(
+    settings: &Settings,
+    path: Option<&(Path, SpeedProfile)>,
+    drive_s: Option<f64>,
+    space: &CommandSpace,
+) -> Result<(), String> {
     let t = drive_s.unwrap_or(0.0);
     match &settings.source {
         CommandSource::Path(plan) => {
-            let path = plan.path()?;
-            let s = path.profile(plan.mode).s_at(t);
-            match path.first_infeasible(plan.mode, s, |xi| space.excess(xi)) {
+            let Some((path, profile)) = path else { return Err("the path was not prepared".into()) };
+            let s = profile.s_at(t);
+            match path.first_infeasible_on(profile, plan.mode, s, |xi| space.excess(xi)) {
                 None => Ok(()),
                 Some((s, t, _)) => Err(format!("{} at t = {t:.2} s (s = {s:.2} m) leaves it", path.segment_at(s))),
             }
@@ -200,36 +226,32 @@ radius = 0.05
 
     fn segments(xi: [f64; 3]) -> Settings {
         Settings {
-            cycle_us: 20_000,
-            lookahead: 3,
-            schedule_lead_us: 300_000,
-            max_uncertainty_us: 2000.0,
             align_cycles: 5,
             source: CommandSource::Segments(vec![mprd_common::messages::Segment { xi, cycles: 100 }]),
-            max_rows_behind: 5,
-            state_timeout_cycles: 3,
-            lead_rows: 1,
+            ..Settings::default()
         }
     }
 
     #[test]
     fn a_free_wheel_of_three_leaves_b_m_whole_and_a_blocked_one_stops_a_sideways_drive() {
         let ok = (WheelMode::Ok, 0.0);
-        let mut m = FaultMonitor::new(&fleet(), 0.5);
         let forward = segments([0.2, 0.0, 0.0]);
-        assert!(m.observe(&state(10, [ok, ok, ok]), 11, Some(0.1), &forward).is_empty(), "nothing changed");
-        let d = m.observe(&state(20, [ok, ok, (WheelMode::Free, 0.0)]), 21, Some(0.3), &forward);
+        let mut m = FaultMonitor::new(&fleet(), &forward).unwrap_or_else(|e| panic!("{e}"));
+        assert!(m.observe(&state(10, [ok, ok, ok]), 11, Some(0.1)).is_empty(), "nothing changed");
+        let d = m.observe(&state(20, [ok, ok, (WheelMode::Free, 0.0)]), 21, Some(0.3));
         assert_eq!(d.len(), 1);
         let e = &d[0].event;
         assert_eq!((e.cycle, e.wheel, e.mode, e.dim_b_before, e.dim_b_after), (20, 3, WheelMode::Free, 3, 3));
         assert_eq!((e.decision.as_str(), e.reaction_cycles), ("continue", 1));
         assert!(matches!(d[0].response, FaultResponse::Continue(_)));
         // Reported again: nothing new.
-        assert!(m.observe(&state(21, [ok, ok, (WheelMode::Free, 0.0)]), 22, Some(0.3), &forward).is_empty());
+        assert!(m.observe(&state(21, [ok, ok, (WheelMode::Free, 0.0)]), 22, Some(0.3)).is_empty());
         // Wheel 1's steering blocks rolling along x: B_m keeps ẋ, loses ẏ; a sideways drive stops.
         let sideways = segments([0.0, 0.2, 0.0]);
+        let mut m = FaultMonitor::new(&fleet(), &sideways).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(m.observe(&state(20, [ok, ok, (WheelMode::Free, 0.0)]), 21, Some(0.3)).len(), 1);
         let blocked = (WheelMode::SteerBlocked, std::f64::consts::FRAC_PI_2 - 0.2f64.atan2(0.3));
-        let d = m.observe(&state(30, [blocked, ok, (WheelMode::Free, 0.0)]), 32, Some(0.5), &sideways);
+        let d = m.observe(&state(30, [blocked, ok, (WheelMode::Free, 0.0)]), 32, Some(0.5));
         assert_eq!(d.len(), 1);
         let e = &d[0].event;
         assert_eq!((e.dim_b_before, e.dim_b_after, e.decision.as_str(), e.reaction_cycles), (3, 2, "stop", 2));

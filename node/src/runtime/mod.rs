@@ -19,6 +19,7 @@ pub mod faults;
 pub mod machine;
 pub mod outbox;
 pub mod planner;
+pub mod prepare;
 pub mod recorder;
 pub mod watch;
 

@@ -6,12 +6,13 @@
 
 use mprd_common::align::{AlignLimits, AlignPlan};
 use mprd_common::describe::{describe, FORMATION_FRAME};
+use mprd_common::limits::FormationLimits;
 use mprd_common::messages::{
     CommandSource, CycleCommand, Refusal, Settings, TeleopCommand, TeleopSettings, COMMAND_RING,
 };
 use mprd_common::motion::CommandSpace;
 use mprd_common::path::{DriveMode, Path};
-use mprd_common::tracking::Tracker;
+use mprd_common::tracking::{PlannedPoses, Tracker};
 use mprd_common::{Pose2, RobotModel, Twist};
 use std::time::{Duration, Instant};
 
@@ -102,6 +103,8 @@ pub struct Planner {
     braking: Option<(u64, Option<u64>)>,
     /// Deceleration (m/s², and rad/s² for rotation) when braking.
     brake_decel: (f64, f64),
+    /// What the wheels can do: live input is scaled into it.
+    limits: Option<FormationLimits>,
 }
 
 /// Deceleration (m/s²) with which a drive of segments, which name no limits, brakes after a
@@ -143,11 +146,14 @@ impl Planner {
     /// (`space`), a plan it cannot follow is refused here, naming where and why: a path whose
     /// motion leaves B_m, a segment outside it, or an align turn about p0,m it cannot make.
     /// Teleoperation is live input: it is reconfigured cycle by cycle instead.
+    /// With the wheels' `wheel_limits`, an operator's twist that would drive a wheel (or the
+    /// formation) beyond them is scaled down cycle by cycle, its direction kept.
     pub fn new(
         settings: &Settings,
         limits: AlignLimits,
         drive_lag: usize,
         space: Option<CommandSpace>,
+        wheel_limits: Option<FormationLimits>,
     ) -> Result<Self, Refusal> {
         let dt = settings.cycle_us as f64 * 1e-6;
         let (align, source, initial) = match &settings.source {
@@ -156,7 +162,7 @@ impl Planner {
                 if let Some(space) = &space {
                     check_path(&path, p.mode, space)?;
                 }
-                let tracker = Tracker::new(path.sample(dt, p.mode), dt, drive_lag, p.tracking);
+                let tracker = Tracker::new(PlannedPoses::of_path(path, p.mode, dt), dt, drive_lag, p.tracking);
                 let start = tracker.planned(0);
                 let heading = p.initial_heading.unwrap_or(start.theta);
                 // Pre-steer for the first motion of the path.
@@ -209,6 +215,7 @@ impl Planner {
                 CommandSource::Teleop(t) => (t.accel[0].min(t.accel[1]), t.accel[2]),
                 CommandSource::Segments(_) => (SEGMENTS_BRAKE_DECEL, limits.turn_accel),
             },
+            limits: wheel_limits,
         };
         if let Some(space) = space {
             planner.set_command_space(space);
@@ -335,7 +342,8 @@ impl Planner {
                     Source::Teleop(t) => {
                         let t = *t;
                         let previous = if k > start { self.issued_xi(k - 1) } else { [0.0; 3] };
-                        teleop_step(previous, &self.teleop, &t, self.dt, now)
+                        let (xi, last) = teleop_step(previous, &self.teleop, &t, self.dt, now);
+                        (within(self.limits.as_ref(), xi), last)
                     }
                     Source::Path(tracker) => {
                         let odometry = odometry.filter(|(c, _)| *c >= start).map(|(c, p)| ((c - start) as usize, p));
@@ -362,6 +370,11 @@ impl Planner {
 
     /// `xi` if the formation can execute it, else its reconfiguration onto B_m.
     fn feasible(&mut self, k: u64, xi: [f64; 3]) -> [f64; 3] {
+        // Nothing that is not finite leaves the planner (the sources are checked; this is the
+        // guard behind them).
+        if !xi.iter().all(|v| v.is_finite()) {
+            return [0.0; 3];
+        }
         let Some(space) = &self.command_space else { return xi };
         let check = space.check(Twist::new(xi[0], xi[1], xi[2]));
         let executed = arr(check.executed);
@@ -389,6 +402,18 @@ fn teleop_step(previous: [f64; 3], input: &TeleopInput, t: &TeleopSettings, dt: 
     (xi, ended && xi == [0.0; 3])
 }
 
+/// `xi` scaled down (its direction kept) so that no wheel and no point of the formation exceeds
+/// `limits`.
+fn within(limits: Option<&FormationLimits>, xi: [f64; 3]) -> [f64; 3] {
+    let Some(limits) = limits else { return xi };
+    let ratio = limits.ratio(Twist::new(xi[0], xi[1], xi[2]));
+    if ratio > 1.0 {
+        xi.map(|c| c / ratio)
+    } else {
+        xi
+    }
+}
+
 /// One cycle of braking from `previous` ξ_m: the whole twist scaled down (its direction kept),
 /// the translation by at most `decel.0` m/s² and the rotation by `decel.1` rad/s².
 fn braked_step(previous: [f64; 3], decel: (f64, f64), dt: f64) -> [f64; 3] {
@@ -413,23 +438,13 @@ mod tests {
     use mprd_common::messages::Segment;
 
     fn settings(source: CommandSource) -> Settings {
-        Settings {
-            cycle_us: 10_000,
-            lookahead: 3,
-            schedule_lead_us: 300_000,
-            max_uncertainty_us: 2000.0,
-            align_cycles: 5,
-            source,
-            max_rows_behind: 5,
-            state_timeout_cycles: 3,
-            lead_rows: 1,
-        }
+        Settings { cycle_us: 10_000, align_cycles: 5, source, ..Settings::default() }
     }
 
     #[test]
     fn only_the_planned_end_may_end_a_drive() {
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
@@ -451,7 +466,7 @@ mod tests {
     #[test]
     fn segments_follow_align_and_a_cycle_is_fixed_once_issued() {
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
@@ -471,7 +486,7 @@ mod tests {
         use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
         use nalgebra::Vector3;
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.1, 0.0], cycles: 4 }]));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         // B_m: forward motion and rotation only (no ẏ).
@@ -511,7 +526,7 @@ mod tests {
             }))
         };
         let refusal =
-            |s: &Settings| Planner::new(s, AlignLimits::default(), 3, Some(space)).err().map(|r| r.to_string());
+            |s: &Settings| Planner::new(s, AlignLimits::default(), 3, Some(space), None).err().map(|r| r.to_string());
         let why = refusal(&plan(DriveMode::FixedTheta(0.0))).unwrap_or_default();
         assert!(why.contains("fixed θ") && why.contains("segment 2 (arc)") && why.contains("needs ẏ"), "{why}");
         assert!(why.contains("translate along x_R,m and rotate about p0,m"), "{why}");
@@ -565,7 +580,7 @@ mod tests {
     fn teleop_ramps_within_the_limits() {
         let t = TeleopSettings { max: [0.5, 0.5, 1.0], accel: [1.0, 1.0, 2.0], timeout_ms: 500 };
         let s = settings(CommandSource::Teleop(t));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();

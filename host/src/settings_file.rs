@@ -1,0 +1,170 @@
+//! The settings file (TOML), as `mprd-host settings FILE` reads it and as a scenario's `[drive]`
+//! table holds it: cycle time, lookahead, limits, and exactly one source of ξ_m — segments of
+//! constant ξ_m, a path file with its drive mode and tracking law, or teleop limits. Fields it
+//! leaves out take [`Settings::default`]'s values; the nodes check the result once more.
+
+use anyhow::{anyhow, bail, Result};
+use mprd_common::messages::{CommandSource, PlanSettings, Segment, Settings, TeleopSettings};
+use mprd_common::path::{DriveMode, Path as PlannedPath};
+use mprd_common::tracking::TrackingMethod;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// A TOML error as "file: line N: message".
+pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> String {
+    match e.span() {
+        Some(span) => {
+            let start = span.start.min(text.len());
+            let line = text[..start].matches('\n').count() + 1;
+            let source = text.lines().nth(line - 1).unwrap_or("").trim();
+            format!("{}: line {line}: `{source}`: {}", path.display(), e.message().trim())
+        }
+        None => format!("{}: {}", path.display(), e.message()),
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSegment {
+    xi: [f64; 3],
+    duration_s: f64,
+}
+
+/// The settings of a drive as written in a settings file or a scenario's `[drive]` table.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSettings {
+    cycle_ms: f64,
+    lookahead: Option<u32>,
+    schedule_lead_ms: Option<f64>,
+    max_uncertainty_us: Option<f64>,
+    align_cycles: Option<u32>,
+    #[serde(default)]
+    segment: Vec<RawSegment>,
+    /// A path file (relative to the settings file) instead of segments.
+    path: Option<String>,
+    /// fixed_theta | eye_catcher | tangent
+    mode: Option<String>,
+    theta: Option<f64>,
+    eye: Option<[f64; 2]>,
+    /// mprd | predecessor
+    pub(crate) tracking: Option<String>,
+    horizon_s: Option<f64>,
+    /// Heading (rad) the formation stands at before align (default: the start heading).
+    initial_heading: Option<f64>,
+    /// A teleoperated drive instead of segments or a path.
+    teleop: Option<RawTeleop>,
+    /// Stop the formation when a robot has lost more cycles of motion than this (0: never).
+    max_rows_behind: Option<u32>,
+    /// Stop the formation (master) or the robot's wheels (slave) when a robot's state or ξ_m
+    /// has been missing for more than this many cycles.
+    state_timeout_cycles: Option<u32>,
+    /// Position-table rows written ahead of the one the drives read next.
+    lead_rows: Option<u32>,
+    /// The formation speed limit (m/s).
+    max_speed: Option<f64>,
+    /// The characteristic length (m) of the metric diag(1, 1, L²).
+    characteristic_length: Option<f64>,
+}
+
+/// `teleop = { max = [vx, vy, ω], accel = [ax, ay, α], timeout_ms = 500 }`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTeleop {
+    max: [f64; 3],
+    accel: [f64; 3],
+    timeout_ms: Option<u32>,
+}
+
+/// Teleop's deadman time (ms) when the file gives none.
+const DEFAULT_TELEOP_TIMEOUT_MS: u32 = 500;
+
+/// Reads a settings file (TOML).
+pub fn load_settings(path: &Path) -> Result<Settings> {
+    let text = mprd_node::files::read_text(path).map_err(|e| anyhow!(e))?;
+    let raw: RawSettings = toml::from_str(&text).map_err(|e| anyhow!(toml_error(path, &text, &e)))?;
+    settings_from(raw, path)
+}
+
+/// Checks raw settings and builds [`Settings`]; `path` names the file in errors, and files the
+/// settings name (the path) are relative to it.
+pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
+    let defaults = Settings::default();
+    let cycle_us = (raw.cycle_ms * 1000.0).round();
+    if !(raw.cycle_ms.is_finite() && (0.0..=u32::MAX as f64).contains(&cycle_us)) {
+        bail!("{}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", path.display(), raw.cycle_ms);
+    }
+    let lead_ms = raw.schedule_lead_ms.unwrap_or(defaults.schedule_lead_us as f64 / 1000.0);
+    if !(lead_ms.is_finite() && (0.0..=60_000.0).contains(&lead_ms)) {
+        bail!("{}: schedule_lead_ms {lead_ms} must be from 0 to 60 000", path.display());
+    }
+    let mut segments = Vec::new();
+    for (i, s) in raw.segment.iter().enumerate() {
+        if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.duration_s < 1e7 && s.xi.iter().all(|v| v.is_finite()))
+        {
+            bail!("{}: segment {}: xi must be finite and duration_s positive", path.display(), i + 1);
+        }
+        segments.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us.max(1.0)).round().max(1.0) as u32 });
+    }
+    let plan = match &raw.path {
+        Some(file) => {
+            let file = path.parent().map(|d| d.join(file)).unwrap_or_else(|| PathBuf::from(file));
+            let text = mprd_node::files::read_text(&file).map_err(|e| anyhow!(e))?;
+            let p = PlannedPath::from_toml_str(&text, &file.display().to_string()).map_err(|e| anyhow!(e))?;
+            let mode = match raw.mode.as_deref().unwrap_or("fixed_theta") {
+                "fixed_theta" => DriveMode::FixedTheta(raw.theta.unwrap_or(0.0)),
+                "tangent" => DriveMode::Tangent,
+                "eye_catcher" => match raw.eye {
+                    Some([x, y]) => DriveMode::EyeCatcher(x, y),
+                    None => bail!("{}: mode eye_catcher needs eye = [x, y]", path.display()),
+                },
+                other => bail!("{}: mode '{other}': expected fixed_theta, eye_catcher or tangent", path.display()),
+            };
+            let tracking = match raw.tracking.as_deref().unwrap_or("mprd") {
+                "mprd" => TrackingMethod::Planned { horizon: raw.horizon_s.unwrap_or(0.3) },
+                "predecessor" => TrackingMethod::Predecessor,
+                other => bail!("{}: tracking '{other}': expected mprd or predecessor", path.display()),
+            };
+            Some(PlanSettings {
+                start: [p.start.x, p.start.y, p.start.theta],
+                pieces: p.pieces.clone(),
+                speed: p.speed,
+                accel: p.accel,
+                decel: p.decel,
+                mode,
+                tracking,
+                initial_heading: raw.initial_heading,
+                steering: Vec::new(),
+            })
+        }
+        None => None,
+    };
+    let teleop = raw.teleop.map(|t| TeleopSettings {
+        max: t.max,
+        accel: t.accel,
+        timeout_ms: t.timeout_ms.unwrap_or(DEFAULT_TELEOP_TIMEOUT_MS),
+    });
+    let source = match (segments.is_empty(), plan, teleop) {
+        (false, None, None) => CommandSource::Segments(segments),
+        (true, Some(plan), None) => CommandSource::Path(plan),
+        (true, None, Some(teleop)) => CommandSource::Teleop(teleop),
+        (true, None, None) => bail!("{}: no [[segment]], no path and no teleop", path.display()),
+        _ => bail!("{}: give exactly one of [[segment]]s, path and teleop", path.display()),
+    };
+    let settings = Settings {
+        cycle_us: cycle_us as u32,
+        lookahead: raw.lookahead.unwrap_or(defaults.lookahead),
+        schedule_lead_us: (lead_ms * 1000.0).round() as u32,
+        max_uncertainty_us: raw.max_uncertainty_us.unwrap_or(defaults.max_uncertainty_us),
+        align_cycles: raw.align_cycles.unwrap_or(defaults.align_cycles),
+        source,
+        max_rows_behind: raw.max_rows_behind.unwrap_or(defaults.max_rows_behind),
+        state_timeout_cycles: raw.state_timeout_cycles.unwrap_or(defaults.state_timeout_cycles),
+        lead_rows: raw.lead_rows.unwrap_or(defaults.lead_rows),
+        max_speed: raw.max_speed.unwrap_or(defaults.max_speed),
+        characteristic_length: raw.characteristic_length.unwrap_or(defaults.characteristic_length),
+    };
+    // The one check the nodes make too.
+    settings.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(settings)
+}

@@ -1,0 +1,88 @@
+//! New settings, checked and planned off the actor's loop (SPEC §2 "save settings"): the plan
+//! check, B_m and the path's profile take time linear in the plan's size, up to the documented
+//! limits (README, "Limits"), and run on a blocking thread while the actor goes on answering
+//! `stop` and `status`. A plain function of its inputs: what it returns, the actor only installs.
+
+use super::faults::FaultMonitor;
+use super::planner::{align_limits, Planner};
+use mprd_common::fleet::Fleet;
+use mprd_common::formation::Formation;
+use mprd_common::limits::FormationLimits;
+use mprd_common::messages::{Refusal, Role, Settings};
+use mprd_common::motion::CommandSpace;
+use mprd_common::subspace::DEFAULT_TOLERANCE;
+use mprd_common::{Pose2, RobotModel};
+use std::sync::Arc;
+
+/// What a node is, for preparing its settings.
+#[derive(Clone)]
+pub struct Preparer {
+    /// This robot's name.
+    pub robot: String,
+    /// Its role.
+    pub role: Role,
+    /// Its model.
+    pub model: RobotModel,
+    /// The fleet (master).
+    pub fleet: Option<Arc<Fleet>>,
+    /// Cycles from a command to its effect in the odometry, for a number of lead rows.
+    pub drive_lag: fn(u32) -> usize,
+}
+
+/// Settings ready to install.
+pub struct Prepared {
+    /// The settings, checked.
+    pub settings: Settings,
+    /// This robot's pose in Σ_R,m.
+    pub pose: Pose2,
+    /// The master's plan.
+    pub planner: Option<Box<Planner>>,
+    /// The master's view of wheel faults during the drive.
+    pub fault_monitor: Option<FaultMonitor>,
+    /// The fewest align cycles before the drive may start.
+    pub align_cycles_needed: u64,
+    /// For the reply: the cycle time and the drive's length.
+    pub summary: String,
+}
+
+impl Preparer {
+    /// Checks `settings` for this node at `pose` (Σ_R,m) and, on the master, plans the drive:
+    /// values, the wheels' limits (every robot's on the master, its own on a slave), B_m.
+    pub fn prepare(&self, settings: Settings, pose: [f64; 3]) -> Result<Prepared, Refusal> {
+        settings.validate().map_err(|e| Refusal::Settings(e.to_string()))?;
+        if !pose.iter().all(|v| v.is_finite() && v.abs() <= 1e3) {
+            return Err(Refusal::Settings(format!("pose {pose:?}: must be finite, within 1 km")));
+        }
+        let pose = Pose2::new(pose[0], pose[1], pose[2]);
+        let master = match (&self.fleet, self.role) {
+            (Some(fleet), Role::Master) => Some(fleet),
+            _ => None,
+        };
+        let limits = match master {
+            Some(fleet) => FormationLimits::of_fleet(fleet, settings.max_speed),
+            None => FormationLimits::of_robot(&self.robot, &self.model, pose, settings.max_speed),
+        };
+        settings.check_limits(&limits).map_err(|e| Refusal::Settings(e.to_string()))?;
+        let (planner, fault_monitor) = match master {
+            Some(fleet) => {
+                let align = align_limits(fleet.robots.iter().map(|r| (&r.model, r.pose)));
+                // B_m of the fleet as defined: a plan outside it is refused before anything moves.
+                let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
+                let space = CommandSpace::new(b, DEFAULT_TOLERANCE, settings.characteristic_length);
+                let lag = (self.drive_lag)(settings.lead_rows);
+                let planner = Planner::new(&settings, align, lag, Some(space), Some(limits.clone()))?;
+                let monitor = FaultMonitor::new(fleet, &settings).map_err(Refusal::Settings)?;
+                (Some(Box::new(planner)), Some(monitor))
+            }
+            None => (None, None),
+        };
+        let align_cycles_needed = planner.as_ref().map_or(0, |p| p.align_cycles());
+        let turn = if planner.as_ref().is_some_and(|p| p.turns()) { ", align turns the formation" } else { "" };
+        let cycles = match settings.teleop() {
+            Some(_) => "teleoperated".to_string(),
+            None => format!("{} drive cycles", settings.drive_cycles()),
+        };
+        let summary = format!("T_d = {:.1} ms, {cycles}{turn}", settings.cycle_us as f64 / 1000.0);
+        Ok(Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, summary })
+    }
+}
