@@ -89,6 +89,7 @@ impl Fleet {
                         y: at.y,
                         rate: r.model.limits.steer_rate,
                         accel: r.model.limits.steer_accel,
+                        speed: r.model.limits.wheel_speed * w.radius,
                     }
                 })
             })

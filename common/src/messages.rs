@@ -111,7 +111,7 @@ pub const COMMAND_RING: usize = 64;
 /// to the newest one published must fit the ring at once, with room for late arrivals.
 pub const MAX_LOOKAHEAD: u32 = (COMMAND_RING / 2) as u32;
 /// The most steered wheels a plan's speed profile considers (`PlanSettings::steering`).
-pub const MAX_STEERED_WHEELS: usize = 1024;
+pub const MAX_STEERED_WHEELS: usize = 64;
 /// The most poses a [`PlannedPath`] reply holds (a longer plan is sent every n-th cycle).
 pub const MAX_PLAN_POSES: usize = 100_000;
 /// The most segments of constant ξ_m one drive may have (each is checked against every wheel).
@@ -338,15 +338,10 @@ impl Settings {
             }
             CommandSource::Path(plan) => {
                 let path = plan.path().map_err(|e| refuse("path", e))?;
-                if let Some((s, t, e)) = path.first_over_limits(plan.mode, limits) {
+                if let Some((s, t, v, e)) = path.first_over_limits(plan.mode, limits) {
                     return Err(refuse(
                         "path",
-                        format!(
-                            "{} at t = {t:.2} s (s = {s:.2} m), at the path's speed {} m/s, drives {}",
-                            path.segment_at(s),
-                            plan.speed,
-                            e.what
-                        ),
+                        format!("{} at t = {t:.2} s (s = {s:.2} m, {v:.3} m/s) drives {}", path.segment_at(s), e.what),
                     ));
                 }
             }

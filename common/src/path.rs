@@ -254,6 +254,9 @@ pub struct SteeringLimit {
     pub rate: f64,
     /// Steering acceleration limit (rad/s²).
     pub accel: f64,
+    /// The fastest its contact point may roll (m/s: wheel-speed limit × radius); 0: no limit.
+    #[serde(default)]
+    pub speed: f64,
 }
 
 #[derive(Deserialize)]
@@ -341,6 +344,9 @@ impl Path {
         for (i, w) in wheels.iter().enumerate() {
             if ![w.x, w.y].iter().all(|v| v.is_finite()) {
                 return Err(format!("steering limit {}: position must be finite", i + 1));
+            }
+            if !(w.speed.is_finite() && w.speed >= 0.0) {
+                return Err(format!("steering limit {}: speed must be 0 or positive (got {})", i + 1, w.speed));
             }
             for (name, v) in [("rate", w.rate), ("accel", w.accel)] {
                 if !(v.is_finite() && v > 0.0) {
@@ -500,19 +506,20 @@ impl Path {
     }
 
     /// Where the drive along the path (θ from `mode`, at the speed of its profile) first asks
-    /// for more than `limits` allow: arc length (m), time (s) and the worst excess there. Every
+    /// for more than `limits` allow: arc length (m), time (s), speed (m/s) and the worst excess
+    /// there. Every
     /// point of the profile's grid is checked, in time linear in the grid.
     pub fn first_over_limits(
         &self,
         mode: DriveMode,
         limits: &crate::limits::FormationLimits,
-    ) -> Option<(f64, f64, crate::limits::LimitExceeded)> {
+    ) -> Option<(f64, f64, f64, crate::limits::LimitExceeded)> {
         let profile = self.profile(mode);
         for (i, (&v, &t)) in profile.speed.iter().zip(&profile.time).enumerate() {
             let s = i as f64 * profile.step;
             let unit = self.unit_twist(s, mode, 0.5 * profile.step);
             if let Err(e) = limits.check(Twist::new(unit.vx * v, unit.vy * v, unit.omega * v)) {
-                return Some((s, t, e));
+                return Some((s, t, v, e));
             }
         }
         None
@@ -532,12 +539,12 @@ impl Path {
     }
 }
 
-/// The most pieces a path may have (after transitions are inserted): a waypoint gives up to three
-/// (line, clothoid, arc). Chosen from `mprd-plan-bench`: the plan check of a path this size,
-/// with the profile and every limit, takes well under a second (README, "Limits").
+/// The most pieces a path may have (after transitions are inserted): a blended waypoint gives
+/// up to four (line, clothoid, arc, clothoid). The check's time grows linearly with the
+/// profile's grid and the steered wheels (`common/tests/plan_size.rs`, README "Limits").
 pub const MAX_PIECES: usize = 30_000;
-/// The longest path (m): the profile grid's 200 000 cells then stay 5 cm or finer.
-pub const MAX_LENGTH: f64 = 10_000.0;
+/// The longest path (m): the profile grid's 200 000 cells then stay 1 cm or finer.
+pub const MAX_LENGTH: f64 = 2_000.0;
 
 /// Arc-length step (m) of the speed profile's grid, and the most grid cells it has.
 const PROFILE_STEP: f64 = 0.005;
@@ -602,6 +609,14 @@ impl SpeedProfile {
                     }
                     cap[i] = cap[i].min(v);
                     cap[i + 1] = cap[i + 1].min(v);
+                }
+                // The wheel's rolling speed: its contact point moves |dp/ds|·v.
+                if limit.speed > 0.0 {
+                    for (i, c) in cap.iter_mut().enumerate() {
+                        let xi = path.unit_twist(i as f64 * step, mode, 0.5 * step);
+                        let (vx, vy) = xi.point_velocity(limit.x, limit.y);
+                        *c = c.min(limit.speed / vx.hypot(vy).max(1e-12));
+                    }
                 }
             }
         }
@@ -864,7 +879,7 @@ mod tests {
         // through 40° into each arc.
         let text = "speed = 0.5\naccel = 0.5\ndecel = 0.5\ntransition = 0.1\n[[segment]]\nline = 0.5\n\
                     [[segment]]\narc = { radius = 0.5, angle = 1.5 }\n[[segment]]\nline = 0.5\n";
-        let limits = [SteeringLimit { x: 0.52, y: 0.26, rate: 1.0, accel: 10.0 }];
+        let limits = [SteeringLimit { x: 0.52, y: 0.26, rate: 1.0, accel: 10.0, speed: 0.0 }];
         let free = Path::from_toml_str(text, "p.toml").expect("valid");
         let limited = free.clone().with_steering(&limits).expect("valid limits");
         let dt = 0.01;

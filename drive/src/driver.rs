@@ -28,9 +28,9 @@ use std::f64::consts::TAU;
 use std::time::Duration;
 use tokio::time::Instant;
 
-/// Rows of the cyclic PT table (MP[1] = 1 … MP[2] = 10).
-pub const TABLE_ROWS: u64 = 10;
+pub use crate::ledger::TABLE_ROWS;
 use crate::ledger::{RowCommand, RowLedger, ROWS_AT_BEGIN};
+use mprd_common::messages::MAX_LEAD_ROWS;
 
 /// Settings of the driver.
 #[derive(Debug, Clone, PartialEq)]
@@ -535,7 +535,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         }
         let t = self.cfg.answer_timeout;
         let lead = Duration::from_micros(start_us.saturating_sub(self.bus.micros()));
-        if self.cfg.lead_rows > 5 {
+        if self.cfg.lead_rows > MAX_LEAD_ROWS as u64 {
             return Err(DriverError::Config(format!(
                 "lead_rows {} leaves no room in the 10-row table",
                 self.cfg.lead_rows

@@ -8,7 +8,8 @@
 //! No I/O and no clock: the driver feeds it the drive's table read pointer (TPDO1) and the rows
 //! due by master time since the armed begin, and sends the rows it returns.
 
-use crate::driver::TABLE_ROWS;
+/// Rows of the cyclic PT table (MP[1] = 1 … MP[2] = 10).
+pub const TABLE_ROWS: u64 = 10;
 
 /// Rows the drive reads when it begins (the segment 1→2 and its look-ahead row 3).
 pub const ROWS_AT_BEGIN: u64 = 3;

@@ -1,7 +1,8 @@
 //! The control cycle (SPEC §7, §8): a dedicated thread that owns the robot's drives and runs
 //! every cycle on the master-time grid t_k = T0 + k·T_d. It runs under `SCHED_FIFO` where
-//! permitted, with its own single-threaded tokio runtime, on which the simulated drives tick
-//! too. Nothing in it waits on the network or on a lock that a network handler holds:
+//! permitted, with its own single-threaded tokio runtime that runs nothing else (simulated
+//! drives tick on a thread of their own, see `robot::RobotDrive`). Nothing in it waits on the
+//! network or on a lock that a network handler holds:
 //!
 //! - requests from the node's actor ([`CycleRequest`]) and inputs from the network ([`Inbound`]:
 //!   ξ_m, teleop inputs, fused odometry) arrive on queues it drains without waiting;
@@ -390,7 +391,7 @@ impl CycleThread {
     async fn init(&mut self, stops: &AtomicU64, epoch: u64) -> Result<String, String> {
         let Some(settings) = &self.settings else { return Err("no settings".into()) };
         let cycle = Duration::from_micros(settings.cycle_us as u64);
-        // A new drive object: its simulated axes are spawned on this thread's runtime.
+        // A new drive object (simulated axes get a thread of their own).
         self.drive = None;
         let mut drive = RobotDrive::new(
             &self.cfg.model,

@@ -258,4 +258,50 @@ radius = 0.05
         assert!(e.reason.contains("segment 1 leaves it"), "{}", e.reason);
         assert!(matches!(d[0].response, FaultResponse::Brake));
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// No sequence of wheel faults leaves a drive running with a plan outside B_m: every
+        /// "continue" has a B_m that is not empty and holds every segment still to come, and
+        /// once a decision stopped the drive, every later one stops it too.
+        #[test]
+        fn no_fault_sequence_leaves_a_drive_outside_b_m(
+            xi in proptest::array::uniform3(-0.3f64..0.3),
+            faults in proptest::collection::vec((0usize..3, 0usize..5, -1.5f64..1.5), 1..8),
+        ) {
+            let settings = segments(xi);
+            let mut m = FaultMonitor::new(&fleet(), &settings).unwrap_or_else(|e| panic!("{e}"));
+            let mut modes = [(WheelMode::Ok, 0.0); 3];
+            let mut stopped = false;
+            for (k, &(wheel, mode, beta)) in faults.iter().enumerate() {
+                modes[wheel] = match mode {
+                    0 => (WheelMode::Free, 0.0),
+                    1 => (WheelMode::SteerBlocked, beta),
+                    2 => (WheelMode::FreeSteerBlocked, beta),
+                    3 => (WheelMode::WheelBlocked, 0.0),
+                    _ => (WheelMode::Ok, 0.0),
+                };
+                let k = 10 * (k as u64 + 1);
+                for d in m.observe(&state(k, modes), k + 1, Some(0.1)) {
+                    let continues = matches!(d.response, FaultResponse::Continue(_));
+                    proptest::prop_assert_eq!(continues, d.event.decision == "continue");
+                    if continues {
+                        proptest::prop_assert!(!stopped, "a drive stopped once goes on: {}", d.event.reason);
+                        proptest::prop_assert!(m.b().dim() > 0, "continuing with an empty B_m");
+                        let space = CommandSpace::new(*m.b(), DEFAULT_TOLERANCE, 0.5);
+                        proptest::prop_assert!(
+                            space.is_feasible(Twist::new(xi[0], xi[1], xi[2])),
+                            "continuing with ξ_m {:?} outside B_m (dim {}): {}",
+                            xi,
+                            m.b().dim(),
+                            d.event.reason
+                        );
+                    } else {
+                        stopped = true;
+                    }
+                }
+                proptest::prop_assert_eq!(stopped, m.stopping());
+            }
+        }
+    }
 }
