@@ -103,6 +103,11 @@ impl PlanSettings {
         )?
         .with_steering(&self.steering)
     }
+
+    /// The path with its speed profile for this drive's mode, checked.
+    pub fn profiled(&self) -> Result<crate::path::ProfiledPath, String> {
+        Ok(crate::path::ProfiledPath::new(self.path()?, self.mode))
+    }
 }
 
 /// Commands kept for the cycles ahead on every node (a ring indexed by the cycle number).
@@ -322,7 +327,12 @@ impl Settings {
     /// Checks that no motion of the plan asks more of the wheels than `limits` allow (SPEC §3):
     /// every segment, the path at its profile's speed everywhere, teleop's largest inputs.
     /// The refusal names the part of the plan, the wheel and the limit.
-    pub fn check_limits(&self, limits: &crate::limits::FormationLimits) -> Result<(), SettingsError> {
+    /// A path drive's `path` (with its profile) is walked if given, else built.
+    pub fn check_limits(
+        &self,
+        limits: &crate::limits::FormationLimits,
+        path: Option<&crate::path::ProfiledPath>,
+    ) -> Result<(), SettingsError> {
         let limits = &limits.with_max_speed(self.max_speed);
         match &self.source {
             CommandSource::Segments(segments) => {
@@ -337,8 +347,16 @@ impl Settings {
                 }
             }
             CommandSource::Path(plan) => {
-                let path = plan.path().map_err(|e| refuse("path", e))?;
-                if let Some((s, t, v, e)) = path.first_over_limits(plan.mode, limits) {
+                let built;
+                let p = match path {
+                    Some(p) => p,
+                    None => {
+                        built = plan.profiled().map_err(|e| refuse("path", e))?;
+                        &built
+                    }
+                };
+                let path = &p.path;
+                if let Some((s, t, v, e)) = path.first_over_limits(&p.profile, p.mode, limits) {
                     return Err(refuse(
                         "path",
                         format!("{} at t = {t:.2} s (s = {s:.2} m, {v:.3} m/s) drives {}", path.segment_at(s), e.what),

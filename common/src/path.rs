@@ -438,13 +438,14 @@ impl Path {
     /// the end, with θ from `mode`.
     pub fn sample(&self, dt: f64, mode: DriveMode) -> Vec<Pose2> {
         let profile = self.profile(mode);
-        let n = (profile.duration() / dt).ceil() as usize;
-        (0..=n)
-            .map(|k| {
-                let p = self.pose_at(profile.s_at(k as f64 * dt));
-                Pose2::new(p.x, p.y, mode.theta(p))
-            })
-            .collect()
+        (0..=profile.cycles(dt)).map(|k| self.planned_pose(&profile, mode, k as f64 * dt)).collect()
+    }
+
+    /// The planned pose of p0,m (Σ_I) `t` s into a drive along `profile` (this path's for
+    /// `mode`), θ from `mode`.
+    pub fn planned_pose(&self, profile: &SpeedProfile, mode: DriveMode, t: f64) -> Pose2 {
+        let p = self.pose_at(profile.s_at(t));
+        Pose2::new(p.x, p.y, mode.theta(p))
     }
 
     /// Which segment the arc length `s` lies on, for people: "segment 2 (arc)", counting the
@@ -505,16 +506,16 @@ impl Path {
         worst.map(|(_, _, s, t, xi)| (s, t, xi))
     }
 
-    /// Where the drive along the path (θ from `mode`, at the speed of its profile) first asks
+    /// Where the drive along the path (θ from `mode`, at the speed of its `profile`) first asks
     /// for more than `limits` allow: arc length (m), time (s), speed (m/s) and the worst excess
     /// there. Every
     /// point of the profile's grid is checked, in time linear in the grid.
     pub fn first_over_limits(
         &self,
+        profile: &SpeedProfile,
         mode: DriveMode,
         limits: &crate::limits::FormationLimits,
     ) -> Option<(f64, f64, f64, crate::limits::LimitExceeded)> {
-        let profile = self.profile(mode);
         for (i, (&v, &t)) in profile.speed.iter().zip(&profile.time).enumerate() {
             let s = i as f64 * profile.step;
             let unit = self.unit_twist(s, mode, 0.5 * profile.step);
@@ -545,6 +546,26 @@ impl Path {
 pub const MAX_PIECES: usize = 30_000;
 /// The longest path (m): the profile grid's 200 000 cells then stay 1 cm or finer.
 pub const MAX_LENGTH: f64 = 2_000.0;
+
+/// A path with its speed profile for one drive mode, built once: the plan check, the tracker
+/// and the fault monitor all walk the same one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProfiledPath {
+    /// The path.
+    pub path: Path,
+    /// Its speed profile for `mode`.
+    pub profile: SpeedProfile,
+    /// How θ follows it.
+    pub mode: DriveMode,
+}
+
+impl ProfiledPath {
+    /// `path` with its profile for `mode`.
+    pub fn new(path: Path, mode: DriveMode) -> Self {
+        let profile = path.profile(mode);
+        ProfiledPath { path, profile, mode }
+    }
+}
 
 /// Arc-length step (m) of the speed profile's grid, and the most grid cells it has.
 const PROFILE_STEP: f64 = 0.005;
@@ -644,6 +665,11 @@ impl SpeedProfile {
     /// Duration (s) from rest to rest.
     pub fn duration(&self) -> f64 {
         self.time[self.time.len() - 1]
+    }
+
+    /// Cycles of `dt` s the drive takes (its planned poses are one more: start and standstill).
+    pub fn cycles(&self, dt: f64) -> usize {
+        (self.duration() / dt).ceil() as usize
     }
 
     /// The speed (m/s) at arc length `s`.

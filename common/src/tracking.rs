@@ -22,7 +22,9 @@
 //! The tracker is pure: its result depends only on the plan, the commands it returned before,
 //! and the odometry it is given.
 
-use crate::path::{DriveMode, Path, SpeedProfile};
+#[cfg(doc)]
+use crate::path::Path;
+use crate::path::ProfiledPath;
 use crate::subspace::Subspace;
 use crate::twist::{wrap_angle, Pose2, Twist};
 use nalgebra::{Matrix3, Vector3};
@@ -127,35 +129,26 @@ const SENT_RING: usize = 1024;
 pub enum PlannedPoses {
     /// Poses given one by one.
     Poses(Vec<Pose2>),
-    /// A path with θ from `mode`, sampled every `dt` s along its speed profile.
+    /// A path along its profile, sampled every `dt` s.
     Sampled {
-        /// The path.
-        path: Box<Path>,
-        /// Its speed profile for `mode`.
-        profile: Box<SpeedProfile>,
-        /// How θ follows it.
-        mode: DriveMode,
+        /// The path, its profile and drive mode.
+        plan: Box<ProfiledPath>,
         /// Cycle time (s).
         dt: f64,
-        /// Poses: from the start to standstill at the end.
-        len: usize,
     },
 }
 
 impl PlannedPoses {
-    /// The path sampled every `dt` s with θ from `mode` (the poses of [`Path::sample`], computed
-    /// when asked for).
-    pub fn of_path(path: Path, mode: DriveMode, dt: f64) -> Self {
-        let profile = path.profile(mode);
-        let len = (profile.duration() / dt).ceil() as usize + 1;
-        PlannedPoses::Sampled { path: Box::new(path), profile: Box::new(profile), mode, dt, len }
+    /// `plan` sampled every `dt` s (the poses of [`Path::sample`], computed when asked for).
+    pub fn of_path(plan: ProfiledPath, dt: f64) -> Self {
+        PlannedPoses::Sampled { plan: Box::new(plan), dt }
     }
 
     /// Number of poses.
     pub fn len(&self) -> usize {
         match self {
             PlannedPoses::Poses(p) => p.len(),
-            PlannedPoses::Sampled { len, .. } => *len,
+            PlannedPoses::Sampled { plan, dt } => plan.profile.cycles(*dt) + 1,
         }
     }
 
@@ -169,10 +162,7 @@ impl PlannedPoses {
         let k = k.min(self.len().saturating_sub(1));
         match self {
             PlannedPoses::Poses(p) => p.get(k).copied().unwrap_or(Pose2::IDENTITY),
-            PlannedPoses::Sampled { path, profile, mode, dt, .. } => {
-                let p = path.pose_at(profile.s_at(k as f64 * dt));
-                Pose2::new(p.x, p.y, mode.theta(p))
-            }
+            PlannedPoses::Sampled { plan, dt } => plan.path.planned_pose(&plan.profile, plan.mode, k as f64 * dt),
         }
     }
 }

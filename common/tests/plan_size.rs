@@ -47,7 +47,7 @@ fn plan_check_time_by_size() {
         };
         let limits = FormationLimits::of_robot("robot3", &model, mprd_common::Pose2::IDENTITY, 1.0);
         let t = Instant::now();
-        let valid = settings.validate().and_then(|()| settings.check_limits(&limits));
+        let valid = settings.validate().and_then(|()| settings.check_limits(&limits, None));
         let ms = t.elapsed().as_secs_f64() * 1e3;
         println!(
             "| {n} | {} | {:.0} | {ms:.0} ({}) |",

@@ -54,8 +54,8 @@ fn planners() -> Vec<Planner> {
     sources
         .into_iter()
         .map(|s| {
-            let mut p =
-                Planner::new(&settings(s), AlignLimits::default(), 4, None, None).unwrap_or_else(|e| panic!("{e}"));
+            let mut p = Planner::new(&settings(s), AlignLimits::default(), 4, None, None, None)
+                .unwrap_or_else(|e| panic!("{e}"));
             p.set_command_space(CommandSpace::new(b, DEFAULT_TOLERANCE, 0.5));
             p
         })

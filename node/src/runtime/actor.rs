@@ -989,9 +989,8 @@ impl NodeActor {
 fn planned_path(settings: Option<&Settings>) -> PlannedPath {
     let Some(settings) = settings else { return PlannedPath::default() };
     let Some(plan) = settings.plan() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
-    let Ok(path) = plan.path() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
-    let dt = settings.cycle_us as f64 * 1e-6;
-    let poses = mprd_common::tracking::PlannedPoses::of_path(path, plan.mode, dt);
+    let Ok(path) = plan.profiled() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
+    let poses = mprd_common::tracking::PlannedPoses::of_path(path, settings.cycle_us as f64 * 1e-6);
     let stride = poses.len().div_ceil(MAX_PLAN_POSES).max(1);
     PlannedPath {
         cycle_us: settings.cycle_us.saturating_mul(stride as u32),

@@ -9,7 +9,7 @@ use mprd_common::fleet::Fleet;
 use mprd_common::formation::Formation;
 use mprd_common::messages::{CommandSource, FaultEvent, RobotState, Settings};
 use mprd_common::motion::CommandSpace;
-use mprd_common::path::{Path, SpeedProfile};
+use mprd_common::path::ProfiledPath;
 use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
 use mprd_common::{Twist, WheelMode};
 
@@ -29,22 +29,20 @@ pub struct FaultMonitor {
     b: Subspace,
     settings: Settings,
     /// The drive's path and its profile (a path drive), built once, before the drive.
-    path: Option<(Path, SpeedProfile)>,
+    path: Option<ProfiledPath>,
     stopping: bool,
 }
 
 impl FaultMonitor {
     /// The monitor of a drive of `settings` with `fleet` (its wheels in the modes its files
-    /// give). Builds the path's profile now, so that a decision during the drive only walks it.
-    pub fn new(fleet: &Fleet, settings: &Settings) -> Result<Self, String> {
+    /// give), with a path drive's `path` and profile (built here if not given, before the
+    /// drive, so that a decision during it only walks the profile).
+    pub fn new(fleet: &Fleet, settings: &Settings, path: Option<ProfiledPath>) -> Result<Self, String> {
         let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
-        let path = match settings.plan() {
-            Some(plan) => {
-                let path = plan.path()?;
-                let profile = path.profile(plan.mode);
-                Some((path, profile))
-            }
-            None => None,
+        let path = match (settings.plan(), path) {
+            (Some(_), Some(given)) => Some(given),
+            (Some(plan), None) => Some(plan.profiled()?),
+            (None, _) => None,
         };
         Ok(FaultMonitor { fleet: fleet.clone(), b, settings: settings.clone(), path, stopping: false })
     }
@@ -136,14 +134,15 @@ impl FaultMonitor {
 /// lies in `space`; if not, where it leaves it.
 fn remaining_fits(
     settings: &Settings,
-    path: Option<&(Path, SpeedProfile)>,
+    path: Option<&ProfiledPath>,
     drive_s: Option<f64>,
     space: &CommandSpace,
 ) -> Result<(), String> {
     let t = drive_s.unwrap_or(0.0);
     match &settings.source {
         CommandSource::Path(plan) => {
-            let Some((path, profile)) = path else { return Err("the path was not prepared".into()) };
+            let Some(p) = path else { return Err("the path was not prepared".into()) };
+            let (path, profile) = (&p.path, &p.profile);
             let s = profile.s_at(t);
             match path.first_infeasible_on(profile, plan.mode, s, |xi| space.excess(xi)) {
                 None => Ok(()),
@@ -236,7 +235,7 @@ radius = 0.05
     fn a_free_wheel_of_three_leaves_b_m_whole_and_a_blocked_one_stops_a_sideways_drive() {
         let ok = (WheelMode::Ok, 0.0);
         let forward = segments([0.2, 0.0, 0.0]);
-        let mut m = FaultMonitor::new(&fleet(), &forward).unwrap_or_else(|e| panic!("{e}"));
+        let mut m = FaultMonitor::new(&fleet(), &forward, None).unwrap_or_else(|e| panic!("{e}"));
         assert!(m.observe(&state(10, [ok, ok, ok]), 11, Some(0.1)).is_empty(), "nothing changed");
         let d = m.observe(&state(20, [ok, ok, (WheelMode::Free, 0.0)]), 21, Some(0.3));
         assert_eq!(d.len(), 1);
@@ -248,7 +247,7 @@ radius = 0.05
         assert!(m.observe(&state(21, [ok, ok, (WheelMode::Free, 0.0)]), 22, Some(0.3)).is_empty());
         // Wheel 1's steering blocks rolling along x: B_m keeps ẋ, loses ẏ; a sideways drive stops.
         let sideways = segments([0.0, 0.2, 0.0]);
-        let mut m = FaultMonitor::new(&fleet(), &sideways).unwrap_or_else(|e| panic!("{e}"));
+        let mut m = FaultMonitor::new(&fleet(), &sideways, None).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(m.observe(&state(20, [ok, ok, (WheelMode::Free, 0.0)]), 21, Some(0.3)).len(), 1);
         let blocked = (WheelMode::SteerBlocked, std::f64::consts::FRAC_PI_2 - 0.2f64.atan2(0.3));
         let d = m.observe(&state(30, [blocked, ok, (WheelMode::Free, 0.0)]), 32, Some(0.5));
@@ -270,7 +269,7 @@ radius = 0.05
             faults in proptest::collection::vec((0usize..3, 0usize..5, -1.5f64..1.5), 1..8),
         ) {
             let settings = segments(xi);
-            let mut m = FaultMonitor::new(&fleet(), &settings).unwrap_or_else(|e| panic!("{e}"));
+            let mut m = FaultMonitor::new(&fleet(), &settings, None).unwrap_or_else(|e| panic!("{e}"));
             let mut modes = [(WheelMode::Ok, 0.0); 3];
             let mut stopped = false;
             for (k, &(wheel, mode, beta)) in faults.iter().enumerate() {

@@ -11,7 +11,7 @@ use mprd_common::messages::{
     CommandSource, CycleCommand, Refusal, Settings, TeleopCommand, TeleopSettings, COMMAND_RING,
 };
 use mprd_common::motion::CommandSpace;
-use mprd_common::path::{DriveMode, Path};
+use mprd_common::path::ProfiledPath;
 use mprd_common::tracking::{PlannedPoses, Tracker};
 use mprd_common::{Pose2, RobotModel, Twist};
 use std::time::{Duration, Instant};
@@ -130,9 +130,10 @@ fn plan_refusal(what: &str, needed: Twist, space: &CommandSpace) -> Refusal {
     ))
 }
 
-/// Refuses a path whose motions (with θ from `mode`) leave B_m anywhere.
-fn check_path(path: &Path, mode: DriveMode, space: &CommandSpace) -> Result<(), Refusal> {
-    match path.first_infeasible(mode, 0.0, |xi| space.excess(xi)) {
+/// Refuses a path whose motions (with θ from its mode) leave B_m anywhere.
+fn check_path(plan: &ProfiledPath, space: &CommandSpace) -> Result<(), Refusal> {
+    let (path, mode) = (&plan.path, plan.mode);
+    match path.first_infeasible_on(&plan.profile, mode, 0.0, |xi| space.excess(xi)) {
         None => Ok(()),
         Some((s, t, xi)) => {
             Err(plan_refusal(&format!("{mode} on {} at t = {t:.2} s (s = {s:.2} m)", path.segment_at(s)), xi, space))
@@ -147,22 +148,29 @@ impl Planner {
     /// motion leaves B_m, a segment outside it, or an align turn about p0,m it cannot make.
     /// Teleoperation is live input: it is reconfigured cycle by cycle instead.
     /// With the wheels' `wheel_limits`, an operator's twist that would drive a wheel (or the
-    /// formation) beyond them is scaled down cycle by cycle, its direction kept.
+    /// formation) beyond them is scaled down cycle by cycle, its direction kept. A path drive's
+    /// `path` with its profile is used if given (it is built once per settings), else built.
     pub fn new(
         settings: &Settings,
         limits: AlignLimits,
         drive_lag: usize,
         space: Option<CommandSpace>,
         wheel_limits: Option<FormationLimits>,
+        path: Option<ProfiledPath>,
     ) -> Result<Self, Refusal> {
         let dt = settings.cycle_us as f64 * 1e-6;
+        let mut drive_cycles = settings.teleop().map_or(0, |_| u64::MAX);
         let (align, source, initial) = match &settings.source {
             CommandSource::Path(p) => {
-                let path = p.path().map_err(|e| Refusal::Settings(format!("path: {e}")))?;
+                let plan = match path {
+                    Some(plan) => plan,
+                    None => p.profiled().map_err(|e| Refusal::Settings(format!("path: {e}")))?,
+                };
                 if let Some(space) = &space {
-                    check_path(&path, p.mode, space)?;
+                    check_path(&plan, space)?;
                 }
-                let tracker = Tracker::new(PlannedPoses::of_path(path, p.mode, dt), dt, drive_lag, p.tracking);
+                let tracker = Tracker::new(PlannedPoses::of_path(plan, dt), dt, drive_lag, p.tracking);
+                drive_cycles = tracker.cycles() as u64;
                 let start = tracker.planned(0);
                 let heading = p.initial_heading.unwrap_or(start.theta);
                 // Pre-steer for the first motion of the path.
@@ -186,6 +194,7 @@ impl Planner {
                         }
                     }
                 }
+                drive_cycles = settings.drive_cycles();
                 let [x, y, w] = settings.xi(0).unwrap_or([0.0; 3]);
                 (AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits), Source::Segments, Pose2::IDENTITY)
             }
@@ -201,7 +210,7 @@ impl Planner {
             align,
             source,
             initial,
-            drive_cycles: settings.drive_cycles(),
+            drive_cycles,
             dt,
             issued: [None; COMMAND_RING],
             command_space: None,
@@ -444,7 +453,7 @@ mod tests {
     #[test]
     fn only_the_planned_end_may_end_a_drive() {
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
@@ -466,7 +475,7 @@ mod tests {
     #[test]
     fn segments_follow_align_and_a_cycle_is_fixed_once_issued() {
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.0, 0.0], cycles: 4 }]));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
@@ -486,7 +495,7 @@ mod tests {
         use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
         use nalgebra::Vector3;
         let s = settings(CommandSource::Segments(vec![Segment { xi: [0.2, 0.1, 0.0], cycles: 4 }]));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         // B_m: forward motion and rotation only (no ẏ).
@@ -506,7 +515,7 @@ mod tests {
     #[test]
     fn a_plan_outside_b_m_is_refused_naming_where_and_why() {
         use mprd_common::messages::PlanSettings;
-        use mprd_common::path::Piece;
+        use mprd_common::path::{DriveMode, Piece};
         use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
         use mprd_common::tracking::TrackingMethod;
         use nalgebra::Vector3;
@@ -525,8 +534,9 @@ mod tests {
                 steering: Vec::new(),
             }))
         };
-        let refusal =
-            |s: &Settings| Planner::new(s, AlignLimits::default(), 3, Some(space), None).err().map(|r| r.to_string());
+        let refusal = |s: &Settings| {
+            Planner::new(s, AlignLimits::default(), 3, Some(space), None, None).err().map(|r| r.to_string())
+        };
         let why = refusal(&plan(DriveMode::FixedTheta(0.0))).unwrap_or_default();
         assert!(why.contains("fixed θ") && why.contains("segment 2 (arc)") && why.contains("needs ẏ"), "{why}");
         assert!(why.contains("translate along x_R,m and rotate about p0,m"), "{why}");
@@ -580,7 +590,7 @@ mod tests {
     fn teleop_ramps_within_the_limits() {
         let t = TeleopSettings { max: [0.5, 0.5, 1.0], accel: [1.0, 1.0, 2.0], timeout_ms: 500 };
         let s = settings(CommandSource::Teleop(t));
-        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None)
+        let mut p = Planner::new(&s, AlignLimits::default(), 4, None, None, None)
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();

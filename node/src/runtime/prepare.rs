@@ -62,7 +62,15 @@ impl Preparer {
             Some(fleet) => FormationLimits::of_fleet(fleet, settings.max_speed),
             None => FormationLimits::of_robot(&self.robot, &self.model, pose, settings.max_speed),
         };
-        settings.check_limits(&limits).map_err(|e| Refusal::Settings(e.to_string()))?;
+        // A path's profile is built once here and walked by every check below.
+        let path =
+            settings.plan().map(|p| p.profiled()).transpose().map_err(|e| Refusal::Settings(format!("path: {e}")))?;
+        settings.check_limits(&limits, path.as_ref()).map_err(|e| Refusal::Settings(e.to_string()))?;
+        let cycles = match (settings.teleop(), &path) {
+            (Some(_), _) => "teleoperated".to_string(),
+            (None, Some(p)) => format!("{} drive cycles", p.profile.cycles(settings.cycle_us as f64 * 1e-6)),
+            (None, None) => format!("{} drive cycles", settings.drive_cycles()),
+        };
         let (planner, fault_monitor) = match master {
             Some(fleet) => {
                 let align = align_limits(fleet.robots.iter().map(|r| (&r.model, r.pose)));
@@ -70,18 +78,14 @@ impl Preparer {
                 let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
                 let space = CommandSpace::new(b, DEFAULT_TOLERANCE, settings.characteristic_length);
                 let lag = (self.drive_lag)(settings.lead_rows);
-                let planner = Planner::new(&settings, align, lag, Some(space), Some(limits.clone()))?;
-                let monitor = FaultMonitor::new(fleet, &settings).map_err(Refusal::Settings)?;
+                let monitor = FaultMonitor::new(fleet, &settings, path.clone()).map_err(Refusal::Settings)?;
+                let planner = Planner::new(&settings, align, lag, Some(space), Some(limits.clone()), path)?;
                 (Some(Box::new(planner)), Some(monitor))
             }
             None => (None, None),
         };
         let align_cycles_needed = planner.as_ref().map_or(0, |p| p.align_cycles());
         let turn = if planner.as_ref().is_some_and(|p| p.turns()) { ", align turns the formation" } else { "" };
-        let cycles = match settings.teleop() {
-            Some(_) => "teleoperated".to_string(),
-            None => format!("{} drive cycles", settings.drive_cycles()),
-        };
         let summary = format!("T_d = {:.1} ms, {cycles}{turn}", settings.cycle_us as f64 / 1000.0);
         Ok(Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, summary })
     }
