@@ -21,6 +21,10 @@ use crate::twist::Pose2;
 use serde::Deserialize;
 use toml::Spanned;
 
+/// The most robots a fleet may have: every command fans out to each, and the master joins every
+/// robot's state every cycle (README, "Limits").
+pub const MAX_ROBOTS: usize = 64;
+
 /// One robot of a fleet: its model and its pose in Σ_R,m.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FleetRobot {
@@ -107,6 +111,11 @@ impl Fleet {
         let raw: RawFleet = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
         if raw.robot.is_empty() {
             return Err(src.error(None, format!("fleet '{}' has no [[robot]] tables", raw.name)));
+        }
+        if raw.robot.len() > MAX_ROBOTS {
+            return Err(
+                src.error(None, format!("fleet '{}' has {} robots: at most {MAX_ROBOTS}", raw.name, raw.robot.len()))
+            );
         }
         let mut robots: Vec<FleetRobot> = Vec::with_capacity(raw.robot.len());
         for (index, spanned) in raw.robot.iter().enumerate() {
@@ -216,6 +225,17 @@ radius = 0.05
         assert_eq!(f.robots.len(), 2);
         assert_eq!(f.robots[1].name, "b");
         assert_eq!(f.robots[1].pose.theta, 3.0);
+    }
+
+    #[test]
+    fn a_fleet_of_more_robots_than_the_limit_is_refused_naming_the_limit() {
+        let robot = |i: usize| {
+            format!("[[robot]]\nname = \"r{i}\"\npose = [{i}.0, 0.0, 0.0]\n[[robot.wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.05\n")
+        };
+        let text = |n: usize| format!("name = \"f\"\n{}", (0..n).map(robot).collect::<String>());
+        assert!(Fleet::from_toml_str(&text(MAX_ROBOTS), "f.toml", &mut no_files).is_ok());
+        let e = Fleet::from_toml_str(&text(MAX_ROBOTS + 1), "f.toml", &mut no_files).err().map(|e| e.to_string());
+        assert_eq!(e, Some(format!("f.toml: fleet 'f' has {} robots: at most {MAX_ROBOTS}", MAX_ROBOTS + 1)));
     }
 
     #[test]

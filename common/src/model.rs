@@ -9,6 +9,8 @@ use toml::Spanned;
 
 /// Minimum distance (m) between two wheels; closer ones count as "two wheels at one position".
 pub const MIN_WHEEL_SPACING: f64 = 1e-3;
+/// The most wheels a robot may have (README, "Limits": what the model's analysis costs).
+pub const MAX_WHEELS: usize = 4096;
 
 /// Kind of a wheel (SPEC §1, §3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
@@ -460,15 +462,30 @@ pub(crate) fn build_model(
     }
     let constants = drive_constants(src, drive)?;
     let lim = motion_limits(src, limits)?;
+    if raw_wheels.len() > MAX_WHEELS {
+        return Err(src.error(None, format!("{} wheels: a robot has at most {MAX_WHEELS}", raw_wheels.len())));
+    }
     let mut wheels: Vec<Wheel> = Vec::with_capacity(raw_wheels.len());
+    // Ids, node ids and positions seen so far, each looked up in constant time: the checks are
+    // linear in the number of wheels.
+    let mut ids = std::collections::HashMap::new();
+    let mut nodes = std::collections::HashMap::new();
+    let mut places: std::collections::HashMap<(i64, i64), Vec<usize>> = std::collections::HashMap::new();
+    let cell = |v: f64| (v / MIN_WHEEL_SPACING).floor() as i64;
     for spanned in raw_wheels {
         let at = spanned.span().start;
         let wheel = build_wheel(src, at, spanned.get_ref())?;
-        let line = src.line_of(at);
-        if wheels.iter().any(|w| w.id == wheel.id) {
+        if ids.insert(wheel.id, ()).is_some() {
             return Err(src.error(Some(at), format!("wheel id {} is used twice", wheel.id)));
         }
-        if let Some(other) = wheels.iter().find(|w| (w.x - wheel.x).hypot(w.y - wheel.y) < MIN_WHEEL_SPACING) {
+        let (cx, cy) = (cell(wheel.x), cell(wheel.y));
+        let near = (cx - 1..=cx + 1).flat_map(|x| (cy - 1..=cy + 1).map(move |y| (x, y)));
+        let other = near
+            .filter_map(|c| places.get(&c))
+            .flatten()
+            .map(|&i| &wheels[i])
+            .find(|w: &&Wheel| (w.x - wheel.x).hypot(w.y - wheel.y) < MIN_WHEEL_SPACING);
+        if let Some(other) = other {
             return Err(src.error(
                 Some(at),
                 format!(
@@ -477,19 +494,23 @@ pub(crate) fn build_model(
                 ),
             ));
         }
+        places.entry((cx, cy)).or_default().push(wheels.len());
         for node in [wheel.drive_node, wheel.steer_node].into_iter().flatten() {
-            let clash = wheels.iter().find(|w| w.drive_node == Some(node) || w.steer_node == Some(node));
-            if let Some(other) = clash {
+            if let Some(other) = nodes.get(&node) {
                 return Err(src.error(
                     Some(at),
-                    format!("wheel {}: CANopen node {node} is already used by wheel {}", wheel.id, other.id),
+                    format!("wheel {}: CANopen node {node} is already used by wheel {other}", wheel.id),
                 ));
             }
         }
         if wheel.drive_node.is_some() && wheel.drive_node == wheel.steer_node {
-            return Err(
-                src.error(Some(at), format!("wheel {}: drive_node and steer_node must differ (line {line})", wheel.id))
-            );
+            return Err(src.error(
+                Some(at),
+                format!("wheel {}: drive_node and steer_node must differ (line {})", wheel.id, src.line_of(at)),
+            ));
+        }
+        for node in [wheel.drive_node, wheel.steer_node].into_iter().flatten() {
+            nodes.insert(node, wheel.id);
         }
         wheels.push(wheel);
     }
@@ -675,6 +696,27 @@ radius = 0.03
     fn zero_radius_rejected() {
         let e = err("name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0\ny = 0.0\nradius = 0.0\n");
         assert!(e.contains("wheel 1: radius must be greater than zero"), "{e}");
+    }
+
+    #[test]
+    fn more_wheels_than_the_limit_are_refused_and_neighbours_are_found_in_any_order() {
+        let wheel = |i: usize| {
+            let a = i as f64 * 1e-3;
+            format!(
+                "[[wheel]]\nid = {}\nkind = \"steered\"\nx = {}\ny = {}\nradius = 0.05\n",
+                i + 1,
+                a.cos() * 2.0,
+                a.sin() * 2.0
+            )
+        };
+        let text = |n: usize| format!("name = \"r\"\n{}", (0..n).map(wheel).collect::<String>());
+        assert!(RobotModel::from_toml_str(&text(MAX_WHEELS), "r.toml").is_ok());
+        let e = err(&text(MAX_WHEELS + 1));
+        assert!(e.contains(&format!("{} wheels: a robot has at most {MAX_WHEELS}", MAX_WHEELS + 1)), "{e}");
+        // Two wheels 0.5 mm apart across a cell border of the position lookup are still found.
+        let close = "name = \"r\"\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.0099\ny = 0.0\nradius = 0.05\n\
+                     [[wheel]]\nid = 2\nkind = \"steered\"\nx = 0.0104\ny = 0.0\nradius = 0.05\n";
+        assert!(err(close).contains("wheel 2 is at the same position"), "{}", err(close));
     }
 
     #[test]

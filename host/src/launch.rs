@@ -103,7 +103,12 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str) -> Result<Nodes>
             .with_context(|| format!("cannot create the log of {}", robot.name))?;
         let mut cmd = if i == 0 {
             let mut c = std::process::Command::new(&master_bin);
-            c.arg("--fleet").arg(&scenario.fleet_file).arg("--listen").arg(endpoint);
+            c.arg("--fleet")
+                .arg(&scenario.fleet_file)
+                .arg("--listen")
+                .arg(endpoint)
+                .arg("--data-dir")
+                .arg(out.join("data"));
             c
         } else {
             let mut c = std::process::Command::new(&slave_bin);

@@ -146,6 +146,15 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Read a drive the master recorded on disk (`drive-NNN.mprd` in its --data-dir), also after
+    /// a crash: everything up to its last second.
+    Recording {
+        /// The recording file.
+        file: PathBuf,
+        /// Write the data as JSON to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Print every sample of an mprd topic as a JSON line (like `ros2 topic echo`).
     Echo {
         /// Key expression, e.g. mprd/pair/xi or mprd/pair/state/*.
@@ -319,6 +328,25 @@ fn load_fleet(path: &Path) -> Result<Fleet> {
     mprd_node::files::load_fleet(path).map_err(|e| anyhow!(e))
 }
 
+/// A drive's data in a line per event, and as JSON to `out`.
+fn print_drive_data(what: &str, data: &mprd_common::messages::DriveData, out: Option<&Path>) -> Result<()> {
+    outln!(
+        "{what}: {} cycles of {} robots ({} ms cycle), {} events",
+        data.cycles.len(),
+        data.robots.len(),
+        data.cycle_us as f64 / 1000.0,
+        data.events.len()
+    );
+    for e in &data.events {
+        outln!("  event: {e}");
+    }
+    if let Some(out) = out {
+        std::fs::write(out, serde_json::to_string(data)?).with_context(|| format!("cannot write {}", out.display()))?;
+        outln!("written to {}", out.display());
+    }
+    Ok(())
+}
+
 fn settings(args: &AnalysisArgs) -> AnalysisSettings {
     AnalysisSettings { tolerance: args.tolerance, characteristic_length: args.length }
 }
@@ -352,23 +380,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Stop { fleet } => block_on(fleet_cmd::command(&fleet, C::Stop)),
         Command::Data { fleet, out } => {
             let data = block_on(fleet_cmd::data(&fleet))?;
-            outln!(
-                "fleet '{}': {} cycles of {} robots ({} ms cycle), {} events",
-                fleet.fleet,
-                data.cycles.len(),
-                data.robots.len(),
-                data.cycle_us as f64 / 1000.0,
-                data.events.len()
-            );
-            for e in &data.events {
-                outln!("  event: {e}");
-            }
-            if let Some(out) = out {
-                std::fs::write(&out, serde_json::to_string(&data)?)
-                    .with_context(|| format!("cannot write {}", out.display()))?;
-                outln!("written to {}", out.display());
-            }
-            Ok(())
+            print_drive_data(&format!("fleet '{}'", fleet.fleet), &data, out.as_deref())
+        }
+        Command::Recording { file, out } => {
+            let data = mprd_node::runtime::drive_log::read(&file).map_err(|e| anyhow!(e))?;
+            print_drive_data(&file.display().to_string(), &data, out.as_deref())
         }
         Command::Echo { key, fleet, count, duration } => block_on(fleet_cmd::echo(&fleet, &key, count, duration)),
         Command::Hz { key, fleet, seconds } => block_on(fleet_cmd::hz(&fleet, &key, seconds)),

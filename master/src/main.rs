@@ -18,6 +18,10 @@ struct Cli {
     /// Fleet definition (TOML); the first robot is the master's own.
     #[arg(long)]
     fleet: PathBuf,
+    /// Where every drive is recorded (`drive-NNN.mprd`, streamed, synced every second; read it
+    /// with `mprd-host data --file`). Default: runs/<fleet>/<UTC start time>/.
+    #[arg(long, value_name = "DIR")]
+    data_dir: Option<PathBuf>,
     #[command(flatten)]
     node: NodeArgs,
 }
@@ -31,6 +35,7 @@ async fn run(cli: Cli) -> Result<()> {
     let clock = args.clock().map_err(|e| anyhow!(e))?;
     let impairment = args.impairment().map_err(|e| anyhow!(e))?;
     let own = fleet.robots[0].clone();
+    let data_dir = cli.data_dir.clone().unwrap_or_else(|| runtime::drive_log::default_dir(&fleet.name));
     if cli.node.check {
         println!(
             "mprd-master: fleet '{}' with {} robots is valid; own robot '{}'",
@@ -42,6 +47,7 @@ async fn run(cli: Cli) -> Result<()> {
     }
     let robots: Vec<String> = fleet.robots.iter().map(|r| r.name.clone()).collect();
     let security = args.security(&fleet.name, Role::Master, &own.name, &robots).map_err(|e| anyhow!(e))?;
+    eprintln!("mprd-master: recording every drive to {}", data_dir.display());
     let session = session::open_secured(args.zenoh_config.as_deref(), &args.endpoints(), &security).await?;
     let cfg = NodeConfig {
         fleet: fleet.name.clone(),
@@ -54,6 +60,7 @@ async fn run(cli: Cli) -> Result<()> {
         impairment,
         rt_priority: args.rt_priority,
         json_mirror: args.json_mirror,
+        data_dir: Some(data_dir.clone()),
     };
     eprintln!("mprd-master: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

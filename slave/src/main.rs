@@ -69,6 +69,7 @@ async fn run(cli: Cli) -> Result<()> {
         impairment,
         rt_priority: args.rt_priority,
         json_mirror: args.json_mirror,
+        data_dir: None,
     };
     eprintln!("mprd-slave: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

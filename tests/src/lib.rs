@@ -434,6 +434,8 @@ pub struct Trio {
     pub endpoint: String,
     /// Master, front, rear.
     pub nodes: Vec<Node>,
+    /// Where the master records its drives (`drive-NNN.mprd`).
+    pub data_dir: PathBuf,
 }
 
 impl Trio {
@@ -445,7 +447,11 @@ impl Trio {
         let trio = example("trio.toml").display().to_string();
         let robot2 = example("robot2.toml").display().to_string();
         let extra: Vec<&str> = o.extra.iter().map(String::as_str).collect();
-        let mut master_args = vec!["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0"];
+        let data_dir = std::env::temp_dir().join(format!("mprd-trio-{}-{}", o.salt, std::process::id()));
+        let _ = std::fs::remove_dir_all(&data_dir);
+        let data = data_dir.display().to_string();
+        let mut master_args =
+            vec!["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0", "--data-dir", &data];
         master_args.extend(&extra);
         let mut master = if o.master_unread {
             Node::start_unread("mprd-master", &master_args, &[("RUST_LOG", "debug")])
@@ -461,7 +467,7 @@ impl Trio {
         };
         let front = slave("front", &endpoint, "500", "100");
         let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&endpoint), "-500", "-100");
-        let fleet = Trio { endpoint, nodes: vec![master, front, rear] };
+        let fleet = Trio { endpoint, nodes: vec![master, front, rear], data_dir };
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
         loop {
             let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint, "--json"]);

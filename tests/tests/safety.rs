@@ -1,11 +1,16 @@
 //! Safe under any command, with real processes (the trio on loopback): plans that ask more than
 //! the wheels can do are refused naming the segment, the wheel and the limit; a large plan is
 //! checked while `stop` and `status` keep being answered; a stop in mid-reference halts it and
-//! says so.
+//! says so; the recording on disk survives a SIGTERM whole and a crash up to its last second.
 
-use mprd_tests::{example, host, Trio, TrioOptions};
+use mprd_tests::{example, host, run, Trio, TrioOptions};
+use serde_json::Value;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
+
+/// The fleets of these tests share two cores: run them one at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("mprd-safety-{tag}-{}", std::process::id()));
@@ -51,6 +56,7 @@ fn command(f: &Trio, name: &str) -> (bool, String) {
 
 #[test]
 fn plans_beyond_the_wheels_are_refused_and_stop_wins_over_planning_and_reference() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let f = Trio::start(&TrioOptions { salt: 70, ..TrioOptions::default() });
     let d = dir("plans");
 
@@ -106,4 +112,76 @@ fn plans_beyond_the_wheels_are_refused_and_stop_wins_over_planning_and_reference
     assert!(ok, "{text}");
     let (ok, text) = command(&f, "reference");
     assert!(ok, "{text}");
+}
+
+/// The master's status (the first of the fleet's statuses), once every robot drives.
+fn master_cycles_while_driving(f: &Trio) -> u64 {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+        let statuses: Vec<Value> = serde_json::from_str(&text).unwrap_or_default();
+        if ok && statuses.len() == 3 && statuses.iter().all(|s| s["state"] == "driving") {
+            return statuses[0]["cycles"].as_u64().unwrap_or(0);
+        }
+        assert!(Instant::now() < deadline, "the formation never drove: {text}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The recording of the fleet's first drive, read from disk as `mprd-host recording` reads it.
+fn recorded(f: &Trio) -> Value {
+    let file = f.data_dir.join("drive-001.mprd");
+    let json = f.data_dir.join("drive-001.json");
+    let out = run("mprd-host", &["recording", &file.display().to_string(), "--out", &json.display().to_string()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(&std::fs::read_to_string(&json).unwrap_or_default()).unwrap_or(Value::Null)
+}
+
+/// The cycle numbers of a recording, checked to follow one another.
+fn recorded_cycles(data: &Value) -> u64 {
+    let ks: Vec<u64> =
+        data["cycles"].as_array().map(|c| c.iter().filter_map(|c| c["k"].as_u64()).collect()).unwrap_or_default();
+    assert!(ks.windows(2).all(|w| w[1] == w[0] + 1), "cycles missing in the recording: {ks:?}");
+    assert!(data["cycles"]
+        .as_array()
+        .is_some_and(|c| c.iter().all(|c| c["robots"].as_array().is_some_and(|r| !r.is_empty()))));
+    ks.len() as u64
+}
+
+#[test]
+fn the_recording_on_disk_survives_sigterm_whole_and_a_crash_up_to_its_last_second() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let d = dir("recording");
+    let long = segment_settings(&d, "long.toml", "[0.1, 0.0, 0.0]").display().to_string();
+    let text = std::fs::read_to_string(&long).unwrap_or_default().replace("duration_s = 1.0", "duration_s = 30.0");
+    std::fs::write(&long, text).expect("write");
+    let steps = ["settings", "init", "reference", "align", "start"];
+
+    // SIGTERM in mid-drive: every cycle the master ran is on disk.
+    let mut f = Trio::start(&TrioOptions { salt: 72, ..TrioOptions::default() });
+    f.sequence(Path::new(&long), &steps);
+    master_cycles_while_driving(&f);
+    std::thread::sleep(Duration::from_millis(1500));
+    let (_, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+    let ran = serde_json::from_str::<Vec<Value>>(&text).unwrap_or_default().first().and_then(|s| s["cycles"].as_u64());
+    let ran = ran.unwrap_or_else(|| panic!("no master status: {text}"));
+    assert!(f.nodes[0].terminate(Duration::from_secs(8)).is_some(), "the master did not end on SIGTERM");
+    let data = recorded(&f);
+    let cycles = recorded_cycles(&data);
+    assert!(cycles >= ran, "{cycles} cycles on disk, the master had run {ran} before SIGTERM");
+    assert_eq!(data["robots"].as_array().map(Vec::len), Some(3));
+    drop(f);
+
+    // A crash (SIGKILL): everything up to a second before it is on disk.
+    let mut f = Trio::start(&TrioOptions { salt: 74, ..TrioOptions::default() });
+    f.sequence(Path::new(&long), &steps);
+    master_cycles_while_driving(&f);
+    let (_, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+    let ran = serde_json::from_str::<Vec<Value>>(&text).unwrap_or_default().first().and_then(|s| s["cycles"].as_u64());
+    let ran = ran.unwrap_or_else(|| panic!("no master status: {text}"));
+    // Two seconds later: those cycles have been closed and handed to disk at least once since.
+    std::thread::sleep(Duration::from_secs(2));
+    f.nodes[0].kill();
+    let cycles = recorded_cycles(&recorded(&f));
+    assert!(cycles >= ran, "{cycles} cycles on disk after a crash; {ran} had run two seconds before it");
 }

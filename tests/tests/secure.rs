@@ -55,7 +55,9 @@ impl Fleet {
         };
         let trio = example("trio.toml").display().to_string();
         let robot2 = example("robot2.toml").display().to_string();
+        let data = std::env::temp_dir().join(format!("mprd-secure-{salt}-{}", std::process::id()));
         let mut args: Vec<String> = ["--fleet", &trio, "--listen", &endpoint].map(String::from).to_vec();
+        args.extend(["--data-dir".to_string(), data.display().to_string()]);
         args.extend(tls("master"));
         let mut master = Node::start("mprd-master", &args.iter().map(String::as_str).collect::<Vec<_>>());
         master.wait_listening(port(salt), Duration::from_secs(20));

@@ -51,6 +51,7 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
         impairment: Impairment::default(),
         rt_priority: 50,
         json_mirror: false,
+        data_dir: Some(std::env::temp_dir().join(format!("mprd-teleop-bench-{}", std::process::id()))),
     };
     let master = tokio::spawn(runtime::run(node, cfg));
     let host =

@@ -134,6 +134,8 @@ pub struct ActorConfig {
     pub drive_lag: fn(u32) -> usize,
     /// How the cycle thread is scheduled, for the status.
     pub realtime: String,
+    /// Where the master records its drives.
+    pub drive_log: Option<super::drive_log::DriveLog>,
     /// Where the master's fused odometry goes out (`mprd/<fleet>/odom`, through the publisher
     /// thread).
     pub outbox: Outbox,
@@ -165,8 +167,6 @@ pub struct NodeActor {
     faults: Vec<String>,
     stop_reason: Option<String>,
     recorder: Option<Recorder>,
-    /// Recorded cycles already published as odometry.
-    odometry_published: usize,
     /// Every robot's pose in Σ_R,m (master), for the odometry messages.
     robot_poses: Vec<(String, [f64; 3])>,
     watch: Option<FormationWatch>,
@@ -189,7 +189,11 @@ impl NodeActor {
         cycle: CycleHandle,
         events: mpsc::Sender<Event>,
     ) -> Self {
-        let recorder = cfg.fleet_def.clone().map(Recorder::new);
+        let mut cfg = cfg;
+        let recorder = match (cfg.fleet_def.clone(), cfg.drive_log.take()) {
+            (Some(fleet), Some(log)) => Some(Recorder::new(fleet, log)),
+            _ => None,
+        };
         let robot_poses = cfg.fleet_def.as_ref().map_or_else(Vec::new, |f| {
             f.robots.iter().map(|r| (r.name.clone(), [r.pose.x, r.pose.y, r.pose.theta])).collect()
         });
@@ -215,7 +219,6 @@ impl NodeActor {
             faults: Vec::new(),
             stop_reason: None,
             recorder,
-            odometry_published: 0,
             robot_poses,
             watch: None,
             fault_monitor: None,
@@ -256,8 +259,18 @@ impl NodeActor {
             }
             Event::DataQuery(query) => {
                 let Some(recorder) = self.recorder.as_mut() else { return };
-                recorder.flush(false);
-                reply_with(query, keys::data(&self.cfg.fleet), recorder.data());
+                // Read back from disk by the recording's writer thread, answered from a task.
+                let (on_disk, key) = (recorder.read(), keys::data(&self.cfg.fleet));
+                tokio::spawn(async move {
+                    match on_disk.await {
+                        Ok(Ok(data)) => reply_with(query, key, &data),
+                        Ok(Err(e)) => {
+                            tracing::error!("the recorded drive cannot be read back: {e}");
+                            let _ = query.reply_err(format!("the recorded drive cannot be read back: {e}")).await;
+                        }
+                        Err(_) => tracing::error!("the recording's writer thread is gone"),
+                    }
+                });
             }
             Event::PlanQuery(query) => {
                 // Sampling a long path takes a while: on a blocking thread.
@@ -526,7 +539,6 @@ impl NodeActor {
         self.align_cycles_needed = align_cycles_needed;
         if let (Some(r), Some(p)) = (self.recorder.as_mut(), planner.as_ref()) {
             r.reset(settings.cycle_us, p.initial());
-            self.odometry_published = 0;
         }
         self.fault_monitor = fault_monitor;
         self.fault_stop.clear();
@@ -608,7 +620,7 @@ impl NodeActor {
             w.disarm();
         }
         if let Some(r) = self.recorder.as_mut() {
-            r.flush(true);
+            r.close();
         }
     }
 
@@ -672,7 +684,7 @@ impl NodeActor {
                     if let Some(why) = &reason {
                         r.event(format!("robot '{}': {why}", self.cfg.robot));
                     }
-                    r.flush(true);
+                    r.close();
                 }
                 // The master's own loop failing must not leave the slaves driving.
                 if moving && reason.is_some() && self.cfg.role == Role::Master {
@@ -688,12 +700,8 @@ impl NodeActor {
         if let Some((k, pose)) = fused {
             let _ = self.cycle.inbox.try_send(Inbound::Odometry(k, pose));
         }
-        let Some(r) = self.recorder.as_ref() else { return };
-        let cycles = &r.data().cycles;
-        if self.odometry_published > cycles.len() {
-            self.odometry_published = 0;
-        }
-        for c in &cycles[self.odometry_published..] {
+        let Some(r) = self.recorder.as_mut() else { return };
+        for c in r.unpublished() {
             let odometry = FormationOdometry {
                 k: c.k,
                 t_us: c.t_us,
@@ -707,7 +715,7 @@ impl NodeActor {
                 Err(e) => tracing::warn!("cannot encode the odometry of cycle {}: {e}", c.k),
             }
         }
-        self.odometry_published = cycles.len();
+        r.persist_if_due();
     }
 
     fn on_robot_state(&mut self, s: RobotState) {

@@ -15,6 +15,7 @@
 
 pub mod actor;
 pub mod cycle;
+pub mod drive_log;
 pub mod faults;
 pub mod machine;
 pub mod outbox;
@@ -63,6 +64,8 @@ pub struct NodeConfig {
     pub rt_priority: i32,
     /// Also publish every topic as JSON under `mprd/<fleet>/json/…` (`--json-mirror`).
     pub json_mirror: bool,
+    /// Where the master records its drives (`--data-dir`); `None` on a slave.
+    pub data_dir: Option<std::path::PathBuf>,
 }
 
 /// Errors that end a node.
@@ -190,6 +193,11 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         }
     }
     let realtime = cycle.scheduling.describe(memory_locked);
+    let drive_log = match (&cfg.data_dir, cfg.role) {
+        (Some(dir), Role::Master) => Some(drive_log::DriveLog::create(dir).map_err(NodeError::Config)?),
+        (None, Role::Master) => return Err(NodeError::Config("a master needs a data directory".into())),
+        _ => None,
+    };
     let inbox = cycle.inbox.clone();
     let (events_tx, events_rx) = mpsc::channel(EVENTS);
     let actor = NodeActor::new(
@@ -200,6 +208,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
             model: cfg.model,
             fleet_def: fleet_def.clone(),
             drive_lag: crate::robot::drive_lag_cycles,
+            drive_log,
             realtime,
             outbox,
         },

@@ -1,7 +1,10 @@
 //! The master's recording of a drive (SPEC §10): every cycle's ξ_m with every robot's state,
 //! and the fused odometry of the formation from all robots' measured wheels. A plain struct,
-//! owned by the node's actor; states arrive in any order and are joined by cycle.
+//! owned by the node's actor; states arrive in any order and are joined by cycle. Closed cycles
+//! stay in memory only until they are handed to the [`DriveLog`] (about once a second, and at
+//! every stop), so the master's memory does not grow with the drive.
 
+use super::drive_log::DriveLog;
 use mprd_common::fleet::Fleet;
 use mprd_common::forward::{forward, WheelMeasurement};
 use mprd_common::messages::{CycleCommand, CycleRecord, DriveData, FaultEvent, RobotState};
@@ -9,65 +12,96 @@ use mprd_common::model::Wheel;
 use mprd_common::{Pose2, Twist};
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
-/// Events kept per drive (later ones are counted in the last).
+/// Events kept per drive (later ones are counted, and the count recorded at the next stop).
 const MAX_EVENTS: usize = 1000;
 /// A cycle is closed this many cycles after it, whether every robot reported or not.
 const CLOSE_AFTER: u64 = 10;
+/// How often closed cycles go to disk.
+pub const CHUNK_INTERVAL: Duration = Duration::from_secs(1);
 
 /// The recording of one drive.
 pub struct Recorder {
     fleet: Arc<Fleet>,
-    data: DriveData,
+    log: DriveLog,
+    cycle_us: u32,
+    /// Closed cycles not yet handed to the log.
+    unwritten: Vec<CycleRecord>,
+    /// Of those, how many were already published as odometry.
+    published: usize,
+    events: Vec<String>,
+    fault_events: Vec<FaultEvent>,
+    events_kept: usize,
+    faults_kept: usize,
+    events_dropped: u64,
+    /// States that arrived after their cycle had gone to disk.
+    late_states_dropped: u64,
+    last_chunk: Instant,
+    /// The newest cycle closed.
+    newest_closed: Option<u64>,
     pending: BTreeMap<u64, (CycleCommand, BTreeMap<String, RobotState>)>,
     pose: Pose2,
     dt: f64,
-    events_dropped: u64,
 }
 
 impl Recorder {
-    /// An empty recording for the robots of `fleet`.
-    pub fn new(fleet: Arc<Fleet>) -> Self {
-        let robots = fleet.robots.iter().map(|r| r.name.clone()).collect();
+    /// An empty recording for the robots of `fleet`, written to `log`.
+    pub fn new(fleet: Arc<Fleet>, log: DriveLog) -> Self {
         Recorder {
             fleet,
-            data: DriveData { robots, ..DriveData::default() },
+            log,
+            cycle_us: 0,
+            unwritten: Vec::new(),
+            published: 0,
+            events: Vec::new(),
+            fault_events: Vec::new(),
+            events_kept: 0,
+            faults_kept: 0,
+            events_dropped: 0,
+            late_states_dropped: 0,
+            last_chunk: Instant::now(),
+            newest_closed: None,
             pending: BTreeMap::new(),
             pose: Pose2::IDENTITY,
             dt: 0.01,
-            events_dropped: 0,
         }
     }
 
-    /// Starts a new drive of cycle time `cycle_us` µs whose odometry starts at `initial` (Σ_I).
+    /// Starts a new drive (a new file) of cycle time `cycle_us` µs whose odometry starts at
+    /// `initial` (Σ_I). What the last drive had not written yet is written first.
     pub fn reset(&mut self, cycle_us: u32, initial: Pose2) {
-        self.data.cycles.clear();
-        self.data.events.clear();
-        self.data.fault_events.clear();
-        self.data.cycle_us = cycle_us;
+        self.persist();
+        self.log.begin();
+        self.cycle_us = cycle_us;
+        self.unwritten.clear();
+        self.published = 0;
+        self.events_kept = 0;
+        self.faults_kept = 0;
+        self.events_dropped = 0;
+        self.late_states_dropped = 0;
+        self.newest_closed = None;
         self.pending.clear();
         self.pose = initial;
         self.dt = cycle_us as f64 * 1e-6;
-        self.events_dropped = 0;
     }
 
     /// Records an event (a robot left, a stop and why).
     pub fn event(&mut self, text: String) {
         tracing::info!("{text}");
-        if self.data.events.len() < MAX_EVENTS {
-            self.data.events.push(text);
+        if self.events_kept < MAX_EVENTS {
+            self.events_kept += 1;
+            self.events.push(text);
         } else {
             self.events_dropped += 1;
-            if let Some(last) = self.data.events.last_mut() {
-                *last = format!("… and {} more events", self.events_dropped);
-            }
         }
     }
 
     /// Records the master's decision on a wheel fault (at most [`MAX_EVENTS`] per drive).
     pub fn fault_event(&mut self, e: FaultEvent) {
-        if self.data.fault_events.len() < MAX_EVENTS {
-            self.data.fault_events.push(e);
+        if self.faults_kept < MAX_EVENTS {
+            self.faults_kept += 1;
+            self.fault_events.push(e);
         }
     }
 
@@ -83,14 +117,17 @@ impl Recorder {
             return None;
         }
         let k = s.k;
-        // A state for a cycle already recorded (it arrived after the record was closed) is added
-        // to that record, not lost.
-        if self.data.cycles.last().is_some_and(|c| c.k >= k) {
-            if let Ok(i) = self.data.cycles.binary_search_by_key(&k, |c| c.k) {
-                let record = &mut self.data.cycles[i];
-                if !record.robots.iter().any(|x| x.robot == s.robot) {
-                    record.robots.push(s);
+        // A state for a cycle already closed (it arrived after the record was closed) is added
+        // to that record while it is in memory; once on disk, it is counted.
+        if self.newest_closed.is_some_and(|c| k <= c) {
+            match self.unwritten.binary_search_by_key(&k, |c| c.k) {
+                Ok(i) => {
+                    let record = &mut self.unwritten[i];
+                    if !record.robots.iter().any(|x| x.robot == s.robot) {
+                        record.robots.push(s);
+                    }
                 }
+                Err(_) => self.late_states_dropped += 1,
             }
             return None;
         }
@@ -102,7 +139,7 @@ impl Recorder {
     }
 
     /// Moves complete cycles (every robot reported, or [`CLOSE_AFTER`] cycles later; with `all`,
-    /// every cycle) into the drive data with the fused odometry of the formation. Returns the
+    /// every cycle) into the recording with the fused odometry of the formation. Returns the
     /// newest pose if any cycle was closed.
     pub fn flush(&mut self, all: bool) -> Option<(u64, Pose2)> {
         let mut newest_pose = None;
@@ -122,7 +159,7 @@ impl Recorder {
             let pose = self.pose;
             let robots: Vec<RobotState> =
                 self.fleet.robots.iter().filter_map(|r| states.get(&r.name).cloned()).collect();
-            self.data.cycles.push(CycleRecord {
+            self.unwritten.push(CycleRecord {
                 k,
                 t_us: c.t_us,
                 xi_m: c.xi,
@@ -132,13 +169,67 @@ impl Recorder {
                 twist: [twist.vx, twist.vy, twist.omega],
             });
             newest_pose = Some((k, pose));
+            self.newest_closed = Some(k);
         }
         newest_pose
     }
 
-    /// The recorded data (closed cycles only; see [`Recorder::flush`]).
-    pub fn data(&self) -> &DriveData {
-        &self.data
+    /// The cycles closed since the last call (for the odometry messages).
+    pub fn unpublished(&mut self) -> &[CycleRecord] {
+        let from = self.published.min(self.unwritten.len());
+        self.published = self.unwritten.len();
+        &self.unwritten[from..]
+    }
+
+    /// Hands what is closed to the log if a chunk is due (call it after [`Recorder::unpublished`]:
+    /// what goes to the log leaves memory).
+    pub fn persist_if_due(&mut self) {
+        if self.last_chunk.elapsed() >= CHUNK_INTERVAL {
+            self.persist();
+        }
+    }
+
+    /// Hands every closed cycle, event and fault decision not yet written to the log (at a stop,
+    /// and before the data are read back).
+    pub fn persist(&mut self) {
+        self.last_chunk = Instant::now();
+        if self.unwritten.is_empty() && self.events.is_empty() && self.fault_events.is_empty() {
+            return;
+        }
+        let chunk = DriveData {
+            cycle_us: self.cycle_us,
+            robots: self.fleet.robots.iter().map(|r| r.name.clone()).collect(),
+            cycles: std::mem::take(&mut self.unwritten),
+            events: std::mem::take(&mut self.events),
+            fault_events: std::mem::take(&mut self.fault_events),
+        };
+        self.published = 0;
+        self.log.append(chunk);
+    }
+
+    /// Closes every pending cycle and writes everything, with a count of what was dropped (a
+    /// stop, the end of the drive).
+    pub fn close(&mut self) {
+        self.flush(true);
+        if self.events_dropped > 0 {
+            self.events.push(format!("… and {} more events", self.events_dropped));
+            self.events_dropped = 0;
+        }
+        if self.late_states_dropped > 0 {
+            self.events.push(format!(
+                "{} robot states arrived after their cycle was written and are not recorded",
+                self.late_states_dropped
+            ));
+            self.late_states_dropped = 0;
+        }
+        self.persist();
+    }
+
+    /// The recorded drive as on disk, once everything closed so far is written.
+    pub fn read(&mut self) -> tokio::sync::oneshot::Receiver<Result<DriveData, String>> {
+        self.flush(false);
+        self.persist();
+        self.log.read()
     }
 }
 
@@ -227,31 +318,53 @@ radius = 0.05
         }
     }
 
+    fn recorder(tag: &str) -> (Recorder, std::path::PathBuf) {
+        let dir = std::env::temp_dir().join(format!("mprd-recorder-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let log = DriveLog::create(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let mut r = Recorder::new(fleet(), log);
+        r.reset(10_000, Pose2::IDENTITY);
+        (r, dir)
+    }
+
+    fn on_disk(r: &mut Recorder) -> DriveData {
+        r.read().blocking_recv().unwrap_or_else(|e| panic!("{e}")).unwrap_or_else(|e| panic!("{e}"))
+    }
+
     #[test]
     fn cycles_close_when_every_robot_reported_and_late_states_are_kept() {
-        let mut r = Recorder::new(fleet());
-        r.reset(10_000, Pose2::IDENTITY);
+        let (mut r, dir) = recorder("close");
         r.command(CycleCommand { k: 0, t_us: 0, xi: [0.1, 0.0, 0.0], align: false, roll: true, last: false });
         assert!(r.state(state("a", 0, &[1, 2], 0.0)).is_none(), "b has not reported");
         assert!(r.state(state("stranger", 0, &[9], 0.0)).is_none());
         let (k, _) = r.state(state("b", 0, &[3], 0.0)).unwrap_or((99, Pose2::IDENTITY));
         assert_eq!(k, 0);
-        assert_eq!(r.data().cycles.len(), 1);
-        assert_eq!(r.data().cycles[0].robots.len(), 2);
+        assert_eq!(r.unpublished().len(), 1);
+        assert!(r.unpublished().is_empty(), "each closed cycle is handed out once");
         // Cycle 1 lacks b; it closes ten cycles later, and b's late state joins it then.
         for k in 1..=11 {
             r.command(CycleCommand { k, t_us: 0, xi: [0.1, 0.0, 0.0], align: false, roll: true, last: false });
             r.state(state("a", k, &[1, 2], 0.0));
         }
-        assert_eq!(r.data().cycles.len(), 2);
+        assert_eq!(r.unpublished().len(), 1);
         r.state(state("b", 1, &[3], 0.0));
-        assert_eq!(r.data().cycles[1].robots.len(), 2);
+        let data = on_disk(&mut r);
+        assert_eq!(data.cycles.len(), 2);
+        assert_eq!(data.cycles[0].robots.len(), 2);
+        assert_eq!(data.cycles[1].robots.len(), 2);
+        // Once on disk, a late state is counted, and the count is recorded at the stop.
+        r.state(state("b", 1, &[3], 0.0));
+        r.event("stop".into());
+        r.close();
+        let data = on_disk(&mut r);
+        assert_eq!(data.cycles.len(), 12, "the stop closed the pending cycles");
+        assert!(data.events.iter().any(|e| e.contains("1 robot states arrived after")), "{:?}", data.events);
+        let _ = std::fs::remove_dir_all(dir);
     }
 
     #[test]
     fn the_fused_pose_integrates_the_measured_motion() {
-        let mut r = Recorder::new(fleet());
-        r.reset(10_000, Pose2::IDENTITY);
+        let (mut r, dir) = recorder("fused");
         // ω·r = 0.1 m/s with the default radius: 2 rad/s × 0.05 m.
         let mut last = None;
         for k in 0..100 {
@@ -262,6 +375,7 @@ radius = 0.05
         let (k, pose) = last.unwrap_or((0, Pose2::IDENTITY));
         assert_eq!(k, 99);
         assert!((pose.x - 0.1).abs() < 1e-6 && pose.y.abs() < 1e-9, "{pose:?}");
+        let _ = std::fs::remove_dir_all(dir);
     }
 
     /// A wheel that lands on p0,m up to rounding (a model found from contact tables has such
