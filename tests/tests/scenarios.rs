@@ -377,6 +377,22 @@ fn a_robot_whose_steering_blocks_mid_curve_stops() {
     });
 }
 
+/// Two wheels fail at the same instant: one decision each, one stop, and the stop reason names
+/// both wheels.
+#[test]
+fn several_wheels_failing_at_once_stop_the_drive_once_naming_them() {
+    launch_expecting("fault-two-wheels.toml", None, false, |s, _, text| {
+        assert!(text.contains("the drive was stopped"), "{text}");
+        let events = s["fault_events"].as_array().cloned().unwrap_or_default();
+        let wheels: Vec<u64> = events.iter().filter_map(|e| e["wheel"].as_u64()).collect();
+        assert!(wheels.contains(&1) && wheels.contains(&4), "{s}");
+        assert!(events.iter().any(|e| e["decision"] == "stop"), "{s}");
+        let reason = s["stop_reason"].as_str().unwrap_or_default();
+        assert!(reason.contains("wheel 1 is") && reason.contains("wheel 4 is"), "one stop naming both: {s}");
+        assert!(s["cycles"].as_u64().unwrap_or(0) < 288, "it stopped before the end: {s}");
+    });
+}
+
 /// Test drive 2 with both robots given only by their contact tables: the master's fleet and the
 /// slave node (started with `--cells`, no model file) find the models by the geometry protocol,
 /// and the drive is as good as with the model files.
