@@ -77,6 +77,19 @@ fn plans_beyond_the_wheels_are_refused_and_stop_wins_over_planning_and_reference
     let (_, text) = command(&f, "status");
     assert!(!text.contains("configured"), "{text}");
 
+    // A 3 MB file of 200 000 waypoints (under the 4 MiB file limit) is refused at once, naming the
+    // limit; nothing reaches the fleet.
+    let huge = dir("huge");
+    let settings_file = waypoint_settings(&huge, 200_000);
+    let size = std::fs::metadata(huge.join("zigzag.toml")).map(|m| m.len()).unwrap_or(0);
+    assert!(size > 3_000_000 && size < 4 << 20, "{size} bytes");
+    let asked = Instant::now();
+    let (ok, text) = settings(&f, &settings_file);
+    assert!(!ok && text.contains("zigzag.toml") && text.contains("pieces: at most 30000"), "{text}");
+    assert!(asked.elapsed() < Duration::from_secs(60));
+    let (_, text) = command(&f, "status");
+    assert!(!text.contains("configured"), "{text}");
+
     // A path of 1000 waypoints is checked while stop and status are answered.
     let zigzag = waypoint_settings(&d, 1000);
     let endpoint = f.endpoint.clone();

@@ -6,26 +6,27 @@
 //! events), so `stop` and `status` are answered whatever the drives or the network are doing.
 
 use super::cycle::{Counters, CycleEvent, CycleHandle, CycleRequest, FaultResponse, Inbound};
+use super::fanout::{self, Verdict};
 use super::faults::FaultMonitor;
 use super::machine;
 use super::outbox::{Encoded, Outbox, Publication, Topic};
 use super::prepare::{Prepared, Preparer};
 use super::recorder::Recorder;
+use super::schedule::{self, Schedule};
+use super::spaces;
 use super::watch::{FormationWatch, HaltReason};
 use crate::client::{ask, ask_within, SLAVE_TIMEOUT, STATUS_TIMEOUT};
 use crate::clock::{true_now_us, MasterTime};
 use crate::keys;
 use crate::wire;
 use mprd_common::fleet::Fleet;
-use mprd_common::formation::Formation;
 use mprd_common::messages::{
     Command, FormationOdometry, NodeState, Outcome, PlannedPath, Refusal, Reply, RobotState, Role, Settings,
     SpacesMessage, Status, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH, MAX_PLAN_POSES,
 };
 use mprd_common::motion::{CommandSpace, MotionSpaces};
-use mprd_common::subspace::{Subspace, DEFAULT_TOLERANCE};
+use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{Pose2, RobotModel};
-use nalgebra::Vector3;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
@@ -567,14 +568,14 @@ impl NodeActor {
         let (Some(settings), Some(align_at)) = (&self.settings, self.align_at_us) else {
             return self.refuse(Refusal::Failed("not aligned".into()));
         };
-        let td = settings.cycle_us as u64;
+        let schedule = Schedule::of(Some(settings));
         if let Err(why) = self.deadline_ok(at_us) {
             return self.refuse(why);
         }
-        if at_us < align_at || !(at_us - align_at).is_multiple_of(td) {
-            return self.refuse(Refusal::Deadline("start time is not on the cycle grid of align".into()));
-        }
-        let k = (at_us - align_at) / td;
+        let k = match schedule.start_cycle(at_us, align_at) {
+            Ok(k) => k,
+            Err(why) => return self.refuse(why),
+        };
         if self.cycle.requests.try_send(CycleRequest::Start { k }).is_err() {
             return self.refuse(Refusal::Busy { running: "the cycle thread".into() });
         }
@@ -588,21 +589,7 @@ impl NodeActor {
         let Some(settings) = &self.settings else { return Err(Refusal::Failed("no settings".into())) };
         let local = self.time.clock().local_now();
         let Some(est) = self.time.estimate(local) else { return Err(Refusal::NoClockEstimate) };
-        if est.uncertainty_us > settings.max_uncertainty_us {
-            return Err(Refusal::Deadline(format!(
-                "clock uncertainty {:.0} µs exceeds the allowed {:.0} µs",
-                est.uncertainty_us, settings.max_uncertainty_us
-            )));
-        }
-        let now = local + est.offset_us;
-        let margin = 2.0 * settings.cycle_us as f64 + est.uncertainty_us;
-        if (at_us as f64) < now + margin {
-            return Err(Refusal::Deadline(format!(
-                "deadline {at_us} µs is only {:.1} ms ahead",
-                (at_us as f64 - now) / 1000.0
-            )));
-        }
-        Ok(())
+        schedule::deadline_ok(at_us, local + est.offset_us, est.uncertainty_us, settings)
     }
 
     /// Stops this node's drive (the cycle thread stops within a cycle); `reason` when the node
@@ -842,27 +829,13 @@ impl NodeActor {
         }
         // Time-triggered commands get their master time here.
         let now = self.time.master_now().unwrap_or(0.0).max(0.0) as u64;
+        let schedule = Schedule::of(self.settings.as_ref());
         let command = match command {
-            Command::Align { .. } => {
-                let lead = self.settings.as_ref().map_or(Settings::default().schedule_lead_us, |s| s.schedule_lead_us);
-                let lead = lead as u64;
-                // Midway between two ticks of the drives' 0.4 ms position loop (their clocks are
-                // locked to master time): clock errors below 200 µs cannot split the robots over
-                // two ticks. The cycle grid (T_d a multiple of 0.4 ms) keeps that phase.
-                let tick = mprd_common::timing::PT_TICK_US as u64;
-                Command::Align { at_us: (now + lead).div_ceil(tick) * tick + tick / 2 }
-            }
+            Command::Align { .. } => Command::Align { at_us: schedule.align_at(now) },
             Command::Start { .. } => match (self.align_at_us, &self.settings) {
                 (Some(a), Some(s)) => {
-                    let td = s.cycle_us as u64;
-                    let earliest = now + s.schedule_lead_us as u64;
-                    // Not before the align sequence has turned and pre-steered the formation.
-                    let k = earliest
-                        .saturating_sub(a)
-                        .div_ceil(td)
-                        .max(s.align_cycles as u64)
-                        .max(self.align_cycles_needed);
-                    Command::Start { at_us: a + k * td }
+                    let min_cycles = (s.align_cycles as u64).max(self.align_cycles_needed);
+                    Command::Start { at_us: schedule.start_at(now, a, min_cycles) }
                 }
                 _ => command,
             },
@@ -943,53 +916,51 @@ impl NodeActor {
         if !matches!(command, Command::Status) {
             self.fanning_out = None;
         }
-        let all_ok = own.ok() && robots.iter().all(|r| r.ok());
-        if matches!(command, Command::Init) && all_ok {
-            let text = self.formation_spaces(&own, &robots);
-            if let Outcome::Done(t) = &mut own.outcome {
-                *t = format!("{t}; {text}");
+        let mut verdict = fanout::verdict(&command, own.ok(), &robots);
+        if matches!(command, Command::Init) && verdict == Verdict::Done {
+            match self.formation_spaces(&own, &robots) {
+                Ok(text) => {
+                    if let Outcome::Done(t) = &mut own.outcome {
+                        *t = format!("{t}; {text}");
+                    }
+                }
+                Err(why) => {
+                    own.outcome = Outcome::Refused(Refusal::Failed(format!("init: {why}")));
+                    verdict = Verdict::RefusedHere;
+                }
             }
         }
-        if matches!(command, Command::Align { .. } | Command::Start { .. }) && !all_ok {
-            // A time-triggered command that not everyone accepted must not run on anyone.
-            self.stop_drive(None);
-            self.stop_slaves(None);
-            own.outcome = Outcome::Refused(Refusal::RefusedByRobot { command: command.name().into() });
-        } else if !all_ok && own.ok() {
-            own.outcome = Outcome::Refused(Refusal::Failed(format!("{} failed on a robot", command.name())));
+        match verdict {
+            Verdict::Done | Verdict::RefusedHere => {}
+            Verdict::StopEveryone => {
+                self.stop_drive(None);
+                self.stop_slaves(None);
+                own.outcome = Outcome::Refused(Refusal::RefusedByRobot { command: command.name().into() });
+            }
+            Verdict::FailedOnARobot => {
+                own.outcome = Outcome::Refused(Refusal::Failed(format!("{} failed on a robot", command.name())));
+            }
         }
         own.state = self.state;
         own.robots = robots;
         Self::answer(query, &own);
     }
 
-    /// B_m from the motion spaces every robot reported at init; handed to the planner.
-    fn formation_spaces(&mut self, own: &Reply, robots: &[Reply]) -> String {
-        let Some(fleet) = self.cfg.fleet_def.clone() else { return String::new() };
-        let to_space = |b: &[[f64; 3]]| {
-            if b.is_empty() {
-                Subspace::zero()
-            } else {
-                Subspace::span(&b.iter().map(|v| Vector3::new(v[0], v[1], v[2])).collect::<Vec<_>>(), DEFAULT_TOLERANCE)
-            }
-        };
-        let mut members = Vec::new();
-        for r in std::iter::once(own).chain(robots) {
-            let (Some(spaces), Some(robot)) = (&r.spaces, fleet.robots.iter().find(|f| f.name == r.robot)) else {
-                continue;
-            };
-            let spaces = MotionSpaces::from_z_s_bar(to_space(&spaces.z), to_space(&spaces.s_bar), DEFAULT_TOLERANCE);
-            members.push((robot.name.clone(), robot.pose, spaces));
-        }
-        let formation = Formation::new(&members, DEFAULT_TOLERANCE);
+    /// B_m from the motion spaces every robot reported at init ([`spaces::reported_formation`]),
+    /// handed to the planner; its description for the reply.
+    fn formation_spaces(&mut self, own: &Reply, robots: &[Reply]) -> Result<String, String> {
+        let Some(fleet) = self.cfg.fleet_def.clone() else { return Ok(String::new()) };
+        let formation = spaces::reported_formation(&fleet, std::iter::once(own).chain(robots))?;
         let length = self.settings.as_ref().map_or(DEFAULT_CHARACTERISTIC_LENGTH, |s| s.characteristic_length);
         let space = CommandSpace::new(formation.spaces.b, DEFAULT_TOLERANCE, length);
-        let _ = self.cycle.requests.try_send(CycleRequest::CommandSpace(Box::new(space)));
-        format!(
+        if self.cycle.requests.try_send(CycleRequest::CommandSpace(Box::new(space))).is_err() {
+            return Err("the cycle thread did not take B_m".into());
+        }
+        Ok(format!(
             "B_m has dimension {}: {}",
             formation.spaces.b.dim(),
             mprd_common::describe::describe(&formation.spaces.b, &mprd_common::describe::FORMATION_FRAME)
-        )
+        ))
     }
 }
 

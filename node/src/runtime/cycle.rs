@@ -414,6 +414,10 @@ impl CycleThread {
         while let Ok(input) = self.inbox.try_recv() {
             match input {
                 Inbound::Xi { command: c, newest } => {
+                    // A command that is not finite is not the master's: the cycle holds instead.
+                    if !c.xi.iter().all(|v| v.is_finite()) {
+                        continue;
+                    }
                     if self.consumed.is_some_and(|done| c.k <= done) {
                         if !newest {
                             continue;
@@ -438,7 +442,8 @@ impl CycleThread {
                     }
                 }
                 Inbound::Odometry(k, pose) => {
-                    if self.odometry.is_none_or(|(old, _)| k > old) {
+                    let finite = [pose.x, pose.y, pose.theta].iter().all(|v| v.is_finite());
+                    if finite && self.odometry.is_none_or(|(old, _)| k > old) {
                         self.odometry = Some((k, pose));
                     }
                 }

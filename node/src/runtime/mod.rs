@@ -16,12 +16,15 @@
 pub mod actor;
 pub mod cycle;
 pub mod drive_log;
+pub mod fanout;
 pub mod faults;
 pub mod machine;
 pub mod outbox;
 pub mod planner;
 pub mod prepare;
 pub mod recorder;
+pub mod schedule;
+pub mod spaces;
 pub mod watch;
 
 use crate::clock::{follow_master, serve_time, MasterTime, NodeClock, SharedClockFit};

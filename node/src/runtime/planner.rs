@@ -18,8 +18,9 @@ use std::time::{Duration, Instant};
 
 /// Align limits for a fleet of these robots: the slowest steering decides how long pre-steering
 /// takes (a quarter turn with flips, plus the acceleration ramps and a margin); the turn rate
-/// keeps every wheel below half its speed limit.
-pub fn align_limits<'a>(models: impl Iterator<Item = (&'a RobotModel, Pose2)>) -> AlignLimits {
+/// keeps every wheel below half its speed limit and every wheel's contact point below the
+/// formation speed limit `max_speed` (m/s).
+pub fn align_limits<'a>(models: impl Iterator<Item = (&'a RobotModel, Pose2)>, max_speed: f64) -> AlignLimits {
     let mut limits = AlignLimits::default();
     let mut steer_time: f64 = 0.3;
     for (m, pose) in models {
@@ -30,7 +31,7 @@ pub fn align_limits<'a>(models: impl Iterator<Item = (&'a RobotModel, Pose2)>) -
             let (s, c) = pose.theta.sin_cos();
             let reach = (pose.x + c * w.x - s * w.y).hypot(pose.y + s * w.x + c * w.y);
             if reach > 1e-6 {
-                limits.turn_rate = limits.turn_rate.min(0.5 * l.wheel_speed * w.radius / reach);
+                limits.turn_rate = limits.turn_rate.min((0.5 * l.wheel_speed * w.radius).min(max_speed) / reach);
             }
         }
     }

@@ -73,7 +73,7 @@ impl Preparer {
         };
         let (planner, fault_monitor) = match master {
             Some(fleet) => {
-                let align = align_limits(fleet.robots.iter().map(|r| (&r.model, r.pose)));
+                let align = align_limits(fleet.robots.iter().map(|r| (&r.model, r.pose)), settings.max_speed);
                 // B_m of the fleet as defined: a plan outside it is refused before anything moves.
                 let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
                 let space = CommandSpace::new(b, DEFAULT_TOLERANCE, settings.characteristic_length);

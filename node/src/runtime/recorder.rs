@@ -243,6 +243,10 @@ pub fn fused_twist(fleet: &Fleet, states: &BTreeMap<String, RobotState>) -> Twis
         let p = robot.pose;
         let (s, c) = p.theta.sin_cos();
         for (w, sample) in robot.model.wheels.iter().zip(&state.wheels) {
+            // A measurement that is not a number says nothing about the motion.
+            if !(sample.beta_mean.is_finite() && sample.omega_actual.is_finite() && sample.mode_beta.is_finite()) {
+                continue;
+            }
             let (x, y) = (p.x + c * w.x - s * w.y, p.y + s * w.x + c * w.y);
             // A wheel its robot classified as faulted measures by its mode (a free one not at all).
             let mut moved = if sample.mode == w.mode { w.clone() } else { w.with_fault(sample.mode, sample.mode_beta) };
