@@ -470,10 +470,11 @@ impl NodeActor {
         };
         self.busy = Some("settings");
         self.stopped_during_op = false;
+        let (stops, epoch) = (self.cycle.stops.clone(), self.stops());
         let (reply_tx, reply_rx) = oneshot::channel();
         let events = self.events.clone();
         tokio::task::spawn_blocking(move || {
-            let result = Box::new(preparer.prepare(settings, pose));
+            let result = Box::new(preparer.prepare(settings, pose, &stops, epoch));
             // The actor's own queue: waiting for room there is not waiting on the network.
             let _ = events.blocking_send(Event::Prepared { result, reply: reply_tx });
         });
@@ -483,7 +484,7 @@ impl NodeActor {
     fn on_prepared(&mut self, result: Result<Prepared, Refusal>) -> Reply {
         self.busy = None;
         if std::mem::take(&mut self.stopped_during_op) {
-            return self.refuse(Refusal::Failed("settings ended by a stop: not installed".into()));
+            return self.refuse(Refusal::Failed(super::prepare::STOPPED.into()));
         }
         match result {
             Ok(prepared) => self.configure(prepared),

@@ -12,7 +12,11 @@ use mprd_common::messages::{Refusal, Role, Settings};
 use mprd_common::motion::CommandSpace;
 use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{Pose2, RobotModel};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
+
+/// Why settings were not installed when a stop came while they were prepared.
+pub const STOPPED: &str = "settings ended by a stop: not installed";
 
 /// What a node is, for preparing its settings.
 #[derive(Clone)]
@@ -47,9 +51,20 @@ pub struct Prepared {
 
 impl Preparer {
     /// Checks `settings` for this node at `pose` (Σ_R,m) and, on the master, plans the drive:
-    /// values, the wheels' limits (every robot's on the master, its own on a slave), B_m.
-    pub fn prepare(&self, settings: Settings, pose: [f64; 3]) -> Result<Prepared, Refusal> {
+    /// values, the wheels' limits (every robot's on the master, its own on a slave), B_m. Once
+    /// the node's stop count `stops` leaves `epoch` (a stop), it gives up before its next step
+    /// (each walks the path's profile once at most) with [`STOPPED`].
+    pub fn prepare(
+        &self,
+        settings: Settings,
+        pose: [f64; 3],
+        stops: &AtomicU64,
+        epoch: u64,
+    ) -> Result<Prepared, Refusal> {
+        let go_on =
+            || if stops.load(Ordering::SeqCst) != epoch { Err(Refusal::Failed(STOPPED.into())) } else { Ok(()) };
         settings.validate().map_err(|e| Refusal::Settings(e.to_string()))?;
+        go_on()?;
         if !pose.iter().all(|v| v.is_finite() && v.abs() <= 1e3) {
             return Err(Refusal::Settings(format!("pose {pose:?}: must be finite, within 1 km")));
         }
@@ -65,7 +80,9 @@ impl Preparer {
         // A path's profile is built once here and walked by every check below.
         let path =
             settings.plan().map(|p| p.profiled()).transpose().map_err(|e| Refusal::Settings(format!("path: {e}")))?;
+        go_on()?;
         settings.check_limits(&limits, path.as_ref()).map_err(|e| Refusal::Settings(e.to_string()))?;
+        go_on()?;
         let cycles = match (settings.teleop(), &path) {
             (Some(_), _) => "teleoperated".to_string(),
             (None, Some(p)) => format!("{} drive cycles", p.profile.cycles(settings.cycle_us as f64 * 1e-6)),
@@ -79,6 +96,7 @@ impl Preparer {
                 let space = CommandSpace::new(b, DEFAULT_TOLERANCE, settings.characteristic_length);
                 let lag = (self.drive_lag)(settings.lead_rows);
                 let monitor = FaultMonitor::new(fleet, &settings, path.clone()).map_err(Refusal::Settings)?;
+                go_on()?;
                 let planner = Planner::new(&settings, align, lag, Some(space), Some(limits.clone()), path)?;
                 (Some(Box::new(planner)), Some(monitor))
             }
