@@ -168,3 +168,54 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
     settings.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
     Ok(settings)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Settings a careless or hostile operator could write: each is refused, naming the field.
+    #[test]
+    fn hostile_values_are_refused_naming_the_field() {
+        let dir = std::env::temp_dir().join(format!("mprd-settings-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let segment = "[[segment]]\nxi = [0.1, 0.0, 0.0]\nduration_s = 1.0\n";
+        let cases = [
+            ("cycle_ms = 1e300\n", "cycle_ms"),
+            ("cycle_ms = nan\n", "cycle_ms"),
+            ("cycle_ms = 10.0\nlookahead = 4294967295\n", "lookahead"),
+            ("cycle_ms = 10.0\nschedule_lead_ms = -1.0\n", "schedule_lead_ms"),
+            ("cycle_ms = 10.0\nmax_uncertainty_us = inf\n", "max_uncertainty_us"),
+            ("cycle_ms = 10.0\nmax_speed = inf\n", "max_speed"),
+            ("cycle_ms = 10.0\nmax_speed = 1e300\n", "max_speed"),
+            ("cycle_ms = 10.0\nmax_speed = -1.0\n", "max_speed"),
+            ("cycle_ms = 10.0\ncharacteristic_length = 0.0\n", "characteristic_length"),
+            ("cycle_ms = 10.0\nlead_rows = 99\n", "lead_rows"),
+            ("cycle_ms = 10.0\nstate_timeout_cycles = 0\n", "state_timeout_cycles"),
+            ("cycle_ms = 10.0\nalign_cycles = 4294967295\n", "align_cycles"),
+        ];
+        for (i, (head, field)) in cases.iter().enumerate() {
+            let path = dir.join(format!("s{i}.toml"));
+            std::fs::write(&path, format!("{head}{segment}")).unwrap_or_else(|e| panic!("{e}"));
+            let e = load_settings(&path).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(e.contains(field), "{head}: {e}");
+        }
+        let bad_segments = [
+            "xi = [nan, 0.0, 0.0]\nduration_s = 1.0\n",
+            "xi = [0.1, 0.0, 0.0]\nduration_s = -1.0\n",
+            "xi = [0.1, 0.0, 0.0]\nduration_s = 1e300\n",
+            "xi = [inf, 0.0, 0.0]\nduration_s = 1.0\n",
+        ];
+        for (i, body) in bad_segments.iter().enumerate() {
+            let path = dir.join(format!("g{i}.toml"));
+            std::fs::write(&path, format!("cycle_ms = 10.0\n[[segment]]\n{body}")).unwrap_or_else(|e| panic!("{e}"));
+            let e = load_settings(&path).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(e.contains("segment 1"), "{body}: {e}");
+        }
+        let teleop = dir.join("t.toml");
+        std::fs::write(&teleop, "cycle_ms = 10.0\nteleop = { max = [nan, 0.1, 0.1], accel = [1.0, 1.0, 1.0] }\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let e = load_settings(&teleop).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("teleop.max"), "{e}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
