@@ -103,10 +103,10 @@ impl NodeArgs {
     /// The node clock, after checking the injected values.
     pub fn clock(&self) -> Result<NodeClock, String> {
         if !self.clock_offset_ms.is_finite() || self.clock_offset_ms.abs() > 3_600_000.0 {
-            return Err(format!("--clock-offset-ms {} must be finite and within an hour", self.clock_offset_ms));
+            return Err(format!("--clock-offset-ms {:e} must be finite and within an hour", self.clock_offset_ms));
         }
         if !self.clock_drift_ppm.is_finite() || self.clock_drift_ppm.abs() > 1000.0 {
-            return Err(format!("--clock-drift-ppm {} must be within ±1000", self.clock_drift_ppm));
+            return Err(format!("--clock-drift-ppm {:e} must be within ±1000", self.clock_drift_ppm));
         }
         Ok(NodeClock::new(self.clock_offset_ms, self.clock_drift_ppm))
     }
