@@ -27,7 +27,7 @@ use mprd_common::messages::{
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{Pose2, RobotModel};
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
@@ -161,6 +161,10 @@ pub struct NodeActor {
     fanning_out: Option<&'static str>,
     /// A stop came while the drive operation in progress ran.
     stopped_during_op: bool,
+    /// A plan query is being answered (its path sampled on a blocking thread).
+    sampling_plan: Arc<AtomicBool>,
+    /// A data query is being answered (the recording read back from disk).
+    reading_data: Arc<AtomicBool>,
     counters: Counters,
     began_true_us: Option<f64>,
     wheels: Vec<WheelSample>,
@@ -213,6 +217,8 @@ impl NodeActor {
             busy: None,
             fanning_out: None,
             stopped_during_op: false,
+            sampling_plan: Arc::default(),
+            reading_data: Arc::default(),
             counters: Counters::default(),
             began_true_us: None,
             wheels: Vec::new(),
@@ -260,9 +266,17 @@ impl NodeActor {
             }
             Event::DataQuery(query) => {
                 let Some(recorder) = self.recorder.as_mut() else { return };
-                // Read back from disk by the recording's writer thread, answered from a task.
-                let (on_disk, key) = (recorder.read(), keys::data(&self.cfg.fleet));
+                // Read back from disk by the recording's writer thread, answered from a task; one
+                // query at a time, so that a flood of them holds one copy, not one each.
+                if self.reading_data.swap(true, Ordering::SeqCst) {
+                    tokio::spawn(async move {
+                        let _ = query.reply_err("the drive data are being read for another query: ask again").await;
+                    });
+                    return;
+                }
+                let (on_disk, key, reading) = (recorder.read(), keys::data(&self.cfg.fleet), self.reading_data.clone());
                 tokio::spawn(async move {
+                    let _reading = ClearOnDrop(reading);
                     match on_disk.await {
                         Ok(Ok(data)) => reply_with(query, key, &data),
                         Ok(Err(e)) => {
@@ -274,9 +288,20 @@ impl NodeActor {
                 });
             }
             Event::PlanQuery(query) => {
-                // Sampling a long path takes a while: on a blocking thread.
-                let (settings, key) = (self.settings.clone(), keys::plan(&self.cfg.fleet));
-                tokio::task::spawn_blocking(move || reply_with(query, key, &planned_path(settings.as_ref())));
+                // Sampling a long path takes a while: on a blocking thread, one query at a time
+                // (a flood of them costs one thread, not one each).
+                if self.sampling_plan.swap(true, Ordering::SeqCst) {
+                    tokio::spawn(async move {
+                        let _ = query.reply_err("the planned path is being sampled for another query: ask again").await;
+                    });
+                    return;
+                }
+                let (settings, key, sampling) =
+                    (self.settings.clone(), keys::plan(&self.cfg.fleet), self.sampling_plan.clone());
+                tokio::task::spawn_blocking(move || {
+                    let _sampling = ClearOnDrop(sampling);
+                    reply_with(query, key, &planned_path(settings.as_ref()));
+                });
             }
             Event::RobotState(s) => self.on_robot_state(*s),
             Event::Liveliness { robot, alive } => self.on_liveliness(robot, alive),
@@ -975,6 +1000,15 @@ fn planned_path(settings: Option<&Settings>) -> PlannedPath {
     PlannedPath {
         cycle_us: settings.cycle_us.saturating_mul(stride as u32),
         poses: (0..poses.len()).step_by(stride).map(|k| poses.get(k)).map(|p| [p.x, p.y, p.theta]).collect(),
+    }
+}
+
+/// Clears its flag when dropped: a query's "in flight" mark ends however its task ends.
+struct ClearOnDrop(Arc<AtomicBool>);
+
+impl Drop for ClearOnDrop {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::SeqCst);
     }
 }
 
