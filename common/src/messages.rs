@@ -356,7 +356,7 @@ impl Settings {
                     }
                 };
                 let path = &p.path;
-                if let Some((s, t, v, e)) = path.first_over_limits(&p.profile, p.mode, limits) {
+                if let Some((s, t, v, e)) = p.first_over_limits(limits) {
                     return Err(refuse(
                         "path",
                         format!("{} at t = {t:.2} s (s = {s:.2} m, {v:.3} m/s) drives {}", path.segment_at(s), e.what),

@@ -476,54 +476,7 @@ impl Path {
         from: f64,
         distance: impl Fn(Twist) -> f64,
     ) -> Option<(f64, f64, Twist)> {
-        self.first_infeasible_on(&self.profile(mode), mode, from, distance)
-    }
-
-    /// [`Path::first_infeasible`] on this path's `profile` for `mode`, already built.
-    pub fn first_infeasible_on(
-        &self,
-        profile: &SpeedProfile,
-        mode: DriveMode,
-        from: f64,
-        distance: impl Fn(Twist) -> f64,
-    ) -> Option<(f64, f64, Twist)> {
-        let n = profile.time.len() - 1;
-        let piece_of = |s: f64| self.piece_of(s);
-        let mut worst: Option<(usize, f64, f64, f64, Twist)> = None;
-        let first = ((from / profile.step).floor().max(0.0) as usize).min(n);
-        for i in first..=n {
-            let s = i as f64 * profile.step;
-            let piece = piece_of(s);
-            if worst.is_some_and(|w| w.0 != piece) {
-                break;
-            }
-            let xi = self.unit_twist(s, mode, 0.5 * profile.step);
-            let d = distance(xi);
-            if d > 0.0 && worst.is_none_or(|w| d > w.1) {
-                worst = Some((piece, d, s, profile.time[i], xi));
-            }
-        }
-        worst.map(|(_, _, s, t, xi)| (s, t, xi))
-    }
-
-    /// Where the drive along the path (θ from `mode`, at the speed of its `profile`) first asks
-    /// for more than `limits` allow: arc length (m), time (s), speed (m/s) and the worst excess
-    /// there. Every
-    /// point of the profile's grid is checked, in time linear in the grid.
-    pub fn first_over_limits(
-        &self,
-        profile: &SpeedProfile,
-        mode: DriveMode,
-        limits: &crate::limits::FormationLimits,
-    ) -> Option<(f64, f64, f64, crate::limits::LimitExceeded)> {
-        for (i, (&v, &t)) in profile.speed.iter().zip(&profile.time).enumerate() {
-            let s = i as f64 * profile.step;
-            let unit = self.unit_twist(s, mode, 0.5 * profile.step);
-            if let Err(e) = limits.check(Twist::new(unit.vx * v, unit.vy * v, unit.omega * v)) {
-                return Some((s, t, v, e));
-            }
-        }
-        None
+        ProfiledPath::new(self.clone(), mode).first_infeasible(from, distance)
     }
 
     /// The twist per metre of path at arc length `s` with θ from `mode` (at p0,m in Σ_R,m):
@@ -557,13 +510,55 @@ pub struct ProfiledPath {
     pub profile: SpeedProfile,
     /// How θ follows it.
     pub mode: DriveMode,
+    /// The twist per metre at every grid point of the profile ([`Path::unit_twist`]).
+    unit_twists: Vec<Twist>,
 }
 
 impl ProfiledPath {
-    /// `path` with its profile for `mode`.
+    /// `path` with its profile for `mode`, and the twist per metre at every grid point.
     pub fn new(path: Path, mode: DriveMode) -> Self {
         let profile = path.profile(mode);
-        ProfiledPath { path, profile, mode }
+        let unit_twists = (0..profile.speed.len())
+            .map(|i| path.unit_twist(i as f64 * profile.step, mode, 0.5 * profile.step))
+            .collect();
+        ProfiledPath { path, profile, mode, unit_twists }
+    }
+
+    /// [`Path::first_infeasible`] on this path and profile: only a walk over the grid's stored
+    /// twists (a fault decision during the drive makes it on the actor).
+    pub fn first_infeasible(&self, from: f64, distance: impl Fn(Twist) -> f64) -> Option<(f64, f64, Twist)> {
+        let profile = &self.profile;
+        let n = profile.time.len() - 1;
+        let mut worst: Option<(usize, f64, f64, f64, Twist)> = None;
+        let first = ((from / profile.step).floor().max(0.0) as usize).min(n);
+        for (i, &xi) in self.unit_twists.iter().enumerate().skip(first) {
+            let s = i as f64 * profile.step;
+            let piece = self.path.piece_of(s);
+            if worst.is_some_and(|w| w.0 != piece) {
+                break;
+            }
+            let d = distance(xi);
+            if d > 0.0 && worst.is_none_or(|w| d > w.1) {
+                worst = Some((piece, d, s, profile.time[i], xi));
+            }
+        }
+        worst.map(|(_, _, s, t, xi)| (s, t, xi))
+    }
+
+    /// Where the drive along the path (at the speed of its profile) first asks for more than
+    /// `limits` allow: arc length (m), time (s), speed (m/s) and the worst excess there. Every
+    /// point of the profile's grid is checked, in time linear in the grid.
+    pub fn first_over_limits(
+        &self,
+        limits: &crate::limits::FormationLimits,
+    ) -> Option<(f64, f64, f64, crate::limits::LimitExceeded)> {
+        let profile = &self.profile;
+        for (i, ((&v, &t), unit)) in profile.speed.iter().zip(&profile.time).zip(&self.unit_twists).enumerate() {
+            if let Err(e) = limits.check(Twist::new(unit.vx * v, unit.vy * v, unit.omega * v)) {
+                return Some((i as f64 * profile.step, t, v, e));
+            }
+        }
+        None
     }
 }
 

@@ -140,11 +140,11 @@ fn remaining_fits(
 ) -> Result<(), String> {
     let t = drive_s.unwrap_or(0.0);
     match &settings.source {
-        CommandSource::Path(plan) => {
+        CommandSource::Path(_) => {
             let Some(p) = path else { return Err("the path was not prepared".into()) };
-            let (path, profile) = (&p.path, &p.profile);
-            let s = profile.s_at(t);
-            match path.first_infeasible_on(profile, plan.mode, s, |xi| space.excess(xi)) {
+            let path = &p.path;
+            let s = p.profile.s_at(t);
+            match p.first_infeasible(s, |xi| space.excess(xi)) {
                 None => Ok(()),
                 Some((s, t, _)) => Err(format!("{} at t = {t:.2} s (s = {s:.2} m) leaves it", path.segment_at(s))),
             }

@@ -134,7 +134,7 @@ fn plan_refusal(what: &str, needed: Twist, space: &CommandSpace) -> Refusal {
 /// Refuses a path whose motions (with θ from its mode) leave B_m anywhere.
 fn check_path(plan: &ProfiledPath, space: &CommandSpace) -> Result<(), Refusal> {
     let (path, mode) = (&plan.path, plan.mode);
-    match path.first_infeasible_on(&plan.profile, mode, 0.0, |xi| space.excess(xi)) {
+    match plan.first_infeasible(0.0, |xi| space.excess(xi)) {
         None => Ok(()),
         Some((s, t, xi)) => {
             Err(plan_refusal(&format!("{mode} on {} at t = {t:.2} s (s = {s:.2} m)", path.segment_at(s)), xi, space))
