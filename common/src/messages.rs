@@ -313,14 +313,15 @@ impl Settings {
     /// Whether command `c` may end the drive (its `last` flag): a planned drive (segments, a
     /// path) ends only at its last cycle, counted from the start cycle `start_k`; a teleoperated
     /// drive only standing (the operator's end ramps to zero first). A `last` anywhere else is
-    /// not the master's.
-    pub fn may_end_at(&self, start_k: Option<u64>, c: &CycleCommand) -> bool {
+    /// not the master's. `drive_cycles` is [`Settings::drive_cycles`], computed once before the
+    /// drive: for a path it builds the speed profile, which the cycle loop must not.
+    pub fn may_end_at(&self, start_k: Option<u64>, c: &CycleCommand, drive_cycles: u64) -> bool {
         if !c.last || c.align {
             return false;
         }
         match &self.source {
             CommandSource::Teleop(_) => c.xi == [0.0; 3],
-            _ => start_k.is_some_and(|s| c.k >= s && (c.k - s).saturating_add(1) >= self.drive_cycles()),
+            _ => start_k.is_some_and(|s| c.k >= s && (c.k - s).saturating_add(1) >= drive_cycles),
         }
     }
 

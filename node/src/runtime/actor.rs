@@ -562,7 +562,7 @@ impl NodeActor {
     /// Installs settings prepared off the loop: the cycle thread gets them (and the master's
     /// plan), the counters of the last drive are cleared.
     fn configure(&mut self, prepared: Prepared) -> Reply {
-        let Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, summary } = prepared;
+        let Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, drive_cycles, summary } = prepared;
         self.align_cycles_needed = align_cycles_needed;
         if let (Some(r), Some(p)) = (self.recorder.as_mut(), planner.as_ref()) {
             r.reset(settings.cycle_us, p.initial());
@@ -573,7 +573,7 @@ impl NodeActor {
             let slaves = fleet.robots.iter().skip(1).map(|r| r.name.clone()).collect();
             self.watch = Some(FormationWatch::new(slaves, settings.state_timeout_cycles, settings.max_rows_behind));
         }
-        let request = CycleRequest::Configure { settings: Box::new(settings.clone()), pose, planner };
+        let request = CycleRequest::Configure { settings: Box::new(settings.clone()), pose, planner, drive_cycles };
         if self.cycle.requests.try_send(request).is_err() {
             return self.refuse(Refusal::Busy { running: "the cycle thread".into() });
         }

@@ -48,6 +48,8 @@ pub enum CycleRequest {
         pose: Pose2,
         /// The master's plan (`None` on a slave).
         planner: Option<Box<Planner>>,
+        /// Cycles of the drive ([`Settings::drive_cycles`], computed before: never in the cycle).
+        drive_cycles: u64,
     },
     /// Parameterise the drives and lock their clocks; the answer is a summary. Any stop after
     /// stop count `epoch` ends it.
@@ -244,6 +246,8 @@ struct CycleThread {
     stops: Arc<AtomicU64>,
     drive: Option<RobotDrive>,
     settings: Option<Box<Settings>>,
+    /// Cycles of the configured drive.
+    drive_cycles: u64,
     shift: TwistShift,
     planner: Option<Box<Planner>>,
     /// ξ_m received for the cycles ahead (slave).
@@ -265,6 +269,7 @@ impl CycleThread {
             stops,
             drive: None,
             settings: None,
+            drive_cycles: 0,
             shift: TwistShift::formation_to_robot(Pose2::IDENTITY),
             planner: None,
             ring: [None; COMMAND_RING],
@@ -313,7 +318,8 @@ impl CycleThread {
     /// A request outside the cycles (or one that needs no cycle to run).
     async fn handle(&mut self, request: CycleRequest) {
         match request {
-            CycleRequest::Configure { settings, pose, planner } => {
+            CycleRequest::Configure { settings, pose, planner, drive_cycles } => {
+                self.drive_cycles = drive_cycles;
                 self.shift = TwistShift::formation_to_robot(pose);
                 self.settings = Some(settings);
                 self.planner = planner;
@@ -522,7 +528,7 @@ impl CycleThread {
                 Some(c) => {
                     missing_run = 0;
                     if c.last && ended_at.is_none() {
-                        if settings.may_end_at(self.start_k, &c) {
+                        if settings.may_end_at(self.start_k, &c, self.drive_cycles) {
                             ended_at = Some(k);
                         } else {
                             ends_refused.warn(|| {

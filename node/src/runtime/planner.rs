@@ -80,7 +80,8 @@ impl TeleopInput {
 /// Where the master takes ξ_m from, once the drive has started.
 enum Source {
     Path(Box<Tracker>),
-    Segments,
+    /// Every segment's ξ_m and the drive cycle it ends before, for a lookup by binary search.
+    Segments(Vec<(u64, [f64; 3])>),
     Teleop(TeleopSettings),
 }
 
@@ -197,7 +198,15 @@ impl Planner {
                 }
                 drive_cycles = settings.drive_cycles();
                 let [x, y, w] = settings.xi(0).unwrap_or([0.0; 3]);
-                (AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits), Source::Segments, Pose2::IDENTITY)
+                let mut end = 0u64;
+                let ends = segments
+                    .iter()
+                    .map(|seg| {
+                        end += seg.cycles as u64;
+                        (end, seg.xi)
+                    })
+                    .collect();
+                (AlignPlan::new(0.0, 0.0, Twist::new(x, y, w), dt, limits), Source::Segments(ends), Pose2::IDENTITY)
             }
         };
         if let Some(space) = &space {
@@ -359,7 +368,7 @@ impl Planner {
                         let odometry = odometry.filter(|(c, _)| *c >= start).map(|(c, p)| ((c - start) as usize, p));
                         (arr(tracker.command(j as usize, odometry)), j + 1 >= self.drive_cycles)
                     }
-                    Source::Segments => (self.settings.xi(j).unwrap_or([0.0; 3]), j + 1 >= self.drive_cycles),
+                    Source::Segments(ends) => (segment_xi(ends, j), j + 1 >= self.drive_cycles),
                 };
                 let xi = self.feasible(k, xi);
                 CycleCommand { k, t_us, xi, align: false, roll: true, last }
@@ -412,6 +421,11 @@ fn teleop_step(previous: [f64; 3], input: &TeleopInput, t: &TeleopSettings, dt: 
     (xi, ended && xi == [0.0; 3])
 }
 
+/// ξ_m of drive cycle `j` of a drive of segments ending before `ends` (zero past the last).
+fn segment_xi(ends: &[(u64, [f64; 3])], j: u64) -> [f64; 3] {
+    ends.get(ends.partition_point(|(end, _)| *end <= j)).map_or([0.0; 3], |(_, xi)| *xi)
+}
+
 /// `xi` scaled down (its direction kept) so that no wheel and no point of the formation exceeds
 /// `limits`.
 fn within(limits: Option<&FormationLimits>, xi: [f64; 3]) -> [f64; 3] {
@@ -460,17 +474,38 @@ mod tests {
         let now = Instant::now();
         // Started at cycle 10: the planner's own end (cycle 13) is accepted, nothing before it.
         let end = p.command(13, 1_000_000, Some(10), None, now);
-        assert!(end.last && s.may_end_at(Some(10), &end));
+        assert!(end.last && s.may_end_at(Some(10), &end, s.drive_cycles()));
         let forged = CycleCommand { k: 11, last: true, ..p.command(11, 1_000_000, Some(10), None, now) };
-        assert!(!s.may_end_at(Some(10), &forged));
-        assert!(!s.may_end_at(None, &end), "no end before the start is known");
+        assert!(!s.may_end_at(Some(10), &forged, s.drive_cycles()));
+        assert!(!s.may_end_at(None, &end, s.drive_cycles()), "no end before the start is known");
         let align = CycleCommand { k: 13, last: true, align: true, ..end };
-        assert!(!s.may_end_at(Some(10), &align));
+        assert!(!s.may_end_at(Some(10), &align, s.drive_cycles()));
         // Teleop: only standing.
         let t = settings(CommandSource::Teleop(TeleopSettings { max: [0.5; 3], accel: [1.0; 3], timeout_ms: 500 }));
         let moving = CycleCommand { xi: [0.1, 0.0, 0.0], ..end };
-        assert!(!t.may_end_at(Some(10), &moving));
-        assert!(t.may_end_at(Some(10), &CycleCommand { xi: [0.0; 3], ..end }));
+        assert!(!t.may_end_at(Some(10), &moving, t.drive_cycles()));
+        assert!(t.may_end_at(Some(10), &CycleCommand { xi: [0.0; 3], ..end }, t.drive_cycles()));
+    }
+
+    #[test]
+    fn the_segment_lookup_agrees_with_the_settings() {
+        let segments = vec![
+            Segment { xi: [0.1, 0.0, 0.0], cycles: 3 },
+            Segment { xi: [0.0, 0.2, 0.0], cycles: 1 },
+            Segment { xi: [0.0, 0.0, 0.3], cycles: 2 },
+        ];
+        let s = settings(CommandSource::Segments(segments.clone()));
+        let mut end = 0;
+        let ends: Vec<(u64, [f64; 3])> = segments
+            .iter()
+            .map(|seg| {
+                end += seg.cycles as u64;
+                (end, seg.xi)
+            })
+            .collect();
+        for j in 0..8 {
+            assert_eq!(segment_xi(&ends, j), s.xi(j).unwrap_or([0.0; 3]), "cycle {j}");
+        }
     }
 
     #[test]

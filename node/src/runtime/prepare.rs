@@ -45,6 +45,8 @@ pub struct Prepared {
     pub fault_monitor: Option<FaultMonitor>,
     /// The fewest align cycles before the drive may start.
     pub align_cycles_needed: u64,
+    /// Cycles of the drive (`u64::MAX` for teleop).
+    pub drive_cycles: u64,
     /// For the reply: the cycle time and the drive's length.
     pub summary: String,
 }
@@ -83,10 +85,14 @@ impl Preparer {
         go_on()?;
         settings.check_limits(&limits, path.as_ref()).map_err(|e| Refusal::Settings(e.to_string()))?;
         go_on()?;
-        let cycles = match (settings.teleop(), &path) {
-            (Some(_), _) => "teleoperated".to_string(),
-            (None, Some(p)) => format!("{} drive cycles", p.profile.cycles(settings.cycle_us as f64 * 1e-6)),
-            (None, None) => format!("{} drive cycles", settings.drive_cycles()),
+        let drive_cycles = match (settings.teleop(), &path) {
+            (Some(_), _) => u64::MAX,
+            (None, Some(p)) => p.profile.cycles(settings.cycle_us as f64 * 1e-6) as u64,
+            (None, None) => settings.drive_cycles(),
+        };
+        let cycles = match settings.teleop() {
+            Some(_) => "teleoperated".to_string(),
+            None => format!("{drive_cycles} drive cycles"),
         };
         let (planner, fault_monitor) = match master {
             Some(fleet) => {
@@ -105,6 +111,6 @@ impl Preparer {
         let align_cycles_needed = planner.as_ref().map_or(0, |p| p.align_cycles());
         let turn = if planner.as_ref().is_some_and(|p| p.turns()) { ", align turns the formation" } else { "" };
         let summary = format!("T_d = {:.1} ms, {cycles}{turn}", settings.cycle_us as f64 / 1000.0);
-        Ok(Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, summary })
+        Ok(Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, drive_cycles, summary })
     }
 }
