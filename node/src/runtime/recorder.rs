@@ -40,6 +40,8 @@ pub struct Recorder {
     last_chunk: Instant,
     /// The newest cycle closed.
     newest_closed: Option<u64>,
+    /// Whether a drive (a file) has begun: before the first, events wait in memory.
+    begun: bool,
     pending: BTreeMap<u64, (CycleCommand, BTreeMap<String, RobotState>)>,
     pose: Pose2,
     dt: f64,
@@ -62,6 +64,7 @@ impl Recorder {
             late_states_dropped: 0,
             last_chunk: Instant::now(),
             newest_closed: None,
+            begun: false,
             pending: BTreeMap::new(),
             pose: Pose2::IDENTITY,
             dt: 0.01,
@@ -71,8 +74,12 @@ impl Recorder {
     /// Starts a new drive (a new file) of cycle time `cycle_us` µs whose odometry starts at
     /// `initial` (Σ_I). What the last drive had not written yet is written first.
     pub fn reset(&mut self, cycle_us: u32, initial: Pose2) {
-        self.persist();
+        // Events before the first drive (robots joining) go into the first drive's file.
+        if self.begun {
+            self.persist();
+        }
         self.log.begin();
+        self.begun = true;
         self.cycle_us = cycle_us;
         self.unwritten.clear();
         self.published = 0;
@@ -193,7 +200,7 @@ impl Recorder {
     /// and before the data are read back).
     pub fn persist(&mut self) {
         self.last_chunk = Instant::now();
-        if self.unwritten.is_empty() && self.events.is_empty() && self.fault_events.is_empty() {
+        if !self.begun || self.unwritten.is_empty() && self.events.is_empty() && self.fault_events.is_empty() {
             return;
         }
         let chunk = DriveData {
@@ -363,6 +370,18 @@ radius = 0.05
         let data = on_disk(&mut r);
         assert_eq!(data.cycles.len(), 12, "the stop closed the pending cycles");
         assert!(data.events.iter().any(|e| e.contains("1 robot states arrived after")), "{:?}", data.events);
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn events_before_the_first_drive_go_into_its_file() {
+        let dir = std::env::temp_dir().join(format!("mprd-recorder-early-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut r = Recorder::new(fleet(), DriveLog::create(&dir).unwrap_or_else(|e| panic!("{e}")));
+        r.event("robot 'b' joined".into());
+        r.persist();
+        r.reset(10_000, Pose2::IDENTITY);
+        assert_eq!(on_disk(&mut r).events, vec!["robot 'b' joined".to_string()]);
         let _ = std::fs::remove_dir_all(dir);
     }
 
