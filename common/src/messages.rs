@@ -920,3 +920,28 @@ pub struct FaultEvent {
     /// Why, for people.
     pub reason: String,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_drive_of_more_segments_than_the_limit_is_refused_naming_it() {
+        let with = |n: usize| Settings {
+            source: CommandSource::Segments(vec![Segment { xi: [0.1, 0.0, 0.0], cycles: 1 }; n]),
+            ..Settings::default()
+        };
+        assert!(with(MAX_SEGMENTS).validate().is_ok());
+        let e = with(MAX_SEGMENTS + 1).validate().err().map(|e| e.to_string()).unwrap_or_default();
+        assert_eq!(e, format!("segment: {} segments: at most {MAX_SEGMENTS}", MAX_SEGMENTS + 1));
+    }
+
+    #[test]
+    fn the_defaults_are_valid_and_the_formation_limit_is_bounded() {
+        assert!(Settings::default().validate().is_ok());
+        for v in [0.0, -1.0, f64::NAN, f64::INFINITY, MAX_SPEED_LIMIT * 2.0] {
+            let e = Settings { max_speed: v, ..Settings::default() }.validate().err().map(|e| e.field);
+            assert_eq!(e, Some("max_speed"), "{v}");
+        }
+    }
+}

@@ -952,4 +952,15 @@ mod tests {
         assert!(e(&format!("{head}[[segment]]\nlien = 1.0\n")).starts_with("p.toml:5:"));
         assert!(e(&format!("transition = -1.0\n{head}[[segment]]\nline = 1.0\n")).contains("transition"));
     }
+
+    #[test]
+    fn paths_beyond_the_size_limits_are_refused_naming_them() {
+        let line = |length| Piece::Line { length };
+        assert!(Path::new(Pose2::IDENTITY, vec![line(MAX_LENGTH)], 0.3, 0.3, 0.3).is_ok());
+        let e = Path::new(Pose2::IDENTITY, vec![line(MAX_LENGTH), line(1.0)], 0.3, 0.3, 0.3).err();
+        assert!(e.is_some_and(|e| e.contains("2001 m long: at most 2000 m")));
+        assert!(Path::new(Pose2::IDENTITY, vec![line(0.01); MAX_PIECES], 0.3, 0.3, 0.3).is_ok());
+        let e = Path::new(Pose2::IDENTITY, vec![line(0.01); MAX_PIECES + 1], 0.3, 0.3, 0.3).err();
+        assert!(e.is_some_and(|e| e.contains(&format!("{} pieces: at most {MAX_PIECES}", MAX_PIECES + 1))));
+    }
 }
