@@ -234,9 +234,11 @@ pub struct TeleopSettings {
     pub timeout_ms: u32,
 }
 
-/// One operator input of a teleoperated drive (host → master on `mprd/<fleet>/teleop`). The
-/// master turns the newest into ξ_m of a cycle `lookahead` cycles ahead, so every robot executes
-/// it at the same master time.
+/// One operator input of a teleoperated drive (host → master on
+/// `mprd/<fleet>/teleop/<operator>`: the key names the operator, and on a secured fleet only
+/// that operator's certificate may put there). The master turns the lease holder's newest input
+/// into ξ_m of a cycle `lookahead` cycles ahead, so every robot executes it at the same master
+/// time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct TeleopCommand {
@@ -250,6 +252,62 @@ pub struct TeleopCommand {
     pub xi: [f64; 3],
     /// The operator ends the drive (the formation brakes to a stop, then the drive ends).
     pub end: bool,
+    /// Take the teleop lease from its holder (`mprd-host teleop --take-over`); the holder is told
+    /// at once and the master records both names. Without it, an input from anyone but the
+    /// holder is refused until the lease is released (an input with `end`) or expires (no input
+    /// for the teleop timeout).
+    pub take_over: bool,
+}
+
+/// Who holds the teleop lease: an operator (the name from its key, which on a secured fleet is
+/// its certificate's) and that operator's session (one `mprd-host teleop` run).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct LeaseHolder {
+    /// The operator's name.
+    pub operator: String,
+    /// The operator's session id.
+    pub session: u64,
+}
+
+/// What happened to the teleop lease.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum LeaseChange {
+    /// The holder took a free lease.
+    Acquired,
+    /// The holder took it over from `from` (`--take-over`).
+    TakenOver {
+        /// The previous holder.
+        from: LeaseHolder,
+    },
+    /// `from` released it (its input ended the drive).
+    Released {
+        /// The previous holder.
+        from: LeaseHolder,
+    },
+    /// `from` held it but sent nothing for the teleop timeout.
+    Expired {
+        /// The previous holder.
+        from: LeaseHolder,
+    },
+    /// `by` sent input while the holder holds it: the input was refused.
+    Refused {
+        /// Whose input was refused.
+        by: LeaseHolder,
+    },
+}
+
+/// The teleop lease after a change (master → everyone on `mprd/<fleet>/lease/teleop`, at each
+/// change and once a second while a teleoperated drive runs).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct TeleopLease {
+    /// The holder now, if anyone holds it.
+    pub holder: Option<LeaseHolder>,
+    /// The latest change.
+    pub change: LeaseChange,
 }
 
 impl Settings {
@@ -856,6 +914,9 @@ pub struct Status {
     pub wheels: Vec<WheelSample>,
     /// Faults reported by the drives.
     pub faults: Vec<String>,
+    /// Who holds the teleop lease (master, during a teleoperated drive).
+    #[serde(default)]
+    pub teleop_holder: Option<LeaseHolder>,
 }
 
 /// One cycle of the recorded drive data (SPEC §10).

@@ -23,14 +23,19 @@ pub struct FleetArgs {
     /// Zenoh configuration file.
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
-    /// Zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447, or tls/ROBOT:7447
+    /// Zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447, or quic/MASTER:7447
     /// with --tls.
     #[arg(long)]
     pub connect: Vec<String>,
     /// An operator's credentials (`DIR/NAME`: `DIR/NAME.pem`, `DIR/NAME.key`, `DIR/ca.pem`, from
-    /// `mprd-host pki issue DIR NAME --role host`), for a secured fleet.
+    /// `mprd-host pki issue DIR NAME --role host`), for a secured fleet. NAME is then who you are
+    /// to the fleet.
     #[arg(long, value_name = "DIR/NAME")]
     pub tls: Option<String>,
+    /// Who you are to the fleet (the teleop lease, the record of a drive): with --tls, your
+    /// certificate's name (the default); without, any name (default: $USER, else `operator`).
+    #[arg(long)]
+    pub operator: Option<String>,
     /// Allow plain TCP endpoints beyond loopback (unauthenticated: only on a network you trust).
     #[arg(long)]
     pub allow_plain_tcp: bool,
@@ -40,6 +45,28 @@ impl FleetArgs {
     /// How the operator's session is secured (credentials checked to be a host's of this fleet).
     pub fn security(&self) -> Result<Security> {
         Ok(Security::from_flags(self.tls.as_deref(), self.allow_plain_tcp, &self.fleet, secure::Role::Host, None, &[])?)
+    }
+
+    /// The operator's name: the certificate's with `--tls` (`--operator` must then agree),
+    /// else `--operator`, `$USER` or `operator`; checked as a key chunk.
+    pub fn operator(&self) -> Result<String> {
+        let certified = match &self.tls {
+            Some(spec) => Some(secure::Credentials::load(spec)?.name),
+            None => None,
+        };
+        let name = match (certified, &self.operator) {
+            (Some(c), Some(o)) if &c != o => {
+                bail!("--operator {o}: your certificate ({}) names you '{c}'", self.tls.as_deref().unwrap_or(""))
+            }
+            (Some(c), _) => c,
+            (None, Some(o)) => o.clone(),
+            (None, None) => std::env::var("USER")
+                .ok()
+                .filter(|u| keys::check_name("operator name", u).is_ok())
+                .unwrap_or_else(|| "operator".to_string()),
+        };
+        keys::check_name("operator name", &name).map_err(|e| anyhow!("--operator: {e}"))?;
+        Ok(name)
     }
 
     /// Opens the operator's session to the fleet. With `--connect`, it fails, saying so, when

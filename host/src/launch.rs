@@ -477,6 +477,7 @@ mod tests {
             realtime: String::new(),
             stop_reason: None,
             began_true_us: None,
+            teleop_holder: None,
             wheels: vec![],
             faults: vec![],
         }

@@ -221,16 +221,24 @@ enum PkiAction {
         #[arg(long, value_parser = parse_role)]
         role: mprd_node::secure::Role,
     },
-    /// Print the Zenoh json5 configuration that `--tls DIR/NAME` amounts to.
+    /// Revoke NAME's certificate: NAME goes on DIR/roster.toml's revoked list, and every node
+    /// refuses it once that roster reaches it (copy it to every machine, restart the nodes).
+    Revoke {
+        /// The PKI directory (holding the CA).
+        dir: PathBuf,
+        /// The holder whose certificate is revoked.
+        name: String,
+    },
+    /// Print the Zenoh json5 configuration that `--tls DIR/NAME` amounts to (absolute paths).
     Config {
         /// The PKI directory.
         dir: PathBuf,
         /// The holder.
         name: String,
-        /// Endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447.
+        /// Endpoint to listen on (repeatable), e.g. quic/0.0.0.0:7447.
         #[arg(long)]
         listen: Vec<String>,
-        /// Endpoint to connect to (repeatable), e.g. tls/10.0.0.1:7447.
+        /// Endpoint to connect to (repeatable), e.g. quic/10.0.0.1:7447.
         #[arg(long)]
         connect: Vec<String>,
         /// The fleet definition (a master's rules name every robot of the fleet).
@@ -258,7 +266,23 @@ fn pki(action: PkiAction) -> Result<()> {
             for p in pki::issue(&dir, &name, role)? {
                 outln!("wrote {}", p.display());
             }
-            outln!("copy ca.pem, {name}.pem and {name}.key to {name}'s machine; pass --tls DIR/{name}",);
+            outln!(
+                "copy ca.pem, roster.toml, {name}.pem and {name}.key to one directory DIR on {name}'s machine; \
+                 pass --tls DIR/{name}"
+            );
+            if role == mprd_node::secure::Role::Host {
+                outln!(
+                    "the nodes admit operator {name} once this roster.toml reaches them (copy it, restart the nodes)"
+                );
+            }
+        }
+        PkiAction::Revoke { dir, name } => {
+            let roster = pki::revoke(&dir, &name)?;
+            outln!("revoked '{name}' in {}", roster.display());
+            outln!(
+                "copy it to every machine of the fleet (beside ca.pem) and restart the nodes: each refuses '{name}' \
+                 from its start on"
+            );
         }
         PkiAction::Config { dir, name, listen, connect, fleet_file } => {
             let robots = match fleet_file {

@@ -2,11 +2,13 @@
 //! fleet needs no openssl recipes (see `mprd_node::secure` for what the certificates mean).
 //!
 //! A PKI directory holds `ca.pem` (the CA certificate, public), `ca.key` (its private key: keep
-//! it on the operator's machine only) and, for every holder, `NAME.pem` and `NAME.key`. Copy
-//! `ca.pem`, `NAME.pem` and `NAME.key` to the machine of holder NAME and pass `--tls DIR/NAME`.
+//! it on the operator's machine only), `roster.toml` (the operators and every revoked name, see
+//! [`secure::Roster`]) and, for every holder, `NAME.pem` and `NAME.key`. Copy `ca.pem`,
+//! `roster.toml`, `NAME.pem` and `NAME.key` to the machine of holder NAME, into any directory
+//! DIR, and pass `--tls DIR/NAME`.
 
 use anyhow::{anyhow, bail, Context, Result};
-use mprd_node::secure::{self, Role};
+use mprd_node::secure::{self, Role, Roster};
 use mprd_node::session::Security;
 use rcgen::{
     BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
@@ -69,7 +71,68 @@ pub fn init(dir: &Path, fleet: &str) -> Result<Vec<PathBuf>> {
     let cert = params.self_signed(&key).map_err(|e| anyhow!("cannot sign the CA certificate: {e}"))?;
     write_new(&key_path, &key.serialize_pem(), true)?;
     write_new(&cert_path, &cert.pem(), false)?;
-    Ok(vec![cert_path, key_path])
+    let roster = Roster { fleet: fleet.to_string(), ..Roster::default() };
+    let roster_path = write_roster(dir, &roster)?;
+    Ok(vec![cert_path, key_path, roster_path])
+}
+
+/// The roster of the PKI in `dir` (a CA made before rosters existed gets an empty one).
+fn roster_of(dir: &Path, fleet: &str) -> Result<Roster> {
+    if dir.join(secure::ROSTER_FILE).exists() {
+        let roster = Roster::load(dir)?;
+        if roster.fleet != fleet {
+            bail!(
+                "{}: is the roster of fleet '{}', not '{fleet}'",
+                dir.join(secure::ROSTER_FILE).display(),
+                roster.fleet
+            );
+        }
+        Ok(roster)
+    } else {
+        Ok(Roster { fleet: fleet.to_string(), ..Roster::default() })
+    }
+}
+
+/// Writes `roster` to `DIR/roster.toml` (replacing it whole: written beside, then renamed).
+fn write_roster(dir: &Path, roster: &Roster) -> Result<PathBuf> {
+    let path = dir.join(secure::ROSTER_FILE);
+    let new = dir.join(format!("{}.new", secure::ROSTER_FILE));
+    std::fs::write(&new, roster.to_toml()).with_context(|| format!("cannot write {}", new.display()))?;
+    std::fs::rename(&new, &path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(path)
+}
+
+/// The fleet of the CA in `dir`.
+fn fleet_of(dir: &Path) -> Result<String> {
+    let (ca_cert_path, _) = ca_paths(dir);
+    let ca_pem = secure::read_pem_text(&ca_cert_path)
+        .with_context(|| format!("no CA certificate in {} (run `mprd-host pki init` first)", dir.display()))?;
+    Ok(secure::ca_fleet(ca_pem.as_bytes(), &ca_cert_path)?)
+}
+
+/// `pki revoke DIR NAME`: revokes holder `name`'s certificate: `name` goes on the roster's
+/// revoked list (and off its operators), and every node that reads that roster refuses it. The
+/// certificate files are kept (renamed `NAME.pem.revoked`), and the name is never issued again.
+/// Returns the roster file written.
+pub fn revoke(dir: &Path, name: &str) -> Result<PathBuf> {
+    secure::check_name(name).map_err(|e| anyhow!(e))?;
+    let fleet = fleet_of(dir)?;
+    let mut roster = roster_of(dir, &fleet)?;
+    if roster.is_revoked(name) {
+        bail!("'{name}' is already revoked in {}", dir.join(secure::ROSTER_FILE).display());
+    }
+    let cert = dir.join(format!("{name}.pem"));
+    if !cert.exists() && !roster.operators.iter().any(|o| o == name) {
+        bail!("{} holds no certificate for '{name}' (nothing to revoke)", dir.display());
+    }
+    roster.operators.retain(|o| o != name);
+    roster.revoked.push(name.to_string());
+    let path = write_roster(dir, &roster)?;
+    if cert.exists() {
+        let kept = dir.join(format!("{name}.pem.revoked"));
+        std::fs::rename(&cert, &kept).with_context(|| format!("cannot rename {}", cert.display()))?;
+    }
+    Ok(path)
 }
 
 /// `pki issue DIR NAME --role ROLE`: a certificate for holder `name` signed by the CA in `dir`,
@@ -81,6 +144,14 @@ pub fn issue(dir: &Path, name: &str, role: Role) -> Result<Vec<PathBuf>> {
         .with_context(|| format!("no CA certificate in {} (run `mprd-host pki init` first)", dir.display()))?;
     let ca_key_pem = secure::read_pem_text(&ca_key_path)?;
     let fleet = secure::ca_fleet(ca_pem.as_bytes(), &ca_cert_path)?;
+    let mut roster = roster_of(dir, &fleet)?;
+    if roster.is_revoked(name) {
+        bail!(
+            "'{name}' was revoked ({}): its name is never issued again, so that no node mistakes a new \
+             certificate for the revoked one; choose another name",
+            dir.join(secure::ROSTER_FILE).display()
+        );
+    }
     let ca_key =
         KeyPair::from_pem(&ca_key_pem).map_err(|e| anyhow!("{}: not a private key: {e}", ca_key_path.display()))?;
     let issuer = Issuer::from_ca_cert_pem(&ca_pem, ca_key)
@@ -109,20 +180,29 @@ pub fn issue(dir: &Path, name: &str, role: Role) -> Result<Vec<PathBuf>> {
     let cert = params.signed_by(&key, &issuer).map_err(|e| anyhow!("cannot sign the certificate: {e}"))?;
     write_new(&key_path, &key.serialize_pem(), true)?;
     write_new(&cert_path, &cert.pem(), false)?;
-    Ok(vec![cert_path, key_path])
+    let mut written = vec![cert_path, key_path];
+    if role == Role::Host && !roster.operators.iter().any(|o| o == name) {
+        roster.operators.push(name.to_string());
+        written.push(write_roster(dir, &roster)?);
+    } else if !dir.join(secure::ROSTER_FILE).exists() {
+        written.push(write_roster(dir, &roster)?);
+    }
+    Ok(written)
 }
 
 /// `pki config DIR NAME [--listen E] [--connect E]`: the Zenoh json5 configuration that
 /// `--tls DIR/NAME` amounts to (TLS, and for a node its access control), for those who prefer
 /// configuration files. A master's rules need the fleet's robots (`slaves`).
 pub fn config(dir: &Path, name: &str, listen: &[String], connect: &[String], robots: &[String]) -> Result<String> {
+    // Absolute paths: the configuration works from whichever directory the node is started in.
+    let dir = std::fs::canonicalize(dir).with_context(|| format!("cannot find {}", dir.display()))?;
     let spec = dir.join(name);
     let credentials = secure::Credentials::load(&spec.display().to_string())?;
     if credentials.role == Role::Master && robots.is_empty() {
         bail!("a master's access control lists the fleet's robots: pass --fleet-file FLEET.toml");
     }
     let (role, holder, fleet) = (credentials.role, credentials.name.clone(), credentials.fleet.clone());
-    let security = Security::for_credentials(credentials, robots);
+    let security = Security::for_credentials(credentials, robots)?;
     let tls = security.credentials.as_ref().map(secure::tls_link);
     let mut root = serde_json::json!({
         "mode": "peer",
@@ -136,9 +216,10 @@ pub fn config(dir: &Path, name: &str, listen: &[String], connect: &[String], rob
     }
     let body = serde_json::to_string_pretty(&root)?;
     Ok(format!(
-        "// Zenoh configuration of {} '{holder}' in fleet '{fleet}' (written by `mprd-host pki config`).\n// Pass it as --zenoh-config; every endpoint must be {}/HOST:PORT.\n{body}\n",
+        "// Zenoh configuration of {} '{holder}' in fleet '{fleet}' (written by `mprd-host pki config`).\n// Pass it as --zenoh-config; every endpoint must be {}/HOST:PORT. The files it names are\n// in {}: the paths are absolute, so it works from any directory.\n{body}\n",
         role.as_str(),
         secure::PROTOCOL,
+        dir.display(),
     ))
 }
 
@@ -166,9 +247,28 @@ mod tests {
         assert!(front.expect("other", Role::Slave, Some("front")).is_err());
         let alice =
             secure::Credentials::load(&dir.join("alice").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(alice.common_name(), "trio/host");
-        let text = config(&dir, "front", &[], &["tls/10.0.0.1:7447".into()], &[]).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(alice.common_name(), "trio/host/alice");
+        let roster = Roster::load(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(roster.operators, ["alice"]);
+        let text = config(&dir, "front", &[], &["quic/10.0.0.1:7447".into()], &[]).unwrap_or_else(|e| panic!("{e:#}"));
         assert!(text.contains("\"enable_mtls\": true") && text.contains("access_control"), "{text}");
+        assert!(text.contains("trio/host/alice"), "the operators are admitted by name: {text}");
+        let absolute = std::fs::canonicalize(&dir).unwrap_or_default().join("front.pem").display().to_string();
+        assert!(text.contains(&absolute), "paths work from anywhere: {text}");
+        // Revoked: off the operators, on the revoked list, never issued again, refused by a node.
+        revoke(&dir, "alice").unwrap_or_else(|e| panic!("{e:#}"));
+        let roster = Roster::load(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert!(roster.operators.is_empty() && roster.revoked == ["alice"], "{roster:?}");
+        assert!(revoke(&dir, "alice").is_err(), "revoked twice");
+        assert!(issue(&dir, "alice", Role::Host).is_err(), "a revoked name is issued again");
+        let text = config(&dir, "front", &[], &[], &[]).unwrap_or_else(|e| panic!("{e:#}"));
+        assert!(!text.contains("trio/host/alice"), "{text}");
+        revoke(&dir, "front").unwrap_or_else(|e| panic!("{e:#}"));
+        let _ = std::fs::rename(dir.join("front.pem.revoked"), dir.join("front.pem"));
+        let front =
+            secure::Credentials::load(&dir.join("front").display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+        let e = front.expect("trio", Role::Slave, Some("front")).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("revoked"), "{e}");
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use mprd_common::geometry::agent::CellMessage;
 use mprd_common::messages::{
     ClockPing, ClockPong, ClockReport, Command, DriveData, FormationOdometry, PlannedPath, Reply, RobotState, Status,
-    TeleopCommand, XiWindow,
+    TeleopCommand, TeleopLease, XiWindow,
 };
 use mprd_node::wire::{Message, SCHEMA_VERSION};
 use std::path::Path;
@@ -36,6 +36,7 @@ pub fn all() -> Vec<(&'static str, String)> {
         schema::<XiWindow>(),
         schema::<RobotState>(),
         schema::<TeleopCommand>(),
+        schema::<TeleopLease>(),
         schema::<ClockPing>(),
         schema::<ClockPong>(),
         schema::<ClockReport>(),

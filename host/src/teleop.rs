@@ -1,16 +1,19 @@
 //! `mprd-host teleop`: drive a formation by hand (SPEC §7 "gamepad" mode). The fleet must be
 //! driving with teleop settings (`teleop = { … }` in the settings file, then init, reference,
-//! align, start). Inputs go to the master on `mprd/<fleet>/teleop` at a fixed rate, each with a
+//! align, start). Inputs go to the master on `mprd/<fleet>/teleop/<operator>` at a fixed rate, each with a
 //! sequence number and the host's time stamp; the master turns the newest into ξ_m of a cycle
 //! `lookahead` cycles ahead, so every robot executes it at the same master time, and brakes to a
-//! stop when inputs stop arriving (the host is the dead man's switch).
+//! stop when inputs stop arriving (the host is the dead man's switch). One operator at a time
+//! holds the teleop lease (`mprd_node::runtime::lease`); this tool follows the master's word on
+//! it (`mprd/<fleet>/lease/teleop`) and ends, saying who, when another operator takes it over
+//! or holds it.
 //!
 //! Sources: the keyboard (a terminal in raw mode), a script of timed twists (`--script`), or a
 //! gamepad (`--gamepad`, with the cargo feature `gamepad`).
 
 use crate::fleet_cmd::{master_state, FleetArgs};
 use anyhow::{anyhow, bail, Context, Result};
-use mprd_common::messages::{NodeState, TeleopCommand};
+use mprd_common::messages::{LeaseChange, LeaseHolder, NodeState, TeleopCommand, TeleopLease};
 use mprd_node::keys;
 use mprd_node::wire;
 use std::io::Write;
@@ -131,6 +134,42 @@ pub struct TeleopArgs {
     /// Turn rate (rad/s) of a key press or a full stick.
     #[arg(long, default_value_t = 0.4)]
     pub turn: f64,
+    /// Take the teleop lease from the operator who holds it (they are told at once; the master
+    /// records both names). Without it, this operator's inputs are refused while another holds it.
+    #[arg(long)]
+    pub take_over: bool,
+}
+
+/// What the teleop lease, as the master last published it, means for operator session `me`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LeaseView {
+    /// `me` holds it.
+    Holding,
+    /// Nothing says otherwise (not yet heard, or free).
+    Open,
+    /// `by` took it over from `me`.
+    TakenOver {
+        /// The new holder.
+        by: LeaseHolder,
+    },
+    /// `me`'s input was refused: `holder` holds it.
+    Refused {
+        /// The holder.
+        holder: Option<LeaseHolder>,
+    },
+}
+
+/// How `lease` looks to `me`.
+pub fn lease_view(lease: Option<&TeleopLease>, me: &LeaseHolder) -> LeaseView {
+    let Some(lease) = lease else { return LeaseView::Open };
+    match &lease.change {
+        LeaseChange::TakenOver { from } if from == me => LeaseView::TakenOver {
+            by: lease.holder.clone().unwrap_or(LeaseHolder { operator: "?".into(), session: 0 }),
+        },
+        LeaseChange::Refused { by } if by == me => LeaseView::Refused { holder: lease.holder.clone() },
+        _ if lease.holder.as_ref() == Some(me) => LeaseView::Holding,
+        _ => LeaseView::Open,
+    }
 }
 
 /// Restores the terminal when dropped.
@@ -207,9 +246,34 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
         }
         None => Source::Keyboard,
     };
+    let operator = args.fleet.operator()?;
     let s = args.fleet.open().await?;
+    // The master's word on the lease: kept by the callback, read by the loop.
+    let lease: std::sync::Arc<std::sync::Mutex<Option<TeleopLease>>> = Default::default();
+    let heard = lease.clone();
+    let lease_key = keys::teleop_lease(&args.fleet.fleet);
+    // This operator session's id: sequence numbers count within it, so a restarted teleop (or
+    // another operator) is not shut out by an old session's numbers.
+    let session_id = operator_session_id();
+    let me = LeaseHolder { operator: operator.clone(), session: session_id };
+    let mine = me.clone();
+    let _lease_sub = s
+        .declare_subscriber(lease_key.clone())
+        .callback(move |sample| {
+            if let Ok(l) = wire::decode::<TeleopLease>(&sample.payload().to_bytes(), &lease_key) {
+                if let Ok(mut h) = heard.lock() {
+                    // A take-over stays news: the refusals of this session's inputs that were
+                    // already on their way must not hide it.
+                    if !matches!(lease_view(h.as_ref(), &mine), LeaseView::TakenOver { .. }) {
+                        *h = Some(l);
+                    }
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("cannot subscribe to the teleop lease: {e}"))?;
     let publisher = s
-        .declare_publisher(keys::teleop(&args.fleet.fleet))
+        .declare_publisher(keys::teleop(&args.fleet.fleet, &operator))
         .encoding(wire::encoding::<TeleopCommand>())
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
@@ -237,9 +301,7 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     };
     let began = Instant::now();
     let (mut xi, mut scale, mut ended, mut seq) = ([0.0f64; 3], 1.0f64, false, 0u64);
-    // This operator session's id: sequence numbers count within it, so a restarted teleop (or
-    // another operator) is not shut out by an old session's numbers.
-    let session_id = operator_session_id();
+    let mut held = false;
     let mut ended_at: Option<Instant> = None;
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut last_line = String::new();
@@ -271,10 +333,46 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
                 ended |= end;
             }
         }
+        let view = lease_view(lease.lock().ok().and_then(|l| l.clone()).as_ref(), &me);
+        match &view {
+            LeaseView::TakenOver { by } => {
+                eprintln!();
+                bail!(
+                    "operator '{}' took the teleop lease over from you (operator '{operator}'): your inputs no \
+                     longer drive the formation",
+                    by.operator
+                );
+            }
+            LeaseView::Refused { holder: Some(by) } if held => {
+                eprintln!();
+                bail!(
+                    "operator '{}' took the teleop lease over from you (operator '{operator}'): your inputs no \
+                     longer drive the formation",
+                    by.operator
+                );
+            }
+            LeaseView::Refused { holder } => {
+                eprintln!();
+                let who =
+                    holder.as_ref().map_or("another operator".to_string(), |h| format!("operator '{}'", h.operator));
+                bail!(
+                    "{who} holds the teleop lease: your inputs (operator '{operator}') are refused. Wait until it \
+                     ends, or pass --take-over"
+                );
+            }
+            LeaseView::Holding => held = true,
+            LeaseView::Open => {}
+        }
         seq += 1;
         let sent_us = mprd_node::clock::true_now_us();
-        let input =
-            TeleopCommand { session: session_id, seq, sent_us, xi: if ended { [0.0; 3] } else { xi }, end: ended };
+        let input = TeleopCommand {
+            session: session_id,
+            seq,
+            sent_us,
+            xi: if ended { [0.0; 3] } else { xi },
+            end: ended,
+            take_over: args.take_over && view != LeaseView::Holding,
+        };
         if let Ok(bytes) = wire::encode(&input) {
             let _ = publisher.put(bytes).await;
         }
@@ -340,6 +438,27 @@ mod tests {
         let e = parse_script("0 0 0 nan\n1 end\n", "s.txt").unwrap_err().to_string();
         assert!(e.contains("'nan'"), "{e}");
         assert!(parse_script("0 0.1 0 0\n", "s.txt").unwrap_err().to_string().contains("never ends"));
+    }
+
+    #[test]
+    fn the_lease_tells_an_operator_whether_it_drives() {
+        let me = LeaseHolder { operator: "alice".into(), session: 1 };
+        let bob = LeaseHolder { operator: "bob".into(), session: 2 };
+        let lease = |holder: Option<&LeaseHolder>, change| TeleopLease { holder: holder.cloned(), change };
+        assert_eq!(lease_view(None, &me), LeaseView::Open);
+        assert_eq!(lease_view(Some(&lease(Some(&me), LeaseChange::Acquired)), &me), LeaseView::Holding);
+        assert_eq!(
+            lease_view(Some(&lease(Some(&bob), LeaseChange::TakenOver { from: me.clone() })), &me),
+            LeaseView::TakenOver { by: bob.clone() }
+        );
+        assert_eq!(
+            lease_view(Some(&lease(Some(&bob), LeaseChange::Refused { by: me.clone() })), &me),
+            LeaseView::Refused { holder: Some(bob.clone()) }
+        );
+        // Someone else refused, or a release: nothing for me.
+        let carol = LeaseHolder { operator: "carol".into(), session: 3 };
+        assert_eq!(lease_view(Some(&lease(Some(&me), LeaseChange::Refused { by: carol })), &me), LeaseView::Holding);
+        assert_eq!(lease_view(Some(&lease(None, LeaseChange::Released { from: bob })), &me), LeaseView::Open);
     }
 
     #[test]

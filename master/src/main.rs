@@ -30,12 +30,19 @@ async fn run(cli: Cli) -> Result<()> {
     let drive =
         DriveSpec::parse(&cli.node.drive).and_then(|d| d.with_faults(&cli.node.sim_fault)).map_err(|e| anyhow!(e))?;
     let fleet = mprd_node::files::load_fleet(&cli.fleet).map_err(|e| anyhow!(e))?;
-    mprd_node::keys::check_fleet(&fleet.name).map_err(|e| anyhow!("{}: {e}", cli.fleet.display()))?;
     let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
     let impairment = args.impairment().map_err(|e| anyhow!(e))?;
     let own = fleet.robots[0].clone();
     let data_dir = cli.data_dir.clone().unwrap_or_else(|| runtime::drive_log::default_dir(&fleet.name));
+    // Everything a start checks, short of connecting: the credentials against the role and
+    // fleet, every endpoint against what the security allows, and the data directory.
+    let robots: Vec<String> = fleet.robots.iter().map(|r| r.name.clone()).collect();
+    let security = args.security(&fleet.name, Role::Master, &own.name, &robots).map_err(|e| anyhow!(e))?;
+    session::secured_config(args.zenoh_config.as_deref(), &args.endpoints(), &security)?;
+    if data_dir.exists() && !data_dir.is_dir() {
+        return Err(anyhow!("--data-dir {}: exists and is not a directory", data_dir.display()));
+    }
     if cli.node.check {
         println!(
             "mprd-master: fleet '{}' with {} robots is valid; own robot '{}'",
@@ -45,8 +52,6 @@ async fn run(cli: Cli) -> Result<()> {
         );
         return Ok(());
     }
-    let robots: Vec<String> = fleet.robots.iter().map(|r| r.name.clone()).collect();
-    let security = args.security(&fleet.name, Role::Master, &own.name, &robots).map_err(|e| anyhow!(e))?;
     eprintln!("mprd-master: recording every drive to {}", data_dir.display());
     let session = session::open_secured(args.zenoh_config.as_deref(), &args.endpoints(), &security).await?;
     let cfg = NodeConfig {

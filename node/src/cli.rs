@@ -47,9 +47,11 @@ pub struct NodeArgs {
     /// scheduling or locking memory is not permitted, the node warns once and runs normally.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(0..=99))]
     pub rt_priority: i32,
-    /// Secure the node: `DIR/NAME` names its certificate `DIR/NAME.pem`, key `DIR/NAME.key` and
-    /// the fleet's CA `DIR/ca.pem` (from `mprd-host pki`). Endpoints must then be `tls/…`; Zenoh
-    /// refuses peers without a certificate of the fleet's CA, and what each role may send.
+    /// Secure the node: `DIR/NAME` names its certificate `DIR/NAME.pem`, key `DIR/NAME.key`, the
+    /// fleet's CA `DIR/ca.pem` and roster `DIR/roster.toml` (from `mprd-host pki`; DIR is any
+    /// directory, relative to where the node starts, or absolute). Endpoints must then be
+    /// `quic/HOST:PORT`; Zenoh refuses peers without a certificate of the fleet's CA, revoked
+    /// names, and what each role may not send.
     #[arg(long, value_name = "DIR/NAME")]
     pub tls: Option<String>,
     /// Allow plain TCP endpoints beyond loopback (unauthenticated: only on a network you trust).

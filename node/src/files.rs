@@ -45,7 +45,13 @@ pub fn load_fleet(path: &Path) -> Result<Fleet, String> {
         let p = dir.join(rel);
         read_text(&p).map(|t| (t, p.display().to_string()))
     };
-    Fleet::from_toml_str(&text, &path.display().to_string(), &mut loader).map_err(|e| e.to_string())
+    let fleet = Fleet::from_toml_str(&text, &path.display().to_string(), &mut loader).map_err(|e| e.to_string())?;
+    // Names become key chunks (`mprd/<fleet>/state/<robot>`): a `*` or an `a/b` would name other keys.
+    crate::keys::check_fleet(&fleet.name).map_err(|e| format!("{}: {e}", path.display()))?;
+    for r in &fleet.robots {
+        crate::keys::check_robot(&r.name).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(fleet)
 }
 
 /// Loads a robot model file.

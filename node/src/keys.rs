@@ -1,11 +1,34 @@
 //! The key space under `mprd/<fleet>/` (see ARCHITECTURE.md for the table of every key).
 
-/// Checks that a fleet name can be one key chunk.
-pub fn check_fleet(fleet: &str) -> Result<(), String> {
-    if fleet.is_empty() || fleet.contains(['/', '*', '$', '?', '#']) || fleet.trim() != fleet {
-        return Err(format!("fleet name '{fleet}' must be a non-empty key chunk without / * $ ? # or spaces"));
+/// Longest fleet, robot or operator name (characters).
+pub const MAX_NAME: usize = 64;
+
+/// Checks that `name` (a fleet's, a robot's or an operator's; `what` says which, e.g.
+/// "robot name") can be one key chunk of `mprd/<fleet>/…` and one certificate name: 1 to
+/// [`MAX_NAME`] ASCII letters, digits, `-` or `_`. Anything else (`*`, `/`, `$`, spaces, …)
+/// would name other keys, or several.
+pub fn check_name(what: &str, name: &str) -> Result<(), String> {
+    let ok = !name.is_empty()
+        && name.len() <= MAX_NAME
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "{what} '{}' must be 1 to {MAX_NAME} ASCII letters, digits, '-' or '_': it is one chunk of the key space mprd/<fleet>/…",
+            name.escape_debug()
+        ))
     }
-    Ok(())
+}
+
+/// Checks that a fleet name can be one key chunk ([`check_name`]).
+pub fn check_fleet(fleet: &str) -> Result<(), String> {
+    check_name("fleet name", fleet)
+}
+
+/// Checks that a robot name can be one key chunk ([`check_name`]).
+pub fn check_robot(robot: &str) -> Result<(), String> {
+    check_name("robot name", robot)
 }
 
 /// Messages from cell `from` to its docked neighbour `to`: `mprd/<fleet>/cell/<from>/to/<to>`.
@@ -83,9 +106,21 @@ pub fn last_chunk(key: &str) -> &str {
     key.rsplit('/').next().unwrap_or(key)
 }
 
-/// Operator inputs of a teleoperated drive (host → master): `mprd/<fleet>/teleop`.
-pub fn teleop(fleet: &str) -> String {
-    format!("mprd/{fleet}/teleop")
+/// Operator `operator`'s inputs of a teleoperated drive (host → master):
+/// `mprd/<fleet>/teleop/<operator>`. On a secured fleet only that operator's certificate may put
+/// there, so the key tells the master who sent an input.
+pub fn teleop(fleet: &str, operator: &str) -> String {
+    format!("mprd/{fleet}/teleop/{operator}")
+}
+
+/// Every operator's teleop inputs (the master's subscription): `mprd/<fleet>/teleop/*`.
+pub fn all_teleop(fleet: &str) -> String {
+    format!("mprd/{fleet}/teleop/*")
+}
+
+/// The teleop lease, after every change (master): `mprd/<fleet>/lease/teleop`.
+pub fn teleop_lease(fleet: &str) -> String {
+    format!("mprd/{fleet}/lease/teleop")
 }
 
 /// The fused odometry of the formation, every cycle (master): `mprd/<fleet>/odom`.
@@ -103,4 +138,21 @@ pub fn json_mirror(key: &str) -> Option<String> {
     let rest = key.strip_prefix("mprd/")?;
     let (fleet, suffix) = rest.split_once('/')?;
     (!fleet.is_empty() && !suffix.is_empty()).then(|| format!("mprd/{fleet}/json/{suffix}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_single_key_chunks() {
+        for good in ["trio", "front-2", "robot_1", "A"] {
+            assert!(check_robot(good).is_ok(), "{good}");
+        }
+        for bad in ["", "*", "a/b", "**", "$x", "a b", " a", "a?", "a#", "ä", &"x".repeat(65)] {
+            let e = check_robot(bad).err().unwrap_or_default();
+            assert!(e.starts_with("robot name '"), "{bad}: {e}");
+        }
+        assert!(check_fleet("trio/x").err().unwrap_or_default().starts_with("fleet name"));
+    }
 }

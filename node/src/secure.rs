@@ -2,12 +2,20 @@
 //! role (default deny), subjects matched by the certificates' common names.
 //!
 //! Every certificate is issued by the fleet's CA (`mprd-host pki`). Its common name says what
-//! its holder may do ([`common_name`]): `<fleet>/master`, `<fleet>/host` (every operator tool) or
-//! `<fleet>/slave/<robot>`; the role and the holder's own name are also in its subject
-//! (organizational unit) and in a `urn:mprd:<fleet>:<role>:<name>` URI. [`access_control`]
-//! writes the rules each node applies to what it receives: what a role may publish, query and
-//! declare, each slave only under its own robot's keys. What a node sends is allowed to every
-//! member of the fleet; what it receives is checked, so nothing forged reaches mprd's decoders.
+//! its holder may do ([`common_name`]): `<fleet>/master`, `<fleet>/host/<operator>` (each
+//! operator their own) or `<fleet>/slave/<robot>`; the role and the holder's own name are also
+//! in its subject (organizational unit) and in a `urn:mprd:<fleet>:<role>:<name>` URI.
+//! [`access_control`] writes the rules each node applies to what it receives: what a role may
+//! publish, query and declare, each slave only under its own robot's keys, each operator only
+//! its own teleop key. What a node sends is allowed to every member of the fleet; what it
+//! receives is checked, so nothing forged reaches mprd's decoders.
+//!
+//! Zenoh's access control matches common names exactly, so a node must know every operator by
+//! name: the PKI directory's [`Roster`] (`roster.toml`, kept by `mprd-host pki issue` and
+//! `pki revoke`) lists them, and the names that were revoked. A node reads it from beside
+//! `ca.pem` when it starts, admits only the operators it lists, and refuses every revoked name,
+//! whatever certificate it shows. Zenoh 1.10 checks no revocation lists of its own
+//! (eclipse-zenoh/zenoh#2749), so revocation is by name: a revoked name is never issued again.
 
 use crate::keys;
 use serde_json::{json, Value};
@@ -52,13 +60,76 @@ impl Role {
 }
 
 /// The common name of the certificate of `name` (a robot, or an operator) in `role`: what the
-/// access-control rules match. The master and the operators' tools have one identity per fleet;
-/// each slave its own, so that it can speak only for its robot.
+/// access-control rules match. The master has one identity per fleet; each slave its own, so
+/// that it can speak only for its robot, and each operator its own, so that the master knows
+/// who sent what.
 pub fn common_name(fleet: &str, role: Role, name: &str) -> String {
     match role {
         Role::Master => format!("{fleet}/master"),
-        Role::Host => format!("{fleet}/host"),
+        Role::Host => format!("{fleet}/host/{name}"),
         Role::Slave => format!("{fleet}/slave/{name}"),
+    }
+}
+
+/// The file beside `ca.pem` that lists a fleet's operators and revoked names.
+pub const ROSTER_FILE: &str = "roster.toml";
+
+/// Who may reach a secured fleet's nodes besides its robots and master: the operators by name,
+/// and every name whose certificate was revoked (`DIR/roster.toml`, written by `mprd-host pki`).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Roster {
+    /// The fleet.
+    pub fleet: String,
+    /// Every operator issued a certificate (`pki issue DIR NAME --role host`).
+    #[serde(default)]
+    pub operators: Vec<String>,
+    /// Every revoked holder's name, of any role (`pki revoke DIR NAME`).
+    #[serde(default)]
+    pub revoked: Vec<String>,
+}
+
+impl Roster {
+    /// Reads `DIR/roster.toml`; errors name the file and what to do.
+    pub fn load(dir: &Path) -> Result<Roster, SecureError> {
+        let path = dir.join(ROSTER_FILE);
+        if !path.exists() {
+            return Err(SecureError::File(format!(
+                "{}: missing. A node needs its fleet's roster (operators and revoked names) beside ca.pem: \
+                 copy it from the PKI directory, where `mprd-host pki` keeps it",
+                path.display()
+            )));
+        }
+        let text = crate::files::read_capped(&path, MAX_PEM).map_err(SecureError::File)?;
+        let text =
+            String::from_utf8(text).map_err(|_| SecureError::File(format!("{}: not UTF-8 text", path.display())))?;
+        let roster: Roster =
+            toml::from_str(&text).map_err(|e| SecureError::File(format!("{}: {}", path.display(), e.message())))?;
+        for name in roster.operators.iter().chain(&roster.revoked) {
+            check_name(name).map_err(|e| SecureError::File(format!("{}: {e}", path.display())))?;
+        }
+        Ok(roster)
+    }
+
+    /// The roster as its file's text.
+    pub fn to_toml(&self) -> String {
+        format!(
+            "# Fleet '{}': its operators and every revoked name (written by `mprd-host pki`).\n\
+             # Every node reads it from beside ca.pem when it starts: after `pki issue --role host`\n\
+             # or `pki revoke`, copy it to every machine and restart the nodes.\n{}",
+            self.fleet,
+            toml::to_string(self).unwrap_or_default()
+        )
+    }
+
+    /// Whether `name` was revoked.
+    pub fn is_revoked(&self, name: &str) -> bool {
+        self.revoked.iter().any(|r| r == name)
+    }
+
+    /// The operators whose certificates are admitted (listed and not revoked).
+    pub fn admitted_operators(&self) -> impl Iterator<Item = &str> {
+        self.operators.iter().map(String::as_str).filter(|o| !self.is_revoked(o))
     }
 }
 
@@ -67,17 +138,14 @@ pub fn holder_uri(fleet: &str, role: Role, name: &str) -> String {
     format!("urn:mprd:{fleet}:{}:{name}", role.as_str())
 }
 
-/// Checks that `name` can name a certificate holder (and its files).
+/// Checks that `name` can name a certificate holder (and its files): a key chunk
+/// ([`keys::check_name`]) other than `ca`, the CA's own files.
 pub fn check_name(name: &str) -> Result<(), String> {
-    let ok = !name.is_empty()
-        && name.len() <= 64
-        && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        && name != "ca";
-    if ok {
-        Ok(())
-    } else {
-        Err(format!("name '{name}' must be 1–64 letters, digits, '-' or '_' (and not 'ca')"))
+    keys::check_name("holder name", name)?;
+    if name == "ca" {
+        return Err("holder name 'ca' is the CA's own (ca.pem, ca.key): choose another".into());
     }
+    Ok(())
 }
 
 /// Why credentials cannot be used.
@@ -115,6 +183,8 @@ pub struct Credentials {
     pub role: Role,
     /// The holder's name (robot or operator).
     pub name: String,
+    /// The fleet's roster from beside `ca.pem`, where there is one (a node needs it).
+    pub roster: Option<Roster>,
 }
 
 /// Largest certificate or key file read (bytes).
@@ -138,7 +208,8 @@ impl Credentials {
             read_pem(p)?;
         }
         let (fleet, role, holder) = describe_certificate(&certificate)?;
-        Ok(Credentials { certificate, key, ca, fleet, role, name: holder })
+        let roster = if dir.join(ROSTER_FILE).exists() { Some(Roster::load(dir)?) } else { None };
+        Ok(Credentials { certificate, key, ca, fleet, role, name: holder, roster })
     }
 
     /// Checks that these credentials are for `role` in `fleet` (and for robot `name`, if given).
@@ -157,7 +228,38 @@ impl Credentials {
         if let Some(n) = name.filter(|n| *n != self.name) {
             return Err(wrong(format!("is for '{}', not '{n}'", self.name)));
         }
+        if let Some(r) = &self.roster {
+            if r.fleet != fleet {
+                return Err(SecureError::File(format!(
+                    "{}: is the roster of fleet '{}', not '{fleet}'",
+                    self.roster_path().display(),
+                    r.fleet
+                )));
+            }
+            if r.is_revoked(&self.name) {
+                return Err(wrong(format!(
+                    "'{}' was revoked ({}): issue a new certificate under another name",
+                    self.name,
+                    self.roster_path().display()
+                )));
+            }
+        }
         Ok(())
+    }
+
+    /// Where this holder's roster is (or would be): beside the CA certificate.
+    pub fn roster_path(&self) -> PathBuf {
+        self.ca.parent().unwrap_or(Path::new(".")).join(ROSTER_FILE)
+    }
+
+    /// The roster, required of a node (whose access control names the operators).
+    pub fn require_roster(&self) -> Result<&Roster, SecureError> {
+        match &self.roster {
+            Some(r) => Ok(r),
+            None => Err(Roster::load(self.ca.parent().unwrap_or(Path::new(".")))
+                .err()
+                .unwrap_or_else(|| SecureError::File(format!("{}: missing", self.roster_path().display())))),
+        }
     }
 
     /// The common name of this certificate.
@@ -266,17 +368,20 @@ struct Grant {
 /// Every member may subscribe (and query liveliness) under `mprd/<fleet>/**`: they read what the
 /// fleet publishes. Everything a node sends under that prefix may go to every member. Anything
 /// else is refused by Zenoh before mprd sees it.
-pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String]) -> Value {
+pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String], roster: &Roster) -> Value {
     let k = |suffix: &str| format!("mprd/{fleet}/{suffix}");
     let master = common_name(fleet, Role::Master, "");
-    let host = common_name(fleet, Role::Host, "");
-    let mut members = vec![master.clone(), host.clone()];
+    let operators: Vec<(&str, String)> =
+        roster.admitted_operators().map(|o| (o, common_name(fleet, Role::Host, o))).collect();
+    let hosts: Vec<String> = operators.iter().map(|(_, cn)| cn.clone()).collect();
+    let mut members = vec![master.clone()];
+    members.extend(hosts.iter().cloned());
     let mut grants = Vec::new();
     match role {
         Role::Master => {
             grants.push(Grant {
                 id: "host queries".into(),
-                subjects: vec![host.clone()],
+                subjects: hosts.clone(),
                 messages: &["query"],
                 keys: vec![
                     keys::master_command(fleet),
@@ -286,14 +391,17 @@ pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String]) -
                 ],
                 flow: "ingress",
             });
-            grants.push(Grant {
-                id: "host teleop".into(),
-                subjects: vec![host.clone()],
-                messages: &["put"],
-                keys: vec![keys::teleop(fleet)],
-                flow: "ingress",
-            });
-            for r in slaves.iter().filter(|r| r.as_str() != robot) {
+            // Each operator only under its own name: the key tells the master who sent an input.
+            for (name, cn) in &operators {
+                grants.push(Grant {
+                    id: format!("operator {name} teleop"),
+                    subjects: vec![cn.clone()],
+                    messages: &["put"],
+                    keys: vec![keys::teleop(fleet, name)],
+                    flow: "ingress",
+                });
+            }
+            for r in slaves.iter().filter(|r| r.as_str() != robot && !roster.is_revoked(r)) {
                 let cn = common_name(fleet, Role::Slave, r);
                 members.push(cn.clone());
                 grants.push(Grant {
@@ -349,7 +457,7 @@ pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String]) -
             });
             grants.push(Grant {
                 id: "host status".into(),
-                subjects: vec![host.clone()],
+                subjects: hosts.clone(),
                 messages: &["query"],
                 keys: vec![keys::status(fleet, robot), keys::all_statuses(fleet)],
                 flow: "ingress",
@@ -375,7 +483,8 @@ pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String]) -
     let mut rules = Vec::new();
     let mut subjects = Vec::new();
     let mut policies = Vec::new();
-    for (i, g) in grants.into_iter().enumerate() {
+    // A grant to nobody (a roster without operators) is left out: Zenoh refuses empty subjects.
+    for (i, g) in grants.into_iter().filter(|g| !g.subjects.is_empty()).enumerate() {
         rules.push(json!({
             "id": g.id,
             "permission": "allow",
@@ -437,7 +546,7 @@ mod tests {
     #[test]
     fn common_names_tell_roles_and_robots_apart() {
         assert_eq!(common_name("trio", Role::Master, "master"), "trio/master");
-        assert_eq!(common_name("trio", Role::Host, "alice"), "trio/host");
+        assert_eq!(common_name("trio", Role::Host, "alice"), "trio/host/alice");
         assert_eq!(common_name("trio", Role::Slave, "front"), "trio/slave/front");
         assert!(check_name("front-2").is_ok());
         assert!(check_name("ca").is_err() && check_name("a/b").is_err() && check_name("").is_err());
@@ -487,11 +596,28 @@ mod tests {
 
     #[test]
     fn the_master_accepts_from_each_role_only_its_own() {
-        let acl = access_control("trio", Role::Master, "master", &["master".into(), "front".into(), "rear".into()]);
+        let roster = Roster {
+            fleet: "trio".into(),
+            operators: vec!["alice".into(), "bob".into(), "carol".into()],
+            revoked: vec!["carol".into(), "ghost".into()],
+        };
+        let acl = access_control(
+            "trio",
+            Role::Master,
+            "master",
+            &["master".into(), "front".into(), "rear".into(), "ghost".into()],
+            &roster,
+        );
         assert_eq!(acl["default_permission"], "deny");
-        let host_puts = rule_keys(&acl, "trio/host", "put");
-        assert_eq!(host_puts, ["mprd/trio/teleop"]);
-        assert!(!rule_keys(&acl, "trio/host", "query").contains(&"mprd/trio/node/front/command".to_string()));
+        // Each operator puts only its own teleop key; a revoked operator nothing at all.
+        assert_eq!(rule_keys(&acl, "trio/host/alice", "put"), ["mprd/trio/teleop/alice"]);
+        assert_eq!(rule_keys(&acl, "trio/host/bob", "put"), ["mprd/trio/teleop/bob"]);
+        assert!(rule_keys(&acl, "trio/host/carol", "put").is_empty());
+        assert!(rule_keys(&acl, "trio/host/carol", "query").is_empty());
+        assert!(rule_keys(&acl, "trio/host/carol", "declare_subscriber").is_empty());
+        assert!(rule_keys(&acl, "trio/host", "put").is_empty(), "the shared identity of old is gone");
+        assert!(rule_keys(&acl, "trio/host/alice", "query").contains(&"mprd/trio/master/command".to_string()));
+        assert!(!rule_keys(&acl, "trio/host/alice", "query").contains(&"mprd/trio/node/front/command".to_string()));
         let front_puts = rule_keys(&acl, "trio/slave/front", "put");
         assert!(front_puts.contains(&"mprd/trio/state/front".to_string()));
         assert!(!front_puts.iter().any(|k| k.contains("rear") || k.ends_with("/xi")));
@@ -499,16 +625,20 @@ mod tests {
         assert_eq!(rule_keys(&acl, "trio/slave/rear", "liveliness_token"), ["mprd/trio/alive/rear"]);
         // A robot of another fleet, or an unknown one, gets nothing but what default deny gives.
         assert!(rule_keys(&acl, "other/slave/front", "put").is_empty());
+        // A revoked robot is refused although the fleet file lists it.
         assert!(rule_keys(&acl, "trio/slave/ghost", "put").is_empty());
+        assert!(rule_keys(&acl, "trio/slave/ghost", "liveliness_token").is_empty());
     }
 
     #[test]
     fn a_slave_takes_commands_only_from_the_master() {
-        let acl = access_control("trio", Role::Slave, "front", &[]);
+        let roster = Roster { fleet: "trio".into(), operators: vec!["alice".into()], revoked: vec![] };
+        let acl = access_control("trio", Role::Slave, "front", &[], &roster);
         let master_puts = rule_keys(&acl, "trio/master", "put");
         assert_eq!(master_puts, ["mprd/trio/xi", "mprd/trio/time/pong/front"]);
-        assert!(rule_keys(&acl, "trio/host", "put").is_empty());
-        assert!(!rule_keys(&acl, "trio/host", "query").contains(&"mprd/trio/node/front/command".to_string()));
+        assert!(rule_keys(&acl, "trio/host/alice", "put").is_empty());
+        assert!(rule_keys(&acl, "trio/host/alice", "query").contains(&"mprd/trio/status/front".to_string()));
+        assert!(!rule_keys(&acl, "trio/host/alice", "query").contains(&"mprd/trio/node/front/command".to_string()));
         assert!(rule_keys(&acl, "trio/slave/rear", "put").is_empty());
     }
 }

@@ -69,7 +69,7 @@ impl Security {
             Some(spec) => {
                 let credentials = Credentials::load(spec)?;
                 credentials.expect(fleet, role, robot)?;
-                Security::for_credentials(credentials, robots)
+                Security::for_credentials(credentials, robots)?
             }
             None => Security::default(),
         };
@@ -78,12 +78,21 @@ impl Security {
     }
 
     /// A session with `credentials`: a node applies the access control of its role (`robots`:
-    /// the fleet's robots, which the master's rules name; a slave's rules need only its own);
+    /// the fleet's robots, which the master's rules name; a slave's rules need only its own;
+    /// both name the operators of the roster beside `ca.pem`, which a node therefore needs);
     /// an operator tool applies none (it talks only to holders of the fleet's certificates).
-    pub fn for_credentials(credentials: Credentials, robots: &[String]) -> Security {
-        let access_control = (credentials.role != secure::Role::Host)
-            .then(|| secure::access_control(&credentials.fleet, credentials.role, &credentials.name, robots));
-        Security { credentials: Some(credentials), access_control, allow_remote_tcp: false }
+    pub fn for_credentials(credentials: Credentials, robots: &[String]) -> Result<Security, secure::SecureError> {
+        let access_control = match credentials.role {
+            secure::Role::Host => None,
+            role => Some(secure::access_control(
+                &credentials.fleet,
+                role,
+                &credentials.name,
+                robots,
+                credentials.require_roster()?,
+            )),
+        };
+        Ok(Security { credentials: Some(credentials), access_control, allow_remote_tcp: false })
     }
 }
 

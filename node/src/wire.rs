@@ -11,7 +11,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// Schema version of all mprd messages on the wire.
-pub const SCHEMA_VERSION: u16 = 7;
+pub const SCHEMA_VERSION: u16 = 8;
 
 /// A message type on the wire, by the name its samples' encodings carry.
 pub trait Message: Serialize + DeserializeOwned {
@@ -36,6 +36,7 @@ messages!(
     XiWindow,
     RobotState,
     TeleopCommand,
+    TeleopLease,
     ClockPing,
     ClockPong,
     ClockReport,

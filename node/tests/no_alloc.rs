@@ -84,10 +84,15 @@ fn planning_encoding_and_master_time_do_not_allocate() {
     })));
     let time = MasterTime::follower(NodeClock::new(0.0, 0.0), fit);
     let now = Instant::now();
+    let name = mprd_node::runtime::lease::OperatorName::new("alice");
+    let operator =
+        mprd_node::runtime::lease::Holder { operator: name.unwrap_or_else(|| panic!("a valid name")), session: 1 };
     let (checksum, allocations) = count(|| {
         let mut checksum = 0.0;
         for (i, p) in planners.iter_mut().enumerate() {
-            p.teleop_input(TeleopCommand { session: 1, seq: 1, sent_us: 0.0, xi: [0.3, 0.0, 0.2], end: false }, now);
+            let c =
+                TeleopCommand { session: 1, seq: 1, sent_us: 0.0, xi: [0.3, 0.0, 0.2], end: false, take_over: false };
+            p.teleop_input(operator, c, now);
             for k in 0..400u64 {
                 // Published lookahead cycles ahead, then asked again when executed.
                 let ahead = p.command(k + 5, 1_000_000, Some(40), Some((k.saturating_sub(4), Pose2::IDENTITY)), now);

@@ -48,15 +48,18 @@ async fn run(cli: Cli) -> Result<()> {
         (None, None) => return Err(anyhow!("give --model or --cells")),
     };
     let robot = cli.robot.clone().unwrap_or_else(|| model.name.clone());
-    mprd_node::keys::check_fleet(&robot).map_err(|e| anyhow!("--robot: {e}"))?;
+    mprd_node::keys::check_robot(&robot).map_err(|e| anyhow!("--robot: {e}"))?;
     let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
     let impairment = args.impairment().map_err(|e| anyhow!(e))?;
+    // Everything a start checks, short of connecting: the credentials against the role, fleet
+    // and robot, and every endpoint against what the security allows.
+    let security = args.security(&cli.fleet, Role::Slave, &robot, &[]).map_err(|e| anyhow!(e))?;
+    session::secured_config(args.zenoh_config.as_deref(), &args.endpoints(), &security)?;
     if cli.node.check {
         println!("mprd-slave: robot '{robot}' ({} wheels) for fleet '{}' is valid", model.wheels.len(), cli.fleet);
         return Ok(());
     }
-    let security = args.security(&cli.fleet, Role::Slave, &robot, &[]).map_err(|e| anyhow!(e))?;
     let session = session::open_secured(args.zenoh_config.as_deref(), &args.endpoints(), &security).await?;
     let cfg = NodeConfig {
         fleet: cli.fleet.clone(),

@@ -275,6 +275,18 @@ impl Node {
         None
     }
 
+    /// Waits up to `within` for the process to exit by itself; its exit status, or `None`.
+    pub fn wait_exit(&mut self, within: std::time::Duration) -> Option<std::process::ExitStatus> {
+        let deadline = std::time::Instant::now() + within;
+        while std::time::Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        None
+    }
+
     /// Stops the process (SIGSTOP) until [`Node::resume`] or its drop: a frozen node, or a peer
     /// that stops reading its socket.
     pub fn freeze(&self) {

@@ -179,6 +179,29 @@ fn master_and_slave_check_their_arguments() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "a/b", "--check"]);
     assert!(!out.status.success());
+    // Names are key chunks wherever they enter: a slave's --robot, a fleet file's robots.
+    for bad in ["*", "a/b", "x y"] {
+        let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--robot", bad, "--fleet", "pair", "--check"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("--robot: robot name"), "{bad}: {err}");
+    }
+    let dir = std::env::temp_dir().join(format!("mprd-cli-names-{}", std::process::id()));
+    assert!(std::fs::create_dir_all(&dir).is_ok());
+    let _ = std::fs::copy(path("robot2.toml"), dir.join("robot2.toml"));
+    for bad in ["*", "a/b"] {
+        let fleet = dir.join("fleet.toml");
+        let text = format!(
+            "name = \"pair\"\n[[robot]]\nname = \"{bad}\"\nmodel = \"robot2.toml\"\npose = [0.0, 0.0, 0.0]\n"
+        );
+        assert!(std::fs::write(&fleet, text).is_ok());
+        let fleet = fleet.display().to_string();
+        for (binary, args) in [("mprd-master", vec!["--fleet", &fleet, "--check"]), ("mprd-host", vec!["fleet", &fleet])] {
+            let out = run(binary, &args);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(!out.status.success() && err.contains(&format!("robot name '{bad}'")), "{binary}: {err}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
     let spec4 = mprd_tests::workspace_root().join("deploy/cells/spec4.toml").display().to_string();
     let out = run("mprd-slave", &["--cells", &spec4, "--fleet", "pair", "--check"]);
     let text = String::from_utf8_lossy(&out.stdout).to_string();

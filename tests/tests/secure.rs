@@ -4,7 +4,7 @@
 //! certificate and with a slave's. Every attack is refused and the drive is unharmed. The same
 //! forged messages sent to an unsecured fleet do harm it: the attacks are real.
 
-use mprd_common::messages::{Command, CycleCommand, RobotState, XiWindow};
+use mprd_common::messages::{Command, CycleCommand, RobotState, TeleopCommand, XiWindow};
 use mprd_node::wire;
 use mprd_tests::{example, host, port, python_with_zenoh, rerun_once_on_stall, run, stall_in_statuses, Node};
 use serde_json::{json, Value};
@@ -22,7 +22,7 @@ fn make_pki(name: &str) -> (PathBuf, PathBuf) {
     let _ = std::fs::remove_dir_all(&base);
     let (dir, other) = (base.join("pki"), base.join("other"));
     for (d, holders) in [
-        (&dir, &[("master", "master"), ("front", "slave"), ("rear", "slave"), ("alice", "host")][..]),
+        (&dir, &[("master", "master"), ("front", "slave"), ("rear", "slave"), ("alice", "host"), ("bob", "host")][..]),
         (&other, &[("mallory", "host")][..]),
     ] {
         let d = d.display().to_string();
@@ -338,6 +338,24 @@ fn credentials_are_checked_before_a_node_starts() {
     let trio = example("trio.toml").display().to_string();
     let robot2 = example("robot2.toml").display().to_string();
     let front = pki.join("front").display().to_string();
+    // A copy of the PKI whose master certificate was revoked, and one without its roster.
+    let copy = |tag: &str| {
+        let d = pki.with_file_name(tag);
+        let _ = std::fs::remove_dir_all(&d);
+        assert!(std::fs::create_dir_all(&d).is_ok());
+        for e in std::fs::read_dir(&pki).into_iter().flatten().flatten() {
+            let _ = std::fs::copy(e.path(), d.join(e.file_name()));
+        }
+        d
+    };
+    let revoked_dir = copy("revoked");
+    let (ok, text) = host(&["pki", "revoke", &revoked_dir.display().to_string(), "master"]);
+    assert!(ok, "{text}");
+    let _ = std::fs::rename(revoked_dir.join("master.pem.revoked"), revoked_dir.join("master.pem"));
+    let revoked = revoked_dir.join("master").display().to_string();
+    let unlisted_dir = copy("unlisted");
+    let _ = std::fs::remove_file(unlisted_dir.join("roster.toml"));
+    let unlisted = unlisted_dir.join("front").display().to_string();
     // A slave's certificate for the master, another robot's for a slave, TLS on plain TCP, plain
     // TCP beyond loopback.
     for (binary, args, expected) in [
@@ -379,9 +397,109 @@ fn credentials_are_checked_before_a_node_starts() {
             "speaks only QUIC",
         ),
         ("mprd-master", vec!["--fleet", &trio, "--listen", "tcp/0.0.0.0:7999"], "plain TCP beyond this machine"),
+        ("mprd-master", vec!["--fleet", &trio, "--listen", "tls/127.0.0.1:7999"], "not 'tls'"),
+        ("mprd-master", vec!["--fleet", &trio, "--listen", "tcp/127.0.0.1:79x9"], "no valid port"),
+        (
+            "mprd-master",
+            vec!["--fleet", &trio, "--listen", "quic/127.0.0.1:7999", "--tls", &revoked],
+            "'master' was revoked",
+        ),
+        (
+            "mprd-slave",
+            vec!["--model", &robot2, "--robot", "front", "--fleet", "trio", "--tls", &unlisted],
+            "roster.toml: missing",
+        ),
     ] {
-        let out = run(binary, &args);
-        let text = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && text.contains(expected), "{binary} {args:?}: {text}");
+        // `--check` runs every check a start runs, short of connecting: both refuse alike.
+        for check in [false, true] {
+            let mut args = args.clone();
+            if check {
+                args.push("--check");
+            }
+            let out = run(binary, &args);
+            let text = String::from_utf8_lossy(&out.stderr);
+            assert!(!out.status.success() && text.contains(expected), "{binary} {args:?}: {text}");
+        }
     }
+}
+
+/// A teleop script file: `lines`, written under the temp dir as `name`.
+fn script(name: &str, lines: &str) -> PathBuf {
+    let path = std::env::temp_dir().join(format!("mprd-secure-{name}-{}.txt", std::process::id()));
+    std::fs::write(&path, lines).unwrap_or_else(|e| panic!("{e}"));
+    path
+}
+
+/// Operator `who`'s teleop with `script` on fleet `f` (plus `extra` flags), in the background.
+fn teleop(f: &Fleet, pki: &Path, who: &str, script: &Path, extra: &[&str]) -> Node {
+    let tls = pki.join(who).display().to_string();
+    let script = script.display().to_string();
+    let mut args = vec!["teleop", "--fleet", "trio", "--connect", &f.endpoint, "--tls", &tls, "--script", &script];
+    args.extend(extra);
+    Node::start("mprd-host", &args)
+}
+
+/// The recorded ξ_m of every drive cycle (`x` component) in the master's data.
+fn driven_x(f: &Fleet) -> Vec<f64> {
+    let out = std::env::temp_dir().join(format!("mprd-secure-teleop-data-{}.json", std::process::id()));
+    let (ok, text) = f.host(&["data", "--out", &out.display().to_string()]);
+    assert!(ok, "{text}");
+    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap_or_default()).unwrap_or_default();
+    let _ = std::fs::remove_file(&out);
+    let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
+    cycles.iter().filter(|c| c["align"] == false).filter_map(|c| c["xi_m"][0].as_f64()).collect()
+}
+
+#[test]
+fn one_operator_at_a_time_drives_and_a_takeover_is_told_and_recorded() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let (pki, _) = make_pki("lease");
+    let f = Fleet::start(35, Some(&pki));
+    f.drive("teleop.toml");
+    // Alice drives forward at +0.2 m/s for 30 s.
+    let alice_script = script("alice", "0 0.2 0 0\n30 end\n");
+    let mut alice = teleop(&f, &pki, "alice", &alice_script, &[]);
+    alice.wait_log("ξ_m = (+0.20", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_secs(1));
+    // Bob, with his own certificate: alice's key is not his (access control), and with
+    // sequence 2^64 − 1 under alice's session id nothing of his gets through.
+    let hostile = |session| TeleopCommand {
+        session,
+        seq: u64::MAX,
+        sent_us: 0.0,
+        xi: [-0.3, 0.0, 0.0],
+        end: false,
+        take_over: false,
+    };
+    let payloads: Vec<String> = (0..60).map(|s| encoded(&hostile(s))).collect();
+    let bob_attacks = json!([
+        {"name": "as_alice", "kind": "put", "key": "mprd/trio/teleop/alice", "payloads": payloads, "interval": 0.02},
+        {"name": "as_bob", "kind": "put", "key": "mprd/trio/teleop/bob", "payloads": payloads, "interval": 0.02},
+    ]);
+    let bob_seen = attack("bob", &f.endpoint, Some((&pki, "bob")), bob_attacks);
+    assert_eq!(bob_seen["opened"], true, "{bob_seen}");
+    // Bob's own teleop, without --take-over: refused, and told who holds the lease.
+    let bob_script = script("bob", "0 -0.1 0 0\n2 end\n");
+    let mut bob = teleop(&f, &pki, "bob", &bob_script, &[]);
+    let status = bob.wait_exit(Duration::from_secs(30));
+    assert!(status.is_some_and(|s| !s.success()), "bob's teleop was not refused: {}", bob.log_text());
+    assert!(bob.log_text().contains("operator 'alice' holds the teleop lease"), "{}", bob.log_text());
+    assert!(alice.running(), "alice lost the lease to a refused operator:\n{}", alice.log_text());
+    let before = driven_x(&f);
+    assert!(before.iter().all(|x| *x >= 0.0), "a refused operator moved the formation backwards: {before:?}");
+    assert!(before.iter().any(|x| *x > 0.19), "alice never drove: {before:?}");
+    // With --take-over bob gets the lease; alice's tool says so at once and ends.
+    let mut bob = teleop(&f, &pki, "bob", &bob_script, &["--take-over"]);
+    let status = alice.wait_exit(Duration::from_secs(10));
+    assert!(status.is_some_and(|s| !s.success()), "alice was not told: {}", alice.log_text());
+    assert!(alice.log_text().contains("operator 'bob' took the teleop lease over"), "{}", alice.log_text());
+    let status = bob.wait_exit(Duration::from_secs(40));
+    assert!(status.is_some_and(|s| s.success()), "bob's take-over: {}", bob.log_text());
+    let s = f.until_stopped();
+    let events = f.events("lease");
+    eprintln!("bob: {bob_seen}\nevents: {events}\nstatuses: {s:?}");
+    assert!(events.contains("operator 'bob'") && events.contains("took it over from operator 'alice'"), "{events}");
+    assert!(events.contains("input of operator 'bob'") && events.contains("refused"), "{events}");
+    let after = driven_x(&f);
+    assert!(after.iter().any(|x| *x < -0.05), "bob never drove after taking over: {after:?}");
 }

@@ -200,15 +200,16 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
         .declare_subscriber(keys::odom(&fleet))
         .await
         .map_err(|e| anyhow!("cannot subscribe to the odometry: {e}"))?;
+    let operator = args.fleet.operator()?;
     let teleop = session
-        .declare_publisher(keys::teleop(&fleet))
+        .declare_publisher(keys::teleop(&fleet, &operator))
         .encoding(wire::encoding::<TeleopCommand>())
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
         .await
         .map_err(|e| anyhow!("cannot publish teleop inputs: {e}"))?;
     eprintln!(
-        "mprd-host ros2: node {}/{} on domain {}: {cmd_vel} → fleet '{fleet}', fleet → {odom} and /tf",
+        "mprd-host ros2: node {}/{} on domain {}: {cmd_vel} → fleet '{fleet}' as operator '{operator}', fleet → {odom} and /tf",
         graph.namespace, graph.node, args.domain
     );
     let session_id = crate::teleop::operator_session_id();
@@ -223,7 +224,8 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
     tokio::pin!(stop);
     let send = |xi: [f64; 3], end: bool, seq: &mut u64| {
         *seq += 1;
-        let c = TeleopCommand { session: session_id, seq: *seq, sent_us: mprd_node::clock::true_now_us(), xi, end };
+        let sent_us = mprd_node::clock::true_now_us();
+        let c = TeleopCommand { session: session_id, seq: *seq, sent_us, xi, end, take_over: false };
         wire::encode(&c).ok()
     };
     loop {

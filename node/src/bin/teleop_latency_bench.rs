@@ -2,7 +2,7 @@
 //! setpoint. A real master node (the runtime of `mprd-master`, in this process, simulated
 //! drives, its cycle thread real-time where permitted) drives a single robot teleoperated at
 //! T_d = 10 ms; an operator session in the same process publishes steps of ẋ on
-//! `mprd/<fleet>/teleop` and watches the robot's state on `mprd/<fleet>/state/<robot>`. The
+//! `mprd/<fleet>/teleop/bench` and watches the robot's state on `mprd/<fleet>/state/<robot>`. The
 //! latency of a step is the master time of the first cycle whose wheel speed setpoint moved
 //! minus the time the input was sent (one machine: master time is this machine's clock). Prints
 //! a table per lookahead.
@@ -103,7 +103,7 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
         .await
         .map_err(|e| e.to_string())?;
     let teleop = host
-        .declare_publisher(keys::teleop(fleet_name))
+        .declare_publisher(keys::teleop(fleet_name, "bench"))
         .encoding(wire::encoding::<TeleopCommand>())
         .express(true)
         .await
@@ -121,6 +121,7 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
             sent_us,
             xi: [if moving { 0.2 } else { 0.0 }, 0.0, 0.0],
             end: false,
+            take_over: false,
         };
         let _ = teleop.put(wire::encode(&input).map_err(|e| e.to_string())?).await;
         // Off the 10 ms grid, so that inputs land at every phase of a cycle.

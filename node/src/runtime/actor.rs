@@ -8,6 +8,7 @@
 use super::cycle::{Counters, CycleEvent, CycleHandle, CycleRequest, FaultResponse, Inbound};
 use super::fanout::{self, Verdict};
 use super::faults::FaultMonitor;
+use super::lease::{Holder, LeaseNote};
 use super::machine;
 use super::outbox::{Encoded, Outbox, Publication, Topic};
 use super::prepare::{Prepared, Preparer};
@@ -22,7 +23,7 @@ use crate::wire;
 use mprd_common::fleet::Fleet;
 use mprd_common::messages::{
     Command, FormationOdometry, NodeState, Outcome, PlannedPath, Refusal, Reply, RobotState, Role, Settings,
-    SpacesMessage, Status, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH, MAX_PLAN_POSES,
+    SpacesMessage, Status, TeleopLease, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH, MAX_PLAN_POSES,
 };
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::DEFAULT_TOLERANCE;
@@ -169,6 +170,8 @@ pub struct NodeActor {
     began_true_us: Option<f64>,
     wheels: Vec<WheelSample>,
     drive_faults: Vec<String>,
+    /// The teleop lease as last changed (master, teleoperated drives).
+    lease: Option<TeleopLease>,
     faults: Vec<String>,
     stop_reason: Option<String>,
     recorder: Option<Recorder>,
@@ -223,6 +226,7 @@ impl NodeActor {
             began_true_us: None,
             wheels: Vec::new(),
             drive_faults: Vec::new(),
+            lease: None,
             faults: Vec::new(),
             stop_reason: None,
             recorder,
@@ -362,6 +366,7 @@ impl NodeActor {
             began_true_us: self.began_true_us,
             wheels: self.wheels.clone(),
             faults: self.drive_faults.iter().chain(&self.faults).cloned().collect(),
+            teleop_holder: self.lease.as_ref().and_then(|l| l.holder.clone()),
         }
     }
 
@@ -606,6 +611,7 @@ impl NodeActor {
             return self.refuse(Refusal::Busy { running: "the cycle thread".into() });
         }
         self.start_k = Some(k);
+        self.lease = None;
         self.done(format!("driving from master time {at_us} µs"))
     }
 
@@ -668,6 +674,10 @@ impl NodeActor {
                     let fused = r.state(own);
                     self.forward_odometry(fused);
                 }
+                let second = self.settings.as_ref().map_or(50, |s| (1_000_000 / s.cycle_us.max(1)).max(1) as u64);
+                if k % second == 0 && self.state == NodeState::Driving {
+                    self.publish_lease();
+                }
                 let halt = self.watch.as_mut().and_then(|w| w.on_cycle(k));
                 if let Some(reason) = halt {
                     self.halt(reason);
@@ -678,6 +688,7 @@ impl NodeActor {
                 }
             }
             CycleEvent::DriveFaults(list) => self.drive_faults = list,
+            CycleEvent::Lease(note) => self.on_lease(note),
             CycleEvent::CycleFailed(fault) => {
                 if self.faults.len() < 64 {
                     self.faults.push(fault);
@@ -704,6 +715,29 @@ impl NodeActor {
                     self.stop_slaves(None);
                 }
             }
+        }
+    }
+
+    /// The teleop lease changed: recorded (naming every operator involved) and published at
+    /// once on `mprd/<fleet>/lease/teleop`, so that a holder whose lease was taken hears of it.
+    fn on_lease(&mut self, note: LeaseNote) {
+        let text = note.describe();
+        tracing::info!("{text}");
+        if let Some(r) = self.recorder.as_mut() {
+            r.event(text);
+        }
+        let lease = TeleopLease { holder: note.holder().map(Holder::to_message), change: note.change() };
+        self.lease = Some(lease);
+        self.publish_lease();
+    }
+
+    /// Publishes the teleop lease as last changed (at each change, and once a second while a
+    /// teleoperated drive runs, so that a lost sample is made good).
+    fn publish_lease(&self) {
+        let Some(lease) = &self.lease else { return };
+        match Encoded::encode(lease) {
+            Ok(payload) => self.cfg.outbox.send(Publication { topic: Topic::Lease, payload }),
+            Err(e) => tracing::warn!("cannot encode the teleop lease: {e}"),
         }
     }
 

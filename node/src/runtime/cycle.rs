@@ -15,6 +15,7 @@
 //! an old one; when ξ_m has been missing for more than `state_timeout_cycles` it stops its wheels
 //! and says why. The master plans ξ_m `lookahead` cycles ahead with its [`Planner`].
 
+use super::lease::{Holder, LeaseNote};
 use super::outbox::{Encoded, Outbox, Publication, RobotStateView, Topic, XiWindowView};
 use super::planner::Planner;
 use crate::clock::MasterTime;
@@ -108,8 +109,8 @@ pub enum Inbound {
         /// Whether it is the newest of its window.
         newest: bool,
     },
-    /// An operator input and when it arrived (master).
-    Teleop(TeleopCommand, Instant),
+    /// An operator session's input (the operator named by its key) and when it arrived (master).
+    Teleop(Holder, TeleopCommand, Instant),
     /// The newest fused odometry of the formation: cycle and pose in Σ_I (master).
     Odometry(u64, Pose2),
 }
@@ -173,6 +174,8 @@ pub enum CycleEvent {
     /// A cycle failed (the drives did not answer in time, a CAN error); the loop goes on until
     /// several fail in a row.
     CycleFailed(String),
+    /// The teleop lease changed (master).
+    Lease(LeaseNote),
     /// The cycles ended; `reason` when the loop stopped on its own for a fault or a timeout.
     Ended {
         /// Why, if not the end of the drive or a stop.
@@ -442,9 +445,10 @@ impl CycleThread {
                         }
                     }
                 }
-                Inbound::Teleop(c, at) => {
-                    if let Some(p) = self.planner.as_mut() {
-                        p.teleop_input(c, at);
+                Inbound::Teleop(from, c, at) => {
+                    let note = self.planner.as_mut().and_then(|p| p.teleop_input(from, c, at));
+                    if let Some(note) = note {
+                        let _ = self.cfg.events.try_send(CycleEvent::Lease(note));
                     }
                 }
                 Inbound::Odometry(k, pose) => {
@@ -468,7 +472,11 @@ impl CycleThread {
     fn plan(&mut self, k: u64, align_at_us: u64) -> Option<CycleCommand> {
         let (start_k, odometry) = (self.start_k, self.odometry);
         let p = self.planner.as_mut()?;
-        Some(p.command(k, align_at_us, start_k, odometry, Instant::now()))
+        let c = p.command(k, align_at_us, start_k, odometry, Instant::now());
+        if let Some(note) = p.take_lease_note() {
+            let _ = self.cfg.events.try_send(CycleEvent::Lease(note));
+        }
+        Some(c)
     }
 
     /// The command of cycle `j`: the master plans it (once; a planned cycle's command is

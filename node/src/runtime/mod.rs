@@ -18,6 +18,7 @@ pub mod cycle;
 pub mod drive_log;
 pub mod fanout;
 pub mod faults;
+pub mod lease;
 pub mod machine;
 pub mod outbox;
 pub mod planner;
@@ -166,6 +167,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         xi: master.then(|| keys::xi(&fleet)),
         state: keys::state(&fleet, &robot),
         odom: master.then(|| keys::odom(&fleet)),
+        lease: master.then(|| keys::teleop_lease(&fleet)),
         json_mirror: cfg.json_mirror,
     };
     let _publisher = outbox::spawn_publisher(session.clone(), publisher_keys, publications)
@@ -275,14 +277,26 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         .map_err(zerr)?;
         let (inbox, warn) = (inbox.clone(), xi_full.clone());
         let channel = Channel::new(cfg.impairment, 5);
-        let teleop =
-            crate::session::subscribe_impaired(&session, keys::teleop(&fleet), channel, move |c: TeleopCommand| {
-                if !cycle::forward(&inbox, Inbound::Teleop(c, std::time::Instant::now())) {
+        // The operator is the one its key names (on a secured fleet, the only one allowed to
+        // put there); a key that names nobody valid is dropped.
+        let unnamed = Arc::new(RateLimited::default());
+        let teleop = crate::session::subscribe_impaired_keyed(
+            &session,
+            keys::all_teleop(&fleet),
+            channel,
+            move |key: &str, c: TeleopCommand| {
+                let Some(operator) = lease::OperatorName::new(keys::last_chunk(key)) else {
+                    unnamed.warn(|| format!("{key}: a teleop input under no valid operator name: dropped"));
+                    return;
+                };
+                let from = lease::Holder { operator, session: c.session };
+                if !cycle::forward(&inbox, Inbound::Teleop(from, c, std::time::Instant::now())) {
                     warn.warn(|| "the cycle thread's inbox is full: a teleop input dropped".to_string());
                 }
-            })
-            .await
-            .map_err(zerr)?;
+            },
+        )
+        .await
+        .map_err(zerr)?;
         (Some(states), Some(teleop))
     } else {
         (None, None)

@@ -97,6 +97,8 @@ pub enum Topic {
     State,
     /// `mprd/<fleet>/odom` (master; from the actor, not the cycle loop).
     Odom,
+    /// `mprd/<fleet>/lease/teleop` (master; from the actor).
+    Lease,
 }
 
 /// One message for the publisher thread.
@@ -144,6 +146,8 @@ pub struct PublisherKeys {
     pub state: String,
     /// `mprd/<fleet>/odom` (master only).
     pub odom: Option<String>,
+    /// `mprd/<fleet>/lease/teleop` (master only).
+    pub lease: Option<String>,
     /// Also publish every sample as JSON under `mprd/<fleet>/json/…` (`--json-mirror`).
     pub json_mirror: bool,
 }
@@ -165,7 +169,7 @@ pub fn spawn_publisher(
     keys: PublisherKeys,
     rx: Receiver<Publication>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
-    use mprd_common::messages::{FormationOdometry, RobotState, XiWindow};
+    use mprd_common::messages::{FormationOdometry, RobotState, TeleopLease, XiWindow};
     use zenoh::qos::{CongestionControl, Priority};
     use zenoh::Wait;
     fn declare<T: wire::Message + 'static>(
@@ -191,11 +195,13 @@ pub fn spawn_publisher(
         let xi = keys.xi.and_then(|k| declare::<XiWindow>(&session, k, Priority::RealTime, m));
         let state = declare::<RobotState>(&session, keys.state, Priority::InteractiveHigh, m);
         let odom = keys.odom.and_then(|k| declare::<FormationOdometry>(&session, k, Priority::Data, m));
+        let lease = keys.lease.and_then(|k| declare::<TeleopLease>(&session, k, Priority::InteractiveHigh, m));
         while let Ok(p) = rx.recv() {
             let outlet = match p.topic {
                 Topic::Xi => xi.as_ref(),
                 Topic::State => state.as_ref(),
                 Topic::Odom => odom.as_ref(),
+                Topic::Lease => lease.as_ref(),
             };
             if let Some(o) = outlet {
                 let _ = o.publisher.put(p.payload.bytes()).wait();

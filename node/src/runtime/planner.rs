@@ -4,6 +4,7 @@
 //! cycle loop calls [`Planner::command`] once per cycle it publishes; nothing here blocks, and
 //! after [`Planner::new`] nothing allocates.
 
+use super::lease::{Holder, Lease, LeaseNote};
 use mprd_common::align::{AlignLimits, AlignPlan};
 use mprd_common::describe::{describe, FORMATION_FRAME};
 use mprd_common::limits::FormationLimits;
@@ -39,44 +40,6 @@ pub fn align_limits<'a>(models: impl Iterator<Item = (&'a RobotModel, Pose2)>, m
     limits
 }
 
-/// The newest operator input of a teleoperated drive. Sequence numbers count within one
-/// operator session: a newer input of the same session replaces an older one, and another
-/// session takes over only once the current one has gone quiet (its inputs older than the
-/// timeout) or ended — so no sequence number, however large, captures the robots.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct TeleopInput {
-    newest: Option<(TeleopCommand, Instant)>,
-}
-
-impl TeleopInput {
-    /// Offers input `c` that arrived at `now`; true if it is now the newest. Non-finite twists
-    /// are refused.
-    pub fn offer(&mut self, c: TeleopCommand, now: Instant, timeout: Duration) -> bool {
-        if !c.xi.iter().all(|v| v.is_finite()) {
-            return false;
-        }
-        let take = match self.newest {
-            None => true,
-            Some((old, _)) if old.session == c.session => c.seq > old.seq,
-            Some((old, at)) => old.end || now.saturating_duration_since(at) > timeout,
-        };
-        if take {
-            self.newest = Some((c, now));
-        }
-        take
-    }
-
-    /// The wanted ξ_m at `now` (zero once the newest input is older than `timeout` or ended),
-    /// and whether the operator ended the drive.
-    pub fn wanted(&self, now: Instant, timeout: Duration) -> ([f64; 3], bool) {
-        match self.newest {
-            Some((c, at)) if !c.end && now.saturating_duration_since(at) <= timeout => (c.xi, false),
-            Some((c, _)) => ([0.0; 3], c.end),
-            None => ([0.0; 3], false),
-        }
-    }
-}
-
 /// Where the master takes ξ_m from, once the drive has started.
 enum Source {
     Path(Box<Tracker>),
@@ -100,7 +63,9 @@ pub struct Planner {
     reconfigured: u64,
     reconfigured_max_distance: f64,
     first_reconfiguration: Option<(u64, [f64; 3], [f64; 3])>,
-    teleop: TeleopInput,
+    teleop: Lease,
+    /// The lease change of the latest cycle, for the cycle loop to report.
+    lease_note: Option<LeaseNote>,
     /// Braking after a wheel fault: from which cycle on, and the first cycle whose ξ_m is zero.
     braking: Option<(u64, Option<u64>)>,
     /// Deceleration (m/s², and rad/s² for rotation) when braking.
@@ -227,7 +192,8 @@ impl Planner {
             reconfigured: 0,
             reconfigured_max_distance: 0.0,
             first_reconfiguration: None,
-            teleop: TeleopInput::default(),
+            teleop: Lease::default(),
+            lease_note: None,
             braking: None,
             brake_decel: match &settings.source {
                 CommandSource::Path(p) => (p.decel, limits.turn_accel),
@@ -320,12 +286,22 @@ impl Planner {
         self.first_reconfiguration
     }
 
-    /// An operator input that arrived at `now` (teleoperated drives only).
-    pub fn teleop_input(&mut self, c: TeleopCommand, now: Instant) {
-        if let Source::Teleop(t) = &self.source {
-            let timeout = Duration::from_millis(t.timeout_ms as u64);
-            self.teleop.offer(c, now, timeout);
-        }
+    /// An input of operator session `from` that arrived at `now` (teleoperated drives only):
+    /// it drives if `from` holds the teleop lease or may take it; the change of the lease, if any.
+    pub fn teleop_input(&mut self, from: Holder, c: TeleopCommand, now: Instant) -> Option<LeaseNote> {
+        let Source::Teleop(t) = &self.source else { return None };
+        let timeout = Duration::from_millis(t.timeout_ms as u64);
+        self.teleop.offer(from, c, now, timeout).1
+    }
+
+    /// The lease change the latest command found (its holder's lease expired), once.
+    pub fn take_lease_note(&mut self) -> Option<LeaseNote> {
+        self.lease_note.take()
+    }
+
+    /// Who holds the teleop lease.
+    pub fn lease_holder(&self) -> Option<Holder> {
+        self.teleop.holder()
     }
 
     /// ξ_m of cycle `k` (counted from the align instant `align_at_us`, master µs), the drive
@@ -361,7 +337,11 @@ impl Planner {
                     Source::Teleop(t) => {
                         let t = *t;
                         let previous = if k > start { self.issued_xi(k - 1) } else { [0.0; 3] };
-                        let (xi, last) = teleop_step(previous, &self.teleop, &t, self.dt, now);
+                        let (wanted, ended, note) = self.teleop.wanted(now, Duration::from_millis(t.timeout_ms as u64));
+                        if note.is_some() {
+                            self.lease_note = note;
+                        }
+                        let (xi, last) = teleop_step(previous, wanted, ended, &t, self.dt);
                         (within(self.limits.as_ref(), xi), last)
                     }
                     Source::Path(tracker) => {
@@ -410,8 +390,7 @@ impl Planner {
 /// ξ_m of a teleoperated cycle: the operator's wanted twist, limited in size and in change per
 /// cycle from the `previous` cycle's; the drive ends when the operator ended it and the
 /// formation stands.
-fn teleop_step(previous: [f64; 3], input: &TeleopInput, t: &TeleopSettings, dt: f64, now: Instant) -> ([f64; 3], bool) {
-    let (wanted, ended) = input.wanted(now, Duration::from_millis(t.timeout_ms as u64));
+fn teleop_step(previous: [f64; 3], wanted: [f64; 3], ended: bool, t: &TeleopSettings, dt: f64) -> ([f64; 3], bool) {
     let mut xi = [0.0; 3];
     for a in 0..3 {
         let target = wanted[a].clamp(-t.max[a], t.max[a]);
@@ -585,27 +564,6 @@ mod tests {
     }
 
     #[test]
-    fn teleop_sessions_cannot_capture_the_robots() {
-        let t0 = Instant::now();
-        let timeout = Duration::from_millis(500);
-        let input = |session, seq, vx| TeleopCommand { session, seq, sent_us: 0.0, xi: [vx, 0.0, 0.0], end: false };
-        let mut i = TeleopInput::default();
-        assert!(i.offer(input(1, u64::MAX - 1, 0.5), t0, timeout), "a hostile seq near 2^64");
-        // Same session: only newer sequence numbers.
-        assert!(!i.offer(input(1, 3, 0.1), t0, timeout));
-        // Another session while the first is active: refused; once it is quiet: taken, and
-        // its small sequence numbers count from there.
-        assert!(!i.offer(input(2, 1, 0.2), t0 + Duration::from_millis(100), timeout));
-        assert!(i.offer(input(2, 1, 0.2), t0 + Duration::from_millis(700), timeout));
-        assert!(i.offer(input(2, 2, 0.3), t0 + Duration::from_millis(710), timeout));
-        assert_eq!(i.wanted(t0 + Duration::from_millis(720), timeout), ([0.3, 0.0, 0.0], false));
-        assert_eq!(i.wanted(t0 + Duration::from_millis(1300), timeout), ([0.0; 3], false), "deadman");
-        let mut nan = input(2, 9, 0.0);
-        nan.xi[2] = f64::NAN;
-        assert!(!i.offer(nan, t0 + Duration::from_millis(720), timeout));
-    }
-
-    #[test]
     fn braking_keeps_the_direction_within_the_limits_and_stands() {
         let mut xi = [0.3, 0.0, 0.6];
         let mut cycles = 0;
@@ -630,7 +588,9 @@ mod tests {
             .map_err(|e| e.to_string())
             .unwrap_or_else(|e| panic!("{e}"));
         let now = Instant::now();
-        p.teleop_input(TeleopCommand { session: 7, seq: 1, sent_us: 0.0, xi: [2.0, 0.0, 0.0], end: false }, now);
+        let alice = Holder { operator: crate::runtime::lease::OperatorName::new("alice").expect("valid"), session: 7 };
+        let c = TeleopCommand { session: 7, seq: 1, sent_us: 0.0, xi: [2.0, 0.0, 0.0], end: false, take_over: false };
+        assert!(matches!(p.teleop_input(alice, c, now), Some(LeaseNote::Acquired(h)) if h == alice));
         let mut last = 0.0;
         for k in 0..80 {
             let c = p.command(k, 0, Some(0), None, now);
