@@ -135,8 +135,71 @@ pub fn init_logging() -> LogGuard {
         .lossy(true)
         .buffered_lines_limit(LOG_QUEUE_LINES)
         .finish(std::io::stderr());
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_ansi(ansi).with_writer(writer).try_init();
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(ansi)
+        .with_writer(writer)
+        .finish()
+        .with(ForeignLinesLimit::default())
+        .try_init();
     LogGuard(guard)
+}
+
+/// Lines of other crates (Zenoh, QUIC, TLS) that one place may write per [`crate::quiet::INTERVAL`]:
+/// a peer refused again and again (a TLS handshake without the fleet's certificate, every few
+/// milliseconds) writes a few lines, then a count, instead of one line each. mprd's own lines
+/// are limited where they are written ([`crate::quiet::RateLimited`]).
+const FOREIGN_LINES_PER_INTERVAL: u32 = 3;
+
+/// The layer that applies [`FOREIGN_LINES_PER_INTERVAL`] to every place outside mprd's crates.
+#[derive(Default)]
+struct ForeignLinesLimit {
+    /// Per place (its metadata's address): the interval's start, lines written, lines left out.
+    places: std::sync::Mutex<std::collections::HashMap<usize, (std::time::Instant, u32, u64)>>,
+}
+
+/// At most this many places are tracked (a new place beyond it is written, not tracked).
+const FOREIGN_PLACES: usize = 1024;
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for ForeignLinesLimit {
+    fn event_enabled(&self, event: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) -> bool {
+        let meta = event.metadata();
+        if meta.target().starts_with("mprd") {
+            return true;
+        }
+        let place = meta as *const _ as usize;
+        let now = std::time::Instant::now();
+        let left_out = {
+            let Ok(mut places) = self.places.lock() else { return true };
+            if places.len() >= FOREIGN_PLACES && !places.contains_key(&place) {
+                return true;
+            }
+            let entry = places.entry(place).or_insert((now, 0, 0));
+            if now.duration_since(entry.0) >= crate::quiet::INTERVAL {
+                let left_out = entry.2;
+                *entry = (now, 1, 0);
+                left_out
+            } else if entry.1 < FOREIGN_LINES_PER_INTERVAL {
+                entry.1 += 1;
+                0
+            } else {
+                entry.2 += 1;
+                return false;
+            }
+        };
+        if left_out > 0 {
+            tracing::warn!(
+                target: "mprd_node::quiet",
+                "{left_out} more lines of {} ({}) were left out in the last {} s",
+                meta.target(),
+                meta.file().unwrap_or("?"),
+                crate::quiet::INTERVAL.as_secs()
+            );
+        }
+        true
+    }
 }
 
 /// Log lines queued for the writer thread at most.

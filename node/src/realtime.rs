@@ -47,6 +47,36 @@ pub fn make_thread_realtime(priority: i32) -> Scheduling {
     }
 }
 
+/// The nice value a node gives the calling thread, and so every thread it starts afterwards
+/// (Zenoh's, tokio's, the log writer): above ordinary processes, below the `SCHED_FIFO` cycle.
+/// Without it, an operator's tool or a build starting on the robot's computer starves the
+/// threads that receive the robots' states, while the real-time cycle runs on time.
+pub const NODE_NICE: i32 = -10;
+
+/// Sets the calling thread's nice value to `nice` (threads it starts later inherit it); an error
+/// where not permitted (lowering it needs `CAP_SYS_NICE` or an `RLIMIT_NICE`).
+pub fn renice_thread(nice: i32) -> Result<(), String> {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: gettid and setpriority take plain integers; on Linux PRIO_PROCESS with a
+        // thread id sets that thread only.
+        let rc = unsafe {
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            libc::setpriority(libc::PRIO_PROCESS, tid, nice)
+        };
+        if rc == 0 {
+            Ok(())
+        } else {
+            Err(format!("nice {nice} not permitted: {}", std::io::Error::last_os_error()))
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = nice;
+        Err("setting a thread's nice value needs Linux".into())
+    }
+}
+
 /// Locks the process's memory (`mlockall`) so that no page of it is ever swapped out; an error
 /// where not permitted. Pages are locked as they are first touched (`MCL_ONFAULT`): with plain
 /// `MCL_FUTURE` every new mapping is populated at once while the process's memory map is locked,

@@ -169,6 +169,11 @@ pub fn secured_config(
             ));
         }
     }
+    set(
+        &mut config,
+        "transport/link/tx/queue/congestion_control/block/wait_before_close",
+        &BLOCK_BEFORE_CLOSE_US.to_string(),
+    )?;
     if let Some(c) = &security.credentials {
         set(&mut config, "transport/link/tls", &secure::tls_link(c).to_string())?;
         if let Some(acl) = &security.access_control {
@@ -177,6 +182,21 @@ pub fn secured_config(
     }
     Ok(config)
 }
+
+/// How long a message under congestion control `Block` (a command's reply, the drive data) may
+/// wait for room towards one peer before Zenoh closes that peer's link (µs; Zenoh's default is
+/// 5 s). A peer that stops reading (frozen, or gone without a word) is cut off after this; the
+/// thread that sent waits at most this long, and it is never the cycle's or the actor's.
+pub const BLOCK_BEFORE_CLOSE_US: u64 = 1_000_000;
+
+/// The largest message a node accepts (bytes, Zenoh's `transport/link/rx/max_message_size`):
+/// the largest settings (a path file of [`crate::files::MAX_FILE_BYTES`], encoded) fit with room.
+/// A larger one is dropped by Zenoh while it is reassembled, before mprd sees it.
+pub const MAX_MESSAGE_BYTES: usize = 8 << 20;
+
+/// The largest sample a subscription decodes (bytes): a robot state of
+/// [`mprd_common::model::MAX_WHEELS`] wheels fits.
+pub const MAX_SAMPLE_BYTES: usize = 1 << 20;
 
 /// Every string in a JSON value (endpoint lists are lists, or maps from mode to list).
 fn strings_in(json: &str) -> Vec<String> {
@@ -214,7 +234,9 @@ pub async fn open_secured(
     endpoints: &Endpoints,
     security: &Security,
 ) -> Result<zenoh::Session, SessionError> {
-    let config = secured_config(file, endpoints, security)?;
+    let mut config = secured_config(file, endpoints, security)?;
+    // A node's messages are bounded (an operator tool's are not: a long drive's data is larger).
+    set(&mut config, "transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string())?;
     zenoh::open(config).await.map_err(|e| SessionError::Open(sentence(&e.to_string())))
 }
 
@@ -356,6 +378,12 @@ where
         .declare_subscriber(key)
         .callback(move |sample| {
             let key = sample.key_expr().as_str();
+            // Refused before it is copied or decoded: no topic of mprd's carries more.
+            let size = sample.payload().len();
+            if size > MAX_SAMPLE_BYTES {
+                warn.warn(|| format!("{key}: dropped a sample of {size} bytes (at most {MAX_SAMPLE_BYTES})"));
+                return;
+            }
             match crate::wire::decode::<T>(&sample.payload().to_bytes(), key) {
                 Ok(message) => handler(key, message),
                 Err(e) => {

@@ -79,10 +79,22 @@ async fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
-#[tokio::main]
-async fn main() -> ExitCode {
+fn main() -> ExitCode {
+    // Before any other thread exists, so that every thread inherits it (the cycle thread then
+    // goes to SCHED_FIFO); where not permitted the node runs at normal priority.
+    let niced = mprd_node::realtime::renice_thread(mprd_node::realtime::NODE_NICE);
     let _logs = init_logging();
-    match run(Cli::parse()).await {
+    if let Err(why) = niced {
+        tracing::debug!("{why}: the network threads run at normal priority");
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("{}: error: cannot start the async runtime: {e}", env!("CARGO_BIN_NAME"));
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run(Cli::parse())) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("mprd-slave: error: {e:#}");

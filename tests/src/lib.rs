@@ -119,8 +119,13 @@ pub struct Node {
 impl Node {
     /// Starts workspace binary `name` with `args`, output to files under the temp dir.
     pub fn start(name: &str, args: &[&str]) -> Node {
+        Node::start_program(&binary(name), name, args)
+    }
+
+    /// Starts program `path` (any, e.g. a Python client) as `name`, like [`Node::start`].
+    pub fn start_program(path: &Path, name: &str, args: &[&str]) -> Node {
         static STARTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-        let path = binary(name);
+        let path = path.to_path_buf();
         let n = STARTED.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         let log = std::env::temp_dir().join(format!("mprd-test-{}-{}-{n}.log", name, std::process::id()));
         let out = std::fs::File::create(&log).ok();

@@ -190,12 +190,13 @@ fn master_and_slave_check_their_arguments() {
     let _ = std::fs::copy(path("robot2.toml"), dir.join("robot2.toml"));
     for bad in ["*", "a/b"] {
         let fleet = dir.join("fleet.toml");
-        let text = format!(
-            "name = \"pair\"\n[[robot]]\nname = \"{bad}\"\nmodel = \"robot2.toml\"\npose = [0.0, 0.0, 0.0]\n"
-        );
+        let text =
+            format!("name = \"pair\"\n[[robot]]\nname = \"{bad}\"\nmodel = \"robot2.toml\"\npose = [0.0, 0.0, 0.0]\n");
         assert!(std::fs::write(&fleet, text).is_ok());
         let fleet = fleet.display().to_string();
-        for (binary, args) in [("mprd-master", vec!["--fleet", &fleet, "--check"]), ("mprd-host", vec!["fleet", &fleet])] {
+        for (binary, args) in
+            [("mprd-master", vec!["--fleet", &fleet, "--check"]), ("mprd-host", vec!["fleet", &fleet])]
+        {
             let out = run(binary, &args);
             let err = String::from_utf8_lossy(&out.stderr);
             assert!(!out.status.success() && err.contains(&format!("robot name '{bad}'")), "{binary}: {err}");

@@ -549,3 +549,65 @@ fn stop_and_status_are_answered_while_the_master_is_busy() {
     let s = status(&f.endpoint);
     assert!(s.iter().all(|r| r["state"] == "stopped"), "{s:?}");
 }
+
+/// Every kind of observer a user may run beside a drive, started on fleet `f`: the stock Python
+/// client (subscribed to everything, with `queries` unanswered `data` queries), `mprd-host echo`
+/// of everything, `mprd-host record` and the ROS 2 bridge. Each is waited for until it receives.
+fn observers(f: &Fleet, queries: usize, out: &std::path::Path) -> Vec<Node> {
+    let ep = f.endpoint.as_str();
+    let script = mprd_tests::workspace_root().join("tests").join("py").join("observer.py");
+    let script = script.display().to_string();
+    let python = mprd_tests::python_with_zenoh();
+    let queries = queries.to_string();
+    let mcap = out.join("observed.mcap").display().to_string();
+    let mut nodes = vec![
+        Node::start_program(&python, "observer.py", &[&script, ep, "trio", &queries]),
+        Node::start("mprd-host", &["echo", "mprd/trio/**", "--fleet", "trio", "--connect", ep]),
+        Node::start("mprd-host", &["record", "--out", &mcap, "--fleet", "trio", "--connect", ep]),
+        Node::start("mprd-host", &["ros2", "--fleet", "trio", "--connect", ep, "--operator", "bridge"]),
+    ];
+    for (node, first) in
+        nodes.iter_mut().zip(["ready", "mprd/trio/", "mprd-host record: fleet", "mprd-host ros2: node"])
+    {
+        node.wait_log(first, Duration::from_secs(30));
+    }
+    nodes
+}
+
+#[test]
+fn frozen_observers_of_every_kind_cost_the_fleet_nothing() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let out = std::env::temp_dir().join(format!("mprd-observers-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&out);
+    let flow = |salt| {
+        let f = start_fleet(salt);
+        // The observers watch from before the drive (their start-up is not what is tested).
+        let watchers = observers(&f, 60, &out);
+        sequence_with(&f, "drive-path.toml", &["settings", "init", "reference", "align", "start"]);
+        until_driving(&f);
+        for w in &watchers {
+            w.freeze();
+        }
+        // Held for 5 s while the fleet drives: every status query is answered meanwhile.
+        let held = Instant::now();
+        let mut answered = Vec::new();
+        while held.elapsed() < Duration::from_secs(5) {
+            let asked = Instant::now();
+            let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
+            let robots = serde_json::from_str::<Vec<Value>>(&text).map(|s| s.len()).unwrap_or(0);
+            answered.push((ok && robots == 3, asked.elapsed()));
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        for w in &watchers {
+            w.resume();
+        }
+        eprintln!("status during the hold (answered, took): {answered:?}");
+        assert!(answered.len() >= 3 && answered.iter().all(|(ok, _)| *ok), "status unanswered: {answered:?}");
+        f
+    };
+    judged_flow("frozen observers", 25, &[], flow, |f| {
+        let statuses = until_stopped(f, Duration::from_secs(1));
+        judge_unread_subscriber(f, &statuses);
+    });
+    let _ = std::fs::remove_dir_all(&out);
+}

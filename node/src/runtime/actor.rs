@@ -28,7 +28,7 @@ use mprd_common::messages::{
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{Pose2, RobotModel};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
@@ -42,6 +42,9 @@ const STOP_CONFIRM: Duration = Duration::from_secs(2);
 /// and become an `Event` only in the actor's loop.
 #[allow(clippy::large_enum_variant)]
 pub enum Event {
+    /// An event of a source with a share of the queue ([`Share`]): handled as the event, and
+    /// the share's slot is given back once it is.
+    Shared(Box<Event>, Slot),
     /// A command query (host → master, master → slave).
     Command(Query),
     /// A status query (JSON, for tools).
@@ -260,12 +263,13 @@ impl NodeActor {
 
     fn handle(&mut self, event: Event) {
         match event {
+            Event::Shared(event, _slot) => self.handle(*event),
             Event::Command(query) => self.on_command(query),
             Event::StatusQuery(query) => {
                 let json = serde_json::to_vec(&self.status()).unwrap_or_default();
                 let key = keys::status(&self.cfg.fleet, &self.cfg.robot);
                 tokio::spawn(async move {
-                    let _ = query.reply(key, json).encoding(wire::json_encoding::<Status>()).await;
+                    let _ = query.reply(key, json).encoding(wire::json_encoding::<Status>()).express(true).await;
                 });
             }
             Event::DataQuery(query) => {
@@ -280,9 +284,15 @@ impl NodeActor {
                 }
                 let (on_disk, key, reading) = (recorder.read(), keys::data(&self.cfg.fleet), self.reading_data.clone());
                 tokio::spawn(async move {
-                    let _reading = ClearOnDrop(reading);
+                    let reading = ClearOnDrop(reading);
                     match on_disk.await {
-                        Ok(Ok(data)) => reply_with(query, key, &data),
+                        Ok(Ok(data)) => {
+                            // Still one at a time: the flag is held until the reply is out.
+                            tokio::task::spawn_blocking(move || {
+                                let _reading = reading;
+                                reply_large_blocking(query, key, &data);
+                            });
+                        }
                         Ok(Err(e)) => {
                             tracing::error!("the recorded drive cannot be read back: {e}");
                             let _ = query.reply_err(format!("the recorded drive cannot be read back: {e}")).await;
@@ -304,7 +314,7 @@ impl NodeActor {
                     (self.settings.clone(), keys::plan(&self.cfg.fleet), self.sampling_plan.clone());
                 tokio::task::spawn_blocking(move || {
                     let _sampling = ClearOnDrop(sampling);
-                    reply_with(query, key, &planned_path(settings.as_ref()));
+                    reply_large_blocking(query, key, &planned_path(settings.as_ref()));
                 });
             }
             Event::RobotState(s) => self.on_robot_state(*s),
@@ -376,8 +386,15 @@ impl NodeActor {
     }
 
     fn on_command(&mut self, query: Query) {
-        let decoded = match query.payload().map(|p| p.to_bytes()) {
-            Some(bytes) => wire::decode::<Command>(&bytes, query.key_expr().as_str()).map_err(|e| e.to_string()),
+        let decoded = match query.payload() {
+            // Refused before it is copied or decoded.
+            Some(p) if p.len() > crate::session::MAX_MESSAGE_BYTES => Err(format!(
+                "{}: a command of {} bytes (at most {})",
+                query.key_expr(),
+                p.len(),
+                crate::session::MAX_MESSAGE_BYTES
+            )),
+            Some(p) => wire::decode::<Command>(&p.to_bytes(), query.key_expr().as_str()).map_err(|e| e.to_string()),
             None => Err("a command query needs a payload".to_string()),
         };
         let command = match decoded {
@@ -1038,6 +1055,56 @@ fn planned_path(settings: Option<&Settings>) -> PlannedPath {
 }
 
 /// Clears its flag when dropped: a query's "in flight" mark ends however its task ends.
+/// One source's share of the actor's bounded event queue: at most `limit` of its events wait
+/// at once, so that a flood from one source (queries from a peer, liveliness tokens) cannot
+/// crowd out the others (robot states, commands, the cycle's reports). What is over the share is
+/// dropped at once, with a rate-limited warning that counts.
+#[derive(Clone)]
+pub struct Share {
+    waiting: Arc<AtomicUsize>,
+    limit: usize,
+    what: &'static str,
+    warn: Arc<crate::quiet::RateLimited>,
+}
+
+/// A taken place of a [`Share`]; given back when dropped (after the event was handled, or
+/// with it when it could not be queued).
+#[derive(Debug)]
+pub struct Slot(Arc<AtomicUsize>);
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+impl Share {
+    /// A share of `limit` waiting events for the source `what` (for the warning).
+    pub fn new(what: &'static str, limit: usize) -> Share {
+        Share { waiting: Arc::default(), limit, what, warn: Arc::default() }
+    }
+
+    /// Queues `event` without waiting if the share has room (and the queue too); else drops it.
+    pub fn post(&self, events: &mpsc::Sender<Event>, event: Event) -> bool {
+        if self.waiting.fetch_add(1, Ordering::SeqCst) >= self.limit {
+            self.waiting.fetch_sub(1, Ordering::SeqCst);
+            self.warn.warn(|| format!("{} waiting already: one more dropped", self.what));
+            return false;
+        }
+        let slot = Slot(self.waiting.clone());
+        if events.try_send(Event::Shared(Box::new(event), slot)).is_err() {
+            self.warn.warn(|| format!("the node's event queue is full: {} dropped", self.what));
+            return false;
+        }
+        true
+    }
+
+    /// How many of its events wait now.
+    pub fn waiting(&self) -> usize {
+        self.waiting.load(Ordering::SeqCst)
+    }
+}
+
 struct ClearOnDrop(Arc<AtomicBool>);
 
 impl Drop for ClearOnDrop {
@@ -1064,13 +1131,51 @@ where
 
 /// Answers `query` with `value` in the wire format under `key`, from a task of its own (the
 /// actor never waits on the network).
+/// Answers `query` with `value`, from a task: congestion control `Drop`, so that a querier that
+/// stopped reading loses the reply (it may ask again) instead of holding a thread of the node.
 fn reply_with<T: wire::Message>(query: Query, key: String, value: &T) {
     match wire::encode(value) {
         Ok(bytes) => {
             tokio::spawn(async move {
-                let _ = query.reply(key, bytes).encoding(wire::encoding::<T>()).await;
+                let _ = query.reply(key, bytes).encoding(wire::encoding::<T>()).express(true).await;
             });
         }
         Err(e) => tracing::error!("cannot encode a {} reply: {e}", T::NAME),
+    }
+}
+
+/// Answers `query` with a large `value` (the drive data, the planned path) on the calling
+/// blocking thread, never on the runtime's workers: it must arrive whole, so it waits for room
+/// (congestion control `Block`), and a querier that does not take it within Zenoh's
+/// `wait_before_close` ([`crate::session::BLOCK_BEFORE_CLOSE_US`]) is cut off.
+fn reply_large_blocking<T: wire::Message>(query: Query, key: String, value: &T) {
+    use zenoh::Wait;
+    match wire::encode(value) {
+        Ok(bytes) => {
+            let _ = query.reply(key, bytes).encoding(wire::encoding::<T>()).wait();
+        }
+        Err(e) => tracing::error!("cannot encode a {} reply: {e}", T::NAME),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_flooding_source_gets_its_share_and_no_more() {
+        let (tx, mut rx) = mpsc::channel(100);
+        let liveliness = Share::new("liveliness changes", 4);
+        let event = || Event::Liveliness { robot: "ghost".into(), alive: true };
+        let posted = (0..1000).filter(|_| liveliness.post(&tx, event())).count();
+        assert_eq!((posted, liveliness.waiting()), (4, 4));
+        // The queue still has room for everyone else.
+        assert!(tx.try_send(Event::Shutdown).is_ok());
+        // Handled (dropped after handling): the share is free again.
+        while let Ok(e) = rx.try_recv() {
+            drop(e);
+        }
+        assert_eq!(liveliness.waiting(), 0);
+        assert!(liveliness.post(&tx, event()));
     }
 }

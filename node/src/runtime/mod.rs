@@ -34,7 +34,7 @@ use crate::keys;
 use crate::quiet::RateLimited;
 use crate::robot::DriveSpec;
 use crate::stall::StallWatch;
-use actor::{ActorConfig, Event, NodeActor};
+use actor::{ActorConfig, Event, NodeActor, Share};
 use cycle::{CycleConfig, Inbound};
 use mprd_common::fleet::Fleet;
 use mprd_common::messages::{RobotState, Role, TeleopCommand, XiWindow};
@@ -101,12 +101,24 @@ async fn queryable(
     session: &zenoh::Session,
     key: String,
     events: &mpsc::Sender<Event>,
-    warn: &Arc<RateLimited>,
+    share: Share,
     event: fn(zenoh::query::Query) -> Event,
 ) -> Result<zenoh::query::Queryable<()>, NodeError> {
-    let (tx, warn) = (events.clone(), warn.clone());
-    session.declare_queryable(key).callback(move |q| post(&tx, &warn, event(q))).await.map_err(zerr)
+    let tx = events.clone();
+    session
+        .declare_queryable(key)
+        .callback(move |q| {
+            share.post(&tx, event(q));
+        })
+        .await
+        .map_err(zerr)
 }
+
+/// Queries of one kind that may wait for the actor at once (a flood of them from one peer is
+/// dropped beyond this, and Zenoh answers the querier with its timeout).
+const QUERIES_WAITING: usize = 16;
+/// Liveliness changes that may wait for the actor at once.
+const LIVELINESS_WAITING: usize = 64;
 
 /// Runs a node until SIGTERM or SIGINT: then its drives are stopped and it returns.
 pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeError> {
@@ -231,9 +243,17 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         Role::Master => keys::master_command(&fleet),
         Role::Slave => keys::node_command(&fleet, &robot),
     };
-    let _commands = queryable(&session, key, &events_tx, &full, Event::Command).await?;
+    let _commands =
+        queryable(&session, key, &events_tx, Share::new("command queries", QUERIES_WAITING), Event::Command).await?;
     // Status (JSON) for tools such as zenohd's REST plugin and curl.
-    let _status = queryable(&session, keys::status(&fleet, &robot), &events_tx, &full, Event::StatusQuery).await?;
+    let _status = queryable(
+        &session,
+        keys::status(&fleet, &robot),
+        &events_tx,
+        Share::new("status queries", QUERIES_WAITING),
+        Event::StatusQuery,
+    )
+    .await?;
 
     // ξ_m (slaves): straight to the cycle thread.
     let xi_full = Arc::new(RateLimited::default());
@@ -261,12 +281,15 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         let channel = Channel::new(cfg.impairment, 4);
         // A state speaks for the robot its key names (the key is what access control checks).
         let impostor = Arc::new(RateLimited::default());
+        let known_states = robots.clone();
         let states = crate::session::subscribe_impaired_keyed(
             &session,
             keys::all_states(&fleet),
             channel,
             move |key: &str, s: RobotState| {
-                if keys::last_chunk(key) == s.robot {
+                if !known_states.contains(&s.robot) {
+                    impostor.warn(|| format!("{key}: a state of robot '{}', not one of the fleet: dropped", s.robot));
+                } else if keys::last_chunk(key) == s.robot {
                     post(&tx, &warn, Event::RobotState(Box::new(s)))
                 } else {
                     impostor.warn(|| format!("{key}: a state in the name of robot '{}': dropped", s.robot));
@@ -304,22 +327,38 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     // Drive data and the planned path (master).
     let (_data, _plan) = if cfg.role == Role::Master {
         (
-            Some(queryable(&session, keys::data(&fleet), &events_tx, &full, Event::DataQuery).await?),
-            Some(queryable(&session, keys::plan(&fleet), &events_tx, &full, Event::PlanQuery).await?),
+            Some(
+                queryable(&session, keys::data(&fleet), &events_tx, Share::new("data queries", 4), Event::DataQuery)
+                    .await?,
+            ),
+            Some(
+                queryable(&session, keys::plan(&fleet), &events_tx, Share::new("plan queries", 4), Event::PlanQuery)
+                    .await?,
+            ),
         )
     } else {
         (None, None)
     };
     // Liveliness of the fleet's nodes.
-    let (tx, warn) = (events_tx.clone(), full.clone());
+    // Only the fleet's robots are tracked (the master knows them; a slave, that the names are
+    // names): a peer declaring thousands of tokens costs a look each, not a queued event each.
+    let (tx, share, known) = (events_tx.clone(), Share::new("liveliness changes", LIVELINESS_WAITING), robots.clone());
+    let stranger = Arc::new(RateLimited::default());
     let _alive = session
         .liveliness()
         .declare_subscriber(keys::all_alive(&fleet))
         .history(true)
         .callback(move |sample| {
-            let robot = keys::last_chunk(sample.key_expr().as_str()).to_string();
+            let name = keys::last_chunk(sample.key_expr().as_str());
+            let in_fleet =
+                if known.is_empty() { keys::check_robot(name).is_ok() } else { known.iter().any(|r| r == name) };
+            if !in_fleet {
+                stranger
+                    .warn(|| format!("{}: a liveliness token of no robot of the fleet: ignored", sample.key_expr()));
+                return;
+            }
             let alive = sample.kind() != zenoh::sample::SampleKind::Delete;
-            post(&tx, &warn, Event::Liveliness { robot, alive });
+            share.post(&tx, Event::Liveliness { robot: name.to_string(), alive });
         })
         .await
         .map_err(zerr)?;
