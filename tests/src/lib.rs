@@ -124,6 +124,11 @@ impl Node {
 
     /// Starts program `path` (any, e.g. a Python client) as `name`, like [`Node::start`].
     pub fn start_program(path: &Path, name: &str, args: &[&str]) -> Node {
+        Node::start_in(None, path, name, args)
+    }
+
+    /// [`Node::start_program`] in working directory `dir` (this process's if `None`).
+    pub fn start_in(dir: Option<&Path>, path: &Path, name: &str, args: &[&str]) -> Node {
         static STARTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
         let path = path.to_path_buf();
         let n = STARTED.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
@@ -131,6 +136,9 @@ impl Node {
         let out = std::fs::File::create(&log).ok();
         let mut cmd = Command::new(&path);
         cmd.args(args).stdin(std::process::Stdio::null());
+        if let Some(d) = dir {
+            cmd.current_dir(d);
+        }
         if let Some(f) = out {
             if let Ok(g) = f.try_clone() {
                 cmd.stdout(f).stderr(g);

@@ -503,3 +503,193 @@ fn one_operator_at_a_time_drives_and_a_takeover_is_told_and_recorded() {
     let after = driven_x(&f);
     assert!(after.iter().any(|x| *x < -0.05), "bob never drove after taking over: {after:?}");
 }
+
+/// The commands of the README's shell block after `<!-- secured-setup:NAME -->`, each split
+/// into words (comments dropped), with `MASTER` and the CAN interface replaced as a test bench
+/// needs: the master's address, simulated drives.
+fn readme_block(name: &str, master: &str) -> Vec<Vec<String>> {
+    let readme = std::fs::read_to_string(mprd_tests::workspace_root().join("README.md")).unwrap_or_default();
+    let marker = format!("<!-- secured-setup:{name} -->");
+    let Some(at) = readme.find(&marker) else { panic!("README.md has no {marker}") };
+    let block = readme[at..].split("```").nth(1).unwrap_or_default();
+    block
+        .lines()
+        .skip(1)
+        .map(|l| l.split('#').next().unwrap_or("").trim())
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            l.replace("MASTER", master).replace("socketcan:can0", "sim").split_whitespace().map(String::from).collect()
+        })
+        .collect()
+}
+
+/// Network namespaces for the master and two slaves, each linked by a veth pair to a bridge in
+/// this namespace (the operator's), addresses 10.77.<n>.1..3 and .254 here; removed on drop.
+struct Namespaces {
+    names: Vec<String>,
+    bridge: String,
+}
+
+fn ip(args: &[&str]) {
+    let out = std::process::Command::new("ip").args(args).output();
+    let ok = out.as_ref().is_ok_and(|o| o.status.success());
+    let err = out.map(|o| String::from_utf8_lossy(&o.stderr).to_string()).unwrap_or_else(|e| e.to_string());
+    assert!(ok, "ip {}: {err} (this test needs root and iproute2: network namespaces and veth pairs)", args.join(" "));
+}
+
+impl Namespaces {
+    fn new(net: u8) -> Namespaces {
+        let tag = std::process::id() % 100_000;
+        let bridge = format!("mprdbr{tag}");
+        let ns = Namespaces { names: Vec::new(), bridge: bridge.clone() };
+        ip(&["link", "add", &bridge, "type", "bridge"]);
+        ip(&["addr", "add", &format!("10.77.{net}.254/24"), "dev", &bridge]);
+        ip(&["link", "set", &bridge, "up"]);
+        let mut ns = ns;
+        for (i, role) in ["m", "f", "r"].iter().enumerate() {
+            let name = format!("mprd{role}{tag}");
+            let (outer, inner) = (format!("mv{role}{tag}"), format!("mi{role}{tag}"));
+            ip(&["netns", "add", &name]);
+            ns.names.push(name.clone());
+            ip(&["link", "add", &outer, "type", "veth", "peer", "name", &inner]);
+            ip(&["link", "set", &inner, "netns", &name]);
+            ip(&["link", "set", &outer, "master", &bridge]);
+            ip(&["link", "set", &outer, "up"]);
+            let address = format!("10.77.{net}.{}/24", i + 1);
+            ip(&["netns", "exec", &name, "ip", "addr", "add", &address, "dev", &inner]);
+            ip(&["netns", "exec", &name, "ip", "link", "set", &inner, "up"]);
+            ip(&["netns", "exec", &name, "ip", "link", "set", "lo", "up"]);
+        }
+        ns
+    }
+}
+
+impl Drop for Namespaces {
+    fn drop(&mut self) {
+        for n in &self.names {
+            let _ = std::process::Command::new("ip").args(["netns", "del", n]).output();
+        }
+        let _ = std::process::Command::new("ip").args(["link", "del", &self.bridge]).output();
+    }
+}
+
+/// A machine's directory holding `files` (paths relative to the workspace or the operator's
+/// directory `op`, where the PKI was made), as the README's table says to copy them.
+fn machine(base: &Path, name: &str, op: &Path, files: &[&str]) -> PathBuf {
+    let dir = base.join(name);
+    for f in files {
+        let from = if f.starts_with("pki/") { op.join(f) } else { mprd_tests::workspace_root().join(f) };
+        let to = dir.join(f);
+        let _ = std::fs::create_dir_all(to.parent().unwrap_or(&dir));
+        assert!(std::fs::copy(&from, &to).is_ok(), "cannot copy {} to {}", from.display(), to.display());
+    }
+    dir
+}
+
+#[test]
+fn the_readme_secured_set_up_runs_as_written_in_network_namespaces() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let run_once = |attempt: u32| {
+        let net = 10 + attempt as u8;
+        let master_ip = format!("10.77.{net}.1");
+        let base = std::env::temp_dir().join(format!("mprd-netns-{}-{attempt}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        let op = base.join("operator");
+        assert!(std::fs::create_dir_all(&op).is_ok());
+        // 1. The five pki commands, on the operator's machine.
+        for cmd in readme_block("pki", &master_ip) {
+            let args: Vec<&str> = cmd.iter().skip(1).map(String::as_str).collect();
+            let out = std::process::Command::new(mprd_tests::binary(&cmd[0])).args(&args).current_dir(&op).output();
+            let out = out.unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+            assert!(out.status.success(), "{cmd:?}: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        // 2. The files of each machine, as the README's table lists them.
+        let ex = |f: &str| format!("deploy/examples/{f}");
+        let pki = |h: &str| {
+            vec!["pki/ca.pem".to_string(), "pki/roster.toml".into(), format!("pki/{h}.pem"), format!("pki/{h}.key")]
+        };
+        let mut m_files = pki("master");
+        m_files.extend([ex("trio.toml"), ex("robot3.toml"), ex("robot2.toml")]);
+        let machines: Vec<PathBuf> = [
+            ("master", m_files),
+            ("front", [pki("front"), vec![ex("robot2.toml")]].concat()),
+            ("rear", [pki("rear"), vec![ex("robot2.toml")]].concat()),
+        ]
+        .iter()
+        .map(|(name, files)| machine(&base, name, &op, &files.iter().map(String::as_str).collect::<Vec<_>>()))
+        .collect();
+        let _ = std::fs::create_dir_all(op.join("deploy/examples"));
+        for f in ["drive-path.toml", "s-curve.toml"] {
+            assert!(std::fs::copy(mprd_tests::workspace_root().join(ex(f)), op.join(ex(f))).is_ok(), "{f}");
+        }
+        // 3. The nodes, each in its own namespace and directory.
+        let spaces = Namespaces::new(net);
+        let mut nodes = Vec::new();
+        for ((cmd, dir), space) in readme_block("nodes", &master_ip).iter().zip(&machines).zip(&spaces.names) {
+            let mut args: Vec<&str> = vec!["netns", "exec", space];
+            let bin = mprd_tests::binary(&cmd[0]).display().to_string();
+            let bin: &'static str = Box::leak(bin.into_boxed_str());
+            args.push(bin);
+            args.extend(cmd.iter().skip(1).map(String::as_str));
+            nodes.push(Node::start_in(Some(dir), Path::new("ip"), &cmd[0], &args));
+            if nodes.len() == 1 {
+                nodes[0].wait_log("ready", Duration::from_secs(30));
+            }
+        }
+        // 4. The drive, from the operator's namespace; status until the clocks have settled.
+        let drive = readme_block("drive", &master_ip);
+        let status: Vec<&str> = drive[0].iter().skip(1).map(String::as_str).collect();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let host_in_op = |args: &[&str]| {
+            let out = std::process::Command::new(mprd_tests::binary("mprd-host")).args(args).current_dir(&op).output();
+            let out = out.unwrap_or_else(|e| panic!("mprd-host {args:?}: {e}"));
+            (
+                out.status.success(),
+                format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)),
+            )
+        };
+        loop {
+            let (ok, text) = host_in_op(&[&status[..], &["--json"]].concat());
+            let s: Vec<Value> = serde_json::from_str(&text).unwrap_or_default();
+            if ok && s.len() == 3 && s.iter().all(|r| r["clock_uncertainty_us"].as_f64().is_some_and(|u| u < 1500.0)) {
+                break;
+            }
+            let logs: Vec<String> = nodes.iter().map(|n| n.log_text()).collect();
+            assert!(Instant::now() < deadline, "the fleet did not come up in its namespaces: {text}\n{logs:#?}");
+            std::thread::sleep(Duration::from_millis(500));
+        }
+        for cmd in &drive[1..] {
+            let args: Vec<&str> = cmd.iter().skip(1).map(String::as_str).collect();
+            let (ok, text) = host_in_op(&args);
+            assert!(ok, "{cmd:?}: {text}");
+        }
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let statuses = loop {
+            std::thread::sleep(Duration::from_secs(1));
+            let (ok, text) = host_in_op(&[&status[..], &["--json"]].concat());
+            let s: Vec<Value> = serde_json::from_str(&text).unwrap_or_default();
+            if ok && s.len() == 3 && s.iter().all(|r| r["state"] == "stopped") {
+                break s;
+            }
+            assert!(Instant::now() < deadline, "the drive did not end: {text}");
+        };
+        (spaces, nodes, statuses)
+    };
+    rerun_once_on_stall(
+        "the README's secured set-up in namespaces",
+        run_once,
+        |(_, _, s)| stall_in_statuses(s, &[]),
+        |(_, nodes, statuses)| {
+            eprintln!("statuses: {statuses:?}");
+            for s in statuses {
+                assert!(s["stop_reason"].is_null(), "{s}");
+                assert_eq!(s["missing"], 0, "{s}");
+                assert!(s["cycles"].as_u64().unwrap_or(0) > 800, "the drive did not run to its end: {s}");
+            }
+            // Every node ran secured: none refused its credentials or an endpoint.
+            for n in nodes {
+                assert!(!n.log_text().contains("error"), "{}: {}", n.name, n.log_text());
+            }
+        },
+    );
+}
