@@ -611,3 +611,37 @@ fn frozen_observers_of_every_kind_cost_the_fleet_nothing() {
     });
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn a_flood_of_declarations_leaves_the_master_answering_and_its_memory_bounded() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let f = start_fleet(27);
+    let script = mprd_tests::workspace_root().join("tests").join("py").join("flood.py").display().to_string();
+    let python = mprd_tests::python_with_zenoh();
+    // Three times the same flood of an unauthorised peer: 3000 liveliness tokens of robots
+    // nobody knows, 2000 subscribers and 1500 queryables in 4 s, then it leaves.
+    let baseline = f.nodes[0].rss_kib();
+    let mut rss = vec![baseline];
+    for _ in 0..3 {
+        let args = [script.as_str(), f.endpoint.as_str(), "trio", "4", "3000", "2000", "1500"];
+        let mut peer = Node::start_program(&python, "flood.py", &args);
+        let mut peak = 0;
+        while peer.running() {
+            peak = peak.max(f.nodes[0].rss_kib());
+            // The master answers throughout.
+            assert_eq!(status(&f.endpoint).len(), 3, "status unanswered during the flood");
+        }
+        assert!(peer.log_text().contains("left"), "{}", peer.log_text());
+        rss.push(peak);
+    }
+    let after = f.nodes[0].rss_kib();
+    eprintln!("master RSS (KiB): {baseline} before; at most {:?} during three equal floods; {after} after", &rss[1..]);
+    // Zenoh keeps part of a peer's declarations in its routing tables after it left (what the
+    // first flood added stays): bounded, the same flood again adds little.
+    assert!(rss[1] - baseline.min(rss[1]) < 24 * 1024, "{rss:?} KiB");
+    assert!(rss[3].saturating_sub(rss[1]) < 8 * 1024, "equal floods kept growing the master: {rss:?} KiB");
+    // Tokens of robots outside the fleet never reach the actor's queue.
+    let log = f.nodes[0].log_text();
+    assert!(!log.contains("event queue is full"), "{log}");
+    assert!(log.contains("a liveliness token of no robot of the fleet: ignored"), "{log}");
+}
