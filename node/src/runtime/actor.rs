@@ -662,7 +662,7 @@ impl NodeActor {
 
     fn on_cycle_event(&mut self, event: CycleEvent) {
         match event {
-            CycleEvent::Cycle { k, command, counters, state, began_true_us, first_reconfiguration } => {
+            CycleEvent::Cycle { k, command, counters, state, began_true_us, first_reconfiguration, held_us } => {
                 self.counters = counters;
                 self.latest_k = k;
                 self.began_true_us = self.began_true_us.or(began_true_us);
@@ -695,7 +695,8 @@ impl NodeActor {
                 if k % second == 0 && self.state == NodeState::Driving {
                     self.publish_lease();
                 }
-                let halt = self.watch.as_mut().and_then(|w| w.on_cycle(k));
+                let cycle_us = self.settings.as_ref().map_or(10_000, |s| s.cycle_us.max(1)) as u64;
+                let halt = self.watch.as_mut().and_then(|w| w.on_cycle(k, held_us / cycle_us));
                 if let Some(reason) = halt {
                     self.halt(reason);
                 }

@@ -98,6 +98,12 @@ pub enum FaultResponse {
     Brake,
 }
 
+/// A slave's cycle that woke this late (µs) and finds no ξ_m waits for it at most
+/// [`CATCH_UP_WAIT`].
+const LATE_WAKE_US: u64 = 2_000;
+/// How long a late cycle waits for its ξ_m that arrived while the process was held.
+const CATCH_UP_WAIT: Duration = Duration::from_millis(2);
+
 /// Inputs from the network, forwarded by the Zenoh callbacks.
 #[derive(Debug, Clone, Copy)]
 pub enum Inbound {
@@ -168,6 +174,9 @@ pub enum CycleEvent {
         began_true_us: Option<f64>,
         /// The master's first reconfigured command (cycle, requested, executed).
         first_reconfiguration: Option<(u64, [f64; 3], [f64; 3])>,
+        /// How long the machine held this process during this cycle (its longest hold, µs): the
+        /// robots' states may have been held up by the same stall.
+        held_us: u64,
     },
     /// The drives reported faults (the whole list so far).
     DriveFaults(Vec<String>),
@@ -526,7 +535,18 @@ impl CycleThread {
             sleep_until_precisely(at).await;
             let woke_late_us = tokio::time::Instant::now().saturating_duration_since(at).as_micros() as u64;
             self.drain_inbox();
-            let command = self.command_of(k, at_us);
+            let mut command = self.command_of(k, at_us);
+            if command.is_none() && !self.cfg.master && woke_late_us >= LATE_WAKE_US {
+                // Woken late: the machine held this process, and its receiving threads (not
+                // real-time) have not yet handed over what arrived meanwhile. Give them the CPU
+                // for a bounded moment before the cycle counts its command as missing.
+                let until = std::time::Instant::now() + CATCH_UP_WAIT;
+                while command.is_none() && std::time::Instant::now() < until {
+                    std::thread::sleep(Duration::from_micros(200));
+                    self.drain_inbox();
+                    command = self.command_of(k, at_us);
+                }
+            }
             self.consumed = Some(k);
             match command {
                 None => {
@@ -641,6 +661,7 @@ impl CycleThread {
                     state,
                     began_true_us,
                     first_reconfiguration,
+                    held_us,
                 };
                 if let Err(mpsc::error::TrySendError::Full(_)) = self.cfg.events.try_send(event) {
                     tracing::debug!("{robot}: cycle {k}: the actor is behind; its cycle report dropped");

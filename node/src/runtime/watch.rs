@@ -61,7 +61,14 @@ pub struct FormationWatch {
     /// The first watched cycle (align's cycle 0), while armed.
     armed_from: Option<u64>,
     tripped: bool,
+    /// Cycles of the master's own hold that excuse the robots' states, and the cycle until
+    /// which the excuse stands.
+    excuse: (u64, u64),
 }
+
+/// At most this many cycles of the master's own hold excuse the robots' states (a longer hold
+/// has stopped the slaves anyway: their own watch of ξ_m).
+pub const MAX_EXCUSED_CYCLES: u64 = 50;
 
 impl FormationWatch {
     /// A watch over `robots`: a state missing for more than `timeout` cycles, or more than
@@ -73,6 +80,7 @@ impl FormationWatch {
             max_rows_behind: max_rows_behind as u64,
             armed_from: None,
             tripped: false,
+            excuse: (0, 0),
         }
     }
 
@@ -110,10 +118,20 @@ impl FormationWatch {
         None
     }
 
-    /// The master finished its own cycle `k`: every robot's state up to cycle `k − 1` is due.
-    pub fn on_cycle(&mut self, k: u64) -> Option<HaltReason> {
+    /// The master finished its own cycle `k`, during which the machine held its process for
+    /// `held_cycles` whole cycles: every robot's state up to cycle `k − 1` is due. The states the same
+    /// stall held up (the whole machine, or the master's receiving threads behind its real-time
+    /// cycle) are given that many cycles more, for as long as the timeout after the hold: the
+    /// master does not blame a robot for its own stall.
+    pub fn on_cycle(&mut self, k: u64, held_cycles: u64) -> Option<HaltReason> {
         let from = self.armed_from?;
-        let timeout = self.timeout;
+        if held_cycles > 0 {
+            let held = held_cycles.min(MAX_EXCUSED_CYCLES);
+            let standing = if k < self.excuse.1 { self.excuse.0 } else { 0 };
+            self.excuse = (standing.max(held), k + held + self.timeout + 1);
+        }
+        let excused = if k < self.excuse.1 { self.excuse.0 } else { 0 };
+        let timeout = self.timeout + excused;
         let silent = self.robots.iter().find_map(|(robot, last)| {
             // Cycles from..k−1 are due; missing are those after the newest reported.
             let due_end = k; // exclusive
@@ -146,7 +164,7 @@ mod tests {
         let mut w = watch();
         w.arm(0);
         for k in 0..100 {
-            assert!(w.on_cycle(k).is_none(), "cycle {k}");
+            assert!(w.on_cycle(k, 0).is_none(), "cycle {k}");
             assert!(w.on_state("front", k, 0).is_none());
             assert!(w.on_state("rear", k, 0).is_none());
         }
@@ -161,7 +179,7 @@ mod tests {
             if k < 15 {
                 w.on_state("rear", k, 0);
             }
-            let r = w.on_cycle(k + 1);
+            let r = w.on_cycle(k + 1, 0);
             if k == 18 {
                 // States of 15, 16, 17, 18 missing at the end of cycle 19: more than 3.
                 assert_eq!(r, Some(HaltReason::Silent { robot: "rear".into(), cycles: 4, last: Some(14) }));
@@ -169,21 +187,21 @@ mod tests {
                 assert!(r.is_none(), "cycle {k}: {r:?}");
             }
         }
-        assert!(w.on_cycle(30).is_none(), "tripped once");
+        assert!(w.on_cycle(30, 0).is_none(), "tripped once");
     }
 
     #[test]
     fn a_robot_that_never_reported_is_caught_too_and_strangers_are_ignored() {
         let mut w = watch();
-        assert!(w.on_cycle(100).is_none(), "not armed");
+        assert!(w.on_cycle(100, 0).is_none(), "not armed");
         w.arm(0);
         assert!(w.on_state("stranger", 0, 10_000).is_none());
         for k in 0..3 {
             w.on_state("front", k, 0);
-            assert!(w.on_cycle(k + 1).is_none());
+            assert!(w.on_cycle(k + 1, 0).is_none());
         }
         // Cycles 0 to 3 due, none reported: more than 3.
-        let r = w.on_cycle(4);
+        let r = w.on_cycle(4, 0);
         assert!(matches!(r, Some(HaltReason::Silent { ref robot, last: None, .. }) if robot == "rear"), "{r:?}");
     }
 
@@ -200,5 +218,38 @@ mod tests {
         assert_eq!(w.left("rear"), Some(HaltReason::Left("rear".into())));
         w.disarm();
         assert!(w.left("front").is_none());
+    }
+
+    #[test]
+    fn the_masters_own_hold_excuses_states_only_for_that_long() {
+        let mut w = watch();
+        w.arm(0);
+        for k in 0..10 {
+            assert!(w.on_cycle(k, 0).is_none());
+            assert!(w.on_state("front", k, 0).is_none() && w.on_state("rear", k, 0).is_none());
+        }
+        // The master was held for 3 cycles at cycle 10: front's states of cycles 10.. come late.
+        assert!(w.on_cycle(10, 3).is_none());
+        for k in 11..=16 {
+            assert!(w.on_cycle(k, 0).is_none(), "excused at cycle {k}");
+            assert!(w.on_state("rear", k, 0).is_none());
+        }
+        // Past the excuse, front's silence trips as before.
+        let mut tripped = None;
+        for k in 17..30 {
+            assert!(w.on_state("rear", k, 0).is_none());
+            if let Some(r) = w.on_cycle(k, 0) {
+                tripped = Some((k, r));
+                break;
+            }
+        }
+        let (k, reason) = tripped.unwrap_or_else(|| panic!("front's silence never tripped"));
+        assert!(k <= 17, "tripped only at cycle {k}");
+        assert!(matches!(reason, HaltReason::Silent { ref robot, .. } if robot == "front"), "{reason:?}");
+        // A hold of any length excuses at most MAX_EXCUSED_CYCLES.
+        let mut w = watch();
+        w.arm(0);
+        assert!(w.on_cycle(0, 10_000).is_none());
+        assert!(w.on_cycle(MAX_EXCUSED_CYCLES + 3 + 1, 0).is_some());
     }
 }
