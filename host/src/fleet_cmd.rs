@@ -73,6 +73,13 @@ impl FleetArgs {
     /// no Zenoh node answers at any of the endpoints within [`REACH_TIMEOUT`].
     pub async fn open(&self) -> Result<zenoh::Session> {
         keys::check_fleet(&self.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
+        if self.connect.is_empty() && self.zenoh_config.is_none() {
+            bail!(
+                "no --connect: name the endpoint of a node of fleet '{}' (the master's, e.g. \
+                 --connect tcp/127.0.0.1:7447), or a Zenoh configuration with --zenoh-config",
+                self.fleet
+            );
+        }
         let endpoints = Endpoints { listen: vec![], connect: self.connect.clone() };
         let unreachable = || {
             anyhow!(
@@ -283,18 +290,26 @@ fn to_json(key: &str, bytes: &[u8]) -> String {
 
 /// Prints every sample on `key` as a JSON line (at most `count`, for at most `duration`).
 pub async fn echo(args: &FleetArgs, key: &str, count: Option<u64>, duration: Option<f64>) -> Result<()> {
+    let key = key_expr(key)?;
+    if count == Some(0) {
+        bail!("--count 0: nothing to print; give at least 1 (or leave --count out to print until Ctrl-C)");
+    }
+    let duration = duration.map(|d| seconds("--duration", d)).transpose()?;
     let s = open(args).await?;
-    let sub = s.declare_subscriber(key.to_string()).await.map_err(|e| anyhow!("cannot subscribe to '{key}': {e}"))?;
-    let deadline = duration.map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d.max(0.0)));
+    let sub = s
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| anyhow!("cannot subscribe to '{key}': {}", session::sentence(&e.to_string())))?;
+    let deadline = duration.map(|d| tokio::time::Instant::now() + d);
+    // Ctrl-C or SIGTERM ends it cleanly, also where the shell started it with SIGINT ignored.
+    let stop = crate::ros::interrupted();
+    tokio::pin!(stop);
     let mut n = 0u64;
     loop {
-        let next = sub.recv_async();
-        let sample = match deadline {
-            Some(d) => match tokio::time::timeout_at(d, next).await {
-                Ok(s) => s,
-                Err(_) => break,
-            },
-            None => next.await,
+        let sample = tokio::select! {
+            s = sub.recv_async() => s,
+            _ = &mut stop => break,
+            _ = sleep_until(deadline) => break,
         };
         let Ok(sample) = sample else { break };
         outln!("{}", to_json(sample.key_expr().as_str(), &sample.payload().to_bytes()));
@@ -305,6 +320,43 @@ pub async fn echo(args: &FleetArgs, key: &str, count: Option<u64>, duration: Opt
     }
     let _ = s.close().await;
     Ok(())
+}
+
+/// Sleeps until `deadline`, or forever without one.
+async fn sleep_until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// `key` as a Zenoh key expression, or an error that says what is wrong with it.
+pub fn key_expr(key: &str) -> Result<zenoh::key_expr::KeyExpr<'static>> {
+    zenoh::key_expr::KeyExpr::try_from(key.to_string()).map_err(|e| {
+        anyhow!(
+            "'{key}' is not a key expression ({}): chunks separated by '/', none empty, '*' and '**' \
+             as whole chunks, e.g. mprd/pair/state/*",
+            session::sentence(&e.to_string())
+        )
+    })
+}
+
+/// A time span given as `flag` in seconds: finite and above zero.
+pub fn seconds(flag: &str, s: f64) -> Result<Duration> {
+    if !(s.is_finite() && s > 0.0 && s < 1e9) {
+        bail!("{flag} {s}: give a number of seconds above 0");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+/// clap's parser for a whole number of seconds of at least 1 (negative numbers reach it and are
+/// named, instead of being taken for a flag).
+pub fn whole_seconds(text: &str) -> std::result::Result<u64, String> {
+    match text.trim().parse::<i128>() {
+        Ok(n) if n >= 1 && n <= u32::MAX as i128 => Ok(n as u64),
+        Ok(n) => Err(format!("{n} seconds: give a whole number of seconds of at least 1")),
+        Err(_) => Err(format!("'{text}' is not a whole number of seconds")),
+    }
 }
 
 /// The intervals between one key's samples in a window, and what `hz` prints of them.
@@ -350,11 +402,18 @@ impl Rate {
 /// Prints, once a second for `seconds`, every key's rate over the samples so far: average, the
 /// shortest and longest interval, and the jitter (standard deviation of the intervals).
 pub async fn hz(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
+    let key = key_expr(key)?;
+    if seconds == 0 {
+        bail!("--seconds 0: give a whole number of seconds of at least 1");
+    }
     let s = open(args).await?;
-    let sub = s.declare_subscriber(key.to_string()).await.map_err(|e| anyhow!("cannot subscribe to '{key}': {e}"))?;
+    let sub = s
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| anyhow!("cannot subscribe to '{key}': {}", session::sentence(&e.to_string())))?;
     let start = tokio::time::Instant::now();
     let mut rates: std::collections::BTreeMap<String, Rate> = std::collections::BTreeMap::new();
-    for second in 1..=seconds.max(1) {
+    for second in 1..=seconds {
         let end = start + Duration::from_secs(second);
         while let Ok(Ok(sample)) = tokio::time::timeout_at(end, sub.recv_async()).await {
             rates.entry(sample.key_expr().as_str().to_string()).or_default().add(tokio::time::Instant::now());

@@ -79,8 +79,19 @@ fn free_port() -> Result<u16> {
     Ok(l.local_addr()?.port())
 }
 
-/// Starts the master and the slaves; logs go to DIR/logs/<robot>.log.
-fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str) -> Result<Nodes> {
+/// What `launch` is told beside the scenario.
+#[derive(Debug, Clone, Default)]
+pub struct LaunchOptions {
+    /// The tracking law instead of the scenario's: `mprd` or `predecessor`.
+    pub tracking: Option<String>,
+    /// Every node's `--rt-priority` (`SCHED_FIFO` priority of the cycle thread, 0–99), else
+    /// the nodes' default.
+    pub rt_priority: Option<i32>,
+}
+
+/// Starts the master and the slaves (their cycle threads at `rt_priority`, if given); logs go
+/// to DIR/logs/<robot>.log.
+fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str, rt_priority: Option<i32>) -> Result<Nodes> {
     let bins = bin_dir()?;
     let (master_bin, slave_bin) = (bins.join("mprd-master"), bins.join("mprd-slave"));
     for b in [&master_bin, &slave_bin] {
@@ -132,6 +143,9 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str) -> Result<Nodes>
             .arg(format!("--sim-jitter-ms={}", net.jitter_ms))
             .arg(format!("--sim-loss={}", net.loss))
             .arg(format!("--sim-seed={}", net.seed.wrapping_add(i as u64 * 7919)));
+        if let Some(p) = rt_priority {
+            cmd.arg(format!("--rt-priority={p}"));
+        }
         for (_, fault) in scenario.faults.iter().filter(|(r, _)| *r == robot.name) {
             cmd.arg(format!("--sim-fault={}", fault.to_arg()));
         }
@@ -362,8 +376,8 @@ fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out
 }
 
 /// Runs the scenario at `path`, writing the results to `out`; `tracking` overrides the law.
-pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<Summary> {
-    let scenario = Scenario::load(path, tracking)?;
+pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<Summary> {
+    let scenario = Scenario::load(path, options.tracking.as_deref())?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     progress!(
         "mprd-host launch: scenario '{}' ({} robots, {} drive cycles of {:.1} ms), results in {}",
@@ -382,7 +396,7 @@ pub async fn launch(path: &Path, out: &Path, tracking: Option<&str>) -> Result<S
     let (mut nodes, fleet) = loop {
         attempt += 1;
         let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
-        let mut nodes = start_nodes(&scenario, out, &endpoint)?;
+        let mut nodes = start_nodes(&scenario, out, &endpoint, options.rt_priority)?;
         let session = session::open(None, &Endpoints { listen: vec![], connect: vec![endpoint.clone()] }).await?;
         let fleet =
             Fleet { session, key: keys::master_command(&scenario.fleet.name), name: scenario.fleet.name.clone() };

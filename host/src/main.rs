@@ -91,6 +91,10 @@ enum Command {
         /// Override the scenario's tracking law: mprd or predecessor.
         #[arg(long, value_parser = ["mprd", "predecessor"])]
         tracking: Option<String>,
+        /// `SCHED_FIFO` priority of every node's cycle thread (1–99; 0: normal scheduling; the
+        /// nodes' default is 50), as `--rt-priority` of mprd-master and mprd-slave.
+        #[arg(long, value_parser = clap::value_parser!(i32).range(0..=99))]
+        rt_priority: Option<i32>,
     },
     /// Drive a formation by hand: the keyboard (or a gamepad, or a script) sets ξ_m; the fleet
     /// must be driving with teleop settings (`teleop = {…}` in the settings file).
@@ -161,11 +165,11 @@ enum Command {
         key: String,
         #[command(flatten)]
         fleet: fleet_cmd::FleetArgs,
-        /// Stop after this many samples.
+        /// Stop after this many samples (at least 1).
         #[arg(long)]
         count: Option<u64>,
         /// Stop after this many seconds.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         duration: Option<f64>,
     },
     /// The fleet's certificates for a secured fleet (mutual TLS, access control by role).
@@ -188,14 +192,27 @@ enum Command {
         #[arg(long)]
         check: bool,
     },
+    /// Print a shell's completion script for mprd-host, e.g.
+    /// `mprd-host completions bash > /etc/bash_completion.d/mprd-host`.
+    Completions {
+        /// The shell.
+        shell: clap_complete::Shell,
+    },
+    /// Write mprd-host's manual pages (mprd-host.1 and one per command) to DIR, e.g.
+    /// `mprd-host man --out /usr/local/share/man/man1`.
+    Man {
+        /// The directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Print the rate of an mprd topic once a second (like `ros2 topic hz`).
     Hz {
         /// Key expression.
         key: String,
         #[command(flatten)]
         fleet: fleet_cmd::FleetArgs,
-        /// Seconds to measure.
-        #[arg(long, default_value_t = 5)]
+        /// Seconds to measure (a whole number, at least 1).
+        #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
         seconds: u64,
     },
 }
@@ -383,13 +400,26 @@ fn print_json(value: &impl serde::Serialize) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     use mprd_common::messages::Command as C;
     match cli.command {
-        Command::Launch { scenario, out, tracking } => {
-            block_on(launch::launch(&scenario, &out, tracking.as_deref())).map(|_| ())
+        Command::Launch { scenario, out, tracking, rt_priority } => {
+            let options = launch::LaunchOptions { tracking, rt_priority };
+            block_on(launch::launch(&scenario, &out, &options)).map(|_| ())
         }
         Command::Teleop(args) => block_on(teleop::teleop(&args)),
         Command::Record(args) => block_on(ros::record::record_live(&args)),
         Command::Ros2(args) => block_on(ros::bridge::run(&args)),
         Command::Schemas { out, check } => schemas::write(&out, check),
+        Command::Completions { shell } => {
+            let mut cli = <Cli as clap::CommandFactory>::command();
+            clap_complete::generate(shell, &mut cli, "mprd-host", &mut std::io::stdout());
+            Ok(())
+        }
+        Command::Man { out } => {
+            std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+            clap_mangen::generate_to(<Cli as clap::CommandFactory>::command(), &out)
+                .with_context(|| format!("cannot write the manual pages to {}", out.display()))?;
+            outln!("manual pages written to {}", out.display());
+            Ok(())
+        }
         Command::Pki { action } => pki(action),
         Command::Status { fleet, direct: true, .. } => block_on(fleet_cmd::status_direct(&fleet)).map(|_| ()),
         Command::Status { fleet, json, direct: false } => block_on(fleet_cmd::status(&fleet, json)).map(|_| ()),

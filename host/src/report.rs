@@ -518,6 +518,8 @@ pub fn table(s: &Summary) -> String {
     let opt = |v: Option<f64>, unit: &str, scale: f64, decimals: usize| {
         v.map_or("n/a".to_string(), |v| format!("{:.decimals$} {unit}", v * scale))
     };
+    // Figures of the drive itself are not zeros when it never drove (stopped during align).
+    let drove = |figure: String| if s.cycles == 0 { "not measured (no drive cycles)".to_string() } else { figure };
     let rows: Vec<(&str, String)> = vec![
         ("scenario", s.scenario.clone()),
         (
@@ -540,17 +542,17 @@ pub fn table(s: &Summary) -> String {
                 format!("{} (largest change {:.4} m/s)", s.reconfigured_commands, s.reconfigured_max_distance)
             },
         ),
-        ("tracking RMS / max", format!("{:.1} / {:.1} mm", s.tracking_rms_m * 1e3, s.tracking_max_m * 1e3)),
+        ("tracking RMS / max", drove(format!("{:.1} / {:.1} mm", s.tracking_rms_m * 1e3, s.tracking_max_m * 1e3))),
         (
             "heading RMS / max",
-            format!("{:.2} / {:.2} °", s.heading_rms_rad.to_degrees(), s.heading_max_rad.to_degrees()),
+            drove(format!("{:.2} / {:.2} °", s.heading_rms_rad.to_degrees(), s.heading_max_rad.to_degrees())),
         ),
         ("formation max", format!("{:.1} mm", s.formation_max_m * 1e3)),
         (
             "steering error max",
             format!("{:.1} ° (actual vs set, drive lag aligned)", s.steer_error_max_rad.to_degrees()),
         ),
-        ("end error", format!("{:.1} mm", s.end_error_m * 1e3)),
+        ("end error", drove(format!("{:.1} mm", s.end_error_m * 1e3))),
         ("start skew", opt(s.start_skew_max_us, "µs", 1.0, 0)),
         ("clock offset error max", opt(s.clock_offset_error_max_us, "µs", 1.0, 0)),
         ("bus load max", opt(s.bus_load_max_fraction, "%", 100.0, 1)),
@@ -692,6 +694,27 @@ mod tests {
         let row3: Vec<&str> = csv.lines().nth(7).unwrap_or("").split(',').collect();
         assert_eq!(row.get(col("plan_x_m")), Some(&"0.000000"), "{row:?}");
         assert_eq!(row3.get(col("plan_x_m")), Some(&"0.005000"), "{row3:?}");
+    }
+
+    #[test]
+    fn a_drive_stopped_during_align_shows_no_tracking_figures_as_zeros() {
+        let fleet = fleet();
+        let planned: Vec<Pose2> = (0..=200).map(|k| Pose2::new(k as f64 * 0.005, 0.0, 0.0)).collect();
+        let mut d = data(2, 0.0, 1.0);
+        d.cycles.retain(|c| c.align);
+        let t = tracks(&d, &fleet, Pose2::IDENTITY);
+        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default(), 3);
+        assert_eq!((s.cycles, s.align_cycles), (0, 2));
+        let text = table(&s);
+        let row = |name: &str| text.lines().find(|l| l.contains(name)).unwrap_or("").to_string();
+        for name in ["tracking RMS / max", "heading RMS / max", "end error"] {
+            assert!(row(name).contains("not measured (no drive cycles)"), "{name}: {text}");
+        }
+        // A drive that drove shows its figures.
+        let d = data(100, 0.5, 1.0);
+        let t = tracks(&d, &fleet, Pose2::IDENTITY);
+        let s = summarize("t", &plan(), &planned, &d, &fleet, &t, &RunFigures::default(), 3);
+        assert!(table(&s).lines().any(|l| l.contains("tracking RMS / max") && l.contains(" mm")));
     }
 
     #[test]

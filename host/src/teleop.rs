@@ -227,6 +227,9 @@ fn gamepad_input(g: &mut gilrs::Gilrs, speed: f64, turn: f64) -> ([f64; 3], bool
     ([vx, vy, w], false)
 }
 
+/// How long teleop waits for the fleet to drive.
+const TELEOP_WAIT: Duration = Duration::from_secs(30);
+
 /// Runs a teleoperated drive until the operator (or the script) ends it and the formation stops.
 pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     if !(args.rate_hz.is_finite() && (1.0..=200.0).contains(&args.rate_hz)) {
@@ -282,11 +285,29 @@ pub async fn teleop(args: &TeleopArgs) -> Result<()> {
     let period = Duration::from_secs_f64(1.0 / args.rate_hz);
     // Inputs count from the instant the formation rolls (start is time-triggered, after align).
     let waited = Instant::now();
+    let mut told: Option<Option<NodeState>> = None;
     loop {
-        match master_state(&s, &args.fleet.fleet).await {
+        let state = master_state(&s, &args.fleet.fleet).await;
+        if state != Some(NodeState::Driving) && told != Some(state) {
+            // Say what it waits for at once, and again whenever that changes.
+            match state {
+                Some(st) => eprintln!(
+                    "teleop: fleet '{}' is {}; waiting up to {} s for it to drive (settings with teleop, \
+                     then init, reference, align, start)",
+                    args.fleet.fleet,
+                    st.name(),
+                    TELEOP_WAIT.as_secs().saturating_sub(waited.elapsed().as_secs())
+                ),
+                None => {
+                    eprintln!("teleop: the master of fleet '{}' does not answer its status; waiting", args.fleet.fleet)
+                }
+            }
+            told = Some(state);
+        }
+        match state {
             Some(NodeState::Driving) => break,
             Some(NodeState::Stopped) => bail!("the fleet's drive has already ended"),
-            _ if waited.elapsed() > Duration::from_secs(30) => {
+            _ if waited.elapsed() > TELEOP_WAIT => {
                 bail!("the fleet is not driving (give settings with teleop, init, reference, align, start)")
             }
             _ => tokio::time::sleep(Duration::from_millis(50)).await,

@@ -36,6 +36,9 @@ pub enum SessionError {
         /// Reason.
         reason: String,
     },
+    /// An endpoint is malformed, or of a protocol this build does not speak (the reason names it).
+    #[error("endpoint {0}")]
+    Endpoint(String),
     /// Zenoh could not open the session.
     #[error("cannot open Zenoh session: {0}")]
     Open(String),
@@ -125,6 +128,10 @@ pub fn secured_config(
             c
         }
     };
+    // Ours first, so that a wrong endpoint is named plainly rather than by Zenoh's parser.
+    for e in endpoints.listen.iter().chain(&endpoints.connect) {
+        check_endpoint(e).map_err(SessionError::Endpoint)?;
+    }
     if !endpoints.listen.is_empty() {
         set(&mut config, "listen/endpoints", &json_list(&endpoints.listen))?;
     }
@@ -145,11 +152,7 @@ pub fn secured_config(
     let refuse =
         |e: &str, reason: String| SessionError::Option { key: "endpoint".into(), value: e.to_string(), reason };
     for e in &all {
-        check_endpoint(e).map_err(|reason| SessionError::Option {
-            key: "endpoint".into(),
-            value: e.clone(),
-            reason,
-        })?;
+        check_endpoint(e).map_err(SessionError::Endpoint)?;
         let protocol = secure::protocol(e);
         if security.credentials.is_some() && protocol != secure::PROTOCOL {
             return Err(refuse(
@@ -297,7 +300,7 @@ pub const PROTOCOLS: &[&str] = &["tcp", "quic"];
 pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
     let address = endpoint.split(['?', '#']).next().unwrap_or(endpoint);
     let Some((protocol, rest)) = address.split_once('/') else {
-        return Err(format!("'{endpoint}' is not an endpoint: write PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447"));
+        return Err(format!("'{endpoint}' is not PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447"));
     };
     if !PROTOCOLS.contains(&protocol) {
         return Err(format!(

@@ -301,3 +301,95 @@ fn measured_wheels_give_the_twist_and_what_they_cannot_see() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("pair 2") && err.contains("'nan'"), "{err}");
 }
+
+/// Fails with a message containing `needle` and no panic, clap's or ours (clap's add a usage
+/// hint, so more than one line).
+fn refused(args: &[&str], needle: &str) {
+    let out = host(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "expected failure for {args:?}");
+    assert!(err.contains(needle), "{args:?}: stderr lacks '{needle}': {err}");
+    assert!(!err.contains("panicked") && !err.contains(".rs:") && !err.contains("tip:"), "{args:?}: {err}");
+}
+
+#[test]
+fn wrong_tool_invocations_say_what_is_wrong_at_once() {
+    let at = ["--fleet", "trio", "--connect", "tcp/127.0.0.1:1"];
+    let with = |args: &[&'static str]| -> Vec<&'static str> { args.iter().chain(at.iter()).copied().collect() };
+    fails_with(&["status", "--fleet", "trio", "--connect", "bogus"], "endpoint 'bogus' is not PROTOCOL/HOST:PORT");
+    fails_with(&["status", "--fleet", "trio", "--connect", "tls/127.0.0.1:7447"], "this build speaks tcp and quic");
+    fails_with(&["status", "--fleet", "trio", "--connect", "tcp/127.0.0.1:notaport"], "no valid port");
+    // Without an endpoint the tool would reach nobody and wait: it says so instead.
+    fails_with(&["echo", "mprd/trio/xi", "--fleet", "trio"], "no --connect");
+    fails_with(&["hz", "mprd/trio/xi", "--fleet", "trio"], "no --connect");
+    fails_with(&with(&["echo", "mprd//x"]), "'mprd//x' is not a key expression");
+    fails_with(&with(&["hz", "mprd/trio/**/"]), "is not a key expression");
+    fails_with(&with(&["echo", "mprd/trio/xi", "--count", "0"]), "--count 0");
+    fails_with(&with(&["echo", "mprd/trio/xi", "--duration", "-2"]), "--duration -2: give a number of seconds above 0");
+    refused(&with(&["hz", "mprd/trio/xi", "--seconds", "0"]), "give a whole number of seconds of at least 1");
+    refused(&with(&["hz", "mprd/trio/xi", "--seconds", "-1"]), "-1 seconds: give a whole number");
+    refused(&["launch", "scenario.toml", "--out", "results", "--rt-priority", "100"], "100 is not in 0..=99");
+}
+
+#[test]
+fn completions_and_manual_pages() {
+    for shell in ["bash", "zsh", "fish"] {
+        let out = host(&["completions", shell]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success() && text.contains("mprd-host") && text.contains("teleop"), "{shell}: {text}");
+    }
+    let dir = std::env::temp_dir().join(format!("mprd-cli-man-{}", std::process::id()));
+    let out = host(&["man", "--out", &dir.display().to_string()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let page = std::fs::read_to_string(dir.join("mprd-host-hz.1")).unwrap_or_default();
+    assert!(page.starts_with(".ie") || page.contains(".TH"), "{page}");
+    assert!(page.contains("seconds"), "{page}");
+    assert!(dir.join("mprd-host.1").is_file() && dir.join("mprd-host-teleop.1").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `echo` ends cleanly on SIGINT also when its shell started it with SIGINT ignored (as a
+/// non-interactive shell does for a command in the background).
+#[test]
+fn echo_ends_on_sigint_even_where_it_was_ignored() {
+    let dir = std::env::temp_dir().join(format!("mprd-cli-sigint-{}", std::process::id()));
+    assert!(std::fs::create_dir_all(&dir).is_ok());
+    let config = dir.join("alone.json5");
+    // A peer that listens on a free port of loopback and connects nowhere: echo waits for samples.
+    let text =
+        "{ mode: \"peer\", listen: { endpoints: [\"tcp/127.0.0.1:0\"] }, scouting: { multicast: { enabled: false } } }";
+    assert!(std::fs::write(&config, text).is_ok());
+    let bin = mprd_tests::binary("mprd-host").display().to_string();
+    let config = config.display().to_string();
+    let mut child = std::process::Command::new("sh")
+        .args([
+            "-c",
+            "trap '' INT; exec \"$0\" \"$@\"",
+            &bin,
+            "echo",
+            "mprd/trio/xi",
+            "--fleet",
+            "trio",
+            "--zenoh-config",
+            &config,
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("sh");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    assert!(child.try_wait().ok().flatten().is_none(), "echo ended before it was told to");
+    let _ = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let status = loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            break Some(s);
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(status.is_some_and(|s| s.success()), "echo did not end on SIGINT: {status:?}");
+}

@@ -527,6 +527,16 @@ fn stop_and_status_are_answered_while_the_master_is_busy() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let f = start_fleet(19);
     sequence(&f, &["settings"]);
+    // Teleop on a fleet that is not driving says at once what it waits for.
+    let script = example("teleop-script.txt").display().to_string();
+    let args = ["teleop", "--fleet", "trio", "--connect", f.endpoint.as_str(), "--script", script.as_str()];
+    let mut teleop = Node::start_program(&mprd_tests::binary("mprd-host"), "teleop", &args);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !teleop.log_text().contains("fleet 'trio' is configured; waiting up to") {
+        assert!(Instant::now() < deadline && teleop.running(), "teleop said nothing:\n{}", teleop.log_text());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(teleop);
     // Init keeps every node's cycle thread busy locking the drive clocks for a while.
     let endpoint = f.endpoint.clone();
     let init = std::thread::spawn(move || host(&["init", "--fleet", "trio", "--connect", &endpoint]));

@@ -36,10 +36,11 @@ fn scenario(name: &str) -> PathBuf {
     workspace_root().join("deploy").join("scenarios").join("ci").join(name)
 }
 
-/// Launches `name` (with `tracking`, if given), which must succeed, and judges its summary.json
-/// and output directory with `judge`; returns them.
-fn launch(name: &str, tracking: Option<&str>, judge: impl Fn(&Value, &Path)) -> (Value, PathBuf) {
-    let (summary, out, _) = launch_expecting(name, tracking, true, |s, out, _| judge(s, out));
+/// Launches `name` (with the `launch` options `extra`, e.g. `["--tracking", "predecessor"]`),
+/// which must succeed, and judges its summary.json and output directory with `judge`; returns
+/// them.
+fn launch(name: &str, extra: &[&str], judge: impl Fn(&Value, &Path)) -> (Value, PathBuf) {
+    let (summary, out, _) = launch_expecting(name, extra, true, |s, out, _| judge(s, out));
     (summary, out)
 }
 
@@ -64,14 +65,14 @@ fn stall_in(summary: Option<&Value>) -> Option<String> {
 /// `judge`) while [`stall_in`] shows a stall runs once more and is judged as fully.
 fn launch_expecting(
     name: &str,
-    tracking: Option<&str>,
+    extra: &[&str],
     succeeds: bool,
     judge: impl Fn(&Value, &Path, &str),
 ) -> (Value, PathBuf, String) {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let (_, text, summary, out) = rerun_once_on_stall(
         &format!("launch {name}"),
-        |attempt| launch_once(name, tracking, attempt),
+        |attempt| launch_once(name, extra, attempt),
         |(_, _, summary, _)| stall_in(summary.as_ref()),
         |(ok, text, summary, out)| {
             assert_eq!(*ok, succeeds, "launch {name}:\n{text}");
@@ -85,29 +86,30 @@ fn launch_expecting(
 
 /// Launch `attempt` of `name`: whether it succeeded, its output, summary.json if it wrote one,
 /// and the output directory (one per attempt, so that a rerun keeps the first run's files).
-fn launch_once(name: &str, tracking: Option<&str>, attempt: u32) -> (bool, String, Option<Value>, PathBuf) {
+fn launch_once(name: &str, extra: &[&str], attempt: u32) -> (bool, String, Option<Value>, PathBuf) {
     // The node binaries must exist next to mprd-host.
     let _ = binary("mprd-master");
     let out = std::env::temp_dir().join(format!(
         "mprd-scenario-{}-{}-{}-run{attempt}",
         name,
-        tracking.unwrap_or("default"),
+        if extra.is_empty() { "default".to_string() } else { extra.join("").replace('-', "") },
         std::process::id()
     ));
     let _ = std::fs::remove_dir_all(&out);
     let path = scenario(name).display().to_string();
     let out_s = out.display().to_string();
     let mut args = vec!["launch", path.as_str(), "--out", out_s.as_str()];
-    if let Some(t) = tracking {
-        args.extend(["--tracking", t]);
-    }
+    args.extend(extra);
     let o = run("mprd-host", &args);
     let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     let summary = std::fs::read_to_string(out.join("summary.json")).ok().map(|t| {
         serde_json::from_str::<Value>(&t).unwrap_or_else(|e| panic!("summary.json of {name} is not JSON ({e}): {t}"))
     });
     if let Some(s) = &summary {
-        eprintln!("{name} ({}): {s}", tracking.unwrap_or("scenario's tracking"));
+        eprintln!(
+            "{name} ({}): {s}",
+            if extra.is_empty() { "as the scenario says".to_string() } else { extra.join(" ") }
+        );
     }
     (o.status.success(), text, summary, out)
 }
@@ -224,8 +226,11 @@ fn check_common(
 
 #[test]
 fn drive1_five_wheels_fixed_theta() {
-    launch("drive1-five-wheels.toml", None, |s, out| {
+    // At the SCHED_FIFO priority it is given (the nodes' default is 50).
+    launch("drive1-five-wheels.toml", &["--rt-priority", "37"], |s, out| {
         check_common(s, out, 5, &["robot5"], HOLONOMIC_CYCLES);
+        let scheduling = s["realtime"].to_string();
+        assert!(scheduling.contains("SCHED_FIFO 37") && !scheduling.contains("50"), "{scheduling}");
         assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
         assert!(f(s, "heading_rms_rad") < 0.01, "{s}");
         assert_eq!(f(s, "formation_max_m"), 0.0, "one robot is its own formation");
@@ -234,7 +239,7 @@ fn drive1_five_wheels_fixed_theta() {
 
 #[test]
 fn drive2_pair_fixed_theta_keeps_the_formation() {
-    launch("drive2-pair.toml", None, |s, out| {
+    launch("drive2-pair.toml", &[], |s, out| {
         check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
         assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
         assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
@@ -244,7 +249,7 @@ fn drive2_pair_fixed_theta_keeps_the_formation() {
 
 #[test]
 fn drive3_distributed_eye_catcher_beats_the_predecessor() {
-    let (s, _) = launch("drive3-distributed.toml", None, |s, out| {
+    let (s, _) = launch("drive3-distributed.toml", &[], |s, out| {
         check_common(s, out, 2, &["left", "right"], HOLONOMIC_CYCLES);
         // The formation stood at θ = 0; align turned it to face p_eye from the start point.
         let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
@@ -255,7 +260,7 @@ fn drive3_distributed_eye_catcher_beats_the_predecessor() {
         assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
     });
     // The same drive with the predecessor's law (θ from the lagging odometry, open loop).
-    launch("drive3-distributed.toml", Some("predecessor"), |old, _| {
+    launch("drive3-distributed.toml", &["--tracking", "predecessor"], |old, _| {
         assert_eq!(old["tracking"], "predecessor");
         assert!(
             f(&s, "tracking_rms_m") < 0.5 * f(old, "tracking_rms_m"),
@@ -286,7 +291,7 @@ fn a_bad_scenario_is_refused_with_its_file_and_line() {
 /// brought there without a following error.
 #[test]
 fn a_car_like_formation_drives_tangent_inside_its_b_m() {
-    launch("car-tangent.toml", None, |s, out| {
+    launch("car-tangent.toml", &[], |s, out| {
         // The S-bend of the short path turns the front wheels from +46° to −46°: the steering
         // limits slow the formation there (328 cycles here).
         check_common(s, out, 4, &["front-left", "front-right", "rear-left", "rear-right"], 300..=360);
@@ -309,7 +314,7 @@ fn a_car_like_formation_drives_tangent_inside_its_b_m() {
 /// on to its end, the IK no longer driving or steering that wheel.
 #[test]
 fn a_robot_that_loses_a_wheel_drives_on() {
-    launch("fault-free-wheel.toml", None, |s, out| {
+    launch("fault-free-wheel.toml", &[], |s, out| {
         let events = s["fault_events"].as_array().cloned().unwrap_or_default();
         assert_eq!(events.len(), 1, "{s}");
         let e = &events[0];
@@ -343,7 +348,7 @@ fn a_robot_that_loses_a_wheel_drives_on() {
 /// limits; `launch` writes every report and fails.
 #[test]
 fn a_robot_whose_steering_blocks_mid_curve_stops() {
-    launch_expecting("fault-steer-blocked.toml", None, false, |s, out, text| {
+    launch_expecting("fault-steer-blocked.toml", &[], false, |s, out, text| {
         assert!(text.contains("the drive was stopped") && text.contains("steer_blocked"), "{text}");
         let events = s["fault_events"].as_array().cloned().unwrap_or_default();
         assert_eq!(events.len(), 1, "{s}");
@@ -381,7 +386,7 @@ fn a_robot_whose_steering_blocks_mid_curve_stops() {
 /// both wheels.
 #[test]
 fn several_wheels_failing_at_once_stop_the_drive_once_naming_them() {
-    launch_expecting("fault-two-wheels.toml", None, false, |s, _, text| {
+    launch_expecting("fault-two-wheels.toml", &[], false, |s, _, text| {
         assert!(text.contains("the drive was stopped"), "{text}");
         let events = s["fault_events"].as_array().cloned().unwrap_or_default();
         let wheels: Vec<u64> = events.iter().filter_map(|e| e["wheel"].as_u64()).collect();
@@ -398,7 +403,7 @@ fn several_wheels_failing_at_once_stop_the_drive_once_naming_them() {
 /// and the drive is as good as with the model files.
 #[test]
 fn robots_given_by_their_contact_tables_drive_end_to_end() {
-    launch("drive2-pair-cells.toml", None, |s, out| {
+    launch("drive2-pair-cells.toml", &[], |s, out| {
         check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
         assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
         assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
