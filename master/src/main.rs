@@ -39,7 +39,7 @@ async fn run(cli: Cli) -> Result<()> {
     // fleet, every endpoint against what the security allows, and the data directory.
     let robots: Vec<String> = fleet.robots.iter().map(|r| r.name.clone()).collect();
     let security = args.security(&fleet.name, Role::Master, &own.name, &robots).map_err(|e| anyhow!(e))?;
-    session::secured_config(args.zenoh_config.as_deref(), &args.endpoints(), &security)?;
+    session::node_config(args.zenoh_config.as_deref(), &args.endpoints(), &security)?;
     if data_dir.exists() && !data_dir.is_dir() {
         return Err(anyhow!("--data-dir {}: exists and is not a directory", data_dir.display()));
     }

@@ -8,7 +8,8 @@ use crate::session::{Endpoints, Security};
 /// Zenoh, drive and clock options common to every node (flattened into each binary's CLI).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct NodeArgs {
-    /// Zenoh configuration file (default: peer mode, multicast scouting off).
+    /// Zenoh configuration file (default: a peer if the node listens, else a client of the node
+    /// or router it connects to; multicast scouting off).
     #[arg(long)]
     pub zenoh_config: Option<std::path::PathBuf>,
     /// Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.

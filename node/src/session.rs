@@ -231,16 +231,43 @@ pub async fn open(file: Option<&Path>, endpoints: &Endpoints) -> Result<zenoh::S
     open_secured(file, endpoints, &Security::default()).await
 }
 
-/// Opens a session secured by `security`.
+/// Opens a node's session secured by `security`: see [`node_config`].
 pub async fn open_secured(
     file: Option<&Path>,
     endpoints: &Endpoints,
     security: &Security,
 ) -> Result<zenoh::Session, SessionError> {
-    let mut config = secured_config(file, endpoints, security)?;
-    // A node's messages are bounded (an operator tool's are not: a long drive's data is larger).
-    set(&mut config, "transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string())?;
+    let config = node_config(file, endpoints, security)?;
     zenoh::open(config).await.map_err(|e| SessionError::Open(sentence(&e.to_string())))
+}
+
+/// Whether a node with `endpoints` (and no configuration file) is a leaf of the Zenoh network:
+/// it listens nowhere and only connects.
+pub fn is_leaf(file: Option<&Path>, endpoints: &Endpoints) -> bool {
+    file.is_none() && endpoints.listen.is_empty() && !endpoints.connect.is_empty()
+}
+
+/// A node's configuration: [`secured_config`] with its messages bounded (an operator tool's
+/// are not: a long drive's data is larger), and in Zenoh's client mode when it is a leaf
+/// ([`is_leaf`]: a slave, or a master that connects to a router). The node or router it
+/// connects to then routes for it. As a peer it would be reached only by peers that can link
+/// to it directly: a Zenoh 1.x router does not route between two peers (it expects peers to
+/// mesh, through gossip, with the locators they listen on), so a master and slaves that all
+/// connect to one router and listen nowhere would never hear each other. A leaf retries its
+/// endpoints until one answers, as a peer does, and reconnects when its link is lost.
+pub fn node_config(
+    file: Option<&Path>,
+    endpoints: &Endpoints,
+    security: &Security,
+) -> Result<zenoh::Config, SessionError> {
+    let mut config = secured_config(file, endpoints, security)?;
+    set(&mut config, "transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string())?;
+    if is_leaf(file, endpoints) {
+        set(&mut config, "mode", "\"client\"")?;
+        set(&mut config, "connect/timeout_ms", "-1")?;
+        set(&mut config, "connect/exit_on_failure", "false")?;
+    }
+    Ok(config)
 }
 
 /// How long an operator tool tries its connect endpoints (ms).

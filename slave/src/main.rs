@@ -55,7 +55,7 @@ async fn run(cli: Cli) -> Result<()> {
     // Everything a start checks, short of connecting: the credentials against the role, fleet
     // and robot, and every endpoint against what the security allows.
     let security = args.security(&cli.fleet, Role::Slave, &robot, &[]).map_err(|e| anyhow!(e))?;
-    session::secured_config(args.zenoh_config.as_deref(), &args.endpoints(), &security)?;
+    session::node_config(args.zenoh_config.as_deref(), &args.endpoints(), &security)?;
     if cli.node.check {
         println!("mprd-slave: robot '{robot}' ({} wheels) for fleet '{}' is valid", model.wheels.len(), cli.fleet);
         return Ok(());

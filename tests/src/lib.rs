@@ -460,6 +460,13 @@ pub struct TrioOptions {
     pub master_unread: bool,
     /// More arguments for every node (e.g. `--json-mirror`).
     pub extra: Vec<String>,
+    /// The master's network arguments instead of `--listen tcp/127.0.0.1:port(salt)` (e.g.
+    /// `--connect` to a router, listening nowhere).
+    pub master_net: Option<Vec<String>>,
+    /// Where both slaves connect (default: the master); `rear_connect` still decides the rear's.
+    pub slaves_connect: Option<String>,
+    /// Where the operator's tools connect (default: the master), kept as [`Trio::endpoint`].
+    pub tools_connect: Option<String>,
 }
 
 /// The `trio` fleet of `deploy/examples` as real processes on loopback: a master and two slaves
@@ -478,30 +485,38 @@ impl Trio {
     /// estimates have settled (uncertainty below 1 ms, as an operator would before a
     /// time-triggered start).
     pub fn start(o: &TrioOptions) -> Trio {
-        let endpoint = format!("tcp/127.0.0.1:{}", port(o.salt));
+        let listen = format!("tcp/127.0.0.1:{}", port(o.salt));
+        let endpoint = o.tools_connect.clone().unwrap_or_else(|| listen.clone());
         let trio = example("trio.toml").display().to_string();
         let robot2 = example("robot2.toml").display().to_string();
         let extra: Vec<&str> = o.extra.iter().map(String::as_str).collect();
         let data_dir = std::env::temp_dir().join(format!("mprd-trio-{}-{}", o.salt, std::process::id()));
         let _ = std::fs::remove_dir_all(&data_dir);
         let data = data_dir.display().to_string();
-        let mut master_args =
-            vec!["--fleet", &trio, "--listen", &endpoint, "--clock-offset-ms", "0", "--data-dir", &data];
+        let net: Vec<&str> = match &o.master_net {
+            Some(args) => args.iter().map(String::as_str).collect(),
+            None => vec!["--listen", &listen],
+        };
+        let mut master_args = vec!["--fleet", &trio, "--clock-offset-ms", "0", "--data-dir", &data];
+        master_args.extend(&net);
         master_args.extend(&extra);
         let mut master = if o.master_unread {
             Node::start_unread("mprd-master", &master_args, &[("RUST_LOG", "debug")])
         } else {
             Node::start("mprd-master", &master_args)
         };
-        master.wait_listening(port(o.salt), std::time::Duration::from_secs(20));
+        if o.master_net.is_none() {
+            master.wait_listening(port(o.salt), std::time::Duration::from_secs(20));
+        }
         let slave = |robot: &str, connect: &str, offset: &str, drift: &str| {
             let mut args = vec!["--model", &robot2, "--robot", robot, "--fleet", "trio", "--connect", connect];
             args.extend(["--clock-offset-ms", offset, "--clock-drift-ppm", drift]);
             args.extend(&extra);
             Node::start("mprd-slave", &args)
         };
-        let front = slave("front", &endpoint, "500", "100");
-        let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&endpoint), "-500", "-100");
+        let slaves_connect = o.slaves_connect.clone().unwrap_or_else(|| listen.clone());
+        let front = slave("front", &slaves_connect, "500", "100");
+        let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&slaves_connect), "-500", "-100");
         let fleet = Trio { endpoint, nodes: vec![master, front, rear], data_dir };
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
         loop {

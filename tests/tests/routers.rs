@@ -1,0 +1,140 @@
+//! The fleet through Zenoh routers, in the topologies a deployment uses: every node connected
+//! to one router (none listening), the master listening and on a router beside, and the master
+//! and the slaves on two linked routers, the operator's tools on either. The routers are the
+//! stock client's (eclipse-zenoh in router mode, `tests/py/router.py`), which route as zenohd
+//! does. Each topology drives the short path with every robot in step.
+
+use mprd_tests::{example, host, port, rerun_once_on_stall, stall_in_statuses, Node, Trio, TrioOptions};
+use serde_json::Value;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// The fleets of these tests share two cores: run them one at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// A router listening on `tcp/127.0.0.1:port(salt)` and linked to `connect`; its endpoint.
+fn router(salt: u16, connect: &[&str]) -> (Node, String) {
+    let endpoint = format!("tcp/127.0.0.1:{}", port(salt));
+    let script = mprd_tests::workspace_root().join("tests").join("py").join("router.py").display().to_string();
+    let mut args = vec![script.as_str(), endpoint.as_str()];
+    args.extend(connect);
+    let mut node = Node::start_program(&mprd_tests::python_with_zenoh(), "router", &args);
+    node.wait_listening(port(salt), Duration::from_secs(20));
+    (node, endpoint)
+}
+
+fn status(endpoint: &str) -> Vec<Value> {
+    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", endpoint, "--json"]);
+    assert!(ok, "status failed: {text}");
+    serde_json::from_str::<Vec<Value>>(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
+}
+
+/// Starts the trio as `options` say, drives the short path from `f.endpoint`, and judges it:
+/// every robot drove every cycle in step, and the master recorded all three in nearly every cycle.
+fn drive_through(what: &str, options: impl Fn(u16) -> (Vec<Node>, TrioOptions), salt: u16) {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    rerun_once_on_stall(
+        what,
+        |attempt| {
+            let (routers, o) = options(salt + 100 * (attempt as u16 - 1));
+            let f = Trio::start(&o);
+            f.sequence(&example("drive-short.toml"), &["settings", "init", "reference", "align", "start"]);
+            std::thread::sleep(Duration::from_millis(3500));
+            let deadline = Instant::now() + Duration::from_secs(30);
+            let statuses = loop {
+                let s = status(&f.endpoint);
+                if s.len() == 3 && s.iter().all(|r| r["state"] == "stopped") {
+                    break s;
+                }
+                assert!(Instant::now() < deadline, "{what}: the drive did not end: {s:?}");
+                std::thread::sleep(Duration::from_millis(1000));
+            };
+            (routers, f, statuses)
+        },
+        |(_, _, statuses)| stall_in_statuses(statuses, &[]),
+        |(_, f, statuses)| {
+            for s in statuses {
+                assert_eq!(s["late"], 0, "{what}: late commands at {}: {s}", s["robot"]);
+                assert_eq!(s["missing"], 0, "{what}: missing commands at {}: {s}", s["robot"]);
+                assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{what}: {s}");
+            }
+            let out = std::env::temp_dir().join(format!("mprd-routers-{salt}-{}.json", std::process::id()));
+            let (ok, text) =
+                host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
+            assert!(ok, "{what}: {text}");
+            let data: Value =
+                serde_json::from_str(&std::fs::read_to_string(&out).unwrap_or_default()).unwrap_or_default();
+            let _ = std::fs::remove_file(&out);
+            let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
+            let with_all = cycles.iter().filter(|c| c["robots"].as_array().map_or(0, Vec::len) == 3).count();
+            assert!(
+                !cycles.is_empty() && with_all * 100 >= cycles.len() * 99,
+                "{what}: {with_all} of {} cycles have all three robots",
+                cycles.len()
+            );
+            // Every node's own status queryable answers through the routers too.
+            let (ok, text) = host(&["status", "--direct", "--fleet", "trio", "--connect", &f.endpoint]);
+            let direct: Vec<Value> = serde_json::from_str(&text).unwrap_or_default();
+            assert!(ok && direct.len() == 3, "{what}: {text}");
+        },
+    );
+}
+
+#[test]
+fn every_node_on_one_router_listening_nowhere() {
+    drive_through(
+        "every node on one router",
+        |salt| {
+            let (r, at) = router(salt, &[]);
+            let o = TrioOptions {
+                salt: salt + 1,
+                master_net: Some(vec!["--connect".into(), at.clone()]),
+                slaves_connect: Some(at.clone()),
+                tools_connect: Some(at),
+                ..TrioOptions::default()
+            };
+            (vec![r], o)
+        },
+        10,
+    );
+}
+
+#[test]
+fn the_master_listening_and_on_a_router_the_slaves_and_tools_on_the_router() {
+    drive_through(
+        "the master listening and on a router",
+        |salt| {
+            let (r, at) = router(salt, &[]);
+            let listen = format!("tcp/127.0.0.1:{}", port(salt + 1));
+            let o = TrioOptions {
+                salt: salt + 1,
+                master_net: Some(vec!["--listen".into(), listen, "--connect".into(), at.clone()]),
+                slaves_connect: Some(at.clone()),
+                tools_connect: Some(at),
+                ..TrioOptions::default()
+            };
+            (vec![r], o)
+        },
+        20,
+    );
+}
+
+#[test]
+fn master_and_slaves_on_two_linked_routers_tools_on_either() {
+    drive_through(
+        "master and slaves on two linked routers",
+        |salt| {
+            let (a, at_a) = router(salt, &[]);
+            let (b, at_b) = router(salt + 1, &[&at_a]);
+            let o = TrioOptions {
+                salt: salt + 2,
+                master_net: Some(vec!["--connect".into(), at_a]),
+                slaves_connect: Some(at_b.clone()),
+                tools_connect: Some(at_b),
+                ..TrioOptions::default()
+            };
+            (vec![a, b], o)
+        },
+        30,
+    );
+}
