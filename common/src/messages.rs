@@ -910,6 +910,10 @@ pub struct Status {
     /// True time (µs since the Unix epoch, read from this machine's clock) at which the drives
     /// began the time-triggered motion; for skew measurements.
     pub began_true_us: Option<f64>,
+    /// How long the machine held this process (µs, its longest hold, see `stall_max_us`) in the
+    /// cycle in which its drives began and the one after: how late a start the machine alone
+    /// explains, so that start skew can be told apart from mprd's own timing.
+    pub start_held_us: u64,
     /// The last wheel samples.
     pub wheels: Vec<WheelSample>,
     /// Faults reported by the drives.

@@ -488,6 +488,7 @@ mod tests {
             stalls: 0,
             cycle_late_max_us: 0,
             cycle_blocked_max_us: 0,
+            start_held_us: 0,
             realtime: String::new(),
             stop_reason: None,
             began_true_us: None,

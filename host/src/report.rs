@@ -68,6 +68,9 @@ pub struct Summary {
     pub end_error_m: f64,
     /// True-time spread of the robots' start instants (µs).
     pub start_skew_max_us: Option<f64>,
+    /// The longest hold of a node's process by the machine (µs) in the cycle its drives began
+    /// and the next: as much of the start skew as the machine alone explains.
+    pub start_held_max_us: f64,
     /// Largest error of a slave's estimate of master time seen during the drive (µs).
     pub clock_offset_error_max_us: Option<f64>,
     /// Largest CAN bus load of any robot (busy fraction 0…1, ten-cycle windows).
@@ -322,6 +325,7 @@ pub fn summarize(
         formation_max_m: formation_max,
         end_error_m: end_error,
         start_skew_max_us: skew,
+        start_held_max_us: run.statuses.iter().map(|s| s.start_held_us).max().unwrap_or(0) as f64,
         clock_offset_error_max_us: run.clock_errors_us.iter().map(|e| e.abs()).reduce(f64::max),
         bus_load_max_fraction: loads.into_iter().reduce(f64::max),
         process_stall_max_ms: run.statuses.iter().map(|s| s.stall_max_us).max().unwrap_or(0) as f64 / 1000.0,
@@ -553,7 +557,15 @@ pub fn table(s: &Summary) -> String {
             format!("{:.1} ° (actual vs set, drive lag aligned)", s.steer_error_max_rad.to_degrees()),
         ),
         ("end error", drove(format!("{:.1} mm", s.end_error_m * 1e3))),
-        ("start skew", opt(s.start_skew_max_us, "µs", 1.0, 0)),
+        (
+            "start skew",
+            match s.start_skew_max_us {
+                Some(skew) if s.start_held_max_us > 0.0 => {
+                    format!("{skew:.0} µs (a node's process held {:.0} µs as it began)", s.start_held_max_us)
+                }
+                other => opt(other, "µs", 1.0, 0),
+            },
+        ),
         ("clock offset error max", opt(s.clock_offset_error_max_us, "µs", 1.0, 0)),
         ("bus load max", opt(s.bus_load_max_fraction, "%", 100.0, 1)),
         (

@@ -11,7 +11,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// Schema version of all mprd messages on the wire.
-pub const SCHEMA_VERSION: u16 = 8;
+pub const SCHEMA_VERSION: u16 = 9;
 
 /// A message type on the wire, by the name its samples' encodings carry.
 pub trait Message: Serialize + DeserializeOwned {
@@ -122,8 +122,12 @@ mod tests {
         assert_eq!(decode::<(u32, String)>(&bytes, "k"), Ok((7, "x".into())));
         assert!(matches!(decode::<u32>(&[1], "k"), Err(WireError::Short { .. })));
         let mut other = bytes.clone();
-        other[0] = 9;
-        assert!(matches!(decode::<(u32, String)>(&other, "mprd/a"), Err(WireError::Version { found: 9, .. })));
+        // A version other than this build's (whatever it is) is refused, naming the one found.
+        let found = (SCHEMA_VERSION as u8).wrapping_add(1);
+        other[0] = found;
+        assert!(
+            matches!(decode::<(u32, String)>(&other, "mprd/a"), Err(WireError::Version { found: f, .. }) if f == found as u16)
+        );
         assert!(matches!(decode::<(u32, String)>(&bytes[..3], "k"), Err(WireError::Decode { .. })));
     }
 }

@@ -467,6 +467,9 @@ pub struct TrioOptions {
     pub slaves_connect: Option<String>,
     /// Where the operator's tools connect (default: the master), kept as [`Trio::endpoint`].
     pub tools_connect: Option<String>,
+    /// The slaves' clock uncertainty (µs) below which the fleet counts as up (default 1000, what
+    /// direct links on loopback reach; router hops lengthen the exchanges' round trips).
+    pub settled_uncertainty_us: Option<f64>,
 }
 
 /// The `trio` fleet of `deploy/examples` as real processes on loopback: a master and two slaves
@@ -519,11 +522,12 @@ impl Trio {
         let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&slaves_connect), "-500", "-100");
         let fleet = Trio { endpoint, nodes: vec![master, front, rear], data_dir };
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        let settled = o.settled_uncertainty_us.unwrap_or(1000.0);
         loop {
             let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &fleet.endpoint, "--json"]);
             let settled = ok
                 && serde_json::from_str::<Vec<serde_json::Value>>(&text).is_ok_and(|s| {
-                    s.len() == 3 && s.iter().all(|r| r["clock_uncertainty_us"].as_f64().is_some_and(|u| u < 1000.0))
+                    s.len() == 3 && s.iter().all(|r| r["clock_uncertainty_us"].as_f64().is_some_and(|u| u < settled))
                 });
             if settled {
                 break;

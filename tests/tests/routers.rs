@@ -12,6 +12,11 @@ use std::time::{Duration, Instant};
 /// The fleets of these tests share two cores: run them one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
+/// The clock uncertainty (µs) at which a fleet behind routers counts as up: each hop through a
+/// router lengthens the clock exchanges' shortest round trip, half of which bounds the offset's
+/// error; below the settings' `max_uncertainty_us` (2000), which a time-triggered start needs.
+const ROUTED_UNCERTAINTY_US: f64 = 1800.0;
+
 /// A router listening on `tcp/127.0.0.1:port(salt)` and linked to `connect`; its endpoint.
 fn router(salt: u16, connect: &[&str]) -> (Node, String) {
     let endpoint = format!("tcp/127.0.0.1:{}", port(salt));
@@ -91,6 +96,7 @@ fn every_node_on_one_router_listening_nowhere() {
                 master_net: Some(vec!["--connect".into(), at.clone()]),
                 slaves_connect: Some(at.clone()),
                 tools_connect: Some(at),
+                settled_uncertainty_us: Some(ROUTED_UNCERTAINTY_US),
                 ..TrioOptions::default()
             };
             (vec![r], o)
@@ -111,6 +117,7 @@ fn the_master_listening_and_on_a_router_the_slaves_and_tools_on_the_router() {
                 master_net: Some(vec!["--listen".into(), listen, "--connect".into(), at.clone()]),
                 slaves_connect: Some(at.clone()),
                 tools_connect: Some(at),
+                settled_uncertainty_us: Some(ROUTED_UNCERTAINTY_US),
                 ..TrioOptions::default()
             };
             (vec![r], o)
@@ -131,6 +138,7 @@ fn master_and_slaves_on_two_linked_routers_tools_on_either() {
                 master_net: Some(vec!["--connect".into(), at_a]),
                 slaves_connect: Some(at_b.clone()),
                 tools_connect: Some(at_b),
+                settled_uncertainty_us: Some(ROUTED_UNCERTAINTY_US),
                 ..TrioOptions::default()
             };
             (vec![a, b], o)

@@ -196,8 +196,9 @@ fn check_common(
     let n = s["cycles"].as_u64().unwrap_or(0);
     assert!(cycles.contains(&n), "{n} drive cycles, expected {cycles:?}");
     assert!(f(s, "end_error_m") < 0.01, "{s}");
-    // The drives start within a fraction of a cycle of each other, on true time.
-    assert!(f(s, "start_skew_max_us") < 5000.0, "{s}");
+    // The drives start within a fraction of a cycle of each other, on true time, beyond what
+    // the machine held a node's process as its drives began (which no software can undo).
+    assert!(f(s, "start_skew_max_us") < 5000.0 + f(s, "start_held_max_us"), "{s}");
     assert!(f(s, "bus_load_max_fraction") > 0.0 && f(s, "bus_load_max_fraction") < 0.5, "{s}");
     // Nothing inside a node held its cycle loop up (lateness its process's stalls do not
     // explain), and every node's cycle thread ran real-time where this machine permits it.

@@ -371,6 +371,7 @@ impl NodeActor {
             stalls: c.stalls,
             cycle_late_max_us: c.cycle_late_max_us,
             cycle_blocked_max_us: c.cycle_blocked_max_us,
+            start_held_us: c.start_held_us,
             realtime: self.cfg.realtime.clone(),
             stop_reason: self.stop_reason.clone(),
             began_true_us: self.began_true_us,

@@ -144,6 +144,9 @@ pub struct Counters {
     pub cycle_late_max_us: u64,
     /// The largest lateness not explained by a process stall (µs).
     pub cycle_blocked_max_us: u64,
+    /// The machine's hold of this process (µs, all CPUs) in the cycle its drives began and the
+    /// next one (which hears of holds the watch threads report late).
+    pub start_held_us: u64,
     /// Publications the publisher thread could not take in time.
     pub dropped_publications: u64,
     /// Cycles whose ξ_m the master reconfigured onto B_m.
@@ -510,6 +513,8 @@ impl CycleThread {
         let mut failures = 0u32;
         let mut missing_run = 0u64;
         let mut lateness = crate::stall::LatenessJudge::default();
+        // The cycle in which the drives began the time-triggered motion, once they have.
+        let mut began_cycle: Option<u64> = None;
         let ends_refused = RateLimited::default();
         let mut k = 0u64;
         loop {
@@ -621,6 +626,14 @@ impl CycleThread {
             let held_now_us = held.total_us.max(held_us);
             if let Some(blocked) = lateness.cycle(woke_late_us, held_now_us) {
                 c.cycle_blocked_max_us = c.cycle_blocked_max_us.max(blocked);
+            }
+            match began_cycle {
+                None if began_true_us.is_some() => {
+                    began_cycle = Some(k);
+                    c.start_held_us = held_now_us;
+                }
+                Some(b) if k == b + 1 => c.start_held_us = c.start_held_us.max(held_now_us),
+                _ => {}
             }
             if held_us > cycle.as_micros() as u64 {
                 c.stalls += 1;
