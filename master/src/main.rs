@@ -4,7 +4,7 @@
 use anyhow::{anyhow, Result};
 use clap::Parser;
 use mprd_common::messages::Role;
-use mprd_node::cli::{init_logging, NodeArgs};
+use mprd_node::cli::NodeArgs;
 use mprd_node::robot::DriveSpec;
 use mprd_node::runtime::{self, NodeConfig};
 use mprd_node::session;
@@ -73,25 +73,5 @@ async fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    // Before any other thread exists, so that every thread inherits it (the cycle thread then
-    // goes to SCHED_FIFO); where not permitted the node runs at normal priority.
-    let niced = mprd_node::realtime::renice_thread(mprd_node::realtime::NODE_NICE);
-    let _logs = init_logging();
-    if let Err(why) = niced {
-        tracing::debug!("{why}: the network threads run at normal priority");
-    }
-    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("{}: error: cannot start the async runtime: {e}", env!("CARGO_BIN_NAME"));
-            return ExitCode::FAILURE;
-        }
-    };
-    match runtime.block_on(run(Cli::parse())) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mprd-master: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    mprd_node::cli::node_main("mprd-master", || run(Cli::parse()))
 }

@@ -120,6 +120,37 @@ impl NodeArgs {
 #[must_use = "logs are written only while the guard lives"]
 pub struct LogGuard(#[allow(dead_code)] tracing_appender::non_blocking::WorkerGuard);
 
+/// The `main` of node binary `name` (`mprd-master`, `mprd-slave`): renices the process's first
+/// thread to [`crate::realtime::NODE_NICE`] before any other thread exists (so that every thread
+/// inherits it and the cycle thread then goes to `SCHED_FIFO`; where not permitted the node runs
+/// at normal priority), starts logging and the tokio runtime, runs `run` on it, and turns its
+/// error into one line on stderr and a failing exit code.
+pub fn node_main<E, F>(name: &str, run: impl FnOnce() -> F) -> std::process::ExitCode
+where
+    E: std::fmt::Display,
+    F: std::future::Future<Output = Result<(), E>>,
+{
+    let niced = crate::realtime::renice_thread(crate::realtime::NODE_NICE);
+    let _logs = init_logging();
+    if let Err(why) = niced {
+        tracing::debug!("{why}: the network threads run at normal priority");
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("{name}: error: cannot start the async runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 /// Sets up logging to stderr (`RUST_LOG` selects the level; warnings by default), plain text
 /// unless stderr is a terminal.
 ///
