@@ -6,7 +6,9 @@
 //! rmw_zenoh's keys and reads its odometry. (The MCAP of `launch` is checked against drive.csv in
 //! `scenarios.rs`.)
 
-use mprd_tests::{example, host, python_with_zenoh, workspace_root, Node, Trio, TrioOptions};
+use mprd_tests::{
+    example, host, python_with_zenoh, rerun_once_on_stall, stall_in_statuses, workspace_root, Node, Trio, TrioOptions,
+};
 use serde_json::Value;
 use std::time::{Duration, Instant};
 
@@ -40,7 +42,33 @@ fn json_type(encoding: &str) -> &str {
 
 #[test]
 fn tools_mprd_did_not_write_inspect_record_and_drive_a_fleet() {
-    let f = Trio::start(&TrioOptions { salt: 61, extra: vec!["--json-mirror".into()], ..TrioOptions::default() });
+    // A fleet drive: once more if it failed while the machine held a node's process for
+    // `STALL_LIMIT_US` or more (the formation then stops, as it must; nothing is left to see).
+    let _ = rerun_once_on_stall(
+        "the ecosystem drive",
+        |attempt| {
+            let salt = 61 + 100 * (attempt as u16 - 1);
+            let f = Trio::start(&TrioOptions { salt, extra: vec!["--json-mirror".into()], ..TrioOptions::default() });
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| inspect_record_and_drive(&f)));
+            let outcome = outcome.map_err(|p| {
+                p.downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_default()
+            });
+            (f, outcome)
+        },
+        |(f, _)| stall_in_statuses(&statuses(f), &[]),
+        |(_, outcome)| {
+            if let Err(why) = outcome {
+                panic!("{why}");
+            }
+        },
+    );
+}
+
+/// What [`tools_mprd_did_not_write_inspect_record_and_drive_a_fleet`] does with fleet `f`.
+fn inspect_record_and_drive(f: &Trio) {
     f.sequence(&example("teleop.toml"), &["settings", "init", "reference", "align", "start"]);
     let dir = std::env::temp_dir().join(format!("mprd-ecosystem-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
@@ -49,7 +77,7 @@ fn tools_mprd_did_not_write_inspect_record_and_drive_a_fleet() {
     let mut recorder =
         Node::start("mprd-host", &["record", "--fleet", "trio", "--connect", &f.endpoint, "--out", &live_s]);
     let mut bridge = Node::start("mprd-host", &["ros2", "--fleet", "trio", "--connect", &f.endpoint]);
-    wait_for(&f, "driving", Duration::from_secs(20));
+    wait_for(f, "driving", Duration::from_secs(20));
 
     // The stock Zenoh client: one status per node with a default get, every sample with a
     // non-default encoding, every JSON sample valid against its schema.
@@ -132,7 +160,7 @@ fn tools_mprd_did_not_write_inspect_record_and_drive_a_fleet() {
 
     // The bridge ends the drive when it goes (SIGTERM); the recorder finishes its file.
     assert!(bridge.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()), "the bridge did not end cleanly");
-    wait_for(&f, "stopped", Duration::from_secs(20));
+    wait_for(f, "stopped", Duration::from_secs(20));
     assert!(
         recorder.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()),
         "the recorder did not end cleanly"
