@@ -400,12 +400,10 @@ impl Rate {
 }
 
 /// Prints, once a second for `seconds`, every key's rate over the samples so far: average, the
-/// shortest and longest interval, and the jitter (standard deviation of the intervals).
+/// shortest and longest interval, and the jitter (standard deviation of the intervals); `seconds`
+/// is at least 1 where the CLI gives it ([`whole_seconds`]).
 pub async fn hz(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
     let key = key_expr(key)?;
-    if seconds == 0 {
-        bail!("--seconds 0: give a whole number of seconds of at least 1");
-    }
     let s = open(args).await?;
     let sub = s
         .declare_subscriber(key.clone())

@@ -278,14 +278,7 @@ impl Node {
         // SAFETY: kill(2) with a pid this test started and still owns (not yet waited for).
         let sent = unsafe { libc::kill(pid, libc::SIGTERM) };
         assert_eq!(sent, 0, "cannot send SIGTERM to {}", self.name);
-        let deadline = std::time::Instant::now() + within;
-        while std::time::Instant::now() < deadline {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                return Some(status);
-            }
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
-        None
+        self.wait_exit(within)
     }
 
     /// The process's resident memory (KiB, VmRSS from /proc), 0 if it cannot be read.
@@ -472,6 +465,14 @@ pub struct TrioOptions {
     pub settled_uncertainty_us: Option<f64>,
 }
 
+/// The statuses of fleet `trio` from its master at `endpoint` (`mprd-host status --json`), which
+/// must answer.
+pub fn statuses_at(endpoint: &str) -> Vec<serde_json::Value> {
+    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", endpoint, "--json"]);
+    assert!(ok, "status failed: {text}");
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
+}
+
 /// The `trio` fleet of `deploy/examples` as real processes on loopback: a master and two slaves
 /// (`front`, `rear`) with simulated drives and clocks 500 ms off and drifting ±100 ppm.
 pub struct Trio {
@@ -536,6 +537,34 @@ impl Trio {
             std::thread::sleep(std::time::Duration::from_millis(500));
         }
         fleet
+    }
+
+    /// Waits `first_look`, then until every robot has stopped (the drive and its run-out ended,
+    /// within 30 s), and returns the statuses.
+    pub fn until_stopped(&self, first_look: std::time::Duration) -> Vec<serde_json::Value> {
+        // Asking for status starts a process; do not load the two cores while the fleet drives.
+        std::thread::sleep(first_look);
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        loop {
+            let s = statuses_at(&self.endpoint);
+            if s.iter().all(|r| r["state"] == "stopped") {
+                return s;
+            }
+            assert!(std::time::Instant::now() < deadline, "the drive did not end: {s:?}");
+            std::thread::sleep(std::time::Duration::from_millis(1000));
+        }
+    }
+
+    /// The master's recording of the drive (`mprd-host data`), as JSON (`name` tells the
+    /// temporary file apart).
+    pub fn drive_data(&self, name: &str) -> serde_json::Value {
+        let out = std::env::temp_dir().join(format!("mprd-data-{name}-{}.json", std::process::id()));
+        let out_s = out.display().to_string();
+        let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &self.endpoint, "--out", &out_s]);
+        assert!(ok, "{text}");
+        let data = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
+        let _ = std::fs::remove_file(&out);
+        data
     }
 
     /// Runs `steps` (`settings` with the settings file `settings`, else the command of that

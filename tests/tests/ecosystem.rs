@@ -22,9 +22,7 @@ fn python(args: &[&str]) -> Value {
 }
 
 fn statuses(f: &Trio) -> Vec<Value> {
-    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", &f.endpoint, "--json"]);
-    assert!(ok, "{text}");
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
+    mprd_tests::statuses_at(&f.endpoint)
 }
 
 fn wait_for(f: &Trio, state: &str, within: Duration) {
@@ -44,26 +42,14 @@ fn json_type(encoding: &str) -> &str {
 fn tools_mprd_did_not_write_inspect_record_and_drive_a_fleet() {
     // A fleet drive: once more if it failed while the machine held a node's process for
     // `STALL_LIMIT_US` or more (the formation then stops, as it must; nothing is left to see).
-    let _ = rerun_once_on_stall(
+    rerun_once_on_stall(
         "the ecosystem drive",
         |attempt| {
             let salt = 61 + 100 * (attempt as u16 - 1);
-            let f = Trio::start(&TrioOptions { salt, extra: vec!["--json-mirror".into()], ..TrioOptions::default() });
-            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| inspect_record_and_drive(&f)));
-            let outcome = outcome.map_err(|p| {
-                p.downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_default()
-            });
-            (f, outcome)
+            Trio::start(&TrioOptions { salt, extra: vec!["--json-mirror".into()], ..TrioOptions::default() })
         },
-        |(f, _)| stall_in_statuses(&statuses(f), &[]),
-        |(_, outcome)| {
-            if let Err(why) = outcome {
-                panic!("{why}");
-            }
-        },
+        |f| stall_in_statuses(&statuses(f), &[]),
+        inspect_record_and_drive,
     );
 }
 

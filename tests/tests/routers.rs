@@ -7,7 +7,7 @@
 use mprd_tests::{example, host, port, rerun_once_on_stall, stall_in_statuses, Node, Trio, TrioOptions};
 use serde_json::Value;
 use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The fleets of these tests share two cores: run them one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -28,12 +28,6 @@ fn router(salt: u16, connect: &[&str]) -> (Node, String) {
     (node, endpoint)
 }
 
-fn status(endpoint: &str) -> Vec<Value> {
-    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", endpoint, "--json"]);
-    assert!(ok, "status failed: {text}");
-    serde_json::from_str::<Vec<Value>>(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
-}
-
 /// Starts the trio as `options` say, drives the short path from `f.endpoint`, and judges it:
 /// every robot drove every cycle in step, and the master recorded all three in nearly every cycle.
 fn drive_through(what: &str, options: impl Fn(u16) -> (Vec<Node>, TrioOptions), salt: u16) {
@@ -44,32 +38,18 @@ fn drive_through(what: &str, options: impl Fn(u16) -> (Vec<Node>, TrioOptions), 
             let (routers, o) = options(salt + 100 * (attempt as u16 - 1));
             let f = Trio::start(&o);
             f.sequence(&example("drive-short.toml"), &["settings", "init", "reference", "align", "start"]);
-            std::thread::sleep(Duration::from_millis(3500));
-            let deadline = Instant::now() + Duration::from_secs(30);
-            let statuses = loop {
-                let s = status(&f.endpoint);
-                if s.len() == 3 && s.iter().all(|r| r["state"] == "stopped") {
-                    break s;
-                }
-                assert!(Instant::now() < deadline, "{what}: the drive did not end: {s:?}");
-                std::thread::sleep(Duration::from_millis(1000));
-            };
+            let statuses = f.until_stopped(Duration::from_millis(3500));
             (routers, f, statuses)
         },
         |(_, _, statuses)| stall_in_statuses(statuses, &[]),
         |(_, f, statuses)| {
+            assert_eq!(statuses.len(), 3, "{what}: {statuses:?}");
             for s in statuses {
                 assert_eq!(s["late"], 0, "{what}: late commands at {}: {s}", s["robot"]);
                 assert_eq!(s["missing"], 0, "{what}: missing commands at {}: {s}", s["robot"]);
                 assert!(s["cycles"].as_u64().unwrap_or(0) >= 280, "{what}: {s}");
             }
-            let out = std::env::temp_dir().join(format!("mprd-routers-{salt}-{}.json", std::process::id()));
-            let (ok, text) =
-                host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
-            assert!(ok, "{what}: {text}");
-            let data: Value =
-                serde_json::from_str(&std::fs::read_to_string(&out).unwrap_or_default()).unwrap_or_default();
-            let _ = std::fs::remove_file(&out);
+            let data = f.drive_data(&format!("routers-{salt}"));
             let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
             let with_all = cycles.iter().filter(|c| c["robots"].as_array().map_or(0, Vec::len) == 3).count();
             assert!(

@@ -4,6 +4,7 @@
 //! recorded: a slave killed, frozen (SIGSTOP), cut off by a proxy, or stopped by SIGTERM; a peer
 //! that stops reading does not hold the master up; `stop` is answered while the nodes are busy.
 
+use mprd_tests::statuses_at as status;
 use mprd_tests::{example, host, port, rerun_once_on_stall, run, stall_in_statuses, Node, Trio, TrioOptions};
 use serde_json::Value;
 use std::sync::Mutex;
@@ -11,12 +12,6 @@ use std::time::{Duration, Instant};
 
 /// The fleets of these tests share two cores: run them one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn status(endpoint: &str) -> Vec<Value> {
-    let (ok, text) = host(&["status", "--fleet", "trio", "--connect", endpoint, "--json"]);
-    assert!(ok, "status failed: {text}");
-    serde_json::from_str::<Vec<Value>>(&text).unwrap_or_else(|e| panic!("status is not JSON ({e}): {text}"))
-}
 
 type Fleet = Trio;
 
@@ -98,36 +93,11 @@ fn judged_flow(
     )
 }
 
-/// Waits until every robot has stopped (the drive and its run-out ended) and returns the statuses.
-fn until_stopped(f: &Fleet, first_look: Duration) -> Vec<Value> {
-    // Asking for status starts a process; do not load the two cores while the fleet drives.
-    std::thread::sleep(first_look);
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let s = status(&f.endpoint);
-        if s.iter().all(|r| r["state"] == "stopped") {
-            return s;
-        }
-        assert!(Instant::now() < deadline, "the drive did not end: {s:?}");
-        std::thread::sleep(Duration::from_millis(1000));
-    }
-}
-
-/// The master's recording of the drive (`mprd-host data`), as JSON.
-fn drive_data(f: &Fleet, name: &str) -> Value {
-    let out = std::env::temp_dir().join(format!("mprd-runtime-{name}-{}.json", std::process::id()));
-    let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint, "--out", &out.display().to_string()]);
-    assert!(ok, "{text}");
-    let data: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("data file")).expect("JSON");
-    let _ = std::fs::remove_file(&out);
-    data
-}
-
 #[test]
 fn master_and_two_slaves_drive_in_step() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     // The drive: 250 cycles after 30 align cycles, then the run-out.
-    judged_drive(1, "drive-short.toml", |f| until_stopped(f, Duration::from_millis(3500)), judge_drive_in_step);
+    judged_drive(1, "drive-short.toml", |f| f.until_stopped(Duration::from_millis(3500)), judge_drive_in_step);
 }
 
 fn judge_drive_in_step(f: &Fleet, statuses: &[Value]) {
@@ -160,7 +130,7 @@ fn judge_drive_in_step(f: &Fleet, statuses: &[Value]) {
     assert!(skew <= 1000.0 + held, "start skew {skew} µs, {held} µs of it explained by a hold");
 
     // The recorded data has every cycle, in order, with the robots' states.
-    let data = drive_data(f, "data");
+    let data = f.drive_data("data");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master_cycles = statuses[0]["cycles"].as_u64().unwrap_or(0) as usize;
     assert_eq!(cycles.len(), master_cycles, "one record per cycle");
@@ -211,12 +181,12 @@ fn a_slave_that_dies_stops_the_formation() {
 fn the_formation_tracks_a_planned_path() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     // s-curve.toml: 2.05 m at 0.3 m/s with 0.3 m/s² ramps ≈ 7.8 s.
-    judged_drive(5, "drive-path.toml", |f| until_stopped(f, Duration::from_secs(9)), judge_tracked_path);
+    judged_drive(5, "drive-path.toml", |f| f.until_stopped(Duration::from_secs(9)), judge_tracked_path);
 }
 
 fn judge_tracked_path(f: &Fleet, s: &[Value]) {
     assert!(s.iter().all(|r| r["late"] == 0), "{s:?}");
-    let data = drive_data(f, "path");
+    let data = f.drive_data("path");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let end = &cycles[cycles.len() - 1]["pose"];
     let (x, y, theta) =
@@ -251,7 +221,7 @@ fn a_teleoperated_drive_follows_the_operator_on_every_robot() {
 
 fn judge_teleop(f: &Fleet, s: &[Value]) {
     assert!(s.iter().all(|r| r["state"] == "stopped" && r["late"] == 0), "{s:?}");
-    let data = drive_data(f, "teleop");
+    let data = f.drive_data("teleop");
     let drive: Vec<&Value> =
         data["cycles"].as_array().map(|c| c.iter().filter(|r| r["align"] == false).collect()).unwrap_or_default();
     let xi = |r: &Value, i: usize| r["xi_m"][i].as_f64().unwrap_or(f64::NAN);
@@ -324,7 +294,7 @@ fn settings_variant(dir: &std::path::Path, name: &str, replace: &[(&str, &str)])
 }
 
 fn events_of(f: &Fleet, name: &str) -> String {
-    drive_data(f, name)["events"].to_string()
+    f.drive_data(name)["events"].to_string()
 }
 
 #[test]
@@ -350,7 +320,7 @@ fn a_briefly_held_slave_reports_the_stall_and_catches_up() {
 }
 
 fn judge_held_slave(f: &Fleet) {
-    let statuses = until_stopped(f, Duration::from_secs(1));
+    let statuses = f.until_stopped(Duration::from_secs(1));
     let rear = statuses.iter().find(|s| s["robot"] == "rear").unwrap_or_else(|| panic!("no rear: {statuses:?}"));
     eprintln!("the held slave: {rear}");
     let n = |key: &str| rear[key].as_u64().unwrap_or_else(|| panic!("no number '{key}': {rear}"));
@@ -369,7 +339,7 @@ fn judge_held_slave(f: &Fleet) {
     // not on: the driver found the table's lap again.
     assert!(n("pt_underruns") <= 4 * 30 && n("rows_behind") <= 30, "{rear}");
     // The drive ran to its end, and every cycle is recorded, in order.
-    let data = drive_data(f, "held");
+    let data = f.drive_data("held");
     let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
     let master = statuses.iter().find(|s| s["role"] == "master").unwrap_or_else(|| panic!("{statuses:?}"));
     let full = master["cycles"].as_u64().unwrap_or(0);
@@ -404,7 +374,7 @@ fn a_frozen_slave_stops_the_formation_within_the_state_timeout() {
 }
 
 fn judge_frozen_slave(f: &Fleet) {
-    let statuses = until_stopped(f, Duration::from_millis(200));
+    let statuses = f.until_stopped(Duration::from_millis(200));
     let events = events_of(f, "frozen");
     eprintln!("events: {events}");
     // …but the master stopped the formation after state_timeout_cycles = 3 silent cycles.
@@ -443,7 +413,7 @@ fn a_cut_link_stops_the_slave_and_the_formation() {
 }
 
 fn judge_cut_link(f: &Fleet) {
-    let statuses = until_stopped(f, Duration::from_millis(500));
+    let statuses = f.until_stopped(Duration::from_millis(500));
     let events = events_of(f, "cut");
     eprintln!("events: {events}");
     let silent = silent_cycles(&events, "rear");
@@ -463,7 +433,7 @@ fn a_subscriber_that_stops_reading_does_not_hold_the_master() {
         // Frozen once it receives: its subscription reaches the nodes.
         reader.wait_log("mprd/trio/", Duration::from_secs(20));
         reader.freeze();
-        let s = until_stopped(f, Duration::from_secs(9));
+        let s = f.until_stopped(Duration::from_secs(9));
         reader.resume();
         s
     };
@@ -494,7 +464,7 @@ fn a_master_whose_log_nobody_reads_drives_on() {
         f
     };
     judged_flow("a master whose log nobody reads", 23, &[], flow, |f| {
-        let statuses = until_stopped(f, Duration::from_millis(3500));
+        let statuses = f.until_stopped(Duration::from_millis(3500));
         for s in &statuses {
             assert_eq!(s["missing"], 0, "{s}");
             assert_eq!(s["late"], 0, "{s}");
@@ -618,7 +588,7 @@ fn frozen_observers_of_every_kind_cost_the_fleet_nothing() {
         f
     };
     judged_flow("frozen observers", 25, &[], flow, |f| {
-        let statuses = until_stopped(f, Duration::from_secs(1));
+        let statuses = f.until_stopped(Duration::from_secs(1));
         judge_unread_subscriber(f, &statuses);
     });
     let _ = std::fs::remove_dir_all(&out);
