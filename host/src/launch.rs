@@ -87,6 +87,8 @@ pub struct LaunchOptions {
     /// Every node's `--rt-priority` (`SCHED_FIFO` priority of the cycle thread, 0–99), else
     /// the nodes' default.
     pub rt_priority: Option<i32>,
+    /// Serve the drive live to Foxglove (`mprd-host view`) on this port of 127.0.0.1.
+    pub view: Option<u16>,
 }
 
 /// Starts the master and the slaves (their cycle threads at `rt_priority`, if given); logs go
@@ -157,6 +159,38 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str, rt_priority: Opt
 }
 
 /// The statuses in a master's status reply (its own first).
+/// Starts `mprd-host view` of the fleet on `port` (log in DIR/logs/view.log) and waits until it
+/// serves; prints the address to open in Foxglove.
+async fn start_view(fleet: &str, endpoint: &str, port: u16, out: &Path) -> Result<Nodes> {
+    let exe = std::env::current_exe().context("cannot locate mprd-host")?;
+    let log_path = out.join("logs").join("view.log");
+    let log = std::fs::File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
+    let child = std::process::Command::new(exe)
+        .args(["view", "--fleet", fleet, "--connect", endpoint, "--port", &port.to_string()])
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .context("cannot start mprd-host view")?;
+    let mut view = Nodes { children: vec![("the live view".to_string(), child)] };
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        let text = std::fs::read_to_string(&log_path).unwrap_or_default();
+        if let Some(url) = text.lines().find(|l| l.starts_with("ws://")) {
+            progress!("  live view: {url} (Foxglove: Open connection → Foxglove WebSocket)");
+            return Ok(view);
+        }
+        if let Some(exit) = view.exited() {
+            let last = text.lines().last().unwrap_or("").to_string();
+            bail!("{exit}: {last} (log: {})", log_path.display());
+        }
+        if Instant::now() > deadline {
+            bail!("the live view did not serve within 15 s (log: {})", log_path.display());
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 fn statuses(reply: &Reply) -> Vec<Status> {
     crate::fleet_cmd::parse_statuses(reply).0
 }
@@ -393,7 +427,7 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
     // The free port is only free when it is picked: if another process takes it before the
     // master binds it, start again on another.
     let mut attempt = 0;
-    let (mut nodes, fleet) = loop {
+    let (mut nodes, fleet, endpoint) = loop {
         attempt += 1;
         let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
         let mut nodes = start_nodes(&scenario, out, &endpoint, options.rt_priority)?;
@@ -401,7 +435,7 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
         let fleet =
             Fleet { session, key: keys::master_command(&scenario.fleet.name), name: scenario.fleet.name.clone() };
         match wait_ready(&fleet, scenario.fleet.robots.len(), &mut nodes).await {
-            Ok(()) => break (nodes, fleet),
+            Ok(()) => break (nodes, fleet, endpoint),
             Err(e) => {
                 let log =
                     std::fs::read_to_string(out.join("logs").join(format!("{}.log", scenario.fleet.robots[0].name)))
@@ -416,6 +450,10 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
             }
         }
     };
+    let mut viewer = match options.view {
+        Some(port) => Some(start_view(&scenario.fleet.name, &endpoint, port, out).await?),
+        None => None,
+    };
     let mut figures = RunFigures::default();
     let outcome = drive(&fleet, &scenario, &mut nodes, &mut figures).await;
     // Whatever happened, the recorded data is fetched and written before the nodes go.
@@ -427,6 +465,9 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
         }
     }
     let _ = fleet.session.close().await;
+    if let Some(v) = viewer.as_mut() {
+        v.shut_down(Duration::from_secs(2));
+    }
     nodes.shut_down(Duration::from_secs(5));
     let data = match (data, &outcome) {
         (Ok(d), _) => d,

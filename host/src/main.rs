@@ -95,6 +95,10 @@ enum Command {
         /// nodes' default is 50), as `--rt-priority` of mprd-master and mprd-slave.
         #[arg(long, value_parser = clap::value_parser!(i32).range(0..=99))]
         rt_priority: Option<i32>,
+        /// Serve the drive live to Foxglove while it runs (`mprd-host view`), on 127.0.0.1:PORT
+        /// (default 8765).
+        #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
+        view: Option<u16>,
     },
     /// Drive a formation by hand: the keyboard (or a gamepad, or a script) sets ξ_m; the fleet
     /// must be driving with teleop settings (`teleop = {…}` in the settings file).
@@ -183,6 +187,9 @@ enum Command {
     /// Be a ROS 2 node (rmw_zenoh's protocol, no ROS 2 needed): `<ns>/cmd_vel` drives the
     /// formation as teleop input; `<ns>/odom` and `/tf` show where it is.
     Ros2(ros::bridge::Ros2Args),
+    /// Serve a live view of a running fleet to Foxglove (Foxglove WebSocket protocol, the
+    /// channels and ROS 2 types of `drive.mcap`): Open connection → `ws://HOST:8765`.
+    View(ros::view::ViewArgs),
     /// Write the JSON Schema of every message on the wire to DIR (`deploy/schemas`).
     Schemas {
         /// The directory.
@@ -400,13 +407,14 @@ fn print_json(value: &impl serde::Serialize) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     use mprd_common::messages::Command as C;
     match cli.command {
-        Command::Launch { scenario, out, tracking, rt_priority } => {
-            let options = launch::LaunchOptions { tracking, rt_priority };
+        Command::Launch { scenario, out, tracking, rt_priority, view } => {
+            let options = launch::LaunchOptions { tracking, rt_priority, view };
             block_on(launch::launch(&scenario, &out, &options)).map(|_| ())
         }
         Command::Teleop(args) => block_on(teleop::teleop(&args)),
         Command::Record(args) => block_on(ros::record::record_live(&args)),
         Command::Ros2(args) => block_on(ros::bridge::run(&args)),
+        Command::View(args) => block_on(ros::view::run(&args)),
         Command::Schemas { out, check } => schemas::write(&out, check),
         Command::Completions { shell } => {
             let mut cli = <Cli as clap::CommandFactory>::command();

@@ -620,6 +620,29 @@ pub fn python_with_zenoh() -> PathBuf {
     }
 }
 
+/// The Foxglove WebSocket client of `tests/js` (Foxglove's `@foxglove/ws-protocol` client and
+/// its ROS 2 CDR reader, pinned in `tests/js/package-lock.json`): the script's path, after
+/// `npm ci` has installed them if they are not there yet. `node` runs it.
+pub fn foxglove_client() -> PathBuf {
+    static CLIENT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let made = CLIENT.get_or_init(|| {
+        let dir = workspace_root().join("tests").join("js");
+        let installed = dir.join("node_modules").join("@foxglove").join("ws-protocol").join("package.json");
+        if !installed.is_file() {
+            let npm =
+                Command::new("npm").args(["ci", "--no-audit", "--no-fund", "--silent"]).current_dir(&dir).status();
+            if !npm.is_ok_and(|s| s.success()) {
+                return Err(format!("cannot install the Foxglove client of {} from npm (npm ci)", dir.display()));
+            }
+        }
+        Ok(dir.join("view-client.mjs"))
+    });
+    match made {
+        Ok(p) => p.clone(),
+        Err(e) => panic!("{e}"),
+    }
+}
+
 /// The text of a caught panic (an assertion's message).
 pub fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
     payload

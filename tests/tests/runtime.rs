@@ -534,7 +534,8 @@ fn stop_and_status_are_answered_while_the_master_is_busy() {
 
 /// Every kind of observer a user may run beside a drive, started on fleet `f`: the stock Python
 /// client (subscribed to everything, with `queries` unanswered `data` queries), `mprd-host echo`
-/// of everything, `mprd-host record` and the ROS 2 bridge. Each is waited for until it receives.
+/// of everything, `mprd-host record`, the ROS 2 bridge and the live view (`mprd-host view`; its
+/// own clients are tested in view.rs). Each is waited for until it receives (the view: serves).
 fn observers(f: &Fleet, queries: usize, out: &std::path::Path) -> Vec<Node> {
     let ep = f.endpoint.as_str();
     let script = mprd_tests::workspace_root().join("tests").join("py").join("observer.py");
@@ -547,9 +548,10 @@ fn observers(f: &Fleet, queries: usize, out: &std::path::Path) -> Vec<Node> {
         Node::start("mprd-host", &["echo", "mprd/trio/**", "--fleet", "trio", "--connect", ep]),
         Node::start("mprd-host", &["record", "--out", &mcap, "--fleet", "trio", "--connect", ep]),
         Node::start("mprd-host", &["ros2", "--fleet", "trio", "--connect", ep, "--operator", "bridge"]),
+        Node::start("mprd-host", &["view", "--fleet", "trio", "--connect", ep, "--port", "0"]),
     ];
     for (node, first) in
-        nodes.iter_mut().zip(["ready", "mprd/trio/", "mprd-host record: fleet", "mprd-host ros2: node"])
+        nodes.iter_mut().zip(["ready", "mprd/trio/", "mprd-host record: fleet", "mprd-host ros2: node", "ws://"])
     {
         node.wait_log(first, Duration::from_secs(30));
     }

@@ -404,8 +404,12 @@ fn several_wheels_failing_at_once_stop_the_drive_once_naming_them() {
 /// and the drive is as good as with the model files.
 #[test]
 fn robots_given_by_their_contact_tables_drive_end_to_end() {
-    launch("drive2-pair-cells.toml", &[], |s, out| {
+    // With the live view served beside it (on any free port): it serves, follows the drive and
+    // ends with it (its clients are tested in view.rs).
+    launch("drive2-pair-cells.toml", &["--view", "0"], |s, out| {
         check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
+        let view = std::fs::read_to_string(out.join("logs").join("view.log")).unwrap_or_default();
+        assert!(view.contains("ws://127.0.0.1:") && view.contains("mprd-host view: ended"), "{view}");
         assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
         assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
         assert!(!out.join("models").join("slave.toml").exists(), "the slave was handed a model file");

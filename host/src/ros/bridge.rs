@@ -269,9 +269,9 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
             s = odometry.recv_async() => {
                 let Ok(s) = s else { break };
                 let Ok(o) = wire::decode::<FormationOdometry>(&s.payload().to_bytes(), s.key_expr().as_str()) else { continue };
-                msgs::write_odometry(&mut cdr, o.t_us, super::record::ODOM_FRAME, &args.base_frame, o.pose, o.twist);
+                msgs::write_odometry(&mut cdr, o.t_us, super::topics::ODOM_FRAME, &args.base_frame, o.pose, o.twist);
                 odom_pub.put(cdr.bytes()).await;
-                msgs::write_formation_tf(&mut cdr, o.t_us, super::record::ODOM_FRAME, &args.base_frame, o.pose, &o.robots);
+                msgs::write_formation_tf(&mut cdr, o.t_us, super::topics::ODOM_FRAME, &args.base_frame, o.pose, &o.robots);
                 tf_pub.put(cdr.bytes()).await;
             }
         }
