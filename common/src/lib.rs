@@ -20,6 +20,7 @@ pub mod subspace;
 pub mod timing;
 pub mod tracking;
 pub mod twist;
+pub mod urdf;
 
 pub use model::{DefinitionError, RobotModel, Wheel, WheelKind, WheelMode};
 pub use subspace::Subspace;

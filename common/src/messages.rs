@@ -836,6 +836,43 @@ pub struct FormationOdometry {
     pub robots: Vec<(String, [f64; 3])>,
 }
 
+/// The fleet's robots as viewers draw them (master's queryable `mprd/<fleet>/description`):
+/// constant for the master's fleet file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct FleetDescription {
+    /// Every robot, in fleet order.
+    pub robots: Vec<RobotDescription>,
+}
+
+/// One robot of a [`FleetDescription`].
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct RobotDescription {
+    /// Robot name.
+    pub name: String,
+    /// Pose [x m, y m, θ rad] of the robot's Σ_R in Σ_R,m.
+    pub pose: [f64; 3],
+    /// Its wheels: id and steering axis [x m, y m] in Σ_R, radius (m).
+    pub wheels: Vec<WheelDescription>,
+    /// Its URDF (`crate::urdf`): links `base_link`, `wheel<id>_steer_link`, `wheel<id>_link`.
+    pub urdf: String,
+}
+
+/// One wheel of a [`RobotDescription`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct WheelDescription {
+    /// Wheel (cell) id.
+    pub id: u32,
+    /// Steering axis in Σ_R (m).
+    pub x: f64,
+    /// Steering axis in Σ_R (m).
+    pub y: f64,
+    /// Wheel radius (m).
+    pub radius: f64,
+}
+
 /// The planned path of p0,m under the current settings, sampled every cycle (master's
 /// queryable `mprd/<fleet>/plan`; empty when the settings have no path).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

@@ -379,7 +379,13 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
 }
 
 /// Writes the report files; returns the summary.
-fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out: &Path) -> Result<Summary> {
+fn write_report(
+    scenario: &Scenario,
+    scenario_file: &Path,
+    data: &DriveData,
+    figures: &RunFigures,
+    out: &Path,
+) -> Result<Summary> {
     let plan = scenario.settings.plan().ok_or_else(|| anyhow!("the scenario has no path"))?;
     let path = plan.path().map_err(|e| anyhow!(e))?;
     let dt = scenario.settings.cycle_us as f64 * 1e-6;
@@ -405,8 +411,49 @@ fn write_report(scenario: &Scenario, data: &DriveData, figures: &RunFigures, out
         std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
     }
     let poses: Vec<[f64; 3]> = planned.iter().map(|p| [p.x, p.y, p.theta]).collect();
-    crate::ros::record::write_drive(&out.join("drive.mcap"), &scenario.fleet, data, &poses)?;
+    let context = mcap_context(scenario, scenario_file, &summary)?;
+    crate::ros::record::write_drive(&out.join("drive.mcap"), &scenario.fleet, data, &poses, &context)?;
     Ok(summary)
+}
+
+/// What `drive.mcap` says about its drive: metadata `mprd` (versions, scenario, mode, cycle
+/// time), `settings` (the settings as the nodes got them, JSON), and the scenario file, the
+/// fleet file and summary.json attached.
+fn mcap_context(
+    scenario: &Scenario,
+    scenario_file: &Path,
+    summary: &Summary,
+) -> Result<crate::ros::record::DriveContext> {
+    let mprd = [
+        ("mprd_version", env!("CARGO_PKG_VERSION").to_string()),
+        ("schema_version", mprd_node::wire::SCHEMA_VERSION.to_string()),
+        ("scenario", scenario.name.clone()),
+        ("scenario_file", scenario_file.display().to_string()),
+        ("fleet", scenario.fleet.name.clone()),
+        ("fleet_file", scenario.fleet_file.display().to_string()),
+        ("cycle_ms", format!("{}", scenario.settings.cycle_us as f64 / 1000.0)),
+        ("mode", summary.mode_text.clone()),
+        ("tracking", summary.tracking.clone()),
+    ];
+    let settings = [("json", serde_json::to_string(&scenario.settings)?)];
+    let read = |p: &Path| std::fs::read(p).with_context(|| format!("cannot read {} to attach it", p.display()));
+    let name_of =
+        |p: &Path| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+    Ok(crate::ros::record::DriveContext {
+        metadata: vec![
+            ("mprd".into(), mprd.iter().map(|(k, v)| (k.to_string(), v.clone())).collect()),
+            ("settings".into(), settings.iter().map(|(k, v)| (k.to_string(), v.clone())).collect()),
+        ],
+        attachments: vec![
+            (format!("scenario/{}", name_of(scenario_file)), "application/toml".into(), read(scenario_file)?),
+            (
+                format!("fleet/{}", name_of(&scenario.fleet_file)),
+                "application/toml".into(),
+                read(&scenario.fleet_file)?,
+            ),
+            ("summary.json".into(), "application/json".into(), serde_json::to_vec_pretty(summary)?),
+        ],
+    })
 }
 
 /// Runs the scenario at `path`, writing the results to `out`; `tracking` overrides the law.
@@ -480,7 +527,7 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
         outcome?;
         bail!("the master recorded no cycles");
     }
-    let summary = write_report(&scenario, &data, &figures, out)?;
+    let summary = write_report(&scenario, path, &data, &figures, out)?;
     progress!("{}", report::table(&summary));
     progress!(
         "  pictures: {0}/path.svg, {0}/errors.svg, {0}/steering.svg, {0}/speeds.svg; data: {0}/drive.csv, \

@@ -47,6 +47,10 @@ enum Command {
         /// directions the wheels cannot observe.
         #[arg(long, value_name = "B1,W1;B2,W2;…", allow_hyphen_values = true)]
         measured: Option<String>,
+        /// Print the robot's URDF instead (cells as hexagonal prisms, each wheel a steering and a
+        /// drive joint named as in its joint states), e.g. for robot_state_publisher.
+        #[arg(long, conflicts_with_all = ["measured", "json"])]
+        urdf: bool,
         #[command(flatten)]
         common: AnalysisArgs,
     },
@@ -465,8 +469,12 @@ fn run(cli: Cli) -> Result<()> {
                 Ok(())
             }
         }
-        Command::Model { robot, measured, common } => {
+        Command::Model { robot, measured, urdf, common } => {
             let model = load_model(&robot)?;
+            if urdf {
+                out!("{}", mprd_common::urdf::urdf(&model, &[]));
+                return Ok(());
+            }
             let mut report = analyse_model(&model, &settings(&common));
             if let Some(text) = measured {
                 let m = analysis::parse_measured(&text, &model).map_err(|e| anyhow!(e))?;

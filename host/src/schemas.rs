@@ -6,8 +6,8 @@
 use anyhow::{Context, Result};
 use mprd_common::geometry::agent::CellMessage;
 use mprd_common::messages::{
-    ClockPing, ClockPong, ClockReport, Command, DriveData, FormationOdometry, PlannedPath, Reply, RobotState, Status,
-    TeleopCommand, TeleopLease, XiWindow,
+    ClockPing, ClockPong, ClockReport, Command, DriveData, FleetDescription, FormationOdometry, PlannedPath, Reply,
+    RobotState, Status, TeleopCommand, TeleopLease, XiWindow,
 };
 use mprd_node::wire::{Message, SCHEMA_VERSION};
 use std::path::Path;
@@ -42,6 +42,7 @@ pub fn all() -> Vec<(&'static str, String)> {
         schema::<ClockReport>(),
         schema::<FormationOdometry>(),
         schema::<PlannedPath>(),
+        schema::<FleetDescription>(),
         schema::<Status>(),
         schema::<DriveData>(),
         schema::<CellMessage>(),

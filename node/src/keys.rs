@@ -133,6 +133,11 @@ pub fn plan(fleet: &str) -> String {
     format!("mprd/{fleet}/plan")
 }
 
+/// The fleet's robots as viewers draw them (master, queryable): `mprd/<fleet>/description`.
+pub fn description(fleet: &str) -> String {
+    format!("mprd/{fleet}/description")
+}
+
 /// The JSON mirror of a key `mprd/<fleet>/<suffix>`: `mprd/<fleet>/json/<suffix>`.
 pub fn json_mirror(key: &str) -> Option<String> {
     let rest = key.strip_prefix("mprd/")?;

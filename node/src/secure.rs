@@ -359,7 +359,7 @@ struct Grant {
 /// fleet file; a slave knows only itself).
 ///
 /// Ingress, by the sender's role:
-/// - host: query `master/command`, `status/*`, `data`; put `teleop`;
+/// - host: query `master/command`, `status/*`, `data`, `plan`, `description`; put `teleop`;
 /// - master: put `xi` and `time/pong/<robot>`; query `node/<robot>/command` and status; its
 ///   liveliness token;
 /// - slave `r`: put `state/r`, `time/ping/r`, `clock/r`; its liveliness token `alive/r`; declare
@@ -388,6 +388,7 @@ pub fn access_control(fleet: &str, role: Role, robot: &str, slaves: &[String], r
                     keys::all_statuses(fleet),
                     keys::data(fleet),
                     keys::plan(fleet),
+                    keys::description(fleet),
                 ],
                 flow: "ingress",
             });

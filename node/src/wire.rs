@@ -42,6 +42,7 @@ messages!(
     ClockReport,
     FormationOdometry,
     PlannedPath,
+    FleetDescription,
     Status,
     DriveData,
 );

@@ -37,7 +37,14 @@ function summarise(topic, schemaName, m) {
       break;
     case "sensor_msgs/msg/JointState":
       t.names = m.name;
+      t.nanPositions = (t.nanPositions ?? 0) + Array.from(m.position).filter((p) => Number.isNaN(p)).length;
       t.values.push([time(m.header.stamp), Array.from(m.position), Array.from(m.velocity)]);
+      break;
+    case "std_msgs/msg/String":
+      t.values.push([m.data.length, m.data.slice(0, 200)]);
+      break;
+    case "diagnostic_msgs/msg/DiagnosticArray":
+      t.values.push([time(m.header.stamp), m.status.map((d) => [d.name, d.level, d.message])]);
       break;
     case "nav_msgs/msg/Odometry":
       t.values.push([time(m.header.stamp), m.header.frame_id, m.child_frame_id, m.pose.pose.position.x, m.pose.pose.position.y]);
@@ -46,7 +53,7 @@ function summarise(topic, schemaName, m) {
       t.values.push([time(m.header.stamp), m.poses.length]);
       break;
     case "tf2_msgs/msg/TFMessage":
-      t.frames = m.transforms.map((x) => `${x.header.frame_id}->${x.child_frame_id}`);
+      t.frames = Array.from(new Set([...(t.frames ?? []), ...m.transforms.map((x) => `${x.header.frame_id}->${x.child_frame_id}`)]));
       break;
     default:
       break;

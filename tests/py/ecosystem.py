@@ -92,26 +92,59 @@ def check_mcap(path, csv_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
+    import math
+    import tempfile
+
+    import yourdfpy
+
     counts, schemas = {}, {}
     cmd, odom, joints = {}, {}, {}
+    nan_positions, urdfs, tf_static, diagnostics = 0, {}, [], {"count": 0, "names": [], "levels": []}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        fleet = None
+        for channel in reader.get_summary().channels.values():
+            if channel.topic.endswith("/cmd"):
+                fleet = channel.topic[: -len("/cmd")]
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        attachments = {a.name: len(a.data) for a in reader.iter_attachments()}
         for schema, channel, message, ros in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             schemas[channel.topic] = schema.name
             t = message.log_time
-            if channel.topic.endswith("/cmd"):
+            if channel.topic == f"{fleet}/cmd":
                 cmd[t] = (ros.twist.linear.x, ros.twist.linear.y, ros.twist.angular.z)
-            elif channel.topic.endswith("/odom"):
+            elif channel.topic == f"{fleet}/odom":
                 q = ros.pose.pose.orientation
-                import math
                 odom[t] = (ros.pose.pose.position.x, ros.pose.pose.position.y, 2 * math.atan2(q.z, q.w))
             elif channel.topic.endswith("/joint_states"):
                 robot = channel.topic.split("/")[-2]
+                nan_positions += sum(1 for p in ros.position if math.isnan(p))
                 for i, name in enumerate(ros.name):
                     joints[(t, robot, name)] = (ros.position[i], ros.velocity[i])
+            elif channel.topic.endswith("/robot_description"):
+                # A URDF parser mprd did not write: yourdfpy (lxml), with its own validation.
+                robot = channel.topic.split("/")[-2]
+                with tempfile.NamedTemporaryFile("w", suffix=".urdf", delete=False) as u:
+                    u.write(ros.data)
+                try:
+                    model = yourdfpy.URDF.load(u.name, build_scene_graph=True, load_meshes=False)
+                    urdfs[robot] = {"valid": bool(model.validate()), "joints": list(model.actuated_joint_names),
+                                    "links": len(model.robot.links)}
+                except Exception as e:
+                    urdfs[robot] = {"valid": False, "error": str(e)}
+                os.unlink(u.name)
+            elif channel.topic == "/tf_static":
+                tf_static = [f"{x.header.frame_id}->{x.child_frame_id}" for x in ros.transforms]
+            elif channel.topic == "/diagnostics":
+                diagnostics["count"] += 1
+                diagnostics["names"] = sorted({d.name for d in ros.status} | set(diagnostics["names"]))
+                diagnostics["levels"] = sorted({int.from_bytes(d.level, "little") if isinstance(d.level, bytes) else int(d.level)
+                                                for d in ros.status} | set(diagnostics["levels"]))
+    extra = {"nan_positions": nan_positions, "urdf": urdfs, "tf_static": tf_static, "diagnostics": diagnostics,
+             "metadata": metadata, "attachments": attachments}
     if csv_path == "-":  # a live recording: no CSV to compare with
-        print(json.dumps({"counts": counts, "schemas": schemas, "mismatches": []}))
+        print(json.dumps({"counts": counts, "schemas": schemas, "mismatches": [], **extra}))
         return
     rows = list(csv.DictReader(open(csv_path)))
     cycles = {}
@@ -148,6 +181,7 @@ def check_mcap(path, csv_path):
         elif name.endswith("_drive") and abs(vel - float(match[0]["omega_actual_radps"])) > 2e-5:
             mismatches.append(f"{robot} {name} at cycle {k}: ω {vel} vs {match[0]['omega_actual_radps']}")
     print(json.dumps({
+        **extra,
         "counts": counts,
         "schemas": schemas,
         "csv_cycles": len(cycles),
@@ -170,9 +204,6 @@ def ros2(endpoint, seconds, vx, w):
     out = {"tokens": [], "odom": [], "errors": [], "cmd_vel_key": key("cmd_vel", "geometry_msgs/msg/Twist")}
     with session(endpoint) as s:
         time.sleep(0.5)
-        for reply in s.liveliness().get("@ros2_lv/0/**", timeout=2.0):
-            if reply.ok is not None:
-                out["tokens"].append(str(reply.ok.key_expr))
 
         def on_odom(sample):
             try:
@@ -197,6 +228,10 @@ def ros2(endpoint, seconds, vx, w):
             time.sleep(0.05)
         time.sleep(1.5)  # the formation brakes after the last input; odometry keeps coming
         sub.undeclare()
+        # The ROS 2 graph once the fleet has driven (every robot's topics declared).
+        for reply in s.liveliness().get("@ros2_lv/0/**", timeout=2.0):
+            if reply.ok is not None:
+                out["tokens"].append(str(reply.ok.key_expr))
     last = out["odom"][-1] if out["odom"] else None
     out["odom_count"] = len(out["odom"])
     out["last_odom"] = last

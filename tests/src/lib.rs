@@ -595,7 +595,7 @@ pub fn python_with_zenoh() -> PathBuf {
         let venv = workspace_root().join("target").join("py-zenoh");
         let python = venv.join("bin").join("python");
         let ready = Command::new(&python)
-            .args(["-c", "import zenoh, mcap, mcap_ros2, rosbags, jsonschema"])
+            .args(["-c", "import zenoh, mcap, mcap_ros2, rosbags, jsonschema, yourdfpy"])
             .output()
             .is_ok_and(|o| o.status.success());
         if ready {

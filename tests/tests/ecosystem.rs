@@ -130,6 +130,13 @@ fn inspect_record_and_drive(f: &Trio) {
     assert!(has("MS", "%cmd_vel", "geometry_msgs::msg::dds_::Twist_"), "{r}");
     assert!(has("MP", "%odom", "nav_msgs::msg::dds_::Odometry_"), "{r}");
     assert!(has("MP", "%tf", "tf2_msgs::msg::dds_::TFMessage_"), "{r}");
+    assert!(has("MP", "%tf_static", "tf2_msgs::msg::dds_::TFMessage_"), "{r}");
+    assert!(has("MP", "%diagnostics", "diagnostic_msgs::msg::dds_::DiagnosticArray_"), "{r}");
+    for robot in ["master", "front", "rear"] {
+        assert!(has("MP", &format!("%{robot}%joint_states"), "sensor_msgs::msg::dds_::JointState_"), "{robot}: {r}");
+        assert!(has("MP", &format!("%{robot}%odom"), "nav_msgs::msg::dds_::Odometry_"), "{robot}: {r}");
+        assert!(has("MP", &format!("%{robot}%robot_description"), "std_msgs::msg::dds_::String_"), "{robot}: {r}");
+    }
     // The token names the hash rosbags computes for the type.
     let cmd_key = r["cmd_vel_key"].as_str().unwrap_or("");
     let hash = cmd_key.rsplit('/').next().unwrap_or("");
@@ -156,11 +163,20 @@ fn inspect_record_and_drive(f: &Trio) {
     let n = |topic: &str| counts[topic].as_u64().unwrap_or(0);
     // Several seconds at 50 Hz: every channel has hundreds of messages, the commands one per
     // cycle (each recorded once however many windows carried it).
-    assert!(n("/trio/cmd") > 200 && n("/trio/odom") > 200 && n("/tf") == n("/trio/odom"), "{r}");
+    // /tf: the formation every cycle, and every robot's own odometry and wheels with its state.
+    assert!(n("/trio/cmd") > 200 && n("/trio/odom") > 200 && n("/tf") >= n("/trio/odom") * 3, "{r}");
+    assert_eq!(r["nan_positions"], 0, "{r}");
+    let statics = r["tf_static"].to_string();
+    // Every node's state: OK throughout this drive, none stale.
+    assert_eq!(r["diagnostics"]["levels"].to_string(), "[0]", "{r}");
+    assert!(n("/diagnostics") >= 3, "{r}");
     assert!(n("/trio/cmd").abs_diff(n("/trio/odom")) < 40, "{r}");
     for robot in ["master", "front", "rear"] {
         assert!(n(&format!("/trio/{robot}/joint_states")) > 200, "{robot}: {r}");
         assert!(n(&format!("/trio/{robot}/joint_commands")) > 200, "{robot}: {r}");
+        assert!(n(&format!("/trio/{robot}/odom")) > 200, "{robot}: {r}");
+        assert_eq!(r["urdf"][robot]["valid"], true, "{robot}: {r}");
+        assert!(statics.contains(&format!("\"base_link->{robot}/base_link\"")), "{statics}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

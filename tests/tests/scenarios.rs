@@ -158,22 +158,45 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
         r["schemas"].as_object().and_then(|m| m.keys().find(|k| k.ends_with("/cmd")).cloned()).unwrap_or_default();
     let fleet = fleet.trim_end_matches("/cmd");
     assert!(cycles > 100, "{r}");
-    for (topic, n) in [
-        (format!("{fleet}/cmd"), cycles),
-        (format!("{fleet}/odom"), cycles),
-        ("/tf".into(), cycles),
-        (format!("{fleet}/plan"), 1),
-    ] {
+    for (topic, n) in
+        [(format!("{fleet}/cmd"), cycles), (format!("{fleet}/odom"), cycles), (format!("{fleet}/plan"), 1)]
+    {
         assert_eq!(counts[&topic].as_u64(), Some(n), "{topic}: {r}");
     }
+    // What moves, every cycle: the formation, and every robot's own odometry and wheels.
+    assert!(counts["/tf"].as_u64().unwrap_or(0) >= cycles * (1 + robots.len() as u64) * 99 / 100, "{r}");
+    let statics = r["tf_static"].to_string();
+    let diagnosed = r["diagnostics"]["names"].to_string();
     for robot in robots {
-        for kind in ["joint_states", "joint_commands"] {
+        for kind in ["joint_states", "joint_commands", "odom"] {
             let topic = format!("{fleet}/{robot}/{kind}");
             let n = counts[&topic].as_u64().unwrap_or(0);
             assert!(n * 100 >= cycles * 99 && n <= cycles, "{topic}: {n} of {cycles}: {r}");
-            assert_eq!(r["schemas"][&topic], "sensor_msgs/msg/JointState");
         }
+        assert_eq!(r["schemas"][format!("{fleet}/{robot}/joint_states")], "sensor_msgs/msg/JointState");
+        assert_eq!(r["schemas"][format!("{fleet}/{robot}/odom")], "nav_msgs/msg/Odometry");
+        // Its body: a URDF that a parser mprd did not write reads and validates, with the
+        // joints its joint states name.
+        let urdf = &r["urdf"][robot];
+        assert_eq!(urdf["valid"], true, "{robot}: {urdf}");
+        let joints = urdf["joints"].to_string();
+        assert!(joints.contains("_steer\"") && joints.contains("_drive\""), "{robot}: {joints}");
+        assert_eq!(counts[format!("{fleet}/{robot}/robot_description")].as_u64(), Some(1), "{r}");
+        assert!(statics.contains(&format!("\"base_link->{robot}/base_link\"")), "{statics}");
+        assert!(statics.contains(&format!("\"odom->{robot}/odom\"")), "{statics}");
+        assert!(diagnosed.contains(&format!("mprd{fleet}/{robot}")), "{diagnosed}");
     }
+    // Every joint has a position (the drive angle integrated), none NaN.
+    assert_eq!(r["nan_positions"], 0, "{r}");
+    assert!(r["diagnostics"]["count"].as_u64().unwrap_or(0) >= 3, "{r}");
+    // What the file says about itself.
+    assert_eq!(r["metadata"]["mprd"]["schema_version"].as_str().map(|v| v.parse::<u32>().is_ok()), Some(true), "{r}");
+    assert!(r["metadata"]["settings"]["json"].as_str().is_some_and(|j| j.contains("cycle_us")), "{r}");
+    let attached = r["attachments"].to_string();
+    assert!(
+        attached.contains("\"summary.json\"") && attached.contains("scenario/") && attached.contains("fleet/"),
+        "{attached}"
+    );
     assert_eq!(r["schemas"][format!("{fleet}/odom")], "nav_msgs/msg/Odometry");
     assert_eq!(r["schemas"][format!("{fleet}/cmd")], "geometry_msgs/msg/TwistStamped");
     assert!(r["joint_values_checked"].as_u64().unwrap_or(0) >= 100, "{r}");

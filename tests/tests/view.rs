@@ -66,10 +66,18 @@ fn judge(run: &Run) {
         .map(|a| a.iter().filter_map(|r| r.as_str().map(String::from)).collect())
         .unwrap_or_default();
     assert_eq!(robots.len(), 3, "{}", data["robots"]);
-    let mut expected = vec!["/trio/cmd".to_string(), "/trio/odom".into(), "/trio/plan".into(), "/tf".into()];
+    let mut expected = vec![
+        "/trio/cmd".to_string(),
+        "/trio/odom".into(),
+        "/trio/plan".into(),
+        "/tf".into(),
+        "/tf_static".into(),
+        "/diagnostics".into(),
+    ];
     for r in &robots {
-        expected.push(format!("/trio/{r}/joint_states"));
-        expected.push(format!("/trio/{r}/joint_commands"));
+        for kind in ["joint_states", "joint_commands", "odom", "robot_description"] {
+            expected.push(format!("/trio/{r}/{kind}"));
+        }
     }
     for topic in &expected {
         let t = &topics[topic.as_str()];
@@ -142,11 +150,20 @@ fn judge(run: &Run) {
     }
     let odom = topics["/trio/odom"]["values"].as_array().cloned().unwrap_or_default();
     assert!(odom.len() * 10 >= cycles.len() * 9, "{} odometry messages", odom.len());
-    assert!(odom.iter().all(|o| o[1] == "odom" && o[2] == "trio"), "odometry frames: {:?}", odom.first());
-    let frames = topics["/tf"]["frames"].to_string();
-    assert!(frames.contains("odom->trio"), "{frames}");
+    assert!(odom.iter().all(|o| o[1] == "odom" && o[2] == "base_link"), "odometry frames: {:?}", odom.first());
+    let (moving, fixed) = (topics["/tf"]["frames"].to_string(), topics["/tf_static"]["frames"].to_string());
+    assert!(moving.contains("\"odom->base_link\""), "{moving}");
+    let diagnosed = topics["/diagnostics"]["values"].to_string();
     for r in &robots {
-        assert!(frames.contains(&format!("trio->trio/{r}")), "{frames}");
+        assert!(fixed.contains(&format!("\"base_link->{r}/base_link\"")), "{fixed}");
+        assert!(moving.contains(&format!("\"{r}/odom->{r}/base_footprint\"")), "{moving}");
+        assert!(moving.contains(&format!("\"{r}/base_link->{r}/wheel")), "{moving}");
+        // Every joint has a position; its body arrives as URDF.
+        assert_eq!(topics[format!("/trio/{r}/joint_states").as_str()]["nanPositions"], 0, "{r}");
+        let urdf = topics[format!("/trio/{r}/robot_description").as_str()]["values"][0][1].to_string();
+        assert!(urdf.contains("<robot name="), "{urdf}");
+        // Every node's state, from its status and its states.
+        assert!(diagnosed.contains(&format!("\"mprd/trio/{r}\"")), "{diagnosed}");
     }
     assert!(topics["/trio/plan"]["values"][0][1].as_u64().unwrap_or(0) > 100, "{}", topics["/trio/plan"]);
     // The frozen client cost the fleet nothing.

@@ -12,11 +12,11 @@
 //! - `mprd/<fleet>/odom` → `<ns>/odom` (`nav_msgs/msg/Odometry`, frame `odom`, child the base
 //!   frame) and `/tf` (odom → base frame → `<base>/<robot>` for every robot).
 
-use super::cdr::CdrWriter;
 use super::msgs::{self, RosType};
+use super::topics::{FleetTopics, Frames, Sink};
 use crate::fleet_cmd::FleetArgs;
 use anyhow::{anyhow, bail, Result};
-use mprd_common::messages::{FormationOdometry, TeleopCommand};
+use mprd_common::messages::TeleopCommand;
 use mprd_node::{keys, wire};
 use std::time::{Duration, Instant};
 
@@ -34,9 +34,10 @@ pub struct Ros2Args {
     /// The ROS 2 node's name.
     #[arg(long, default_value = "mprd_bridge")]
     pub node_name: String,
-    /// The formation's frame (p0,m), the child frame of the odometry.
-    #[arg(long, default_value = "base_link")]
-    pub base_frame: String,
+    /// Prefix of every frame name (e.g. `trio/` for several fleets): frames `<prefix>odom`,
+    /// `<prefix>base_link` (p0,m), `<prefix><robot>/base_link`, as in the MCAP and the view.
+    #[arg(long, default_value = "")]
+    pub frame_prefix: String,
     /// Rate (Hz) at which the newest cmd_vel is passed on.
     #[arg(long, default_value_t = 20.0)]
     pub rate_hz: f64,
@@ -123,17 +124,8 @@ struct RosPublisher {
 }
 
 impl RosPublisher {
-    async fn declare(session: &zenoh::Session, key: String, token: &str) -> Result<Self> {
-        let publisher = session
-            .declare_publisher(key.clone())
-            .encoding(zenoh::bytes::Encoding::APPLICATION_CDR)
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .await
-            .map_err(|e| anyhow!("cannot publish on {key}: {e}"))?;
-        Ok(RosPublisher { publisher, gid: gid_of(token), sequence: 0 })
-    }
-
-    async fn put(&mut self, cdr: &[u8]) {
+    fn put(&mut self, cdr: &[u8]) {
+        use zenoh::Wait;
         self.sequence += 1;
         let now_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -143,7 +135,7 @@ impl RosPublisher {
         attachment.extend_from_slice(&now_ns.to_le_bytes());
         attachment.push(16);
         attachment.extend_from_slice(&self.gid);
-        let _ = self.publisher.put(cdr.to_vec()).attachment(attachment).await;
+        let _ = self.publisher.put(cdr.to_vec()).attachment(attachment).wait();
     }
 }
 
@@ -158,13 +150,93 @@ fn gid_of(token: &str) -> [u8; 16] {
     gid
 }
 
+/// The [`Sink`] of the bridge: each channel a ROS 2 publisher (rmw_zenoh's key, attachment and
+/// liveliness token), declared when the converter first needs it. Latched channels (the plan,
+/// URDFs, `/tf_static`) are published again every [`LATCH_REPEAT`]: the bridge advertises them
+/// volatile, as it keeps no history for late subscribers to query.
+struct Ros2Sink {
+    session: zenoh::Session,
+    graph: Graph,
+    publishers: Vec<Ros2Channel>,
+    tokens: Vec<zenoh::liveliness::LivelinessToken>,
+    /// The next entity id (1 is the cmd_vel subscription).
+    next_id: u32,
+}
+
+struct Ros2Channel {
+    topic: String,
+    publisher: RosPublisher,
+    latched: Option<Vec<u8>>,
+}
+
+/// How often a latched channel's last message is published again.
+const LATCH_REPEAT: Duration = Duration::from_secs(2);
+
+impl Sink for Ros2Sink {
+    fn channel(&mut self, topic: &str, ty: RosType, latched: bool) -> Result<u16> {
+        use zenoh::Wait;
+        if let Some(i) = self.publishers.iter().position(|p| p.topic == topic) {
+            return Ok(i as u16);
+        }
+        self.next_id += 1;
+        let token = self.graph.entity_token(self.next_id, "MP", topic, ty, if latched { 1 } else { 10 });
+        let key = topic_key(self.graph.domain, topic, ty);
+        self.tokens.push(
+            self.session
+                .liveliness()
+                .declare_token(token.clone())
+                .wait()
+                .map_err(|e| anyhow!("cannot declare {token}: {e}"))?,
+        );
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .encoding(zenoh::bytes::Encoding::APPLICATION_CDR)
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .wait()
+            .map_err(|e| anyhow!("cannot publish on {key}: {e}"))?;
+        self.publishers.push(Ros2Channel {
+            topic: topic.to_string(),
+            publisher: RosPublisher { publisher, gid: gid_of(&token), sequence: 0 },
+            latched: latched.then(Vec::new),
+        });
+        Ok(self.publishers.len() as u16 - 1)
+    }
+
+    fn message(&mut self, channel: u16, _t_us: u64, cdr: &[u8]) -> Result<()> {
+        if let Some(c) = self.publishers.get_mut(channel as usize) {
+            c.publisher.put(cdr);
+            if let Some(last) = c.latched.as_mut() {
+                last.clear();
+                last.extend_from_slice(cdr);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Ros2Sink {
+    /// Publishes every latched channel's last message again.
+    fn repeat_latched(&mut self) {
+        for c in &mut self.publishers {
+            if let Some(last) = c.latched.as_ref().filter(|l| !l.is_empty()) {
+                let last = last.clone();
+                c.publisher.put(&last);
+            }
+        }
+    }
+}
+
 /// Runs the bridge until Ctrl-C (or `--seconds`).
 pub async fn run(args: &Ros2Args) -> Result<()> {
     check_name("--namespace", &args.namespace, true)?;
     check_name("--node-name", &args.node_name, false)?;
-    check_name("--base-frame", &args.base_frame, false)?;
+    let frames = Frames::new(&args.frame_prefix).map_err(|e| anyhow!(e))?;
     if !(args.rate_hz.is_finite() && (1.0..=200.0).contains(&args.rate_hz)) {
         bail!("--rate-hz {} must be within 1 … 200", args.rate_hz);
+    }
+    if args.seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+        bail!("--seconds must be a positive number of seconds");
     }
     let session = args.fleet.open().await?;
     let fleet = args.fleet.fleet.clone();
@@ -175,31 +247,16 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
         namespace: if ns.is_empty() { String::new() } else { format!("/{ns}") },
         node: args.node_name.clone(),
     };
-    let (cmd_vel, odom, tf) = (qualified(&ns, "cmd_vel"), qualified(&ns, "odom"), "/tf".to_string());
-    let odom_token = graph.entity_token(2, "MP", &odom, RosType::Odometry, 10);
-    let tf_token = graph.entity_token(3, "MP", &tf, RosType::TfMessage, 100);
+    let cmd_vel = qualified(&ns, "cmd_vel");
     let liveliness = session.liveliness();
     let mut tokens = Vec::new();
-    for t in [
-        graph.node_token(),
-        graph.entity_token(1, "MS", &cmd_vel, RosType::Twist, 10),
-        odom_token.clone(),
-        tf_token.clone(),
-    ] {
+    for t in [graph.node_token(), graph.entity_token(1, "MS", &cmd_vel, RosType::Twist, 10)] {
         tokens.push(liveliness.declare_token(t.clone()).await.map_err(|e| anyhow!("cannot declare {t}: {e}"))?);
     }
-    let mut odom_pub =
-        RosPublisher::declare(&session, topic_key(args.domain, &odom, RosType::Odometry), &odom_token).await?;
-    let mut tf_pub =
-        RosPublisher::declare(&session, topic_key(args.domain, &tf, RosType::TfMessage), &tf_token).await?;
     // Any type hash: a distribution that hashes differently (or not at all) still drives.
     let cmd_key = format!("{}/{}/{}/*", args.domain, cmd_vel.trim_start_matches('/'), RosType::Twist.dds_name());
     let twists =
         session.declare_subscriber(cmd_key.clone()).await.map_err(|e| anyhow!("cannot subscribe to {cmd_key}: {e}"))?;
-    let odometry = session
-        .declare_subscriber(keys::odom(&fleet))
-        .await
-        .map_err(|e| anyhow!("cannot subscribe to the odometry: {e}"))?;
     let operator = args.fleet.operator()?;
     let teleop = session
         .declare_publisher(keys::teleop(&fleet, &operator))
@@ -208,85 +265,91 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
         .express(true)
         .await
         .map_err(|e| anyhow!("cannot publish teleop inputs: {e}"))?;
+    let root = graph.namespace.clone();
+    let sink = Ros2Sink { session: session.clone(), graph, publishers: Vec::new(), tokens: Vec::new(), next_id: 1 };
+    let mut topics = FleetTopics::with_root(sink, &fleet, frames, &root)?;
+    let mut live = super::live::LiveFleet::on(session.clone(), &fleet).await?;
     eprintln!(
-        "mprd-host ros2: node {}/{} on domain {}: {cmd_vel} → fleet '{fleet}' as operator '{operator}', fleet → {odom} and /tf",
-        graph.namespace, graph.node, args.domain
+        "mprd-host ros2: node {root}/{} on domain {}: {cmd_vel} → fleet '{fleet}' as operator '{operator}', \
+         fleet → {root}/odom, {root}/<robot>/joint_states, /tf, /tf_static, /diagnostics",
+        args.node_name, args.domain
     );
+    // cmd_vel → teleop inputs, on a task of its own beside the fleet's data.
+    let (rate_hz, hold) = (args.rate_hz, Duration::from_millis(args.hold_ms));
     let session_id = crate::teleop::operator_session_id();
-    let (mut seq, mut newest): (u64, Option<([f64; 3], Instant)>) = (0, None);
-    let hold = Duration::from_millis(args.hold_ms);
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / args.rate_hz));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let deadline = args.seconds.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s.max(0.0)));
-    let mut cdr = CdrWriter::new();
-    let mut warned = false;
-    let stop = super::interrupted();
-    tokio::pin!(stop);
-    let send = |xi: [f64; 3], end: bool, seq: &mut u64| {
-        *seq += 1;
+    let seq = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let input = move |xi: [f64; 3], end: bool, seq: &std::sync::atomic::AtomicU64| {
+        let seq = seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         let sent_us = mprd_node::clock::true_now_us();
-        let c = TeleopCommand { session: session_id, seq: *seq, sent_us, xi, end, take_over: false };
-        wire::encode(&c).ok()
+        wire::encode(&TeleopCommand { session: session_id, seq, sent_us, xi, end, take_over: false }).ok()
     };
-    loop {
-        let until_end = async {
-            match deadline {
-                Some(d) => tokio::time::sleep_until(d).await,
-                None => std::future::pending().await,
-            }
-        };
-        tokio::select! {
-            _ = &mut stop => break,
-            _ = until_end => break,
-            s = twists.recv_async() => {
-                let Ok(s) = s else { break };
-                match msgs::read_twist(&s.payload().to_bytes()) {
-                    Ok(xi) if xi.iter().all(|v| v.is_finite()) => {
-                        newest = Some((xi, Instant::now()));
-                        if let Some(bytes) = send(xi, false, &mut seq) {
-                            let _ = teleop.put(bytes).await;
+    let teleop = std::sync::Arc::new(teleop);
+    let (task_seq, task_teleop) = (seq.clone(), teleop.clone());
+    let drive = tokio::spawn(async move {
+        let (seq, teleop) = (task_seq, task_teleop);
+        let mut newest: Option<([f64; 3], Instant)> = None;
+        let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut warned = false;
+        loop {
+            tokio::select! {
+                s = twists.recv_async() => {
+                    let Ok(s) = s else { break };
+                    match msgs::read_twist(&s.payload().to_bytes()) {
+                        Ok(xi) if xi.iter().all(|v| v.is_finite()) => {
+                            newest = Some((xi, Instant::now()));
+                            if let Some(bytes) = input(xi, false, &seq) {
+                                let _ = teleop.put(bytes).await;
+                            }
                         }
-                    }
-                    Ok(xi) => tracing::warn!("{}: a Twist with non-finite values {xi:?}: ignored", s.key_expr()),
-                    Err(e) if !warned => {
-                        warned = true;
-                        eprintln!("mprd-host ros2: {}: not a geometry_msgs/msg/Twist: {e}", s.key_expr());
-                    }
-                    Err(_) => {}
-                }
-            }
-            _ = tick.tick() => {
-                if let Some((xi, at)) = newest {
-                    if at.elapsed() <= hold {
-                        if let Some(bytes) = send(xi, false, &mut seq) {
-                            let _ = teleop.put(bytes).await;
+                        Ok(xi) => tracing::warn!("{}: a Twist with non-finite values {xi:?}: ignored", s.key_expr()),
+                        Err(e) if !warned => {
+                            warned = true;
+                            eprintln!("mprd-host ros2: {}: not a geometry_msgs/msg/Twist: {e}", s.key_expr());
                         }
-                    } else {
-                        newest = None;
+                        Err(_) => {}
                     }
                 }
-            }
-            s = odometry.recv_async() => {
-                let Ok(s) = s else { break };
-                let Ok(o) = wire::decode::<FormationOdometry>(&s.payload().to_bytes(), s.key_expr().as_str()) else { continue };
-                msgs::write_odometry(&mut cdr, o.t_us, super::topics::ODOM_FRAME, &args.base_frame, o.pose, o.twist);
-                odom_pub.put(cdr.bytes()).await;
-                msgs::write_formation_tf(&mut cdr, o.t_us, super::topics::ODOM_FRAME, &args.base_frame, o.pose, &o.robots);
-                tf_pub.put(cdr.bytes()).await;
+                _ = tick.tick() => {
+                    if let Some((xi, at)) = newest {
+                        if at.elapsed() <= hold {
+                            if let Some(bytes) = input(xi, false, &seq) {
+                                let _ = teleop.put(bytes).await;
+                            }
+                        } else {
+                            newest = None;
+                        }
+                    }
+                }
             }
         }
-    }
+    });
+    let deadline = args.seconds.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s));
+    let mut repeated = Instant::now();
+    let outcome = live
+        .run(&mut topics, deadline, |t| {
+            if repeated.elapsed() >= LATCH_REPEAT {
+                repeated = Instant::now();
+                t.sink_mut().repeat_latched();
+            }
+            Ok(())
+        })
+        .await;
+    drive.abort();
+    let _ = drive.await;
     // The operator is gone: end the drive (the master brakes to a stop first).
-    if let Some(bytes) = send([0.0; 3], true, &mut seq) {
+    if let Some(bytes) = input([0.0; 3], true, &seq) {
         for _ in 0..5 {
             let _ = teleop.put(bytes.clone()).await;
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
+    let _ = live.close().await;
+    drop(topics);
     drop(tokens);
     let _ = session.close().await;
     eprintln!("mprd-host ros2: ended");
-    Ok(())
+    outcome
 }
 
 #[cfg(test)]

@@ -30,6 +30,11 @@ impl CdrWriter {
         self.buf.extend(std::iter::repeat_n(0u8, pad));
     }
 
+    /// A `byte` or `uint8`.
+    pub fn u8(&mut self, v: u8) {
+        self.buf.push(v);
+    }
+
     /// An `int32`.
     pub fn i32(&mut self, v: i32) {
         self.align(4);

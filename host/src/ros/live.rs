@@ -7,7 +7,7 @@
 use super::topics::{FleetTopics, Sink};
 use crate::fleet_cmd::FleetArgs;
 use anyhow::{anyhow, Result};
-use mprd_common::messages::{FormationOdometry, PlannedPath, RobotState, XiWindow};
+use mprd_common::messages::{FleetDescription, FormationOdometry, PlannedPath, RobotState, Status, XiWindow};
 use mprd_node::{keys, session, wire};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -16,16 +16,20 @@ use std::time::Duration;
 /// Samples queued between the Zenoh callbacks and the converter at most.
 const LIVE_QUEUE: usize = 4096;
 
-/// How often the plan is asked for until there is one, and after.
-const PLAN_FIRST_ASK: Duration = Duration::from_secs(2);
-const PLAN_ASK_AGAIN: Duration = Duration::from_secs(10);
+/// How often the plan and the description are asked for until there is one, and after.
+const FIRST_ASK: Duration = Duration::from_secs(2);
+const ASK_AGAIN: Duration = Duration::from_secs(10);
+/// How often every node's status is asked for (for `/diagnostics`).
+const STATUS_EVERY: Duration = Duration::from_secs(1);
 
-/// What the fleet's topics deliver.
+/// What the fleet's topics and queryables deliver.
 enum Live {
     Xi(XiWindow),
     State(RobotState),
     Odom(FormationOdometry),
     Plan(PlannedPath),
+    Description(FleetDescription),
+    Status(Box<Status>),
 }
 
 /// A fleet's data topics, subscribed.
@@ -34,7 +38,7 @@ pub struct LiveFleet {
     rx: tokio::sync::mpsc::Receiver<Live>,
     dropped: Arc<AtomicU64>,
     subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-    plan_task: tokio::task::JoinHandle<()>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
 }
 
 /// A callback that forwards into the queue, counting what does not fit.
@@ -50,8 +54,12 @@ fn forward<T>(tx: &tokio::sync::mpsc::Sender<Live>, dropped: &Arc<AtomicU64>, wr
 impl LiveFleet {
     /// Opens a session as `args` say and subscribes to the fleet's data.
     pub async fn open(args: &FleetArgs) -> Result<Self> {
-        let s = args.open().await?;
-        let fleet = args.fleet.clone();
+        LiveFleet::on(args.open().await?, &args.fleet).await
+    }
+
+    /// Subscribes to the data of fleet `fleet` on session `s`.
+    pub async fn on(s: zenoh::Session, fleet: &str) -> Result<Self> {
+        let fleet = fleet.to_string();
         let (tx, rx) = tokio::sync::mpsc::channel::<Live>(LIVE_QUEUE);
         let dropped = Arc::new(AtomicU64::new(0));
         let subscribers = vec![
@@ -62,12 +70,29 @@ impl LiveFleet {
         .into_iter()
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow!("{e}"))?;
-        let plan_task = tokio::spawn(ask_for_plans(s.clone(), keys::plan(&fleet), tx, dropped.clone()));
-        Ok(LiveFleet { session: s, rx, dropped, subscribers, plan_task })
+        let tasks = vec![
+            tokio::spawn(ask_until_changed(
+                s.clone(),
+                keys::plan(&fleet),
+                tx.clone(),
+                dropped.clone(),
+                |p: PlannedPath| (!p.poses.is_empty()).then_some(Live::Plan(p)),
+            )),
+            tokio::spawn(ask_until_changed(
+                s.clone(),
+                keys::description(&fleet),
+                tx.clone(),
+                dropped.clone(),
+                |d: FleetDescription| (!d.robots.is_empty()).then_some(Live::Description(d)),
+            )),
+            tokio::spawn(ask_for_statuses(s.clone(), keys::all_statuses(&fleet), tx, dropped.clone())),
+        ];
+        Ok(LiveFleet { session: s, rx, dropped, subscribers, tasks })
     }
 
-    /// Feeds `topics` until Ctrl-C/SIGTERM or `deadline`, calling `every_second` about once a
-    /// second (to flush a file, say). Ends early on the first error of the sink.
+    /// Feeds `topics` until Ctrl-C/SIGTERM or `deadline`; once a second, beats `/diagnostics`
+    /// and calls `every_second` (to flush a file, say). Ends early on the first error of the
+    /// sink.
     pub async fn run<S: Sink>(
         &mut self,
         topics: &mut FleetTopics<S>,
@@ -89,6 +114,7 @@ impl LiveFleet {
                 _ = &mut stop => return Ok(()),
                 _ = until_end => return Ok(()),
                 _ = second.tick() => {
+                    topics.beat()?;
                     every_second(topics)?;
                     continue;
                 }
@@ -97,9 +123,11 @@ impl LiveFleet {
             match live {
                 None => return Ok(()),
                 Some(Live::Xi(w)) => topics.xi_window(&w)?,
-                Some(Live::State(st)) => topics.wheels(&st.robot, st.t_us, &st.wheels)?,
+                Some(Live::State(st)) => topics.robot_state(&st)?,
                 Some(Live::Odom(o)) => topics.odometry(o.t_us, o.pose, o.twist, &o.robots)?,
                 Some(Live::Plan(p)) => topics.plan(mprd_node::clock::true_now_us() as u64, &p.poses)?,
+                Some(Live::Description(d)) => topics.description(mprd_node::clock::true_now_us() as u64, &d)?,
+                Some(Live::Status(s)) => topics.status(&s)?,
             }
         }
     }
@@ -107,26 +135,38 @@ impl LiveFleet {
     /// Leaves the fleet; returns how many samples were dropped because this process did not
     /// keep up.
     pub async fn close(self) -> u64 {
-        self.plan_task.abort();
+        for t in &self.tasks {
+            t.abort();
+        }
         drop(self.subscribers);
         let _ = self.session.close().await;
         self.dropped.load(Ordering::Relaxed)
     }
 }
 
-/// Asks the master for its plan, often until there is one, then now and then; forwards each
-/// plan that differs from the last.
-async fn ask_for_plans(s: zenoh::Session, key: String, tx: tokio::sync::mpsc::Sender<Live>, dropped: Arc<AtomicU64>) {
-    let mut last: Option<Vec<[f64; 3]>> = None;
+/// Asks the master for `key` (a postcard `T`), often until `accept` takes an answer, then now
+/// and then; forwards each accepted answer that differs from the last.
+async fn ask_until_changed<T>(
+    s: zenoh::Session,
+    key: String,
+    tx: tokio::sync::mpsc::Sender<Live>,
+    dropped: Arc<AtomicU64>,
+    accept: fn(T) -> Option<Live>,
+) where
+    T: serde::de::DeserializeOwned + PartialEq + Clone,
+{
+    let mut last: Option<T> = None;
     loop {
         if let Ok(replies) = s.get(&key).timeout(Duration::from_secs(1)).await {
             if let Ok(reply) = replies.recv_async().await {
                 if let Ok(sample) = reply.result() {
-                    match wire::decode::<PlannedPath>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
-                        Ok(p) if !p.poses.is_empty() && last.as_ref() != Some(&p.poses) => {
-                            last = Some(p.poses.clone());
-                            if tx.try_send(Live::Plan(p)).is_err() {
-                                dropped.fetch_add(1, Ordering::Relaxed);
+                    match wire::decode::<T>(&sample.payload().to_bytes(), sample.key_expr().as_str()) {
+                        Ok(v) if last.as_ref() != Some(&v) => {
+                            if let Some(live) = accept(v.clone()) {
+                                last = Some(v);
+                                if tx.try_send(live).is_err() {
+                                    dropped.fetch_add(1, Ordering::Relaxed);
+                                }
                             }
                         }
                         Ok(_) => {}
@@ -135,6 +175,53 @@ async fn ask_for_plans(s: zenoh::Session, key: String, tx: tokio::sync::mpsc::Se
                 }
             }
         }
-        tokio::time::sleep(if last.is_some() { PLAN_ASK_AGAIN } else { PLAN_FIRST_ASK }).await;
+        tokio::time::sleep(if last.is_some() { ASK_AGAIN } else { FIRST_ASK }).await;
     }
+}
+
+/// Asks every node for its status once a second (JSON, `mprd/<fleet>/status/*`) and forwards
+/// each.
+async fn ask_for_statuses(
+    s: zenoh::Session,
+    key: String,
+    tx: tokio::sync::mpsc::Sender<Live>,
+    dropped: Arc<AtomicU64>,
+) {
+    loop {
+        if let Ok(replies) = s.get(&key).timeout(Duration::from_secs(1)).await {
+            while let Ok(reply) = replies.recv_async().await {
+                let Ok(sample) = reply.result() else { continue };
+                match status_from_json(&sample.payload().to_bytes()) {
+                    Ok(st) => {
+                        if tx.try_send(Live::Status(Box::new(st))).is_err() {
+                            dropped.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    Err(e) => tracing::warn!("{}: {e}", sample.key_expr()),
+                }
+            }
+        }
+        tokio::time::sleep(STATUS_EVERY).await;
+    }
+}
+
+/// A status as the status queryable serves it (JSON): a clock not yet estimated is `null`
+/// there (NaN offset, infinite uncertainty).
+pub fn status_from_json(bytes: &[u8]) -> Result<Status, String> {
+    let mut v: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| format!("not JSON: {e}"))?;
+    let mut unknown = [false; 2];
+    for (i, field) in ["clock_offset_us", "clock_uncertainty_us"].iter().enumerate() {
+        if let Some(f) = v.get_mut(*field).filter(|f| f.is_null()) {
+            *f = serde_json::json!(0.0);
+            unknown[i] = true;
+        }
+    }
+    let mut s: Status = serde_json::from_value(v).map_err(|e| format!("not a status: {e}"))?;
+    if unknown[0] {
+        s.clock_offset_us = f64::NAN;
+    }
+    if unknown[1] {
+        s.clock_uncertainty_us = f64::INFINITY;
+    }
+    Ok(s)
 }

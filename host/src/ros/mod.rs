@@ -5,6 +5,7 @@
 
 pub mod bridge;
 pub mod cdr;
+pub mod diagnostics;
 pub mod live;
 pub mod msgs;
 pub mod record;

@@ -19,6 +19,10 @@ pub enum RosType {
     JointState,
     /// `tf2_msgs/msg/TFMessage`.
     TfMessage,
+    /// `std_msgs/msg/String`.
+    StdString,
+    /// `diagnostic_msgs/msg/DiagnosticArray`.
+    DiagnosticArray,
 }
 
 impl RosType {
@@ -31,6 +35,8 @@ impl RosType {
             RosType::Path => "nav_msgs/msg/Path",
             RosType::JointState => "sensor_msgs/msg/JointState",
             RosType::TfMessage => "tf2_msgs/msg/TFMessage",
+            RosType::StdString => "std_msgs/msg/String",
+            RosType::DiagnosticArray => "diagnostic_msgs/msg/DiagnosticArray",
         }
     }
 
@@ -52,6 +58,8 @@ impl RosType {
             RosType::Path => "RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b",
             RosType::JointState => "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e",
             RosType::TfMessage => "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
+            RosType::StdString => "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18",
+            RosType::DiagnosticArray => "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e",
         }
     }
 
@@ -65,6 +73,8 @@ impl RosType {
             RosType::Path => "nav_msgs/Path",
             RosType::JointState => "sensor_msgs/JointState",
             RosType::TfMessage => "tf2_msgs/TFMessage",
+            RosType::StdString => "std_msgs/String",
+            RosType::DiagnosticArray => "diagnostic_msgs/DiagnosticArray",
         };
         let mut order = Vec::new();
         collect(top, &mut order);
@@ -106,6 +116,14 @@ const DEFINITIONS: &[(&str, &str)] = &[
         "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n",
     ),
     ("tf2_msgs/TFMessage", "geometry_msgs/TransformStamped[] transforms\n"),
+    ("std_msgs/String", "string data\n"),
+    ("diagnostic_msgs/KeyValue", "string key\nstring value\n"),
+    (
+        "diagnostic_msgs/DiagnosticStatus",
+        "byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\nbyte level\nstring name\nstring message\n\
+         string hardware_id\ndiagnostic_msgs/KeyValue[] values\n",
+    ),
+    ("diagnostic_msgs/DiagnosticArray", "std_msgs/Header header\ndiagnostic_msgs/DiagnosticStatus[] status\n"),
 ];
 
 fn text_of(name: &str) -> &'static str {
@@ -206,31 +224,92 @@ pub fn write_joint_state(w: &mut CdrWriter, t_us: u64, names: &[String], positio
     w.sequence_len(0);
 }
 
-/// `tf2_msgs/msg/TFMessage`: (parent, child, planar pose of child in parent) each.
-pub fn write_tf(w: &mut CdrWriter, t_us: u64, transforms: &[(&str, &str, [f64; 3])]) {
-    w.clear();
-    w.sequence_len(transforms.len());
-    for (parent, child, p) in transforms {
-        header(w, t_us, parent);
-        w.string(child);
-        pose(w, *p);
+/// A rigid transform: translation [x, y, z] (m) and rotation as a unit quaternion [x, y, z, w].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transform {
+    /// Translation (m).
+    pub translation: [f64; 3],
+    /// Rotation (unit quaternion x, y, z, w).
+    pub rotation: [f64; 4],
+}
+
+impl Transform {
+    /// A planar pose [x m, y m, θ rad]: the translation in the plane, the rotation about z.
+    pub fn planar(p: [f64; 3]) -> Transform {
+        let (s, c) = (p[2] / 2.0).sin_cos();
+        Transform { translation: [p[0], p[1], 0.0], rotation: [0.0, 0.0, s, c] }
+    }
+
+    /// A rotation by `angle` (rad) about the y axis at `translation`.
+    pub fn about_y(translation: [f64; 3], angle: f64) -> Transform {
+        let (s, c) = (angle / 2.0).sin_cos();
+        Transform { translation, rotation: [0.0, s, 0.0, c] }
     }
 }
 
-/// `tf2_msgs/msg/TFMessage` of a formation: `odom` → `base` (p0,m at `pose`) and `base` →
-/// `<base>/<robot>` for every robot at its pose in Σ_R,m.
-pub fn write_formation_tf(
-    w: &mut CdrWriter,
-    t_us: u64,
-    odom: &str,
-    base: &str,
-    pose: [f64; 3],
-    robots: &[(String, [f64; 3])],
-) {
-    let children: Vec<String> = robots.iter().map(|(r, _)| format!("{base}/{r}")).collect();
-    let mut transforms: Vec<(&str, &str, [f64; 3])> = vec![(odom, base, pose)];
-    transforms.extend(robots.iter().zip(&children).map(|((_, p), child)| (base, child.as_str(), *p)));
-    write_tf(w, t_us, &transforms);
+/// `tf2_msgs/msg/TFMessage`: (parent, child, transform of child in parent) each.
+pub fn write_transforms<P: AsRef<str>, C: AsRef<str>>(w: &mut CdrWriter, t_us: u64, transforms: &[(P, C, Transform)]) {
+    w.clear();
+    w.sequence_len(transforms.len());
+    for (parent, child, t) in transforms {
+        header(w, t_us, parent.as_ref());
+        w.string(child.as_ref());
+        for v in t.translation.iter().chain(&t.rotation) {
+            w.f64(*v);
+        }
+    }
+}
+
+/// `std_msgs/msg/String`.
+pub fn write_string(w: &mut CdrWriter, data: &str) {
+    w.clear();
+    w.string(data);
+}
+
+/// The level of a `diagnostic_msgs/msg/DiagnosticStatus`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum DiagnosticLevel {
+    /// OK (0).
+    Ok = 0,
+    /// WARN (1).
+    Warn = 1,
+    /// ERROR (2).
+    Error = 2,
+    /// STALE (3): no news from the component.
+    Stale = 3,
+}
+
+/// One `diagnostic_msgs/msg/DiagnosticStatus`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Diagnostic {
+    /// Its level.
+    pub level: DiagnosticLevel,
+    /// Component name, e.g. `mprd/trio/front`.
+    pub name: String,
+    /// What is wrong (or `ok`).
+    pub message: String,
+    /// The hardware it is about.
+    pub hardware_id: String,
+    /// Key-value figures.
+    pub values: Vec<(String, String)>,
+}
+
+/// `diagnostic_msgs/msg/DiagnosticArray`.
+pub fn write_diagnostics(w: &mut CdrWriter, t_us: u64, status: &[Diagnostic]) {
+    w.clear();
+    header(w, t_us, "");
+    w.sequence_len(status.len());
+    for d in status {
+        w.u8(d.level as u8);
+        w.string(&d.name);
+        w.string(&d.message);
+        w.string(&d.hardware_id);
+        w.sequence_len(d.values.len());
+        for (k, v) in &d.values {
+            w.string(k);
+            w.string(v);
+        }
+    }
 }
 
 /// Reads a `geometry_msgs/msg/Twist` as the planar [linear.x, linear.y, angular.z].

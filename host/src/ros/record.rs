@@ -4,7 +4,7 @@
 //! memory stays bounded whatever the length of the recording.
 
 use super::msgs::RosType;
-use super::topics::{FleetTopics, Sink};
+use super::topics::{FleetTopics, Frames, Sink};
 use anyhow::{anyhow, Context, Result};
 use mprd_common::messages::DriveData;
 use std::collections::BTreeMap;
@@ -27,24 +27,44 @@ fn mcap_err(e: mcap::McapError) -> anyhow::Error {
 }
 
 impl McapSink<BufWriter<std::fs::File>> {
-    /// A recording of fleet `fleet` written to `path`.
-    pub fn create(path: &Path, fleet: &str) -> Result<DriveRecording<BufWriter<std::fs::File>>> {
+    /// A recording of fleet `fleet` written to `path`, frames named by `frames`.
+    pub fn create(path: &Path, fleet: &str, frames: Frames) -> Result<DriveRecording<BufWriter<std::fs::File>>> {
         let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-        McapSink::recording(BufWriter::new(file), fleet).with_context(|| format!("cannot write {}", path.display()))
+        McapSink::recording(BufWriter::new(file), fleet, frames)
+            .with_context(|| format!("cannot write {}", path.display()))
     }
 }
 
 impl<W: Write + Seek> McapSink<W> {
     /// A recording of fleet `fleet` into `out`.
-    pub fn recording(out: W, fleet: &str) -> Result<DriveRecording<W>> {
+    pub fn recording(out: W, fleet: &str, frames: Frames) -> Result<DriveRecording<W>> {
         let options = mcap::WriteOptions::new().compression(None).profile("ros2").library("mprd");
         let writer = options.create(out).map_err(mcap_err)?;
-        FleetTopics::new(McapSink { writer, schemas: BTreeMap::new(), sequence: 0, messages: 0 }, fleet)
+        FleetTopics::new(McapSink { writer, schemas: BTreeMap::new(), sequence: 0, messages: 0 }, fleet, frames)
     }
 
     /// Writes out what is buffered (the file is readable up to here).
     pub fn flush(&mut self) -> Result<()> {
         self.writer.flush().map_err(mcap_err)
+    }
+
+    /// A metadata record `name` (key-value text, e.g. the scenario and the software's version).
+    pub fn metadata(&mut self, name: &str, values: BTreeMap<String, String>) -> Result<()> {
+        let m = mcap::records::Metadata { name: name.to_string(), metadata: values };
+        self.writer.write_metadata(&m).map_err(mcap_err)
+    }
+
+    /// A file attached as it is (`media_type` e.g. `application/toml`), stamped `t_us`.
+    pub fn attach(&mut self, t_us: u64, name: &str, media_type: &str, data: &[u8]) -> Result<()> {
+        let ns = t_us.saturating_mul(1000);
+        let a = mcap::Attachment {
+            log_time: ns,
+            create_time: ns,
+            name: name.to_string(),
+            media_type: media_type.to_string(),
+            data: std::borrow::Cow::Borrowed(data),
+        };
+        self.writer.attach(&a).map_err(mcap_err)
     }
 
     /// Finishes the file (summary and footer); returns the number of messages.
@@ -78,30 +98,55 @@ impl<W: Write + Seek> Sink for McapSink<W> {
     }
 }
 
-/// Writes a recorded drive as MCAP: the plan once, then every cycle's ξ_m, odometry,
-/// transforms and every robot's wheels, in cycle order (one `cmd` per row of `drive.csv`'s
-/// cycles). Returns the number of messages.
+/// What a drive's MCAP file says about itself: metadata records (name → key-value text) and
+/// attached files (name, media type, content).
+#[derive(Debug, Clone, Default)]
+pub struct DriveContext {
+    /// Metadata records.
+    pub metadata: Vec<(String, BTreeMap<String, String>)>,
+    /// Attached files.
+    pub attachments: Vec<(String, String, Vec<u8>)>,
+}
+
+/// Writes a recorded drive as MCAP: the plan, the fleet's description and static transforms
+/// once, then every cycle's ξ_m, odometry, transforms and every robot's wheels, in cycle order
+/// (one `cmd` per row of `drive.csv`'s cycles), and diagnostics every second of the drive and
+/// on every change; then `context`'s metadata and attachments. Returns the number of messages.
 pub fn write_drive(
     path: &Path,
     fleet: &mprd_common::fleet::Fleet,
     data: &DriveData,
     planned: &[[f64; 3]],
+    context: &DriveContext,
 ) -> Result<u64> {
-    let mut rec = McapSink::create(path, &fleet.name)?;
+    let mut rec = McapSink::create(path, &fleet.name, Frames::default())?;
     let robots: Vec<(String, [f64; 3])> =
         fleet.robots.iter().map(|r| (r.name.clone(), [r.pose.x, r.pose.y, r.pose.theta])).collect();
     let mut records: Vec<_> = data.cycles.iter().collect();
     records.sort_by_key(|r| r.k);
     let first = records.first().map_or(0, |r| r.t_us);
     rec.plan(first, planned)?;
+    rec.description(first, &mprd_common::urdf::describe(fleet))?;
+    let mut beat_us = first;
     for r in records {
         rec.command(r.t_us, r.xi_m)?;
         rec.odometry(r.t_us, r.pose, r.twist, &robots)?;
         for s in &r.robots {
-            rec.wheels(&s.robot, r.t_us, &s.wheels)?;
+            rec.robot_state(s)?;
+        }
+        if r.t_us >= beat_us {
+            rec.beat_at(r.t_us)?;
+            beat_us = r.t_us + 1_000_000;
         }
     }
-    rec.into_sink().finish()
+    let mut sink = rec.into_sink();
+    for (name, values) in &context.metadata {
+        sink.metadata(name, values.clone())?;
+    }
+    for (name, media_type, bytes) in &context.attachments {
+        sink.attach(first, name, media_type, bytes)?;
+    }
+    sink.finish()
 }
 
 /// Options of `mprd-host record`.
@@ -113,8 +158,11 @@ pub struct RecordArgs {
     #[arg(long, value_name = "FILE.mcap")]
     pub out: std::path::PathBuf,
     /// Stop after this many seconds (default: until Ctrl-C).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub seconds: Option<f64>,
+    /// Prefix of every frame name (e.g. `trio/` for several fleets in one view).
+    #[arg(long, default_value = "")]
+    pub frame_prefix: String,
 }
 
 /// Records a running fleet from its Zenoh topics into an MCAP file, streaming to disk.
@@ -122,9 +170,10 @@ pub async fn record_live(args: &RecordArgs) -> Result<()> {
     if args.seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
         anyhow::bail!("--seconds must be a positive number");
     }
+    let frames = Frames::new(&args.frame_prefix).map_err(|e| anyhow!(e))?;
     let mut live = super::live::LiveFleet::open(&args.fleet).await?;
     let fleet = args.fleet.fleet.clone();
-    let mut rec = McapSink::create(&args.out, &fleet)?;
+    let mut rec = McapSink::create(&args.out, &fleet, frames)?;
     progress!("mprd-host record: fleet '{fleet}' → {}", args.out.display());
     let deadline = args.seconds.map(|v| tokio::time::Instant::now() + std::time::Duration::from_secs_f64(v));
     let outcome = live.run(&mut rec, deadline, |rec| rec.sink_mut().flush()).await;

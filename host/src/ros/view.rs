@@ -9,7 +9,7 @@
 //! told in a `status` message and at its end), never delays another client or the fleet.
 
 use super::msgs::RosType;
-use super::topics::{FleetTopics, Sink};
+use super::topics::{FleetTopics, Frames, Sink};
 use crate::fleet_cmd::FleetArgs;
 use anyhow::{anyhow, bail, Context, Result};
 use futures_util::{SinkExt, StreamExt};
@@ -40,6 +40,9 @@ pub struct ViewArgs {
     /// End after this many seconds (default: until Ctrl-C).
     #[arg(long, allow_hyphen_values = true)]
     pub seconds: Option<f64>,
+    /// Prefix of every frame name (e.g. `trio/` for several fleets in one view).
+    #[arg(long, default_value = "")]
+    pub frame_prefix: String,
 }
 
 /// A channel as advertised.
@@ -315,6 +318,7 @@ pub async fn run(args: &ViewArgs) -> Result<()> {
     if args.seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
         bail!("--seconds must be a positive number of seconds");
     }
+    let frames = Frames::new(&args.frame_prefix).map_err(|e| anyhow!(e))?;
     let address = std::net::SocketAddr::new(args.address, args.port);
     let listener =
         tokio::net::TcpListener::bind(address).await.with_context(|| format!("cannot serve on {address}"))?;
@@ -322,7 +326,7 @@ pub async fn run(args: &ViewArgs) -> Result<()> {
     let mut live = super::live::LiveFleet::open(&args.fleet).await?;
     let fleet = args.fleet.fleet.clone();
     let sink = ViewSink::default();
-    let mut topics = FleetTopics::new(sink.clone(), &fleet)?;
+    let mut topics = FleetTopics::new(sink.clone(), &fleet, frames)?;
     // Printed on stdout, alone on its line, so that scripts (and `launch --view`) can read it.
     println!("ws://{bound}");
     eprintln!("mprd-host view: fleet '{fleet}' live on ws://{bound} (Foxglove: Open connection → Foxglove WebSocket)");

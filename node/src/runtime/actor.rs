@@ -53,6 +53,8 @@ pub enum Event {
     DataQuery(Query),
     /// The master's planned-path query.
     PlanQuery(Query),
+    /// The master's query for the fleet's description (robots' URDFs, poses, wheels).
+    DescriptionQuery(Query),
     /// Another robot's state of one cycle (master).
     RobotState(Box<RobotState>),
     /// A robot's liveliness token appeared or went away.
@@ -180,6 +182,8 @@ pub struct NodeActor {
     recorder: Option<Recorder>,
     /// Every robot's pose in Σ_R,m (master), for the odometry messages.
     robot_poses: Vec<(String, [f64; 3])>,
+    /// The fleet's description (master), made at its first query.
+    description: Option<Arc<mprd_common::messages::FleetDescription>>,
     watch: Option<FormationWatch>,
     /// The master's view of the wheels' modes during a drive.
     fault_monitor: Option<FaultMonitor>,
@@ -234,6 +238,7 @@ impl NodeActor {
             stop_reason: None,
             recorder,
             robot_poses,
+            description: None,
             watch: None,
             fault_monitor: None,
             fault_stop: Vec::new(),
@@ -316,6 +321,17 @@ impl NodeActor {
                     let _sampling = ClearOnDrop(sampling);
                     reply_large_blocking(query, key, &planned_path(settings.as_ref()));
                 });
+            }
+            Event::DescriptionQuery(query) => {
+                // Constant, made once; answered off the actor like every large reply.
+                let description = self
+                    .description
+                    .get_or_insert_with(|| {
+                        Arc::new(self.cfg.fleet_def.as_deref().map(mprd_common::urdf::describe).unwrap_or_default())
+                    })
+                    .clone();
+                let key = keys::description(&self.cfg.fleet);
+                tokio::task::spawn_blocking(move || reply_large_blocking(query, key, description.as_ref()));
             }
             Event::RobotState(s) => self.on_robot_state(*s),
             Event::Liveliness { robot, alive } => self.on_liveliness(robot, alive),

@@ -324,8 +324,8 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     } else {
         (None, None)
     };
-    // Drive data and the planned path (master).
-    let (_data, _plan) = if cfg.role == Role::Master {
+    // Drive data, the planned path and the fleet's description (master).
+    let (_data, _plan, _description) = if cfg.role == Role::Master {
         (
             Some(
                 queryable(&session, keys::data(&fleet), &events_tx, Share::new("data queries", 4), Event::DataQuery)
@@ -335,9 +335,19 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
                 queryable(&session, keys::plan(&fleet), &events_tx, Share::new("plan queries", 4), Event::PlanQuery)
                     .await?,
             ),
+            Some(
+                queryable(
+                    &session,
+                    keys::description(&fleet),
+                    &events_tx,
+                    Share::new("description queries", 4),
+                    Event::DescriptionQuery,
+                )
+                .await?,
+            ),
         )
     } else {
-        (None, None)
+        (None, None, None)
     };
     // Liveliness of the fleet's nodes.
     // Only the fleet's robots are tracked (the master knows them; a slave, that the names are
