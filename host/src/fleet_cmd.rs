@@ -426,3 +426,88 @@ pub async fn hz(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
     let _ = s.close().await;
     Ok(())
 }
+
+/// What was seen of one key in a survey ([`topics`]).
+#[derive(Debug, Clone, Default)]
+pub struct TopicSeen {
+    /// The samples' encoding (the mprd type and schema version in its schema).
+    pub encoding: String,
+    /// Samples.
+    pub samples: u64,
+    /// Payload bytes in all.
+    pub bytes: u64,
+    /// Time (s since the survey began) of the first and of the last sample.
+    pub first_s: f64,
+    /// See `first_s`.
+    pub last_s: f64,
+}
+
+impl TopicSeen {
+    /// The mean rate (Hz) between the first and the last sample; `None` before two samples.
+    pub fn rate_hz(&self) -> Option<f64> {
+        (self.samples >= 2 && self.last_s > self.first_s)
+            .then(|| (self.samples - 1) as f64 / (self.last_s - self.first_s))
+    }
+}
+
+/// Every key that published on `key` during `seconds`, with what was seen of it.
+pub async fn topics(
+    args: &FleetArgs,
+    key: &str,
+    seconds: u64,
+) -> Result<std::collections::BTreeMap<String, TopicSeen>> {
+    let key = key_expr(key)?;
+    let s = open(args).await?;
+    let sub = s
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| anyhow!("cannot subscribe to '{key}': {}", session::sentence(&e.to_string())))?;
+    let start = tokio::time::Instant::now();
+    let end = start + Duration::from_secs(seconds);
+    let mut seen: std::collections::BTreeMap<String, TopicSeen> = std::collections::BTreeMap::new();
+    while let Ok(Ok(sample)) = tokio::time::timeout_at(end, sub.recv_async()).await {
+        let t = start.elapsed().as_secs_f64();
+        let entry = seen.entry(sample.key_expr().as_str().to_string()).or_insert_with(|| TopicSeen {
+            encoding: sample.encoding().to_string(),
+            first_s: t,
+            ..TopicSeen::default()
+        });
+        entry.samples += 1;
+        entry.bytes += sample.payload().len() as u64;
+        entry.last_s = t;
+    }
+    let _ = s.close().await;
+    Ok(seen)
+}
+
+/// `mprd-host topic list`: every key of the fleet that published during `seconds`, its type and
+/// rate, like `ros2 topic list -t`.
+pub async fn topic_list(args: &FleetArgs, seconds: u64) -> Result<()> {
+    let key = format!("mprd/{}/**", args.fleet);
+    let seen = topics(args, &key, seconds).await?;
+    if seen.is_empty() {
+        bail!("nothing published under {key} in {seconds} s (is the fleet up, and is this its name?)");
+    }
+    for (k, t) in &seen {
+        let rate = t.rate_hz().map_or_else(|| format!("{} sample(s)", t.samples), |r| format!("{r:.1} Hz"));
+        outln!("{k}  [{}]  {rate}", t.encoding);
+    }
+    Ok(())
+}
+
+/// `mprd-host topic info KEY`: each matching key's encoding, rate and sample size, like
+/// `ros2 topic info`.
+pub async fn topic_info(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
+    let seen = topics(args, key, seconds).await?;
+    if seen.is_empty() {
+        bail!("no sample on '{key}' in {seconds} s");
+    }
+    for (k, t) in &seen {
+        outln!("{k}");
+        outln!("  encoding   {}", t.encoding);
+        outln!("  samples    {} in {seconds} s", t.samples);
+        outln!("  rate       {}", t.rate_hz().map_or("—".to_string(), |r| format!("{r:.2} Hz")));
+        outln!("  mean size  {} bytes", t.bytes / t.samples.max(1));
+    }
+    Ok(())
+}

@@ -355,6 +355,9 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
         if matches!(master.state, NodeState::Aligned | NodeState::Driving) && st.len() == robots {
             figures.clock_errors_us.extend(clock_errors(&st, master_drift));
         }
+        if matches!(master.state, NodeState::Aligned | NodeState::Driving | NodeState::Stopped) {
+            figures.sample(st.clone());
+        }
         let late: u64 = st.iter().map(|s| s.late).sum();
         let missing: u64 = st.iter().map(|s| s.missing).sum();
         let underruns: u64 = st.iter().map(|s| s.pt_underruns).sum();
@@ -398,12 +401,19 @@ fn write_report(
     let title = format!("{} — tracking: {}", scenario.name, summary.tracking);
     let lag_s = mprd_node::robot::drive_lag_cycles(scenario.settings.lead_rows) as f64 * dt;
     let fleet = &scenario.fleet;
-    let files: [(&str, String); 6] = [
+    let master_drift = scenario.clock(&fleet.robots[0].name).drift_ppm;
+    let files: [(&str, String); 9] = [
         ("drive.csv", report::csv(data, fleet, &tracks, &planned)),
         ("path.svg", report::path_svg(&title, plan, &planned, fleet, &tracks)),
         ("errors.svg", report::errors_svg(&format!("{title}: errors"), &planned, fleet, &tracks)),
         ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, fleet, &tracks, lag_s)),
         ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, fleet, &tracks, lag_s)),
+        ("following.svg", report::following_svg(&format!("{title}: following errors"), data, fleet, &tracks, lag_s)),
+        ("twist.svg", report::twist_svg(&format!("{title}: ξ_m and odometry"), data, &tracks, lag_s)),
+        (
+            "timing.svg",
+            report::timing_svg(&format!("{title}: timing"), data, fleet, &tracks, &figures.timeline, master_drift),
+        ),
         ("summary.json", serde_json::to_string_pretty(&summary)? + "\n"),
     ];
     for (name, text) in files {
@@ -530,7 +540,8 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
     let summary = write_report(&scenario, path, &data, &figures, out)?;
     progress!("{}", report::table(&summary));
     progress!(
-        "  pictures: {0}/path.svg, {0}/errors.svg, {0}/steering.svg, {0}/speeds.svg; data: {0}/drive.csv, \
+        "  pictures: {0}/path.svg, {0}/errors.svg, {0}/steering.svg, {0}/speeds.svg, {0}/following.svg, \
+         {0}/twist.svg, {0}/timing.svg; data: {0}/drive.csv, \
          {0}/summary.json, {0}/drive.mcap (ROS 2 types: Foxglove, PlotJuggler, ros2 bag)",
         out.display()
     );

@@ -216,6 +216,11 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
     },
+    /// The fleet's topics, like `ros2 topic`: list, info, hz, echo.
+    Topic {
+        #[command(subcommand)]
+        action: TopicAction,
+    },
     /// Print the rate of an mprd topic once a second (like `ros2 topic hz`).
     Hz {
         /// Key expression.
@@ -225,6 +230,52 @@ enum Command {
         /// Seconds to measure (a whole number, at least 1).
         #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
         seconds: u64,
+    },
+}
+
+/// `mprd-host topic …`.
+#[derive(Debug, Subcommand)]
+enum TopicAction {
+    /// Every key of the fleet that publishes, with its encoding (the mprd type) and rate.
+    List {
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Seconds to listen (a whole number, at least 1).
+        #[arg(long, default_value_t = 2, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
+        seconds: u64,
+    },
+    /// Each key matching KEY: encoding, samples, rate, mean size.
+    Info {
+        /// Key expression, e.g. mprd/pair/state/*.
+        key: String,
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Seconds to listen (a whole number, at least 1).
+        #[arg(long, default_value_t = 2, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
+        seconds: u64,
+    },
+    /// The rate of KEY once a second (as `mprd-host hz`).
+    Hz {
+        /// Key expression.
+        key: String,
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Seconds to measure (a whole number, at least 1).
+        #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
+        seconds: u64,
+    },
+    /// Every sample of KEY as a JSON line (as `mprd-host echo`).
+    Echo {
+        /// Key expression, e.g. mprd/pair/xi or mprd/pair/state/*.
+        key: String,
+        #[command(flatten)]
+        fleet: fleet_cmd::FleetArgs,
+        /// Stop after this many samples (at least 1).
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long, allow_hyphen_values = true)]
+        duration: Option<f64>,
     },
 }
 
@@ -454,6 +505,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Echo { key, fleet, count, duration } => block_on(fleet_cmd::echo(&fleet, &key, count, duration)),
         Command::Hz { key, fleet, seconds } => block_on(fleet_cmd::hz(&fleet, &key, seconds)),
+        Command::Topic { action } => match action {
+            TopicAction::List { fleet, seconds } => block_on(fleet_cmd::topic_list(&fleet, seconds)),
+            TopicAction::Info { key, fleet, seconds } => block_on(fleet_cmd::topic_info(&fleet, &key, seconds)),
+            TopicAction::Hz { key, fleet, seconds } => block_on(fleet_cmd::hz(&fleet, &key, seconds)),
+            TopicAction::Echo { key, fleet, count, duration } => {
+                block_on(fleet_cmd::echo(&fleet, &key, count, duration))
+            }
+        },
         Command::Geometry { cells, json, emit_model, zenoh, zenoh_config } => {
             let text = read(&cells)?;
             let file = CellsFile::from_toml_str(&text, &cells.display().to_string()).map_err(|e| anyhow!(e))?;

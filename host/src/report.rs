@@ -1,6 +1,6 @@
 //! The report of one drive (SPEC §10): the tracks of p0,m and of every robot from the recorded
-//! data, the summary figures, `drive.csv`, and the plots `path.svg`, `steering.svg` and
-//! `speeds.svg`.
+//! data, the summary figures, `drive.csv`, and the plots `path.svg`, `errors.svg`,
+//! `steering.svg`, `speeds.svg`, `following.svg`, `twist.svg` and `timing.svg`.
 //!
 //! - p0,m's track is the master's fused odometry of all wheels (in this slip-free simulation the
 //!   true motion of a rigid formation); each robot's own track integrates that robot's own
@@ -264,6 +264,26 @@ pub struct RunFigures {
     pub statuses: Vec<Status>,
     /// Errors of the slaves' master-time estimates sampled during the drive (µs).
     pub clock_errors_us: Vec<f64>,
+    /// Every robot's status as sampled during align and the drive (the master's first), for
+    /// `timing.svg`; at most [`TIMELINE_SAMPLES`] (every other dropped when full).
+    pub timeline: Vec<Vec<Status>>,
+}
+
+/// The most status samples a [`RunFigures::timeline`] keeps.
+pub const TIMELINE_SAMPLES: usize = 4096;
+
+impl RunFigures {
+    /// Keeps one status sample; a full timeline keeps every other sample first.
+    pub fn sample(&mut self, statuses: Vec<Status>) {
+        if self.timeline.len() >= TIMELINE_SAMPLES {
+            let mut keep = false;
+            self.timeline.retain(|_| {
+                keep = !keep;
+                keep
+            });
+        }
+        self.timeline.push(statuses);
+    }
 }
 
 /// The summary of a drive.
@@ -438,7 +458,13 @@ pub fn path_svg(title: &str, plan: &PlanSettings, planned: &[Pose2], fleet: &Fle
     if let DriveMode::EyeCatcher(x, y) = plan.mode {
         markers.push(Marker { label: "p_eye".into(), at: (x, y) });
     }
-    let panel = Panel { title: "planned (dashed) vs. actual (solid)".into(), y_label: "y [m]".into(), series, markers };
+    let panel = Panel {
+        title: "planned (dashed) vs. actual (solid)".into(),
+        y_label: "y [m]".into(),
+        series,
+        markers,
+        ..Panel::default()
+    };
     svg::xy_plot(title, "x [m]", &panel)
 }
 
@@ -465,6 +491,8 @@ fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool
             let colour = PALETTE[panels.len() % PALETTE.len()];
             // What the actual value should follow: the set value, shifted by the drives' lag.
             let delayed: Vec<(f64, f64)> = set.iter().map(|&(t, v)| (t + lag_s, v)).collect();
+            let following = following_error(&actual, &delayed);
+            let unit = if steering { "°" } else { "rad/s" };
             panels.push(Panel {
                 title: format!("robot {} · wheel {}", robot.name, wheel.id),
                 y_label: if steering { "β [°]".into() } else { "ω [rad/s]".into() },
@@ -473,7 +501,9 @@ fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool
                     Series::new(format!("set + drive lag {:.0} ms", lag_s * 1e3), delayed, "#333", true),
                     Series::new("actual", actual, colour, false),
                 ],
-                markers: Vec::new(),
+                note: format!("following error (drive): {}", rms_max(&following, unit, 2)),
+                shade: align_shade(),
+                ..Panel::default()
             });
         }
     }
@@ -492,29 +522,238 @@ pub fn speeds_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks,
 }
 
 /// `errors.svg`: over time, the distance of p0,m from the plan, its heading error, and the
-/// formation figure's error.
+/// formation figure's error; each with its RMS and max over the drive, the align phase shaded.
 pub fn errors_svg(title: &str, planned: &[Pose2], fleet: &Fleet, tracks: &Tracks) -> String {
     let e = errors(planned, fleet, tracks);
     let series = |values: &[f64], scale: f64| -> Vec<(f64, f64)> {
         tracks.t.iter().zip(values).map(|(&t, &v)| (t, v * scale)).collect()
     };
-    let panel = |title: &str, y_label: &str, points: Vec<(f64, f64)>, colour: &str| Panel {
+    let panel = |title: &str, y_label: &str, unit: &str, points: Vec<(f64, f64)>, colour: &str| Panel {
         title: title.into(),
         y_label: y_label.into(),
+        note: rms_max(&points, unit, 1),
         series: vec![Series::new("", points, colour, false)],
-        markers: Vec::new(),
+        shade: align_shade(),
+        ..Panel::default()
     };
     let panels = [
-        panel("distance of p0,m from the planned path", "[mm]", series(&e.cross_track_m, 1e3), PALETTE[0]),
+        panel("distance of p0,m from the planned path", "[mm]", "mm", series(&e.cross_track_m, 1e3), PALETTE[0]),
         panel(
             "heading error of p0,m against the plan",
             "[°]",
+            "°",
             series(&e.heading_rad, 180.0 / std::f64::consts::PI),
             PALETTE[1],
         ),
-        panel("formation figure: largest robot offset from its place", "[mm]", series(&e.formation_m, 1e3), PALETTE[2]),
+        panel(
+            "formation figure: largest robot offset from its place",
+            "[mm]",
+            "mm",
+            series(&e.formation_m, 1e3),
+            PALETTE[2],
+        ),
     ];
-    svg::stacked(title, "t [s] (the drive starts at 0; align before)", &panels)
+    svg::stacked(title, TIME_AXIS, &panels)
+}
+
+/// The x axis of every plot over time.
+const TIME_AXIS: &str = "t [s] (the drive starts at 0; align before, shaded)";
+
+/// The align phase (t < 0), shaded in plots over time.
+fn align_shade() -> Option<(f64, f64, String)> {
+    Some((f64::NEG_INFINITY, 0.0, "align".to_string()))
+}
+
+/// "RMS … · max …" of |y| over the drive (t ≥ 0), or "—" without drive samples.
+fn rms_max(points: &[(f64, f64)], unit: &str, decimals: usize) -> String {
+    let drive: Vec<f64> = points.iter().filter(|(t, v)| *t >= 0.0 && v.is_finite()).map(|(_, v)| v.abs()).collect();
+    if drive.is_empty() {
+        return "RMS — · max —".to_string();
+    }
+    let rms = (drive.iter().map(|v| v * v).sum::<f64>() / drive.len() as f64).sqrt();
+    let max = drive.iter().copied().fold(0.0, f64::max);
+    format!("RMS {rms:.decimals$} {unit} · max {max:.decimals$} {unit}")
+}
+
+/// actual − reference at every actual sample that has a reference at or before it (both
+/// sorted by time).
+fn following_error(actual: &[(f64, f64)], reference: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    actual
+        .iter()
+        .filter_map(|&(t, v)| {
+            let i = reference.partition_point(|(tr, _)| *tr <= t + 1e-9);
+            (i > 0).then(|| (t, v - reference[i - 1].1))
+        })
+        .collect()
+}
+
+/// `following.svg`: every wheel's following error over time, steering (actual β − set β
+/// delayed by the drives' lag `lag_s`) and speed (likewise ω), with RMS and max over the drive.
+pub fn following_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Tracks, lag_s: f64) -> String {
+    let records = in_order(data);
+    let mut panels = Vec::new();
+    for robot in &fleet.robots {
+        for (j, wheel) in robot.model.wheels.iter().enumerate() {
+            for steering in [true, false] {
+                let (mut set, mut actual) = (Vec::new(), Vec::new());
+                for (n, r) in records.iter().enumerate() {
+                    let Some(w) = r.robots.iter().find(|s| s.robot == robot.name).and_then(|s| s.wheels.get(j)) else {
+                        continue;
+                    };
+                    let (vs, va) = if steering {
+                        (w.beta_set.to_degrees(), w.beta_actual.to_degrees())
+                    } else {
+                        (w.omega_set, w.omega_actual)
+                    };
+                    set.push((tracks.t[n] + lag_s, vs));
+                    actual.push((tracks.t[n], va));
+                }
+                let error = following_error(&actual, &set);
+                let (what, unit) = if steering { ("steering", "°") } else { ("speed", "rad/s") };
+                panels.push(Panel {
+                    title: format!("robot {} · wheel {} · {what}", robot.name, wheel.id),
+                    y_label: format!("error [{unit}]"),
+                    note: rms_max(&error, unit, 2),
+                    series: vec![Series::new("", error, PALETTE[panels.len() / 2 % PALETTE.len()], false)],
+                    shade: align_shade(),
+                    ..Panel::default()
+                });
+            }
+        }
+    }
+    svg::stacked(title, TIME_AXIS, &panels)
+}
+
+/// `twist.svg`: the commanded ξ_m against the fused odometry's twist of p0,m (Σ_R,m), each
+/// component over time, with the odometry's deviation from the command delayed by the drives'
+/// lag `lag_s` (RMS and max over the drive).
+pub fn twist_svg(title: &str, data: &DriveData, tracks: &Tracks, lag_s: f64) -> String {
+    let records = in_order(data);
+    let parts = [("ẋ", "[m/s]", "m/s"), ("ẏ", "[m/s]", "m/s"), ("θ̇", "[rad/s]", "rad/s")];
+    let panels: Vec<Panel> = parts
+        .iter()
+        .enumerate()
+        .map(|(i, (name, y_label, unit))| {
+            let cmd: Vec<(f64, f64)> = records.iter().enumerate().map(|(n, r)| (tracks.t[n], r.xi_m[i])).collect();
+            let odom: Vec<(f64, f64)> = records.iter().enumerate().map(|(n, r)| (tracks.t[n], r.twist[i])).collect();
+            let delayed: Vec<(f64, f64)> = cmd.iter().map(|&(t, v)| (t + lag_s, v)).collect();
+            Panel {
+                title: format!("{name} of p0,m: commanded ξ_m and odometry"),
+                y_label: y_label.to_string(),
+                note: format!(
+                    "odometry − command (drive lag aligned): {}",
+                    rms_max(&following_error(&odom, &delayed), unit, 4)
+                ),
+                series: vec![
+                    Series::new("ξ_m commanded", cmd, "#333", true),
+                    Series::new("odometry", odom, PALETTE[i], false),
+                ],
+                shade: align_shade(),
+                ..Panel::default()
+            }
+        })
+        .collect();
+    svg::stacked(title, TIME_AXIS, &panels)
+}
+
+/// `timing.svg`: what the network and the machine did to the drive, over time: each slave's
+/// error of its master-time estimate with its uncertainty band (µs), the commands each robot
+/// held (late or missing, counted), the longest process hold and the latest cycle wake-up so
+/// far (ms), and the bus load (largest ten-cycle window so far). From the recorded states and
+/// the statuses `launch` sampled during the drive (`timeline`; master drift `master_drift_ppm`).
+pub fn timing_svg(
+    title: &str,
+    data: &DriveData,
+    fleet: &Fleet,
+    tracks: &Tracks,
+    timeline: &[Vec<Status>],
+    master_drift_ppm: f64,
+) -> String {
+    let records = in_order(data);
+    // Master time (µs) at t = 0: the first drive cycle's.
+    let t0 = records.iter().zip(&tracks.t).find(|(_, t)| **t >= 0.0).map(|(r, t)| r.t_us as f64 - t * 1e6);
+    let t_of = |master_us: f64| t0.map_or(f64::NAN, |t0| (master_us - t0) * 1e-6);
+    let mut clock = Panel {
+        title: "error of each slave's master-time estimate, and its uncertainty band".into(),
+        y_label: "[µs]".into(),
+        shade: align_shade(),
+        ..Panel::default()
+    };
+    let mut held = Panel {
+        title: "commands held (late or missing), counted".into(),
+        y_label: "[cycles]".into(),
+        shade: align_shade(),
+        min_y_span: 2.0,
+        ..Panel::default()
+    };
+    let mut machine = Panel {
+        title: "longest process hold and latest cycle wake-up so far".into(),
+        y_label: "[ms]".into(),
+        shade: align_shade(),
+        ..Panel::default()
+    };
+    let mut bus = Panel {
+        title: "CAN bus load: busiest ten-cycle window so far".into(),
+        y_label: "[busy fraction]".into(),
+        shade: align_shade(),
+        min_y_span: 0.2,
+        ..Panel::default()
+    };
+    let mut worst_error: Option<f64> = None;
+    for (i, robot) in fleet.robots.iter().enumerate() {
+        let colour = PALETTE[i % PALETTE.len()];
+        let mut count = 0u64;
+        let counted: Vec<(f64, f64)> = records
+            .iter()
+            .zip(&tracks.t)
+            .filter_map(|(r, t)| {
+                let st = r.robots.iter().find(|s| s.robot == robot.name)?;
+                count += u64::from(st.held);
+                Some((*t, count as f64))
+            })
+            .collect();
+        held.series.push(Series::new(robot.name.clone(), counted, colour, false));
+        let (mut stall, mut late, mut load) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut error, mut upper, mut lower) = (Vec::new(), Vec::new(), Vec::new());
+        for sample in timeline {
+            let (Some(master), Some(s)) = (sample.first(), sample.iter().find(|s| s.robot == robot.name)) else {
+                continue;
+            };
+            let t = t_of(master.local_us);
+            stall.push((t, s.stall_max_us as f64 * 1e-3));
+            late.push((t, s.cycle_late_max_us as f64 * 1e-3));
+            if let Some(b) = s.bus_load_max {
+                load.push((t, b));
+            }
+            if i > 0 && s.clock_offset_us.is_finite() && s.clock_uncertainty_us.is_finite() {
+                let errors = crate::launch::clock_errors(&[master.clone(), s.clone()], master_drift_ppm);
+                if let Some(e) = errors.first() {
+                    error.push((t, *e));
+                    upper.push((t, s.clock_uncertainty_us));
+                    lower.push((t, -s.clock_uncertainty_us));
+                    worst_error = Some(worst_error.unwrap_or(0.0).max(e.abs()));
+                }
+            }
+        }
+        if i > 0 {
+            clock.series.push(Series::band(format!("{} bound", robot.name), upper, lower, colour));
+            clock.series.push(Series::new(robot.name.clone(), error, colour, false));
+        }
+        machine.series.push(Series::new(format!("{} held", robot.name), stall, colour, false));
+        machine.series.push(Series::new(format!("{} late", robot.name), late, colour, true));
+        if !load.is_empty() {
+            bus.series.push(Series::new(robot.name.clone(), load, colour, false));
+        }
+    }
+    clock.note = worst_error.map_or("largest error —".to_string(), |e| format!("largest error {e:.0} µs"));
+    let total: f64 = held.series.iter().filter_map(|s| s.points.last().map(|p| p.1)).sum();
+    held.note = format!("{total:.0} held in all");
+    let mut panels = vec![clock, held, machine];
+    if bus.series.is_empty() {
+        bus.note = "not observed (no simulated bus)".into();
+    }
+    panels.push(bus);
+    svg::stacked(title, TIME_AXIS, &panels)
 }
 
 /// The summary as a table for the terminal.
@@ -523,7 +762,7 @@ pub fn table(s: &Summary) -> String {
         v.map_or("n/a".to_string(), |v| format!("{:.decimals$} {unit}", v * scale))
     };
     // Figures of the drive itself are not zeros when it never drove (stopped during align).
-    let drove = |figure: String| if s.cycles == 0 { "not measured (no drive cycles)".to_string() } else { figure };
+    let drove = |figure: String| if s.cycles == 0 { "— (no drive cycles)".to_string() } else { figure };
     let rows: Vec<(&str, String)> = vec![
         ("scenario", s.scenario.clone()),
         (
@@ -720,7 +959,7 @@ mod tests {
         let text = table(&s);
         let row = |name: &str| text.lines().find(|l| l.contains(name)).unwrap_or("").to_string();
         for name in ["tracking RMS / max", "heading RMS / max", "end error"] {
-            assert!(row(name).contains("not measured (no drive cycles)"), "{name}: {text}");
+            assert!(row(name).contains("— (no drive cycles)"), "{name}: {text}");
         }
         // A drive that drove shows its figures.
         let d = data(100, 0.5, 1.0);

@@ -14,12 +14,22 @@ pub struct Series {
     pub color: String,
     /// Dashed (planned, set values) or solid (actual).
     pub dashed: bool,
+    /// A filled area (the points go along its upper edge and back along its lower edge), e.g.
+    /// an uncertainty band, instead of a line.
+    pub filled: bool,
 }
 
 impl Series {
     /// A series.
     pub fn new(label: impl Into<String>, points: Vec<(f64, f64)>, color: &str, dashed: bool) -> Self {
-        Series { label: label.into(), points, color: color.to_string(), dashed }
+        Series { label: label.into(), points, color: color.to_string(), dashed, filled: false }
+    }
+
+    /// The area between `upper` and `lower` (same x values), filled lightly.
+    pub fn band(label: impl Into<String>, upper: Vec<(f64, f64)>, lower: Vec<(f64, f64)>, color: &str) -> Self {
+        let mut points = upper;
+        points.extend(lower.into_iter().rev());
+        Series { label: label.into(), points, color: color.to_string(), dashed: false, filled: true }
     }
 }
 
@@ -33,7 +43,7 @@ pub struct Marker {
 }
 
 /// One panel: axes with their series.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Panel {
     /// Panel title.
     pub title: String,
@@ -43,6 +53,13 @@ pub struct Panel {
     pub series: Vec<Series>,
     /// Marked points.
     pub markers: Vec<Marker>,
+    /// Figures written in the panel's top left corner (e.g. "RMS 1.2 mm · max 3.4 mm").
+    pub note: String,
+    /// An x range shaded grey with its label (e.g. the align phase, t < 0).
+    pub shade: Option<(f64, f64, String)>,
+    /// The least span of the y axis (data units; e.g. 1 for counts), so that a flat series
+    /// shows on a readable scale.
+    pub min_y_span: f64,
 }
 
 /// Distinct colours for series.
@@ -96,6 +113,14 @@ fn range(panel: &Panel) -> Option<((f64, f64), (f64, f64))> {
     }
     if !x0.is_finite() {
         return None;
+    }
+    if y1 - y0 < panel.min_y_span {
+        let mid = if y0 >= 0.0 && y0 - (panel.min_y_span - (y1 - y0)) / 2.0 < 0.0 {
+            panel.min_y_span / 2.0
+        } else {
+            (y0 + y1) / 2.0
+        };
+        (y0, y1) = (mid - panel.min_y_span / 2.0, mid + panel.min_y_span / 2.0);
     }
     let pad = |a: f64, b: f64| {
         let d = (b - a).abs().max(1e-3) * 0.05;
@@ -189,7 +214,39 @@ fn draw_panel(
         );
     }
     let _ = writeln!(out, "<clipPath id=\"c{top:.0}\"><rect x=\"{left:.1}\" y=\"{top:.1}\" width=\"{width:.1}\" height=\"{height:.1}\"/></clipPath>");
-    for s in &panel.series {
+    if let Some((a, b, label)) = &panel.shade {
+        let (x0, x1) = (sx(a.max(xr.0)), sx(b.min(xr.1)));
+        if x1 > x0 {
+            let _ = writeln!(
+                out,
+                "<rect x=\"{x0:.1}\" y=\"{top:.1}\" width=\"{:.1}\" height=\"{height:.1}\" fill=\"#000\" fill-opacity=\"0.07\"/>",
+                x1 - x0
+            );
+            let _ = writeln!(
+                out,
+                "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\" text-anchor=\"middle\" fill=\"#666\" {FONT}>{}</text>",
+                (x0 + x1) / 2.0,
+                top + height - 6.0,
+                esc(label)
+            );
+        }
+    }
+    for s in panel.series.iter().filter(|s| s.filled) {
+        let pts: Vec<String> = thin(&s.points, 6000)
+            .iter()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
+            .collect();
+        if !pts.is_empty() {
+            let _ = writeln!(
+                out,
+                "<polygon clip-path=\"url(#c{top:.0})\" fill=\"{}\" fill-opacity=\"0.18\" stroke=\"none\" points=\"{}\"/>",
+                esc(&s.color),
+                pts.join(" ")
+            );
+        }
+    }
+    for s in panel.series.iter().filter(|s| !s.filled) {
         let pts: Vec<String> = thin(&s.points, 3000)
             .iter()
             .filter(|(x, y)| x.is_finite() && y.is_finite())
@@ -226,6 +283,15 @@ fn draw_panel(
             px + 7.0,
             py - 6.0,
             esc(&m.label)
+        );
+    }
+    if !panel.note.is_empty() {
+        let _ = writeln!(
+            out,
+            "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\" fill=\"#222\" {FONT}>{}</text>",
+            left + 6.0,
+            top + 14.0,
+            esc(&panel.note)
         );
     }
     // Legend: one row above the panel, right-aligned, off the data.
@@ -331,12 +397,16 @@ mod tests {
                 Series::new("actual", vec![(0.0, 0.01), (1.0, 0.49), (f64::NAN, 0.0)], PALETTE[0], false),
             ],
             markers: vec![Marker { label: "p_eye".into(), at: (1.0, -0.5) }],
+            note: "RMS 1.0 mm".into(),
+            shade: Some((f64::NEG_INFINITY, 0.5, "align".into())),
+            min_y_span: 0.0,
         };
         let svg = xy_plot("path", "x [m]", &panel);
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
         assert_eq!(svg.matches("<polyline").count(), 2);
         assert!(svg.contains("&lt;planned&gt; &amp; actual") && svg.contains("p_eye"));
-        assert!(!svg.contains("NaN"));
+        assert!(!svg.contains("NaN") && !svg.contains("inf"));
+        assert!(svg.contains("RMS 1.0 mm") && svg.contains(">align</text>"));
         let s = stacked("speeds", "t [s]", &[panel.clone(), panel]);
         assert_eq!(s.matches("<polyline").count(), 4);
     }

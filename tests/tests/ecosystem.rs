@@ -112,6 +112,25 @@ fn inspect_record_and_drive(f: &Trio) {
     // 2 s of a 20 ms cycle: ~100 windows of ξ_m; a state per robot and cycle.
     assert!(samples["mprd/trio/json/xi"]["count"].as_u64().unwrap_or(0) >= 50, "{r}");
 
+    // `mprd-host topic list` and `topic info`, like `ros2 topic`: the same keys, their types, rates.
+    let (ok, text) = host(&["topic", "list", "--fleet", "trio", "--connect", &f.endpoint]);
+    assert!(ok, "{text}");
+    for key in ["mprd/trio/xi", "mprd/trio/odom", "mprd/trio/state/front", "mprd/trio/clock/rear"] {
+        let line = text.lines().find(|l| l.starts_with(&format!("{key}  "))).unwrap_or_else(|| panic!("{key}: {text}"));
+        assert!(line.contains("[application/octet-stream;mprd.") && line.contains(" Hz"), "{line}");
+    }
+    let (ok, text) = host(&["topic", "info", "mprd/trio/state/front", "--fleet", "trio", "--connect", &f.endpoint]);
+    assert!(ok && text.contains("encoding   application/octet-stream;mprd.RobotState.v"), "{text}");
+    let rate: f64 = text
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("rate")?.trim().strip_suffix(" Hz")?.parse().ok())
+        .unwrap_or_else(|| panic!("{text}"));
+    // One state per 20 ms cycle.
+    assert!((40.0..60.0).contains(&rate), "{text}");
+    let (ok, text) =
+        host(&["topic", "echo", "mprd/trio/odom", "--count", "1", "--fleet", "trio", "--connect", &f.endpoint]);
+    assert!(ok && text.contains("\"key\":\"mprd/trio/odom\""), "{text}");
+
     // `mprd-host status --direct` is what a default get returns: every node.
     let (ok, text) = host(&["status", "--direct", "--fleet", "trio", "--connect", &f.endpoint]);
     assert!(ok, "{text}");

@@ -226,10 +226,20 @@ fn check_common(
     // Nothing inside a node held its cycle loop up (lateness its process's stalls do not
     // explain), and every node's cycle thread ran real-time where this machine permits it.
     assert!(f(s, "cycle_blocked_max_ms") <= 2.0, "{s}");
-    for file in ["path.svg", "errors.svg", "steering.svg", "speeds.svg"] {
+    for file in ["path.svg", "errors.svg", "steering.svg", "speeds.svg", "following.svg", "twist.svg", "timing.svg"] {
         let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
         assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");
+        if file != "path.svg" {
+            // Over time: the align phase shaded; the figures written on the plots.
+            assert!(text.contains(">align</text>"), "{file}: no align phase shaded");
+        }
     }
+    let errors = std::fs::read_to_string(out.join("errors.svg")).unwrap_or_default();
+    assert!(errors.contains("RMS ") && !errors.contains("RMS —"), "errors.svg has no figures");
+    let timing = std::fs::read_to_string(out.join("timing.svg")).unwrap_or_default();
+    // Every slave's clock error with its uncertainty band (a filled area), and the held count.
+    assert!(timing.contains("held in all"), "timing.svg");
+    assert_eq!(timing.contains("<polygon"), robots.len() > 1, "timing.svg: a band for each slave, none without");
     let csv = std::fs::read_to_string(out.join("drive.csv")).expect("drive.csv");
     // Align pre-steered every wheel: at the first drive cycle each stands at its setpoint, so
     // rolling starts at once (the predecessor waited up to 0.8 s here).
@@ -383,7 +393,7 @@ fn a_robot_whose_steering_blocks_mid_curve_stops() {
         assert!(e["reaction_cycles"].as_u64().is_some_and(|n| n <= 2), "{e}");
         assert!(s["stop_reason"].as_str().is_some_and(|r| r.contains("braked to a standstill")), "{s}");
         assert!(s["cycles"].as_u64().unwrap_or(0) < 288, "it stopped before the end: {s}");
-        for file in ["drive.csv", "path.svg", "errors.svg", "steering.svg", "speeds.svg", "drive.mcap"] {
+        for file in ["drive.csv", "path.svg", "errors.svg", "steering.svg", "speeds.svg", "timing.svg", "drive.mcap"] {
             assert!(out.join(file).exists(), "{file} was not written");
         }
         // It braked: ξ_m falls by at most the path's deceleration (0.4 m/s²) per cycle, to zero. (From
