@@ -11,6 +11,11 @@
       for SECONDS, read nav_msgs/msg/Odometry from its odom key, list the ROS 2 graph's
       liveliness tokens.
 
+  ecosystem.py rest URL
+      urllib's GET of URL (zenohd's REST plugin), the JSON it returns.
+  ecosystem.py count ENDPOINT KEYEXPR SECONDS
+      The stock Zenoh client counts the samples on KEYEXPR for SECONDS, by key.
+
 Each prints one JSON object on stdout; the Rust test asserts on it.
 """
 import csv
@@ -191,6 +196,29 @@ def check_mcap(path, csv_path):
     }))
 
 
+def rest(url):
+    import urllib.request
+
+    with urllib.request.urlopen(url, timeout=10) as r:
+        body = r.read()
+        print(json.dumps({"status": r.status, "content_type": r.headers.get("Content-Type"),
+                          "body": json.loads(body)}))
+
+
+def count(endpoint, key_expr, seconds):
+    counts = {}
+
+    def on_sample(sample):
+        k = str(sample.key_expr)
+        counts[k] = counts.get(k, 0) + 1
+
+    with session(endpoint) as s:
+        sub = s.declare_subscriber(key_expr, on_sample)
+        time.sleep(seconds)
+        sub.undeclare()
+    print(json.dumps({"counts": counts}))
+
+
 def ros2(endpoint, seconds, vx, w):
     from rosbags.typesys import Stores, get_typestore
 
@@ -247,5 +275,9 @@ if __name__ == "__main__":
         check_mcap(sys.argv[2], sys.argv[3])
     elif cmd == "ros2":
         ros2(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]))
+    elif cmd == "rest":
+        rest(sys.argv[2])
+    elif cmd == "count":
+        count(sys.argv[2], sys.argv[3], float(sys.argv[4]))
     else:
         sys.exit(f"unknown command {cmd}")

@@ -643,6 +643,26 @@ pub fn foxglove_client() -> PathBuf {
     }
 }
 
+/// Eclipse's router `zenohd` of the workspace's Zenoh version and the directory holding its REST
+/// plugin (`libzenoh_plugin_rest.so`): `target/zenohd/{bin,lib}`, built from their crates.io
+/// sources by `deploy/zenoh/build-zenohd.sh` (which `.ci/run` runs first) on first use.
+pub fn zenohd() -> (PathBuf, PathBuf) {
+    static ZENOHD: OnceLock<Result<(PathBuf, PathBuf), String>> = OnceLock::new();
+    let made = ZENOHD.get_or_init(|| {
+        let dir = workspace_root().join("target").join("zenohd");
+        let script = workspace_root().join("deploy").join("zenoh").join("build-zenohd.sh");
+        let built = Command::new("bash").arg(&script).arg(&dir).status();
+        if !built.is_ok_and(|s| s.success()) {
+            return Err(format!("{} did not build zenohd and its REST plugin", script.display()));
+        }
+        Ok((dir.join("bin").join("zenohd"), dir.join("lib")))
+    });
+    match made {
+        Ok(p) => p.clone(),
+        Err(e) => panic!("{e}"),
+    }
+}
+
 /// The text of a caught panic (an assertion's message).
 pub fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
     payload

@@ -273,8 +273,15 @@ impl NodeActor {
             Event::StatusQuery(query) => {
                 let json = serde_json::to_vec(&self.status()).unwrap_or_default();
                 let key = keys::status(&self.cfg.fleet, &self.cfg.robot);
+                // `?plain`: plain `application/json`, which zenohd's REST plugin passes on as
+                // JSON (it base64-encodes any other encoding, a schema suffix included).
+                let encoding = if query.parameters().contains_key("plain") {
+                    zenoh::bytes::Encoding::APPLICATION_JSON
+                } else {
+                    wire::json_encoding::<Status>()
+                };
                 tokio::spawn(async move {
-                    let _ = query.reply(key, json).encoding(wire::json_encoding::<Status>()).express(true).await;
+                    let _ = query.reply(key, json).encoding(encoding).express(true).await;
                 });
             }
             Event::DataQuery(query) => {
