@@ -11,6 +11,9 @@
       for SECONDS, read nav_msgs/msg/Odometry from its odom key, list the ROS 2 graph's
       liveliness tokens.
 
+  ecosystem.py service ENDPOINT NAME
+      A ROS 2 service call as rmw_zenoh makes it (rosbags' CDR): std_srvs/srv/Trigger on NAME,
+      the response and the reply's attachment.
   ecosystem.py rest URL
       urllib's GET of URL (zenohd's REST plugin), the JSON it returns.
   ecosystem.py count ENDPOINT KEYEXPR SECONDS
@@ -196,6 +199,40 @@ def check_mcap(path, csv_path):
     }))
 
 
+# std_srvs/srv/Trigger's type hash in ROS 2 Jazzy (REP 2016, over its request, response and
+# event messages), as rmw_zenoh puts it in a service's key expression.
+TRIGGER_HASH = "RIHS01_eeff2cd6fa5ad9d27cdf4dec64818317839b62f212a91e6b5304b634b2062c5f"
+
+
+def service(endpoint, name):
+    import struct
+
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    # The generated messages of std_srvs/srv/Trigger (an empty request gets its one dummy member).
+    ts.register(get_types_from_msg("uint8 structure_needs_at_least_one_member", "std_srvs/msg/Trigger_Request"))
+    ts.register(get_types_from_msg("bool success\nstring message", "std_srvs/msg/Trigger_Response"))
+    Request = ts.types["std_srvs/msg/Trigger_Request"]
+    request = ts.serialize_cdr(Request(structure_needs_at_least_one_member=0), "std_srvs/msg/Trigger_Request")
+    key = f"0/{name}/std_srvs::srv::dds_::Trigger_/{TRIGGER_HASH}"
+    gid = bytes(range(16))
+    attachment = struct.pack("<qqB", 7, time.time_ns(), 16) + gid
+    out = {"key": key, "replies": []}
+    with session(endpoint) as s:
+        time.sleep(0.3)
+        for reply in s.get(key, payload=bytes(request), attachment=attachment, timeout=25.0):
+            if reply.ok is None:
+                out["replies"].append({"error": reply.err.payload.to_string()})
+                continue
+            r = ts.deserialize_cdr(reply.ok.payload.to_bytes(), "std_srvs/msg/Trigger_Response")
+            att = reply.ok.attachment.to_bytes() if reply.ok.attachment is not None else b""
+            seq = struct.unpack("<q", att[:8])[0] if len(att) == 33 else None
+            out["replies"].append({"success": bool(r.success), "message": r.message, "sequence": seq,
+                                   "gid_echoed": att[17:] == gid, "encoding": str(reply.ok.encoding)})
+    print(json.dumps(out))
+
+
 def rest(url):
     import urllib.request
 
@@ -275,6 +312,8 @@ if __name__ == "__main__":
         check_mcap(sys.argv[2], sys.argv[3])
     elif cmd == "ros2":
         ros2(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]))
+    elif cmd == "service":
+        service(sys.argv[2], sys.argv[3])
     elif cmd == "rest":
         rest(sys.argv[2])
     elif cmd == "count":

@@ -170,9 +170,48 @@ fn inspect_record_and_drive(f: &Trio) {
     assert!(x > 0.25 && x < 0.6, "the formation moved {x} m: {r}");
     assert!(last["y"].as_f64().unwrap_or(1.0).abs() < 0.01, "{r}");
 
+    // The operator's commands are ROS 2 services of the bridge (std_srvs/srv/Trigger): a call
+    // the fleet refuses (init while driving) says why.
+    for name in ["settings", "init", "reference", "align", "start", "stop"] {
+        assert!(
+            tokens
+                .iter()
+                .any(|t| t.contains(&format!("/SS/%/%/mprd_bridge/%{name}/std_srvs::srv::dds_::Trigger_/RIHS01_"))),
+            "{name}: {tokens:?}"
+        );
+    }
+    let call = |name: &str| {
+        let r = python(&["service", &f.endpoint, name]);
+        let replies = r["replies"].as_array().cloned().unwrap_or_default();
+        assert_eq!(replies.len(), 1, "{name}: {r}");
+        let reply = replies[0].clone();
+        assert_eq!((reply["sequence"].as_i64(), &reply["gid_echoed"]), (Some(7), &Value::Bool(true)), "{name}: {r}");
+        reply
+    };
+    let init = call("init");
+    assert_eq!(init["success"], false, "{init}");
+    assert!(init["message"].as_str().is_some_and(|m| m.contains("master") && m.contains("FAILED")), "{init}");
+    // This bridge was started without --settings: its settings service says so.
+    let settings = call("settings");
+    assert!(
+        settings["success"] == false && settings["message"].as_str().is_some_and(|m| m.contains("--settings")),
+        "{settings}"
+    );
+
     // The bridge ends the drive when it goes (SIGTERM); the recorder finishes its file.
     assert!(bridge.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()), "the bridge did not end cleanly");
     wait_for(f, "stopped", Duration::from_secs(20));
+    // A bridge given a settings file saves it on the fleet through its settings service.
+    let short = example("drive-short.toml").display().to_string();
+    let mut second =
+        Node::start("mprd-host", &["ros2", "--fleet", "trio", "--connect", &f.endpoint, "--settings", &short]);
+    second.wait_log("mprd-host ros2: node", Duration::from_secs(20));
+    let settings = call("settings");
+    assert_eq!(settings["success"], true, "{settings}");
+    wait_for(f, "configured", Duration::from_secs(10));
+    assert_eq!(call("stop")["success"], true);
+    drop(second);
+
     assert!(
         recorder.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()),
         "the recorder did not end cleanly"

@@ -9,8 +9,10 @@
 //!   master applies the same limits, dead man's timeout and B_m check as for `mprd-host
 //!   teleop`. The newest input is repeated at `--rate-hz` for `--hold-ms`, then no longer, so
 //!   the master brakes when the ROS 2 publisher stops. Ctrl-C ends the drive.
-//! - `mprd/<fleet>/odom` → `<ns>/odom` (`nav_msgs/msg/Odometry`, frame `odom`, child the base
-//!   frame) and `/tf` (odom → base frame → `<base>/<robot>` for every robot).
+//! - the fleet's data → the recording's topics under `<ns>` (`odom`, `cmd`, `plan`,
+//!   `<robot>/joint_states`, …) and `/tf`, `/tf_static`, `/diagnostics` ([`super::topics`]).
+//! - services `<ns>/settings`, `init`, `reference`, `align`, `start`, `stop`
+//!   (`std_srvs/srv/Trigger`, [`super::services`]) → the operator's commands.
 
 use super::msgs::{self, RosType};
 use super::topics::{FleetTopics, Frames, Sink};
@@ -44,6 +46,10 @@ pub struct Ros2Args {
     /// How long (ms) a cmd_vel is passed on after it arrived.
     #[arg(long, default_value_t = 500)]
     pub hold_ms: u64,
+    /// The settings file the `settings` service saves on the fleet (TOML, as `mprd-host
+    /// settings`).
+    #[arg(long, value_name = "FILE")]
+    pub settings: Option<std::path::PathBuf>,
     /// End after this many seconds (default: run until Ctrl-C), ending the drive.
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -86,6 +92,7 @@ fn mangle(name: &str) -> String {
 }
 
 /// The identity of the bridge's ROS 2 node in the graph.
+#[derive(Debug, Clone)]
 struct Graph {
     domain: u32,
     zid: String,
@@ -96,6 +103,20 @@ struct Graph {
 impl Graph {
     fn node_token(&self) -> String {
         format!("@ros2_lv/{}/{}/0/0/NN/%/{}/{}", self.domain, self.zid, mangle(&self.namespace), self.node)
+    }
+
+    /// The token of service server `id` on service `fqn` (a `std_srvs/srv/Trigger`).
+    fn service_token(&self, id: u32, fqn: &str) -> String {
+        format!(
+            "@ros2_lv/{}/{}/0/{id}/SS/%/{}/{}/{}/{}/{}/::,10:,:,:,,",
+            self.domain,
+            self.zid,
+            mangle(&self.namespace),
+            self.node,
+            mangle(fqn),
+            super::services::TRIGGER_DDS,
+            super::services::TRIGGER_HASH
+        )
     }
 
     /// The token of entity `id` (`MP` publisher, `MS` subscription) on topic `fqn`; `qos` in
@@ -266,12 +287,22 @@ pub async fn run(args: &Ros2Args) -> Result<()> {
         .await
         .map_err(|e| anyhow!("cannot publish teleop inputs: {e}"))?;
     let root = graph.namespace.clone();
+    if let Some(file) = &args.settings {
+        // Refused now rather than at the first call.
+        crate::settings_file::load_settings(file)?;
+    }
+    let service_graph = graph.clone();
+    let _services = super::services::serve(&session, args.domain, &root, &fleet, args.settings.clone(), |id, s| {
+        service_graph.service_token(id, s)
+    })
+    .await?;
     let sink = Ros2Sink { session: session.clone(), graph, publishers: Vec::new(), tokens: Vec::new(), next_id: 1 };
     let mut topics = FleetTopics::with_root(sink, &fleet, frames, &root)?;
     let mut live = super::live::LiveFleet::on(session.clone(), &fleet).await?;
     eprintln!(
         "mprd-host ros2: node {root}/{} on domain {}: {cmd_vel} → fleet '{fleet}' as operator '{operator}', \
-         fleet → {root}/odom, {root}/<robot>/joint_states, /tf, /tf_static, /diagnostics",
+         fleet → {root}/odom, {root}/<robot>/joint_states, /tf, /tf_static, /diagnostics; \
+         services {root}/settings, init, reference, align, start, stop (std_srvs/srv/Trigger)",
         args.node_name, args.domain
     );
     // cmd_vel → teleop inputs, on a task of its own beside the fleet's data.

@@ -9,6 +9,7 @@ pub mod diagnostics;
 pub mod live;
 pub mod msgs;
 pub mod record;
+pub mod services;
 pub mod topics;
 pub mod view;
 
