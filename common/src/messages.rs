@@ -855,6 +855,9 @@ pub struct RobotDescription {
     pub pose: [f64; 3],
     /// Its wheels: id and steering axis [x m, y m] in Σ_R, radius (m).
     pub wheels: Vec<WheelDescription>,
+    /// The centres [x m, y m] in Σ_R of its cells (hexagons, centre to corner 0.150 m): its
+    /// footprint.
+    pub cells: Vec<[f64; 2]>,
     /// Its URDF (`crate::urdf`): links `base_link`, `wheel<id>_steer_link`, `wheel<id>_link`.
     pub urdf: String,
 }

@@ -118,16 +118,20 @@ pub fn describe(fleet: &Fleet) -> FleetDescription {
         robots: fleet
             .robots
             .iter()
-            .map(|r| RobotDescription {
-                name: r.name.clone(),
-                pose: [r.pose.x, r.pose.y, r.pose.theta],
-                wheels: r
-                    .model
-                    .wheels
-                    .iter()
-                    .map(|w| WheelDescription { id: w.id, x: w.x, y: w.y, radius: w.radius })
-                    .collect(),
-                urdf: urdf(&r.model, &cell_centres(r)),
+            .map(|r| {
+                let cells = cell_centres(r);
+                RobotDescription {
+                    name: r.name.clone(),
+                    pose: [r.pose.x, r.pose.y, r.pose.theta],
+                    wheels: r
+                        .model
+                        .wheels
+                        .iter()
+                        .map(|w| WheelDescription { id: w.id, x: w.x, y: w.y, radius: w.radius })
+                        .collect(),
+                    urdf: urdf(&r.model, &cells),
+                    cells: cells.iter().map(|&(x, y)| [x, y]).collect(),
+                }
             })
             .collect(),
     }

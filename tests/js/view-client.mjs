@@ -43,6 +43,9 @@ function summarise(topic, schemaName, m) {
     case "std_msgs/msg/String":
       t.values.push([m.data.length, m.data.slice(0, 200)]);
       break;
+    case "visualization_msgs/msg/MarkerArray":
+      t.values.push(m.markers.map((x) => [x.ns, x.id, x.action, x.header.frame_id, x.points.length]));
+      break;
     case "diagnostic_msgs/msg/DiagnosticArray":
       t.values.push([time(m.header.stamp), m.status.map((d) => [d.name, d.level, d.message])]);
       break;

@@ -297,6 +297,13 @@ def ros2(endpoint, seconds, vx, w):
         for reply in s.liveliness().get("@ros2_lv/0/**", timeout=2.0):
             if reply.ok is not None:
                 out["tokens"].append(str(reply.ok.key_expr))
+    # rosbags' type hashes of every type the bridge publishes, to compare with its tokens.
+    out["hashes"] = {}
+    for t in ["geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "sensor_msgs/msg/JointState",
+              "tf2_msgs/msg/TFMessage", "std_msgs/msg/String", "diagnostic_msgs/msg/DiagnosticArray",
+              "visualization_msgs/msg/MarkerArray"]:
+        pkg, _, name = t.split("/")
+        out["hashes"][f"{pkg}::msg::dds_::{name}_"] = ts.hash_rihs01(t)
     last = out["odom"][-1] if out["odom"] else None
     out["odom_count"] = len(out["odom"])
     out["last_odom"] = last

@@ -156,6 +156,17 @@ fn inspect_record_and_drive(f: &Trio) {
         assert!(has("MP", &format!("%{robot}%odom"), "nav_msgs::msg::dds_::Odometry_"), "{robot}: {r}");
         assert!(has("MP", &format!("%{robot}%robot_description"), "std_msgs::msg::dds_::String_"), "{robot}: {r}");
     }
+    // Every publisher's token names the hash rosbags computes for its type.
+    let hashes = r["hashes"].as_object().cloned().unwrap_or_default();
+    let mut checked = 0;
+    for t in tokens.iter().filter(|t| t.contains("/MP/")) {
+        let parts: Vec<&str> = t.split('/').collect();
+        let Some(i) = parts.iter().position(|p| p.contains("::msg::dds_::")) else { panic!("{t}") };
+        let want = hashes.get(parts[i]).and_then(Value::as_str).unwrap_or_else(|| panic!("no rosbags hash for {t}"));
+        assert_eq!(parts.get(i + 1).copied(), Some(want), "{t}");
+        checked += 1;
+    }
+    assert!(checked >= 8, "{checked} publishers: {tokens:?}");
     // The token names the hash rosbags computes for the type.
     let cmd_key = r["cmd_vel_key"].as_str().unwrap_or("");
     let hash = cmd_key.rsplit('/').next().unwrap_or("");

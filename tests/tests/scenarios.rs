@@ -186,6 +186,15 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
         assert!(statics.contains(&format!("\"odom->{robot}/odom\"")), "{statics}");
         assert!(diagnosed.contains(&format!("mprd{fleet}/{robot}")), "{diagnosed}");
     }
+    assert!(counts[format!("{fleet}/scene")].as_u64().unwrap_or(0) >= 1, "{r}");
+    // The instantaneous centre is shown exactly when ξ_m turns about one within 50 m.
+    let csv = std::fs::read_to_string(out.join("drive.csv")).unwrap_or_default();
+    let turning = csv_rows(&csv).iter().any(|c| {
+        let (vx, vy, w) = (c["xi_x_mps"], c["xi_y_mps"], c["xi_theta_radps"]);
+        w.abs() > 1e-6 && vx.hypot(vy) / w.abs() <= 50.0
+    });
+    assert_eq!(counts[format!("{fleet}/icr")].as_u64().unwrap_or(0) > 0, turning, "{r}");
+    assert_eq!(r["schemas"][format!("{fleet}/scene")], "visualization_msgs/msg/MarkerArray");
     // Every joint has a position (the drive angle integrated), none NaN.
     assert_eq!(r["nan_positions"], 0, "{r}");
     assert!(r["diagnostics"]["count"].as_u64().unwrap_or(0) >= 3, "{r}");

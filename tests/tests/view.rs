@@ -73,6 +73,7 @@ fn judge(run: &Run) {
         "/tf".into(),
         "/tf_static".into(),
         "/diagnostics".into(),
+        "/trio/scene".into(),
     ];
     for r in &robots {
         for kind in ["joint_states", "joint_commands", "odom", "robot_description"] {
@@ -166,6 +167,21 @@ fn judge(run: &Run) {
         assert!(diagnosed.contains(&format!("\"mprd/trio/{r}\"")), "{diagnosed}");
     }
     assert!(topics["/trio/plan"]["values"][0][1].as_u64().unwrap_or(0) > 100, "{}", topics["/trio/plan"]);
+    // The scene: every robot's footprint (six edges per cell, in its own frame) and the plan.
+    let scene = topics["/trio/scene"]["values"].as_array().and_then(|v| v.last().cloned()).unwrap_or_default();
+    for r in &robots {
+        let frame = format!("{r}/base_link");
+        let f =
+            scene.as_array().and_then(|m| m.iter().find(|x| x[0] == "footprint" && x[3] == frame.as_str()).cloned());
+        assert!(
+            f.is_some_and(|f| f[4].as_u64().unwrap_or(0) >= 12 && f[4].as_u64().unwrap_or(0) % 12 == 0),
+            "{r}: {scene}"
+        );
+    }
+    assert!(scene.to_string().contains("\"plan\""), "{scene}");
+    // A formation at fixed θ never turns: no instantaneous centre (scenarios.rs checks one
+    // that turns).
+    assert_eq!(topics["/trio/icr"]["count"].as_u64().unwrap_or(0), 0, "{}", topics["/trio/icr"]);
     // The frozen client cost the fleet nothing.
     for s in &run.statuses {
         assert_eq!(s["missing"], 0, "{s}");

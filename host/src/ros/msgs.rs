@@ -23,6 +23,8 @@ pub enum RosType {
     StdString,
     /// `diagnostic_msgs/msg/DiagnosticArray`.
     DiagnosticArray,
+    /// `visualization_msgs/msg/MarkerArray`.
+    MarkerArray,
 }
 
 impl RosType {
@@ -37,6 +39,7 @@ impl RosType {
             RosType::TfMessage => "tf2_msgs/msg/TFMessage",
             RosType::StdString => "std_msgs/msg/String",
             RosType::DiagnosticArray => "diagnostic_msgs/msg/DiagnosticArray",
+            RosType::MarkerArray => "visualization_msgs/msg/MarkerArray",
         }
     }
 
@@ -60,6 +63,7 @@ impl RosType {
             RosType::TfMessage => "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
             RosType::StdString => "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18",
             RosType::DiagnosticArray => "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e",
+            RosType::MarkerArray => "RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf",
         }
     }
 
@@ -75,6 +79,7 @@ impl RosType {
             RosType::TfMessage => "tf2_msgs/TFMessage",
             RosType::StdString => "std_msgs/String",
             RosType::DiagnosticArray => "diagnostic_msgs/DiagnosticArray",
+            RosType::MarkerArray => "visualization_msgs/MarkerArray",
         };
         let mut order = Vec::new();
         collect(top, &mut order);
@@ -124,6 +129,23 @@ const DEFINITIONS: &[(&str, &str)] = &[
          string hardware_id\ndiagnostic_msgs/KeyValue[] values\n",
     ),
     ("diagnostic_msgs/DiagnosticArray", "std_msgs/Header header\ndiagnostic_msgs/DiagnosticStatus[] status\n"),
+    ("std_msgs/ColorRGBA", "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n"),
+    ("builtin_interfaces/Duration", "int32 sec\nuint32 nanosec\n"),
+    ("sensor_msgs/CompressedImage", "std_msgs/Header header\nstring format\nuint8[] data\n"),
+    ("visualization_msgs/UVCoordinate", "float32 u\nfloat32 v\n"),
+    ("visualization_msgs/MeshFile", "string filename\nuint8[] data\n"),
+    (
+        "visualization_msgs/Marker",
+        "int32 ARROW=0\nint32 CUBE=1\nint32 SPHERE=2\nint32 CYLINDER=3\nint32 LINE_STRIP=4\nint32 LINE_LIST=5\n\
+         int32 CUBE_LIST=6\nint32 SPHERE_LIST=7\nint32 POINTS=8\nint32 TEXT_VIEW_FACING=9\nint32 MESH_RESOURCE=10\n\
+         int32 TRIANGLE_LIST=11\nint32 ARROW_STRIP=12\nint32 ADD=0\nint32 MODIFY=0\nint32 DELETE=2\nint32 DELETEALL=3\n\
+         std_msgs/Header header\nstring ns\nint32 id\nint32 type\nint32 action\ngeometry_msgs/Pose pose\n\
+         geometry_msgs/Vector3 scale\nstd_msgs/ColorRGBA color\nbuiltin_interfaces/Duration lifetime\nbool frame_locked\n\
+         geometry_msgs/Point[] points\nstd_msgs/ColorRGBA[] colors\nstring texture_resource\n\
+         sensor_msgs/CompressedImage texture\nvisualization_msgs/UVCoordinate[] uv_coordinates\nstring text\n\
+         string mesh_resource\nvisualization_msgs/MeshFile mesh_file\nbool mesh_use_embedded_materials\n",
+    ),
+    ("visualization_msgs/MarkerArray", "visualization_msgs/Marker[] markers\n"),
 ];
 
 fn text_of(name: &str) -> &'static str {
@@ -260,6 +282,83 @@ pub fn write_transforms<P: AsRef<str>, C: AsRef<str>>(w: &mut CdrWriter, t_us: u
     }
 }
 
+/// What a `visualization_msgs/msg/Marker` draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MarkerKind {
+    /// A sphere at the pose, of diameters `scale`.
+    Sphere = 2,
+    /// A line through `points` (width `scale.x`).
+    LineStrip = 4,
+    /// A line between each pair of `points` (width `scale.x`).
+    LineList = 5,
+}
+
+/// One `visualization_msgs/msg/Marker`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Marker {
+    /// Its frame.
+    pub frame: String,
+    /// Namespace and id: a marker replaces the one with the same pair.
+    pub ns: String,
+    /// See `ns`.
+    pub id: i32,
+    /// What it draws.
+    pub kind: MarkerKind,
+    /// `true`: remove the marker `ns`/`id` instead.
+    pub delete: bool,
+    /// Its position in its frame (m).
+    pub position: [f64; 3],
+    /// Size (m): diameters of a sphere, the line width in x for lines.
+    pub scale: [f64; 3],
+    /// Colour: red, green, blue, alpha in 0…1.
+    pub color: [f32; 4],
+    /// The points of a line (m, in its frame).
+    pub points: Vec<[f64; 3]>,
+}
+
+/// `visualization_msgs/msg/MarkerArray`, every marker stamped `t_us`, none expiring.
+pub fn write_markers(w: &mut CdrWriter, t_us: u64, markers: &[Marker]) {
+    w.clear();
+    w.sequence_len(markers.len());
+    for m in markers {
+        header(w, t_us, &m.frame);
+        w.string(&m.ns);
+        w.i32(m.id);
+        w.i32(m.kind as i32);
+        w.i32(if m.delete { 2 } else { 0 });
+        for v in m.position.iter().chain(&[0.0, 0.0, 0.0, 1.0]) {
+            w.f64(*v);
+        }
+        for v in m.scale {
+            w.f64(v);
+        }
+        for v in m.color {
+            w.f32(v);
+        }
+        // lifetime 0 (forever), frame_locked
+        w.i32(0);
+        w.u32(0);
+        w.u8(1);
+        w.sequence_len(m.points.len());
+        for p in &m.points {
+            for v in p {
+                w.f64(*v);
+            }
+        }
+        w.sequence_len(0); // colors
+        w.string(""); // texture_resource
+        header(w, 0, ""); // texture: an empty CompressedImage
+        w.string("");
+        w.sequence_len(0);
+        w.sequence_len(0); // uv_coordinates
+        w.string(""); // text
+        w.string(""); // mesh_resource
+        w.string(""); // mesh_file: filename, data
+        w.sequence_len(0);
+        w.u8(0); // mesh_use_embedded_materials
+    }
+}
+
 /// `std_msgs/msg/String`.
 pub fn write_string(w: &mut CdrWriter, data: &str) {
     w.clear();
@@ -334,6 +433,24 @@ mod tests {
             assert_eq!(d.matches(&format!("MSG: {dep}\n")).count(), 1, "{dep} in {d}");
         }
         assert_eq!(RosType::TfMessage.dds_name(), "tf2_msgs::msg::dds_::TFMessage_");
+    }
+
+    #[test]
+    fn every_type_has_its_definition_and_every_dependency_is_defined() {
+        use RosType::*;
+        for t in [Twist, TwistStamped, Odometry, Path, JointState, TfMessage, StdString, DiagnosticArray, MarkerArray] {
+            let d = t.definition();
+            assert!(!d.is_empty(), "{t:?} has no definition");
+            for line in d.lines().filter(|l| !l.is_empty() && !l.starts_with('=') && !l.starts_with("MSG:")) {
+                let ty = line.split_whitespace().next().unwrap_or("");
+                let ty = ty.split('[').next().unwrap_or(ty);
+                let primitive = [
+                    "bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
+                    "float32", "float64", "string",
+                ];
+                assert!(primitive.contains(&ty) || DEFINITIONS.iter().any(|(n, _)| *n == ty), "{t:?}: {line}");
+            }
+        }
     }
 
     #[test]

@@ -14,6 +14,8 @@
 //! | `/tf` | `tf2_msgs/msg/TFMessage` | what moves: p0,m, each robot's own odometry, every wheel |
 //! | `/tf_static` | `tf2_msgs/msg/TFMessage` | what does not (latched, the whole set each time) |
 //! | `/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` | every node's state, 1 Hz and on change |
+//! | `/<fleet>/scene` | `visualization_msgs/msg/MarkerArray` | every robot's footprint and the planned path (latched) |
+//! | `/<fleet>/icr` | `visualization_msgs/msg/MarkerArray` | the commanded motion's instantaneous centre, 10 Hz |
 //!
 //! Frames ([`Frames`], all with the same prefix, `--frame-prefix`): `odom` (Σ_I, the drive's
 //! start frame) → `base_link` (p0,m, Σ_R,m) → `<robot>/base_link` (Σ_R, static) →
@@ -24,7 +26,7 @@
 
 use super::cdr::CdrWriter;
 use super::diagnostics::{self, FleetDiagnostics};
-use super::msgs::{self, Diagnostic, RosType, Transform};
+use super::msgs::{self, Diagnostic, Marker, MarkerKind, RosType, Transform};
 use anyhow::Result;
 use mprd_common::messages::{FleetDescription, RobotState, Status, WheelSample, XiWindow};
 use mprd_common::twist::{Pose2, Twist};
@@ -107,6 +109,38 @@ struct RobotTrack {
 /// A gap between two states (s) beyond which rates are unknown and nothing is integrated.
 const GAP_S: f64 = 0.5;
 
+/// The farthest instantaneous centre shown (m): beyond, the formation drives nearly straight.
+pub const ICR_MAX_M: f64 = 50.0;
+/// Commands per instantaneous centre sent (50 Hz commands: 10 Hz).
+const ICR_EVERY: u32 = 5;
+/// The most points of the plan's line in the scene.
+const PLAN_POINTS: usize = 2000;
+/// Centre to corner of a cell (m), SPEC §1.
+const CELL_CORNER_M: f64 = 0.150;
+
+/// A robot's footprint: the outline of each of its cells (hexagons with their flats facing the
+/// lattice's neighbour directions), as a line list in its frame `frame`.
+fn footprint(frame: &str, id: i32, cells: &[[f64; 2]]) -> Marker {
+    let corner = |c: &[f64; 2], k: usize| {
+        let a = std::f64::consts::FRAC_PI_6 + k as f64 * std::f64::consts::FRAC_PI_3;
+        [c[0] + CELL_CORNER_M * a.cos(), c[1] + CELL_CORNER_M * a.sin(), 0.002]
+    };
+    let points = cells.iter().flat_map(|c| (0..6).flat_map(move |k| [corner(c, k), corner(c, k + 1)])).collect();
+    let palette = [[0.12, 0.47, 0.71], [0.84, 0.15, 0.16], [0.17, 0.63, 0.17], [0.58, 0.4, 0.74], [1.0, 0.5, 0.05]];
+    let [r, g, b] = palette[id as usize % palette.len()];
+    Marker {
+        frame: frame.to_string(),
+        ns: "footprint".into(),
+        id,
+        kind: MarkerKind::LineList,
+        delete: false,
+        position: [0.0; 3],
+        scale: [0.012, 0.0, 0.0],
+        color: [r, g, b, 1.0],
+        points,
+    }
+}
+
 /// Converts one fleet's data into ROS 2 messages on a [`Sink`].
 pub struct FleetTopics<S: Sink> {
     sink: S,
@@ -119,6 +153,14 @@ pub struct FleetTopics<S: Sink> {
     tf: u16,
     tf_static: u16,
     diagnostics: u16,
+    scene: u16,
+    icr: u16,
+    /// The scene as last sent: footprints (by robot) and the plan.
+    footprints: Vec<Marker>,
+    plan_marker: Option<Marker>,
+    /// Whether an instantaneous centre is shown, and the commands since it was last sent.
+    icr_shown: bool,
+    icr_skipped: u32,
     robots: BTreeMap<String, RobotTrack>,
     description: FleetDescription,
     /// Every robot's pose in Σ_R,m, from the description or the odometry.
@@ -154,6 +196,8 @@ impl<S: Sink> FleetTopics<S> {
         let tf = sink.channel("/tf", RosType::TfMessage, false)?;
         let tf_static = sink.channel("/tf_static", RosType::TfMessage, true)?;
         let diagnostics = sink.channel("/diagnostics", RosType::DiagnosticArray, false)?;
+        let scene = sink.channel(&format!("{root}/scene"), RosType::MarkerArray, true)?;
+        let icr = sink.channel(&format!("{root}/icr"), RosType::MarkerArray, false)?;
         Ok(FleetTopics {
             sink,
             root: root.to_string(),
@@ -164,6 +208,12 @@ impl<S: Sink> FleetTopics<S> {
             tf,
             tf_static,
             diagnostics,
+            scene,
+            icr,
+            footprints: Vec::new(),
+            plan_marker: None,
+            icr_shown: false,
+            icr_skipped: 0,
             robots: BTreeMap::new(),
             description: FleetDescription::default(),
             placement: BTreeMap::new(),
@@ -187,10 +237,50 @@ impl<S: Sink> FleetTopics<S> {
         self.sink
     }
 
-    /// ξ_m of one cycle [ẋ m/s, ẏ m/s, θ̇ rad/s] at p0,m, stamped with its execution time.
+    /// ξ_m of one cycle [ẋ m/s, ẏ m/s, θ̇ rad/s] at p0,m, stamped with its execution time, and
+    /// its instantaneous centre of rotation.
     pub fn command(&mut self, t_us: u64, xi: [f64; 3]) -> Result<()> {
         msgs::write_twist_stamped(&mut self.cdr, t_us, &self.frames.base(), xi);
-        self.sink.message(self.cmd, t_us, self.cdr.bytes())
+        self.sink.message(self.cmd, t_us, self.cdr.bytes())?;
+        self.centre(t_us, xi)
+    }
+
+    /// The instantaneous centre of rotation of ξ_m in Σ_R,m, (−ẏ/θ̇, ẋ/θ̇), as a sphere in
+    /// `base_link` (removed while the formation does not turn, or turns about a centre farther
+    /// than [`ICR_MAX_M`]); at most every [`ICR_EVERY`]th command unless it appears or goes.
+    fn centre(&mut self, t_us: u64, xi: [f64; 3]) -> Result<()> {
+        let at = (xi[2].abs() > 1e-9).then(|| [-xi[1] / xi[2], xi[0] / xi[2], 0.05]);
+        let at = at.filter(|p| p[0].hypot(p[1]) <= ICR_MAX_M);
+        self.icr_skipped += 1;
+        if at.is_some() == self.icr_shown && self.icr_skipped < ICR_EVERY {
+            return Ok(());
+        }
+        if at.is_none() && !self.icr_shown {
+            return Ok(());
+        }
+        self.icr_skipped = 0;
+        self.icr_shown = at.is_some();
+        let marker = Marker {
+            frame: self.frames.base(),
+            ns: "icr".into(),
+            id: 0,
+            kind: MarkerKind::Sphere,
+            delete: at.is_none(),
+            position: at.unwrap_or([0.0; 3]),
+            scale: [0.06, 0.06, 0.06],
+            color: [0.85, 0.1, 0.1, 0.9],
+            points: Vec::new(),
+        };
+        msgs::write_markers(&mut self.cdr, t_us, &[marker]);
+        self.sink.message(self.icr, t_us, self.cdr.bytes())
+    }
+
+    /// The scene (every footprint and the plan) as one latched array.
+    fn send_scene(&mut self, t_us: u64) -> Result<()> {
+        let mut markers = self.footprints.clone();
+        markers.extend(self.plan_marker.clone());
+        msgs::write_markers(&mut self.cdr, t_us, &markers);
+        self.sink.message(self.scene, t_us, self.cdr.bytes())
     }
 
     /// The commands of a ξ_m window not written before: each command arrives in `lookahead`
@@ -229,6 +319,13 @@ impl<S: Sink> FleetTopics<S> {
             msgs::write_string(&mut self.cdr, &r.urdf);
             self.sink.message(channel, t_us, self.cdr.bytes())?;
         }
+        self.footprints = d
+            .robots
+            .iter()
+            .enumerate()
+            .map(|(i, r)| footprint(&self.frames.robot(&r.name, "base_link"), i as i32, &r.cells))
+            .collect();
+        self.send_scene(t_us)?;
         let placement: BTreeMap<String, [f64; 3]> = d.robots.iter().map(|r| (r.name.clone(), r.pose)).collect();
         self.place(t_us, placement)
     }
@@ -281,10 +378,27 @@ impl<S: Sink> FleetTopics<S> {
         Ok(())
     }
 
-    /// The planned path of p0,m (poses in `odom`).
+    /// The planned path of p0,m (poses in `odom`), also as a line in the scene.
     pub fn plan(&mut self, t_us: u64, poses: &[[f64; 3]]) -> Result<()> {
         msgs::write_path(&mut self.cdr, t_us, &self.frames.odom(), poses);
-        self.sink.message(self.plan, t_us, self.cdr.bytes())
+        self.sink.message(self.plan, t_us, self.cdr.bytes())?;
+        let step = poses.len().div_ceil(PLAN_POINTS).max(1);
+        let mut points: Vec<[f64; 3]> = poses.iter().step_by(step).map(|p| [p[0], p[1], 0.003]).collect();
+        if let Some(last) = poses.last().filter(|_| (poses.len() - 1) % step != 0) {
+            points.push([last[0], last[1], 0.003]);
+        }
+        self.plan_marker = Some(Marker {
+            frame: self.frames.odom(),
+            ns: "plan".into(),
+            id: 0,
+            kind: MarkerKind::LineStrip,
+            delete: false,
+            position: [0.0; 3],
+            scale: [0.01, 0.0, 0.0],
+            color: [0.1, 0.1, 0.1, 0.8],
+            points,
+        });
+        self.send_scene(t_us)
     }
 
     /// Master time now (µs): the newest seen, advanced by the time since; before any, this
@@ -505,9 +619,36 @@ mod tests {
         assert!(t.wheels("r", 0, 5_000_000, &[wheel(7, 0.0, 0.0)], [0.0; 3]).is_ok());
         assert_eq!(t.robots["r"].own, Pose2::IDENTITY);
         let topics: Vec<&str> = t.sink.channels.iter().map(|(c, _)| c.as_str()).collect();
-        for want in ["/f/r/joint_states", "/f/r/joint_commands", "/f/r/odom", "/tf_static", "/diagnostics"] {
+        for want in ["/f/r/joint_states", "/f/r/joint_commands", "/f/r/odom", "/tf_static", "/diagnostics", "/f/scene"]
+        {
             assert!(topics.contains(&want), "{topics:?}");
         }
+    }
+
+    #[test]
+    fn the_instantaneous_centre_is_shown_while_turning_and_removed_when_straight() {
+        let mut t = match FleetTopics::new(Kept::default(), "f", Frames::default()) {
+            Ok(t) => t,
+            Err(e) => panic!("{e}"),
+        };
+        let icr = t.icr;
+        let sent = |t: &FleetTopics<Kept>| t.sink.messages.iter().filter(|(c, _, _)| *c == icr).count();
+        assert!(t.command(0, [0.3, 0.0, 0.0]).is_ok());
+        assert_eq!(sent(&t), 0, "no centre driving straight");
+        assert!(t.command(1, [0.3, 0.0, 0.3]).is_ok());
+        assert_eq!(sent(&t), 1, "shown at once when turning");
+        for k in 2..7 {
+            assert!(t.command(k, [0.3, 0.0, 0.3]).is_ok());
+        }
+        assert_eq!(sent(&t), 2, "again after ICR_EVERY commands");
+        assert!(t.command(7, [0.3, 0.0, 0.0]).is_ok());
+        assert_eq!(sent(&t), 3, "removed at once when straight");
+        assert!(!t.icr_shown);
+        let f = footprint("r/base_link", 0, &[[0.0, 0.0], [0.26, 0.0]]);
+        assert_eq!(f.points.len(), 2 * 6 * 2);
+        // Neighbours share an edge (0.26 m apart, corners 0.150 m out: within 0.2 mm).
+        let shared = f.points[0];
+        assert!(f.points[12..].iter().any(|p| (p[0] - shared[0]).abs() < 1e-3 && (p[1] - shared[1]).abs() < 1e-9));
     }
 
     #[test]
