@@ -384,7 +384,7 @@ impl<S: Sink> FleetTopics<S> {
         self.sink.message(self.plan, t_us, self.cdr.bytes())?;
         let step = poses.len().div_ceil(PLAN_POINTS).max(1);
         let mut points: Vec<[f64; 3]> = poses.iter().step_by(step).map(|p| [p[0], p[1], 0.003]).collect();
-        if let Some(last) = poses.last().filter(|_| (poses.len() - 1) % step != 0) {
+        if let Some(last) = poses.last().filter(|_| !(poses.len() - 1).is_multiple_of(step)) {
             points.push([last[0], last[1], 0.003]);
         }
         self.plan_marker = Some(Marker {
