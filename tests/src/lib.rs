@@ -82,10 +82,23 @@ pub fn run(name: &str, args: &[&str]) -> Output {
         Ok(c) => c,
         Err(e) => panic!("cannot start {}: {e}", path.display()),
     };
+    // Both pipes are read while the child runs: one that writes more than a pipe holds (a
+    // shell's completion script) would otherwise wait for a reader forever.
+    let drain = |pipe: Option<Box<dyn std::io::Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_end(&mut bytes);
+            }
+            bytes
+        })
+    };
+    let stdout = drain(child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>));
+    let stderr = drain(child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>));
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    loop {
+    let status = loop {
         match child.try_wait() {
-            Ok(Some(_)) => break,
+            Ok(Some(status)) => break status,
             Ok(None) if std::time::Instant::now() > deadline => {
                 let _ = child.kill();
                 panic!("{name} {args:?} did not finish within two minutes");
@@ -93,11 +106,10 @@ pub fn run(name: &str, args: &[&str]) -> Output {
             Ok(None) => std::thread::sleep(std::time::Duration::from_millis(20)),
             Err(e) => panic!("waiting for {name}: {e}"),
         }
-    }
-    match child.wait_with_output() {
-        Ok(out) => out,
-        Err(e) => panic!("cannot read the output of {name}: {e}"),
-    }
+    };
+    let read =
+        |t: std::thread::JoinHandle<Vec<u8>>| t.join().unwrap_or_else(|_| panic!("reading the output of {name}"));
+    Output { status, stdout: read(stdout), stderr: read(stderr) }
 }
 
 /// Runs `mprd-host` with `args`: whether it succeeded, and its stdout and stderr.
