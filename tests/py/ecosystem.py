@@ -17,7 +17,8 @@
   ecosystem.py rest URL
       urllib's GET of URL (zenohd's REST plugin), the JSON it returns.
   ecosystem.py count ENDPOINT KEYEXPR SECONDS
-      The stock Zenoh client counts the samples on KEYEXPR for SECONDS, by key.
+      The stock Zenoh client counts the samples on KEYEXPR for SECONDS (or until SIGTERM), by
+      key; prints "ready" once subscribed.
 
 Each prints one JSON object on stdout; the Rust test asserts on it.
 """
@@ -243,7 +244,12 @@ def rest(url):
 
 
 def count(endpoint, key_expr, seconds):
+    import signal
+    import threading
+
     counts = {}
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
 
     def on_sample(sample):
         k = str(sample.key_expr)
@@ -251,9 +257,10 @@ def count(endpoint, key_expr, seconds):
 
     with session(endpoint) as s:
         sub = s.declare_subscriber(key_expr, on_sample)
-        time.sleep(seconds)
+        print("ready", flush=True)
+        done.wait(seconds)
         sub.undeclare()
-    print(json.dumps({"counts": counts}))
+    print(json.dumps({"counts": counts}), flush=True)
 
 
 def ros2(endpoint, seconds, vx, w):

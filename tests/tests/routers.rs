@@ -33,7 +33,18 @@ fn router(salt: u16, connect: &[&str]) -> (Node, String) {
     for c in connect {
         args.extend(["-e", c]);
     }
-    let mut node = Node::start_program(&zenohd, "zenohd", &args);
+    // On the fleet's real-time path, the router runs at real-time priority too, as the nodes'
+    // cycle threads do (SCHED_FIFO 45, where this machine permits it): a router starved by a
+    // busy machine holds every robot's commands and states.
+    let realtime = std::process::Command::new("chrt").args(["-f", "45", "true"]).status().is_ok_and(|s| s.success());
+    let zenohd_s = zenohd.display().to_string();
+    let mut node = if realtime {
+        let mut chrt = vec!["-f", "45", zenohd_s.as_str()];
+        chrt.extend(&args);
+        Node::start_program(std::path::Path::new("chrt"), "zenohd", &chrt)
+    } else {
+        Node::start_program(&zenohd, "zenohd", &args)
+    };
     node.wait_listening(port(salt), Duration::from_secs(20));
     node.wait_listening(port(salt + 50), Duration::from_secs(20));
     (node, endpoint)
@@ -56,11 +67,13 @@ fn rest_statuses(http: u16) -> Vec<Value> {
     r["body"].as_array().cloned().unwrap_or_default()
 }
 
-/// The live view and the ROS 2 bridge on `endpoint`, and a Foxglove client of the view.
+/// The live view and the ROS 2 bridge on `endpoint`, a Foxglove client of the view, and the
+/// stock Zenoh client counting the bridge's joint states of one robot.
 struct Observers {
     _view: Node,
     client: Node,
     _bridge: Node,
+    counter: Node,
 }
 
 fn observers(endpoint: &str) -> Observers {
@@ -70,8 +83,14 @@ fn observers(endpoint: &str) -> Observers {
     let Some(url) = log.lines().find(|l| l.starts_with("ws://")).map(str::to_string) else { panic!("{log}") };
     let script = mprd_tests::foxglove_client().display().to_string();
     let client = Node::start_program(std::path::Path::new("node"), "view-client", &[&script, &url]);
-    let bridge = Node::start("mprd-host", &["ros2", "--fleet", "trio", "--connect", endpoint, "--operator", "bridge"]);
-    Observers { _view: view, client, _bridge: bridge }
+    let mut bridge =
+        Node::start("mprd-host", &["ros2", "--fleet", "trio", "--connect", endpoint, "--operator", "bridge"]);
+    bridge.wait_log("mprd-host ros2: node", Duration::from_secs(30));
+    let script = mprd_tests::workspace_root().join("tests").join("py").join("ecosystem.py").display().to_string();
+    let args = [script.as_str(), "count", endpoint, "0/master/joint_states/**", "120"];
+    let mut counter = Node::start_program(&mprd_tests::python_with_zenoh(), "count", &args);
+    counter.wait_log("ready", Duration::from_secs(30));
+    Observers { _view: view, client, _bridge: bridge, counter }
 }
 
 /// Starts the trio as `options` say (with the view and the bridge on the tools' router if
@@ -88,10 +107,17 @@ fn drive_through(what: &str, options: impl Fn(u16) -> (Vec<Node>, TrioOptions), 
             let f = Trio::start(&o);
             let mut watching = observed.then(|| observers(&f.endpoint));
             f.sequence(&example("drive-short.toml"), &["settings", "init", "reference", "align", "start"]);
-            // The bridge's joint states of one robot, through the router, while the fleet drives.
-            let bridged = observed.then(|| python(&["count", &f.endpoint, "0/master/joint_states/**", "2.0"]));
             let statuses = f.until_stopped(Duration::from_millis(1500));
             let rest = rest_statuses(port(salt + 50));
+            // What the counter saw of the bridge's joint states through the router.
+            let bridged = watching.as_mut().map(|w| {
+                assert!(w.counter.terminate(Duration::from_secs(10)).is_some(), "the counter did not end");
+                let text = w.counter.log_text();
+                text.lines()
+                    .rev()
+                    .find_map(|l| serde_json::from_str::<Value>(l).ok().filter(Value::is_object))
+                    .unwrap_or_else(|| panic!("the counter printed no JSON:\n{text}"))
+            });
             let viewed = watching.as_mut().map(|w| {
                 assert!(w.client.terminate(Duration::from_secs(10)).is_some(), "the view's client did not end");
                 let text = w.client.log_text();
@@ -145,7 +171,8 @@ fn judge(what: &str, r: &Run, salt: u16) {
     }
     if let Some(b) = &r.bridged {
         let n: u64 = b["counts"].as_object().map_or(0, |c| c.values().filter_map(Value::as_u64).sum());
-        assert!(n > 20, "{what}: the bridge's joint states through the router: {b}");
+        let log = r._watching.as_ref().map(|w| w._bridge.log_text()).unwrap_or_default();
+        assert!(n > 20, "{what}: the bridge's joint states through the router: {b}\n{log}");
     }
     if let Some(v) = &r.viewed {
         let cmd = v["topics"]["/trio/cmd"]["count"].as_u64().unwrap_or(0);
