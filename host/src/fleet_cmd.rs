@@ -288,6 +288,25 @@ fn to_json(key: &str, bytes: &[u8]) -> String {
     }
 }
 
+/// A session as `args` say, subscribed to key expression `key` (checked first): the key, the
+/// session and the subscriber.
+async fn subscribed(
+    args: &FleetArgs,
+    key: &str,
+) -> Result<(
+    zenoh::key_expr::KeyExpr<'static>,
+    zenoh::Session,
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+)> {
+    let key = key_expr(key)?;
+    let s = open(args).await?;
+    let sub = s
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| anyhow!("cannot subscribe to '{key}': {}", session::sentence(&e.to_string())))?;
+    Ok((key, s, sub))
+}
+
 /// Prints every sample on `key` as a JSON line (at most `count`, for at most `duration`).
 pub async fn echo(args: &FleetArgs, key: &str, count: Option<u64>, duration: Option<f64>) -> Result<()> {
     let key = key_expr(key)?;
@@ -295,11 +314,7 @@ pub async fn echo(args: &FleetArgs, key: &str, count: Option<u64>, duration: Opt
         bail!("--count 0: nothing to print; give at least 1 (or leave --count out to print until Ctrl-C)");
     }
     let duration = duration.map(|d| seconds("--duration", d)).transpose()?;
-    let s = open(args).await?;
-    let sub = s
-        .declare_subscriber(key.clone())
-        .await
-        .map_err(|e| anyhow!("cannot subscribe to '{key}': {}", session::sentence(&e.to_string())))?;
+    let (_, s, sub) = subscribed(args, &key).await?;
     let deadline = duration.map(|d| tokio::time::Instant::now() + d);
     // Ctrl-C or SIGTERM ends it cleanly, also where the shell started it with SIGINT ignored.
     let stop = crate::ros::interrupted();
@@ -403,12 +418,7 @@ impl Rate {
 /// shortest and longest interval, and the jitter (standard deviation of the intervals); `seconds`
 /// is at least 1 where the CLI gives it ([`whole_seconds`]).
 pub async fn hz(args: &FleetArgs, key: &str, seconds: u64) -> Result<()> {
-    let key = key_expr(key)?;
-    let s = open(args).await?;
-    let sub = s
-        .declare_subscriber(key.clone())
-        .await
-        .map_err(|e| anyhow!("cannot subscribe to '{key}': {}", session::sentence(&e.to_string())))?;
+    let (key, s, sub) = subscribed(args, key).await?;
     let start = tokio::time::Instant::now();
     let mut rates: std::collections::BTreeMap<String, Rate> = std::collections::BTreeMap::new();
     for second in 1..=seconds {
@@ -456,12 +466,7 @@ pub async fn topics(
     key: &str,
     seconds: u64,
 ) -> Result<std::collections::BTreeMap<String, TopicSeen>> {
-    let key = key_expr(key)?;
-    let s = open(args).await?;
-    let sub = s
-        .declare_subscriber(key.clone())
-        .await
-        .map_err(|e| anyhow!("cannot subscribe to '{key}': {}", session::sentence(&e.to_string())))?;
+    let (_, s, sub) = subscribed(args, key).await?;
     let start = tokio::time::Instant::now();
     let end = start + Duration::from_secs(seconds);
     let mut seen: std::collections::BTreeMap<String, TopicSeen> = std::collections::BTreeMap::new();

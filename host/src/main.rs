@@ -168,18 +168,7 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Print every sample of an mprd topic as a JSON line (like `ros2 topic echo`).
-    Echo {
-        /// Key expression, e.g. mprd/pair/xi or mprd/pair/state/*.
-        key: String,
-        #[command(flatten)]
-        fleet: fleet_cmd::FleetArgs,
-        /// Stop after this many samples (at least 1).
-        #[arg(long)]
-        count: Option<u64>,
-        /// Stop after this many seconds.
-        #[arg(long, allow_hyphen_values = true)]
-        duration: Option<f64>,
-    },
+    Echo(EchoArgs),
     /// The fleet's certificates for a secured fleet (mutual TLS, access control by role).
     Pki {
         #[command(subcommand)]
@@ -222,15 +211,34 @@ enum Command {
         action: TopicAction,
     },
     /// Print the rate of an mprd topic once a second (like `ros2 topic hz`).
-    Hz {
-        /// Key expression.
-        key: String,
-        #[command(flatten)]
-        fleet: fleet_cmd::FleetArgs,
-        /// Seconds to measure (a whole number, at least 1).
-        #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
-        seconds: u64,
-    },
+    Hz(HzArgs),
+}
+
+/// `mprd-host echo` and `topic echo`.
+#[derive(Debug, Args)]
+struct EchoArgs {
+    /// Key expression, e.g. mprd/pair/xi or mprd/pair/state/*.
+    key: String,
+    #[command(flatten)]
+    fleet: fleet_cmd::FleetArgs,
+    /// Stop after this many samples (at least 1).
+    #[arg(long)]
+    count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long, allow_hyphen_values = true)]
+    duration: Option<f64>,
+}
+
+/// `mprd-host hz` and `topic hz`.
+#[derive(Debug, Args)]
+struct HzArgs {
+    /// Key expression.
+    key: String,
+    #[command(flatten)]
+    fleet: fleet_cmd::FleetArgs,
+    /// Seconds to measure (a whole number, at least 1).
+    #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
+    seconds: u64,
 }
 
 /// `mprd-host topic …`.
@@ -255,28 +263,9 @@ enum TopicAction {
         seconds: u64,
     },
     /// The rate of KEY once a second (as `mprd-host hz`).
-    Hz {
-        /// Key expression.
-        key: String,
-        #[command(flatten)]
-        fleet: fleet_cmd::FleetArgs,
-        /// Seconds to measure (a whole number, at least 1).
-        #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = fleet_cmd::whole_seconds)]
-        seconds: u64,
-    },
+    Hz(HzArgs),
     /// Every sample of KEY as a JSON line (as `mprd-host echo`).
-    Echo {
-        /// Key expression, e.g. mprd/pair/xi or mprd/pair/state/*.
-        key: String,
-        #[command(flatten)]
-        fleet: fleet_cmd::FleetArgs,
-        /// Stop after this many samples (at least 1).
-        #[arg(long)]
-        count: Option<u64>,
-        /// Stop after this many seconds.
-        #[arg(long, allow_hyphen_values = true)]
-        duration: Option<f64>,
-    },
+    Echo(EchoArgs),
 }
 
 /// `mprd-host pki …`.
@@ -503,16 +492,18 @@ fn run(cli: Cli) -> Result<()> {
             let data = mprd_node::runtime::drive_log::read(&file).map_err(|e| anyhow!(e))?;
             print_drive_data(&file.display().to_string(), &data, out.as_deref())
         }
-        Command::Echo { key, fleet, count, duration } => block_on(fleet_cmd::echo(&fleet, &key, count, duration)),
-        Command::Hz { key, fleet, seconds } => block_on(fleet_cmd::hz(&fleet, &key, seconds)),
-        Command::Topic { action } => match action {
-            TopicAction::List { fleet, seconds } => block_on(fleet_cmd::topic_list(&fleet, seconds)),
-            TopicAction::Info { key, fleet, seconds } => block_on(fleet_cmd::topic_info(&fleet, &key, seconds)),
-            TopicAction::Hz { key, fleet, seconds } => block_on(fleet_cmd::hz(&fleet, &key, seconds)),
-            TopicAction::Echo { key, fleet, count, duration } => {
-                block_on(fleet_cmd::echo(&fleet, &key, count, duration))
-            }
-        },
+        Command::Echo(a) | Command::Topic { action: TopicAction::Echo(a) } => {
+            block_on(fleet_cmd::echo(&a.fleet, &a.key, a.count, a.duration))
+        }
+        Command::Hz(a) | Command::Topic { action: TopicAction::Hz(a) } => {
+            block_on(fleet_cmd::hz(&a.fleet, &a.key, a.seconds))
+        }
+        Command::Topic { action: TopicAction::List { fleet, seconds } } => {
+            block_on(fleet_cmd::topic_list(&fleet, seconds))
+        }
+        Command::Topic { action: TopicAction::Info { key, fleet, seconds } } => {
+            block_on(fleet_cmd::topic_info(&fleet, &key, seconds))
+        }
         Command::Geometry { cells, json, emit_model, zenoh, zenoh_config } => {
             let text = read(&cells)?;
             let file = CellsFile::from_toml_str(&text, &cells.display().to_string()).map_err(|e| anyhow!(e))?;

@@ -162,6 +162,14 @@ impl Node {
         }
     }
 
+    /// The last line of its log that is a JSON object (what a client prints as it ends).
+    pub fn last_json(&self) -> Option<serde_json::Value> {
+        self.log_text()
+            .lines()
+            .rev()
+            .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
+    }
+
     /// What the process has written to its log so far (empty for [`Node::start_unread`]).
     pub fn log_text(&self) -> String {
         self.log

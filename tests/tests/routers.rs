@@ -112,19 +112,15 @@ fn drive_through(what: &str, options: impl Fn(u16) -> (Vec<Node>, TrioOptions), 
             // What the counter saw of the bridge's joint states through the router.
             let bridged = watching.as_mut().map(|w| {
                 assert!(w.counter.terminate(Duration::from_secs(10)).is_some(), "the counter did not end");
-                let text = w.counter.log_text();
-                text.lines()
-                    .rev()
-                    .find_map(|l| serde_json::from_str::<Value>(l).ok().filter(Value::is_object))
-                    .unwrap_or_else(|| panic!("the counter printed no JSON:\n{text}"))
+                w.counter
+                    .last_json()
+                    .unwrap_or_else(|| panic!("the counter printed no JSON:\n{}", w.counter.log_text()))
             });
             let viewed = watching.as_mut().map(|w| {
                 assert!(w.client.terminate(Duration::from_secs(10)).is_some(), "the view's client did not end");
-                let text = w.client.log_text();
-                text.lines()
-                    .rev()
-                    .find_map(|l| serde_json::from_str::<Value>(l).ok().filter(Value::is_object))
-                    .unwrap_or_else(|| panic!("the view's client printed no JSON:\n{text}"))
+                w.client
+                    .last_json()
+                    .unwrap_or_else(|| panic!("the view's client printed no JSON:\n{}", w.client.log_text()))
             });
             Run { _routers: routers, fleet: f, statuses, rest, bridged, viewed, _watching: watching }
         },

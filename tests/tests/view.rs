@@ -43,12 +43,7 @@ fn drive(salt: u16) -> Run {
     // The last samples reach the reading client; it then prints what it received.
     std::thread::sleep(Duration::from_secs(1));
     assert!(reading.terminate(Duration::from_secs(10)).is_some(), "the client did not end");
-    let text = reading.log_text();
-    let received = text
-        .lines()
-        .rev()
-        .find_map(|l| serde_json::from_str::<Value>(l).ok().filter(Value::is_object))
-        .unwrap_or_else(|| panic!("the client printed no JSON:\n{text}"));
+    let received = reading.last_json().unwrap_or_else(|| panic!("the client printed no JSON:\n{}", reading.log_text()));
     // The frozen client vanishes: the view forgets it and serves on.
     frozen.kill();
     view.wait_log("left:", Duration::from_secs(10));
