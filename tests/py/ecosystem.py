@@ -116,6 +116,9 @@ def check_mcap(path, csv_path):
             if channel.topic.endswith("/cmd"):
                 fleet = channel.topic[: -len("/cmd")]
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        # Latched channels as rosbag2 marks them: offered QoS with durability transient local (1).
+        latched = sorted(c.topic for c in reader.get_summary().channels.values()
+                         if "durability: 1" in c.metadata.get("offered_qos_profiles", ""))
         attachments = {a.name: len(a.data) for a in reader.iter_attachments()}
         for schema, channel, message, ros in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
@@ -150,7 +153,7 @@ def check_mcap(path, csv_path):
                 diagnostics["names"] = sorted({d.name for d in ros.status} | set(diagnostics["names"]))
                 diagnostics["levels"] = sorted({int.from_bytes(d.level, "little") if isinstance(d.level, bytes) else int(d.level)
                                                 for d in ros.status} | set(diagnostics["levels"]))
-    extra = {"nan_positions": nan_positions, "urdf": urdfs, "tf_static": tf_static, "diagnostics": diagnostics,
+    extra = {"latched": latched, "nan_positions": nan_positions, "urdf": urdfs, "tf_static": tf_static, "diagnostics": diagnostics,
              "metadata": metadata, "attachments": attachments}
     if csv_path == "-":  # a live recording: no CSV to compare with
         print(json.dumps({"counts": counts, "schemas": schemas, "mismatches": [], **extra}))

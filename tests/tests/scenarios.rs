@@ -195,6 +195,15 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
     });
     assert_eq!(counts[format!("{fleet}/icr")].as_u64().unwrap_or(0) > 0, turning, "{r}");
     assert_eq!(r["schemas"][format!("{fleet}/scene")], "visualization_msgs/msg/MarkerArray");
+    // The plan, the URDFs, the static transforms and the scene are latched (transient local).
+    let latched = r["latched"].to_string();
+    for topic in [format!("{fleet}/plan"), "/tf_static".into(), format!("{fleet}/scene")] {
+        assert!(latched.contains(&format!("\"{topic}\"")), "{topic} not latched: {latched}");
+    }
+    assert!(!latched.contains(&format!("\"{fleet}/cmd\"")), "{latched}");
+    for robot in robots {
+        assert!(latched.contains(&format!("\"{fleet}/{robot}/robot_description\"")), "{latched}");
+    }
     // Every joint has a position (the drive angle integrated), none NaN.
     assert_eq!(r["nan_positions"], 0, "{r}");
     assert!(r["diagnostics"]["count"].as_u64().unwrap_or(0) >= 3, "{r}");

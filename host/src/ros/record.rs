@@ -74,8 +74,20 @@ impl<W: Write + Seek> McapSink<W> {
     }
 }
 
+/// rosbag2's `offered_qos_profiles` (YAML) of one reliable publisher: transient local (keep
+/// last 1) when `latched`, else volatile (keep last 10); deadline, lifespan and lease infinite.
+fn qos_profile(latched: bool) -> String {
+    let (durability, depth) = if latched { (1, 1) } else { (2, 10) };
+    let infinite = "\n    sec: 2147483647\n    nsec: 4294967295";
+    format!(
+        "- history: 1\n  depth: {depth}\n  reliability: 1\n  durability: {durability}\n  deadline:{infinite}\n  \
+         lifespan:{infinite}\n  liveliness: 1\n  liveliness_lease_duration:{infinite}\n  \
+         avoid_ros_namespace_conventions: false\n"
+    )
+}
+
 impl<W: Write + Seek> Sink for McapSink<W> {
-    fn channel(&mut self, topic: &str, ty: RosType, _latched: bool) -> Result<u16> {
+    fn channel(&mut self, topic: &str, ty: RosType, latched: bool) -> Result<u16> {
         let schema = match self.schemas.get(ty.name()) {
             Some(id) => *id,
             None => {
@@ -84,7 +96,11 @@ impl<W: Write + Seek> Sink for McapSink<W> {
                 id
             }
         };
-        self.writer.add_channel(schema, topic, "cdr", &BTreeMap::new()).map_err(mcap_err)
+        // As rosbag2 records a publisher's QoS: a latched channel is transient local, so that
+        // `ros2 bag play` and the viewers give its last message to late subscribers.
+        let mut metadata = BTreeMap::new();
+        metadata.insert("offered_qos_profiles".to_string(), qos_profile(latched));
+        self.writer.add_channel(schema, topic, "cdr", &metadata).map_err(mcap_err)
     }
 
     fn message(&mut self, channel_id: u16, t_us: u64, cdr: &[u8]) -> Result<()> {
