@@ -421,7 +421,8 @@ fn write_report(
         std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
     }
     let poses: Vec<[f64; 3]> = planned.iter().map(|p| [p.x, p.y, p.theta]).collect();
-    let context = mcap_context(scenario, scenario_file, &summary)?;
+    let mut context = mcap_context(scenario, scenario_file, &summary)?;
+    context.statuses = figures.timeline.clone();
     crate::ros::record::write_drive(&out.join("drive.mcap"), &scenario.fleet, data, &poses, &context)?;
     Ok(summary)
 }
@@ -463,6 +464,7 @@ fn mcap_context(
             ),
             ("summary.json".into(), "application/json".into(), serde_json::to_vec_pretty(summary)?),
         ],
+        statuses: Vec::new(),
     })
 }
 

@@ -151,6 +151,7 @@ def check_mcap(path, csv_path):
             elif channel.topic == "/diagnostics":
                 diagnostics["count"] += 1
                 diagnostics["names"] = sorted({d.name for d in ros.status} | set(diagnostics["names"]))
+                diagnostics["keys"] = sorted({kv.key for d in ros.status for kv in d.values} | set(diagnostics.get("keys", [])))
                 diagnostics["levels"] = sorted({int.from_bytes(d.level, "little") if isinstance(d.level, bytes) else int(d.level)
                                                 for d in ros.status} | set(diagnostics["levels"]))
     extra = {"latched": latched, "nan_positions": nan_positions, "urdf": urdfs, "tf_static": tf_static, "diagnostics": diagnostics,

@@ -207,6 +207,9 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
     // Every joint has a position (the drive angle integrated), none NaN.
     assert_eq!(r["nan_positions"], 0, "{r}");
     assert!(r["diagnostics"]["count"].as_u64().unwrap_or(0) >= 3, "{r}");
+    // From the statuses launch sampled too: the clock's figures, the process holds.
+    let keys = r["diagnostics"]["keys"].to_string();
+    assert!(keys.contains("clock uncertainty (us)") && keys.contains("process held max (us)"), "{keys}");
     // What the file says about itself.
     assert_eq!(r["metadata"]["mprd"]["schema_version"].as_str().map(|v| v.parse::<u32>().is_ok()), Some(true), "{r}");
     assert!(r["metadata"]["settings"]["json"].as_str().is_some_and(|j| j.contains("cycle_us")), "{r}");

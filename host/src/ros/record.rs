@@ -122,12 +122,16 @@ pub struct DriveContext {
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
     /// Attached files.
     pub attachments: Vec<(String, String, Vec<u8>)>,
+    /// Every robot's status as sampled during the drive (the master's first, whose clock is
+    /// master time), for `/diagnostics`.
+    pub statuses: Vec<Vec<mprd_common::messages::Status>>,
 }
 
 /// Writes a recorded drive as MCAP: the plan, the fleet's description and static transforms
 /// once, then every cycle's ξ_m, odometry, transforms and every robot's wheels, in cycle order
-/// (one `cmd` per row of `drive.csv`'s cycles), and diagnostics every second of the drive and
-/// on every change; then `context`'s metadata and attachments. Returns the number of messages.
+/// (one `cmd` per row of `drive.csv`'s cycles), and diagnostics (from the states and `context`'s
+/// sampled statuses) every second of the drive and on every change; then `context`'s metadata
+/// and attachments. Returns the number of messages.
 pub fn write_drive(
     path: &Path,
     fleet: &mprd_common::fleet::Fleet,
@@ -144,7 +148,15 @@ pub fn write_drive(
     rec.plan(first, planned)?;
     rec.description(first, &mprd_common::urdf::describe(fleet))?;
     let mut beat_us = first;
+    let mut samples = context.statuses.iter().peekable();
     for r in records {
+        // The statuses sampled up to this cycle, at their master time.
+        while let Some(sample) = samples.next_if(|s| s.first().is_some_and(|m| m.local_us <= r.t_us as f64)) {
+            let at = sample.first().map_or(r.t_us, |m| m.local_us.max(0.0) as u64);
+            for s in sample {
+                rec.status_at(at, s)?;
+            }
+        }
         rec.command(r.t_us, r.xi_m)?;
         rec.odometry(r.t_us, r.pose, r.twist, &robots)?;
         for s in &r.robots {

@@ -421,6 +421,13 @@ impl<S: Sink> FleetTopics<S> {
         self.send_diagnostics(now, false)
     }
 
+    /// A node's status taken at master time `t_us` (for a recorded drive's sampled statuses).
+    pub fn status_at(&mut self, t_us: u64, s: &Status) -> Result<()> {
+        self.saw_time(t_us);
+        self.diag.status(t_us, s);
+        self.send_diagnostics(t_us, false)
+    }
+
     /// The 1 Hz beat of `/diagnostics`: every node's entry, changed or not.
     pub fn beat(&mut self) -> Result<()> {
         let now = self.now_us();
