@@ -19,8 +19,8 @@ use std::fmt::Write;
 
 /// Centre to edge of a cell (m), SPEC §1.
 const CELL_APOTHEM_M: f64 = 0.130;
-/// Edge length of a cell (m): centre to corner, 0.150 m.
-const CELL_EDGE_M: f64 = 0.150;
+/// Edge length of a cell (m), which is also its centre-to-corner distance: 0.150 m.
+pub const CELL_EDGE_M: f64 = 0.150;
 /// Thickness of a cell plate (m).
 const CELL_THICKNESS_M: f64 = 0.04;
 /// Width of a wheel (m).

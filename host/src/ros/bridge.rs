@@ -148,14 +148,7 @@ impl RosPublisher {
     fn put(&mut self, cdr: &[u8]) {
         use zenoh::Wait;
         self.sequence += 1;
-        let now_ns = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos().min(i64::MAX as u128) as i64);
-        let mut attachment = Vec::with_capacity(33);
-        attachment.extend_from_slice(&self.sequence.to_le_bytes());
-        attachment.extend_from_slice(&now_ns.to_le_bytes());
-        attachment.push(16);
-        attachment.extend_from_slice(&self.gid);
+        let attachment = super::services::attachment(self.sequence, super::services::now_ns(), &self.gid);
         let _ = self.publisher.put(cdr.to_vec()).attachment(attachment).wait();
     }
 }

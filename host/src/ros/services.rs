@@ -46,6 +46,13 @@ pub fn attachment(sequence: i64, timestamp_ns: i64, gid: &[u8; 16]) -> Vec<u8> {
     a
 }
 
+/// Now (ns since the Unix epoch), as rmw_zenoh's attachments stamp their messages.
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos().min(i64::MAX as u128) as i64)
+}
+
 /// The sequence number and GID of a request's attachment, if it is rmw_zenoh's.
 pub fn read_attachment(bytes: &[u8]) -> Option<(i64, [u8; 16])> {
     if bytes.len() != 33 || bytes[16] != 16 {
@@ -152,14 +159,11 @@ pub async fn serve(
             write_trigger_response(&mut cdr, success, &message);
             let (sequence, gid) =
                 query.attachment().and_then(|a| read_attachment(&a.to_bytes())).unwrap_or((0, [0u8; 16]));
-            let now_ns = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos().min(i64::MAX as u128) as i64);
             let key = query.key_expr().clone();
             let _ = query
                 .reply(key, cdr.bytes().to_vec())
                 .encoding(zenoh::bytes::Encoding::APPLICATION_CDR)
-                .attachment(attachment(sequence, now_ns, &gid))
+                .attachment(attachment(sequence, now_ns(), &gid))
                 .await;
         }
     });

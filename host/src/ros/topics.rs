@@ -115,8 +115,8 @@ pub const ICR_MAX_M: f64 = 50.0;
 const ICR_EVERY: u32 = 5;
 /// The most points of the plan's line in the scene.
 const PLAN_POINTS: usize = 2000;
-/// Centre to corner of a cell (m), SPEC §1.
-const CELL_CORNER_M: f64 = 0.150;
+/// Centre to corner of a cell (m), SPEC §1: a regular hexagon's edge.
+const CELL_CORNER_M: f64 = mprd_common::urdf::CELL_EDGE_M;
 
 /// A robot's footprint: the outline of each of its cells (hexagons with their flats facing the
 /// lattice's neighbour directions), as a line list in its frame `frame`.
