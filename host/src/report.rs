@@ -468,26 +468,34 @@ pub fn path_svg(title: &str, plan: &PlanSettings, planned: &[Pose2], fleet: &Fle
     svg::xy_plot(title, "x [m]", &panel)
 }
 
+/// Points (x, y) of a plot series.
+type Points = Vec<(f64, f64)>;
+
+/// Wheel `j` of `robot` over time (s): set and actual steering angle (°, `steering`) or speed
+/// (rad/s), at every record that has it.
+fn wheel_series(records: &[&CycleRecord], tracks: &Tracks, robot: &str, j: usize, steering: bool) -> (Points, Points) {
+    let (mut set, mut actual) = (Vec::new(), Vec::new());
+    for (n, r) in records.iter().enumerate() {
+        let Some(w) = r.robots.iter().find(|s| s.robot == robot).and_then(|s| s.wheels.get(j)) else { continue };
+        let t = tracks.t[n];
+        if steering {
+            set.push((t, w.beta_set.to_degrees()));
+            actual.push((t, w.beta_actual.to_degrees()));
+        } else {
+            set.push((t, w.omega_set));
+            actual.push((t, w.omega_actual));
+        }
+    }
+    (set, actual)
+}
+
 /// One panel per wheel: set (dashed) and actual (solid) values over time.
 fn wheel_panels(data: &DriveData, fleet: &Fleet, tracks: &Tracks, steering: bool, lag_s: f64) -> Vec<Panel> {
     let records = in_order(data);
     let mut panels = Vec::new();
     for robot in &fleet.robots {
         for (j, wheel) in robot.model.wheels.iter().enumerate() {
-            let (mut set, mut actual) = (Vec::new(), Vec::new());
-            for (n, r) in records.iter().enumerate() {
-                let Some(w) = r.robots.iter().find(|s| s.robot == robot.name).and_then(|s| s.wheels.get(j)) else {
-                    continue;
-                };
-                let t = tracks.t[n];
-                if steering {
-                    set.push((t, w.beta_set.to_degrees()));
-                    actual.push((t, w.beta_actual.to_degrees()));
-                } else {
-                    set.push((t, w.omega_set));
-                    actual.push((t, w.omega_actual));
-                }
-            }
+            let (set, actual) = wheel_series(&records, tracks, &robot.name, j, steering);
             let colour = PALETTE[panels.len() % PALETTE.len()];
             // What the actual value should follow: the set value, shifted by the drives' lag.
             let delayed: Vec<(f64, f64)> = set.iter().map(|&(t, v)| (t + lag_s, v)).collect();
@@ -595,20 +603,9 @@ pub fn following_svg(title: &str, data: &DriveData, fleet: &Fleet, tracks: &Trac
     for robot in &fleet.robots {
         for (j, wheel) in robot.model.wheels.iter().enumerate() {
             for steering in [true, false] {
-                let (mut set, mut actual) = (Vec::new(), Vec::new());
-                for (n, r) in records.iter().enumerate() {
-                    let Some(w) = r.robots.iter().find(|s| s.robot == robot.name).and_then(|s| s.wheels.get(j)) else {
-                        continue;
-                    };
-                    let (vs, va) = if steering {
-                        (w.beta_set.to_degrees(), w.beta_actual.to_degrees())
-                    } else {
-                        (w.omega_set, w.omega_actual)
-                    };
-                    set.push((tracks.t[n] + lag_s, vs));
-                    actual.push((tracks.t[n], va));
-                }
-                let error = following_error(&actual, &set);
+                let (set, actual) = wheel_series(&records, tracks, &robot.name, j, steering);
+                let delayed: Vec<(f64, f64)> = set.iter().map(|&(t, v)| (t + lag_s, v)).collect();
+                let error = following_error(&actual, &delayed);
                 let (what, unit) = if steering { ("steering", "°") } else { ("speed", "rad/s") };
                 panels.push(Panel {
                     title: format!("robot {} · wheel {} · {what}", robot.name, wheel.id),
