@@ -223,9 +223,10 @@ pub struct Follower {
     pub json_mirror: bool,
 }
 
-/// Keeps the clock fit fed: a burst of exchanges at start, then one every `period`. This task
-/// owns the estimator; the cycle loop reads only the fit it stores. Once a second it publishes
-/// the estimate on `mprd/<fleet>/clock/<robot>` for tools.
+/// Keeps the clock fit fed: bursts every 5 ms at start, then one every `period`; each burst is a
+/// warm-up exchange and two that are used. This task owns the estimator; the cycle loop reads
+/// only the fit it stores. Once a second it publishes the estimate on `mprd/<fleet>/clock/<robot>`
+/// for tools.
 pub async fn follow_master(
     session: zenoh::Session,
     follower: Follower,
@@ -278,23 +279,43 @@ pub async fn follow_master(
                 }
             }
         }
-        let t1 = clock.local_now();
-        if let Ok(bytes) = wire::encode(&ClockPing { t1_us: t1 }) {
-            let _ = ping.put(bytes).await;
-            ping_mirror.put(&ClockPing { t1_us: t1 });
-        }
-        let deadline = tokio::time::Instant::now() + Duration::from_millis(500);
-        while let Ok(Some((a, t2, t3, t4))) = tokio::time::timeout_at(deadline, rx.recv()).await {
-            if a == t1 {
-                estimator.add(Exchange { t1, t2, t3, t4 });
+        // A burst: the first exchange wakes the threads of both legs and is not used (its ping
+        // leaves a node that slept and carries the cold path's asymmetry, 150 µs on this
+        // machine's loopback); the ones right after it cross warm paths in both directions.
+        for used in [false, true, true] {
+            let Some(e) = exchange(&clock, &ping, &ping_mirror, &mut rx).await else { break };
+            if used {
+                estimator.add(e);
                 if let Some(f) = estimator.fit() {
                     fit.store(Some(Arc::new(f)));
                 }
                 n += 1;
-                break;
             }
         }
         let wait = if n < 16 { Duration::from_millis(5) } else { period };
         tokio::time::sleep(wait).await;
     }
+}
+
+/// One two-way exchange: sends a ping and waits up to 500 ms for its pong (pongs of earlier,
+/// timed-out pings are skipped); `None` if it did not come.
+async fn exchange(
+    clock: &NodeClock,
+    ping: &zenoh::pubsub::Publisher<'_>,
+    mirror: &JsonMirror<ClockPing>,
+    pongs: &mut tokio::sync::mpsc::Receiver<(f64, f64, f64, f64)>,
+) -> Option<Exchange> {
+    let t1 = clock.local_now();
+    let msg = ClockPing { t1_us: t1 };
+    if let Ok(bytes) = wire::encode(&msg) {
+        let _ = ping.put(bytes).await;
+        mirror.put(&msg);
+    }
+    let deadline = tokio::time::Instant::now() + Duration::from_millis(500);
+    while let Ok(Some((a, t2, t3, t4))) = tokio::time::timeout_at(deadline, pongs.recv()).await {
+        if a == t1 {
+            return Some(Exchange { t1, t2, t3, t4 });
+        }
+    }
+    None
 }
