@@ -1,7 +1,9 @@
 //! `mprd-fanout-bench`: latency of the ξ_m fan-out from the master to N slaves (N = 1, 4, 8) at
-//! T_d = 1 ms and 10 ms, each slave its own Zenoh session linked to the master's over loopback
-//! TCP, next to a raw Zenoh ping/pong (half its round trip) measured in the same run; and the
-//! error of the slaves' clock estimate against an injected offset and drift. With `--pki DIR`
+//! T_d = 1, 10 and 20 ms, each slave its own Zenoh session linked to the master's over loopback
+//! TCP, next to a raw Zenoh ping/pong (half its round trip) and the thread wake-up latency at the
+//! same periods, measured in the same run; and the error of 1, 4 and 8 slaves' clock estimates
+//! against an injected offset and drift, on a clean and on a jittery link, with how often the
+//! error left the reported uncertainty. With `--pki DIR`
 //! (a PKI of fleet `bench` holding `master`, a master's, and `front`, a slave's certificate, as
 //! `mprd-host pki` writes them) it also measures plain TCP against the secured link (QUIC, mutual
 //! TLS, each role's access control) side by side in the same run. Prints tables.
@@ -144,15 +146,28 @@ async fn fanout(master: &zenoh::Session, slaves: &[zenoh::Session], period: Dura
     v
 }
 
-/// Half the round trip (µs) of `count` raw Zenoh ping/pongs between two sessions.
-async fn ping_pong(a: &zenoh::Session, b: &zenoh::Session, count: usize) -> Vec<f64> {
+/// Raw Zenoh ping/pongs between two sessions, one every `period` (so that the threads on both
+/// sides idle between them as long as between ξ_m): the one-way latency of each ping (µs, the
+/// process's clock on both ends) and half of each round trip. Half a round trip understates a
+/// one-way trip after idling: the pong leaves a thread that has just woken.
+async fn ping_pong(a: &zenoh::Session, b: &zenoh::Session, period: Duration, count: usize) -> (Vec<f64>, Vec<f64>) {
+    let epoch = Instant::now();
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<()>();
-    let Ok(pong) = b.declare_publisher("bench/pong").express(true).await else { return Vec::new() };
+    let one_way = Arc::new(Mutex::new(Vec::with_capacity(count)));
+    let Ok(pong) = b.declare_publisher("bench/pong").express(true).await else { return (Vec::new(), Vec::new()) };
     let pong = Arc::new(pong);
     let p2 = pong.clone();
+    let seen = one_way.clone();
     let _ping_sub = b
         .declare_subscriber("bench/ping")
         .callback(move |s| {
+            let now = epoch.elapsed().as_secs_f64() * 1e6;
+            let bytes = s.payload().to_bytes();
+            if let Some(sent) = bytes.get(..8).and_then(|b| <[u8; 8]>::try_from(b).ok()) {
+                if let Ok(mut v) = seen.lock() {
+                    v.push(now - f64::from_le_bytes(sent));
+                }
+            }
             let _ = zenoh::Wait::wait(p2.put(s.payload().clone()));
         })
         .await;
@@ -162,51 +177,145 @@ async fn ping_pong(a: &zenoh::Session, b: &zenoh::Session, count: usize) -> Vec<
             let _ = tx.send(());
         })
         .await;
-    let Ok(ping) = a.declare_publisher("bench/ping").express(true).await else { return Vec::new() };
+    let Ok(ping) = a.declare_publisher("bench/ping").express(true).await else { return (Vec::new(), Vec::new()) };
     tokio::time::sleep(Duration::from_millis(300)).await;
+    let mut half_rtt = Vec::with_capacity(count);
+    let mut next = tokio::time::Instant::now();
+    for _ in 0..count {
+        next += period;
+        tokio::time::sleep_until(next).await;
+        let t = Instant::now();
+        let mut payload = vec![0u8; 64];
+        payload[..8].copy_from_slice(&(t.duration_since(epoch).as_secs_f64() * 1e6).to_le_bytes());
+        let _ = ping.put(payload).await;
+        if tokio::time::timeout(Duration::from_secs(1), rx.recv()).await.is_ok() {
+            half_rtt.push(t.elapsed().as_secs_f64() * 1e6 / 2.0);
+        }
+    }
+    let one_way = one_way.lock().map(|v| v.clone()).unwrap_or_default();
+    (one_way, half_rtt)
+}
+
+/// How late (µs) a thread blocked on a channel runs after another thread wakes it, when it
+/// has slept `period` before: the kernel's (and on a VM the hypervisor's) wake-up latency,
+/// which every message pays on each thread it crosses.
+fn wake_latency(period: Duration, count: usize) -> Vec<f64> {
+    let (tx, rx) = std::sync::mpsc::channel::<Instant>();
+    let (back, done) = std::sync::mpsc::channel::<f64>();
+    let sleeper = std::thread::spawn(move || {
+        while let Ok(sent) = rx.recv() {
+            if back.send(sent.elapsed().as_secs_f64() * 1e6).is_err() {
+                break;
+            }
+        }
+    });
     let mut out = Vec::with_capacity(count);
     for _ in 0..count {
-        let t = Instant::now();
-        let _ = ping.put(vec![0u8; 64]).await;
-        if tokio::time::timeout(Duration::from_secs(1), rx.recv()).await.is_ok() {
-            out.push(t.elapsed().as_secs_f64() * 1e6 / 2.0);
+        std::thread::sleep(period);
+        if tx.send(Instant::now()).is_err() {
+            break;
         }
-        tokio::time::sleep(Duration::from_millis(1)).await;
+        match done.recv() {
+            Ok(us) => out.push(us),
+            Err(_) => break,
+        }
     }
+    drop(tx);
+    let _ = sleeper.join();
     out
 }
 
-async fn clock_errors(master: &zenoh::Session, slave: &zenoh::Session) -> Vec<f64> {
+/// What the slaves' clock estimates did over a run.
+struct ClockRun {
+    /// |estimated − true master time| (µs), every slave every 50 ms.
+    errors: Vec<f64>,
+    /// The reported uncertainties (µs) of the same estimates.
+    bounds: Vec<f64>,
+    /// Estimates whose error exceeded their reported uncertainty.
+    outside: usize,
+}
+
+/// The clock-sync error of `slaves.len()` followers (offset 250 ms, drift 80 ppm, each its own
+/// robot) against the master's time service, with `impairment` on every message each side
+/// receives.
+async fn clock_sync(master: &zenoh::Session, slaves: &[zenoh::Session], impairment: Impairment) -> ClockRun {
     let mclock = NodeClock::new(0.0, 0.0);
-    let _service =
-        serve_time(master, "bench", &["s".to_string()], mclock, Channel::new(Impairment::default(), 0), false).await;
-    let sclock = NodeClock::new(250.0, 80.0);
-    let estimator: mprd_node::clock::SharedClockFit = Arc::default();
-    let follower = mprd_node::clock::Follower {
-        fleet: "bench".into(),
-        robot: "s".into(),
-        period: Duration::from_millis(100),
-        json_mirror: false,
-    };
-    let task = tokio::spawn(follow_master(
-        slave.clone(),
-        follower,
-        sclock,
-        estimator.clone(),
-        Channel::new(Impairment::default(), 0),
-    ));
+    let robots: Vec<String> = (0..slaves.len()).map(|i| format!("s{i}")).collect();
+    let _service = serve_time(master, "bench", &robots, mclock, Channel::new(impairment, 99), false).await;
+    let mut followers = Vec::new();
+    for (i, (slave, robot)) in slaves.iter().zip(&robots).enumerate() {
+        let sclock = NodeClock::new(250.0, 80.0);
+        let fit: mprd_node::clock::SharedClockFit = Arc::default();
+        let follower = mprd_node::clock::Follower {
+            fleet: "bench".into(),
+            robot: robot.clone(),
+            period: Duration::from_millis(100),
+            json_mirror: false,
+        };
+        let task = tokio::spawn(follow_master(
+            slave.clone(),
+            follower,
+            sclock,
+            fit.clone(),
+            Channel::new(impairment, i as u64),
+        ));
+        followers.push((task, MasterTime::follower(sclock, fit)));
+    }
     tokio::time::sleep(Duration::from_secs(3)).await;
-    let time = MasterTime::follower(sclock, estimator);
-    let mut errors = Vec::new();
+    let mut run = ClockRun { errors: Vec::new(), bounds: Vec::new(), outside: 0 };
     for _ in 0..100 {
         let now = tokio::time::Instant::now();
-        if let Some(est) = time.master_at(now) {
-            errors.push((est - mclock.local_at(now)).abs());
+        for (_, time) in &followers {
+            let local = time.clock().local_at(now);
+            if let (Some(est), Some(e)) = (time.master_at(now), time.estimate(local)) {
+                let error = (est - mclock.local_at(now)).abs();
+                run.outside += usize::from(error > e.uncertainty_us);
+                run.errors.push(error);
+                run.bounds.push(e.uncertainty_us);
+            }
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    task.abort();
-    errors
+    for (task, _) in followers {
+        task.abort();
+    }
+    run
+}
+
+/// The table of clock-sync errors for 1, 4 and 8 slaves, on a clean link and with 0.5–2.5 ms of
+/// delay injected on every message.
+async fn clock_table() -> Result<(), String> {
+    println!("clock-sync error |estimated − true master time|, offset 250 ms and drift 80 ppm injected:\n");
+    println!("| slaves | link | estimates | p50 | p99 | max | uncertainty p50 | outside its uncertainty |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for (i, n) in [1usize, 4, 8].into_iter().enumerate() {
+        for (j, (link, imp)) in [
+            ("loopback", Impairment::default()),
+            ("+0.5–2.5 ms", Impairment { delay_ms: 0.5, jitter_ms: 2.0, loss: 0.0, seed: 7 }),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let (m, s) = sessions(n, 27_460 + 2 * i as u16 + j as u16).await?;
+            let run = clock_sync(&m, &s, imp).await;
+            let e = percentiles(run.errors.clone());
+            let b = percentiles(run.bounds.clone());
+            println!(
+                "| {n} | {link} | {} | {:.1} µs | {:.1} µs | {:.1} µs | {:.0} µs | {} |",
+                run.errors.len(),
+                e.0,
+                e.1,
+                e.3,
+                b.0,
+                run.outside
+            );
+            let _ = m.close().await;
+            for x in s {
+                let _ = x.close().await;
+            }
+        }
+    }
+    Ok(())
 }
 
 fn main() {
@@ -227,30 +336,55 @@ fn main() {
         }
     };
     let result: Result<(), String> = rt.block_on(async {
+        let periods = [Duration::from_millis(1), Duration::from_millis(10), Duration::from_millis(20)];
+        println!("thread wake-up latency (one thread wakes another that slept T_d), and raw Zenoh ping/pong (one every T_d: the ping's one-way trip, and half the round trip), same machine:\n");
+        println!("| T_d | wake-up p50 | wake-up p99 | ping one way p50 | p99 | p99.9 | max | RTT/2 p50 | RTT/2 p99 |");
+        println!("|---|---|---|---|---|---|---|---|---|");
         let (a, b) = sessions(1, 27_447).await?;
-        let ping = percentiles(ping_pong(&a, &b[0], 2000).await);
-        println!("raw Zenoh ping/pong (one way = RTT/2), same machine: p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs\n", ping.0, ping.1, ping.2, ping.3);
-        let clock = percentiles(clock_errors(&a, &b[0]).await);
-        println!("clock-sync error |estimated − true master time| (offset 250 ms, drift 80 ppm): p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs\n", clock.0, clock.1, clock.3);
+        let mut pings = Vec::new();
+        for period in periods {
+            let count = (2000 / period.as_millis() as usize).clamp(250, 2000);
+            let wake = percentiles(wake_latency(period, count));
+            let (one_way, half_rtt) = ping_pong(&a, &b[0], period, count).await;
+            let (ping, half) = (percentiles(one_way), percentiles(half_rtt));
+            println!(
+                "| {} ms | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs |",
+                period.as_millis(),
+                wake.0,
+                wake.1,
+                ping.0,
+                ping.1,
+                ping.2,
+                ping.3,
+                half.0,
+                half.1
+            );
+            pings.push(ping);
+        }
         let _ = a.close().await;
         let _ = b[0].close().await;
-        println!("| slaves | T_d | messages | p50 | p99 | p99.9 | max | p50 / ping p50 |");
-        println!("|---|---|---|---|---|---|---|---|");
+        println!();
+        clock_table().await?;
+        println!("\nξ_m fan-out, master → N slaves, one way; against the raw ping's one-way trip at the same T_d and at 1 ms:\n");
+        println!("| slaves | T_d | messages | p50 | p99 | p99.9 | max | p50 / ping p50 | p99 / ping p99 | p50 / 1 ms ping p50 |");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
         for (i, n) in [1usize, 4, 8].into_iter().enumerate() {
             let (m, s) = sessions(n, 27_500 + i as u16).await?;
-            for period in [Duration::from_millis(1), Duration::from_millis(10)] {
-                let count = if period.as_millis() == 1 { 3000 } else { 500 };
+            for (period, ping) in periods.into_iter().zip(&pings) {
+                let count = (3000 / period.as_millis() as usize).clamp(250, 3000);
                 let lat = fanout(&m, &s, period, count).await;
                 let got = lat.len();
                 let p = percentiles(lat);
                 println!(
-                    "| {n} | {} ms | {got} | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.2} |",
+                    "| {n} | {} ms | {got} | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.2} | {:.2} | {:.2} |",
                     period.as_millis(),
                     p.0,
                     p.1,
                     p.2,
                     p.3,
-                    p.0 / ping.0
+                    p.0 / ping.0,
+                    p.1 / ping.1,
+                    p.0 / pings[0].0
                 );
             }
             let _ = m.close().await;
