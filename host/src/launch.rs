@@ -4,6 +4,7 @@
 //! drive ends, loads the drive data, stops the nodes, and writes `drive.csv`, `path.svg`,
 //! `steering.svg`, `speeds.svg` and `summary.json` to DIR.
 
+use crate::footprint::{CpuReading, NodeFootprint, ProcessMeter};
 use crate::report::{self, RunFigures, Summary};
 use crate::scenario::Scenario;
 use anyhow::{anyhow, bail, Context, Result};
@@ -336,6 +337,9 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
     wait_for_clocks(fleet, scenario.settings.max_uncertainty_us).await?;
     fleet.step(Command::Align { at_us: 0 }).await?;
     fleet.step(Command::Start { at_us: 0 }).await?;
+    let meters: Vec<(String, ProcessMeter)> =
+        nodes.children.iter().map(|(name, c)| (name.clone(), ProcessMeter::new(c.id()))).collect();
+    let started: Vec<Option<CpuReading>> = meters.iter().map(|(_, m)| m.read()).collect();
     let s = &scenario.settings;
     let td = s.cycle_us as f64 * 1e-6;
     let total = s.drive_cycles();
@@ -371,6 +375,11 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
         if master.state == NodeState::Stopped && st.iter().all(|s| s.state == NodeState::Stopped) {
             progress.done();
             figures.statuses = st;
+            figures.footprint = meters
+                .iter()
+                .zip(&started)
+                .filter_map(|((name, m), start)| NodeFootprint::between(name, (*start)?, m.read()?, m.peak_rss_mib()))
+                .collect();
             return Ok(());
         }
         if begun.elapsed() > timeout {

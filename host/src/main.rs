@@ -6,6 +6,7 @@
 mod out;
 mod analysis;
 mod fleet_cmd;
+mod footprint;
 mod geometry;
 mod launch;
 mod pki;

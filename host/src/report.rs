@@ -75,6 +75,9 @@ pub struct Summary {
     pub clock_offset_error_max_us: Option<f64>,
     /// Largest CAN bus load of any robot (busy fraction 0…1, ten-cycle windows).
     pub bus_load_max_fraction: Option<f64>,
+    /// What each node process cost the machine during the drive: share of a core (with and
+    /// without its simulated drives) and peak memory; empty where `/proc` cannot tell.
+    pub footprint: Vec<crate::footprint::NodeFootprint>,
     /// The longest time (ms) the operating system held a node's process during the drive: a
     /// drive with stalls longer than the drives' table lead (three cycles) measured the machine,
     /// not mprd.
@@ -267,6 +270,8 @@ pub struct RunFigures {
     /// Every robot's status as sampled during align and the drive (the master's first), for
     /// `timing.svg`; at most [`TIMELINE_SAMPLES`] (every other dropped when full).
     pub timeline: Vec<Vec<Status>>,
+    /// What each node process cost during the drive (fleet order).
+    pub footprint: Vec<crate::footprint::NodeFootprint>,
 }
 
 /// The most status samples a [`RunFigures::timeline`] keeps.
@@ -347,6 +352,7 @@ pub fn summarize(
         start_skew_max_us: skew,
         start_held_max_us: run.statuses.iter().map(|s| s.start_held_us).max().unwrap_or(0) as f64,
         clock_offset_error_max_us: run.clock_errors_us.iter().map(|e| e.abs()).reduce(f64::max),
+        footprint: run.footprint.clone(),
         bus_load_max_fraction: loads.into_iter().reduce(f64::max),
         process_stall_max_ms: run.statuses.iter().map(|s| s.stall_max_us).max().unwrap_or(0) as f64 / 1000.0,
         process_stalls: run.statuses.iter().map(|s| s.stalls).sum(),
@@ -812,6 +818,24 @@ pub fn table(s: &Summary) -> String {
             ),
         ),
         ("scheduling", s.realtime.join("; ")),
+        (
+            "CPU (share of a core)",
+            if s.footprint.is_empty() {
+                "n/a".into()
+            } else {
+                s.footprint
+                    .iter()
+                    .map(|f| {
+                        let rss = f.rss_max_mib.map_or(String::new(), |m| format!(", {m:.0} MiB"));
+                        format!(
+                            "{} {:.1} % ({:.1} % without its simulated drives{rss})",
+                            f.robot, f.cpu_percent, f.node_cpu_percent
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            },
+        ),
         ("faults", if s.faults.is_empty() { "none".into() } else { s.faults.join("; ") }),
         (
             "wheel faults",
