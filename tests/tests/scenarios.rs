@@ -247,6 +247,17 @@ fn check_common(
     // Nothing inside a node held its cycle loop up (lateness its process's stalls do not
     // explain), and every node's cycle thread ran real-time where this machine permits it.
     assert!(f(s, "cycle_blocked_max_ms") <= 2.0, "{s}");
+    // Every node's cost over the drive, from /proc: a share of a core that it really used
+    // (simulated drives included, and they are part of it), and its peak memory.
+    let footprint = s["footprint"].as_array().cloned().unwrap_or_default();
+    let named: Vec<&str> = footprint.iter().filter_map(|n| n["robot"].as_str()).collect();
+    assert_eq!(named, robots, "{s}");
+    for n in &footprint {
+        let (cpu, sim, own) = (f(n, "cpu_percent"), f(n, "sim_drives_cpu_percent"), f(n, "node_cpu_percent"));
+        assert!(cpu > 0.0 && cpu < 100.0 && sim > 0.0 && sim < cpu, "{n}");
+        assert!((own - (cpu - sim)).abs() < 0.02, "{n}");
+        assert!(f(n, "rss_max_mib") > 1.0 && f(n, "rss_max_mib") < 1024.0, "{n}");
+    }
     for file in ["path.svg", "errors.svg", "steering.svg", "speeds.svg", "following.svg", "twist.svg", "timing.svg"] {
         let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
         assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");

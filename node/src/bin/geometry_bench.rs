@@ -1,6 +1,9 @@
 //! `mprd-geometry-bench`: how long the cell agents (SPEC §4) take to find a robot's geometry,
 //! and how many messages and rounds they need: in memory (concurrent tasks and channels) for
-//! 10, 100 and 1000 cells, and over Zenoh in one process for 50 cells. Prints a table.
+//! 10, 100 and 1000 cells (or the sizes given: `mprd-geometry-bench 2000 4000`; the lock-step
+//! run only up to 1000), and over Zenoh in one process for 50 cells. Prints a table, with the
+//! position entries every cell ends up holding (n per cell, n² in all: SPEC §4 has every cell
+//! learn every position).
 //!
 //! Rounds: the longest causal chain of position messages in a lock-step (first-in, first-out)
 //! run, next to the hop diameter of the cell graph; the concurrent run's own causal depth is
@@ -30,38 +33,57 @@ fn main() {
             std::process::exit(1);
         }
     };
-    println!("| transport | cells | links | diameter | time to result | messages | messages / (cells × links) | lock-step rounds | concurrent causal depth |");
-    println!("|---|---|---|---|---|---|---|---|---|");
-    for n in [10usize, 100, 1000] {
+    let mut sizes = Vec::new();
+    for a in std::env::args().skip(1) {
+        match a.parse::<usize>() {
+            Ok(n) if (2..=100_000).contains(&n) => sizes.push(n),
+            _ => {
+                eprintln!("mprd-geometry-bench: error: '{a}' is not a number of cells within 2 … 100 000");
+                std::process::exit(2);
+            }
+        }
+    }
+    if sizes.is_empty() {
+        sizes = vec![10, 100, 1000];
+    }
+    println!("| transport | cells | links | diameter | time to result | messages | messages / (cells × links) | position entries held | lock-step rounds | concurrent causal depth |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for n in sizes {
         let file = shape(n);
         let links: usize = file.cells.iter().map(|c| c.contacts.len()).sum::<usize>() / 2;
-        let start = Instant::now();
-        let lockstep = simulate(&file, 0);
-        let lockstep_time = start.elapsed();
-        if let Ok(ls) = &lockstep {
-            println!(
-                "| lock-step (one thread) | {n} | {links} | {} | {:.1} ms | {} | {:.3} | {} | — |",
-                diameter(&file),
-                lockstep_time.as_secs_f64() * 1e3,
-                ls.messages,
-                ls.messages as f64 / (n * links) as f64,
-                ls.rounds
-            );
-        }
+        let held = n * n;
+        let lockstep = if n <= 1000 {
+            let start = Instant::now();
+            let lockstep = simulate(&file, 0);
+            let lockstep_time = start.elapsed();
+            if let Ok(ls) = &lockstep {
+                println!(
+                    "| lock-step (one thread) | {n} | {links} | {} | {:.1} ms | {} | {:.3} | {held} | {} | — |",
+                    diameter(&file),
+                    lockstep_time.as_secs_f64() * 1e3,
+                    ls.messages,
+                    ls.messages as f64 / (n * links) as f64,
+                    ls.rounds
+                );
+            }
+            lockstep.map(|ls| Some(ls.rounds))
+        } else {
+            Ok(None)
+        };
         let start = Instant::now();
         let out = runtime.block_on(run_in_memory(&file, None));
         let elapsed = start.elapsed();
         match (out, lockstep) {
-            (Ok(out), Ok(ls)) => println!(
-                "| memory | {n} | {links} | {} | {:.1} ms | {} | {:.3} | {} | {} |",
+            (Ok(out), Ok(rounds)) => println!(
+                "| memory | {n} | {links} | {} | {:.1} ms | {} | {:.3} | {held} | {} | {} |",
                 diameter(&file),
                 elapsed.as_secs_f64() * 1e3,
                 out.messages,
                 out.messages as f64 / (n * links) as f64,
-                ls.rounds,
+                rounds.map_or("—".to_string(), |r| r.to_string()),
                 out.rounds
             ),
-            (Err(e), _) | (_, Err(e)) => println!("| memory | {n} | {links} | - | failed: {e} | | | | |"),
+            (Err(e), _) | (_, Err(e)) => println!("| memory | {n} | {links} | - | failed: {e} | | | | | |"),
         }
     }
     let file = shape(50);
@@ -79,7 +101,7 @@ fn main() {
     });
     match (result, simulate(&file, 0)) {
         (Ok((elapsed, out)), Ok(ls)) => println!(
-            "| zenoh (one session) | 50 | {links} | {} | {:.1} ms | {} | {:.3} | {} | {} |",
+            "| zenoh (one session) | 50 | {links} | {} | {:.1} ms | {} | {:.3} | 2500 | {} | {} |",
             diameter(&file),
             elapsed.as_secs_f64() * 1e3,
             out.messages,
@@ -87,7 +109,7 @@ fn main() {
             ls.rounds,
             out.rounds
         ),
-        (Err(e), _) => println!("| zenoh | 50 | {links} | - | failed: {e} | | | | |"),
-        (_, Err(e)) => println!("| zenoh | 50 | {links} | - | failed: {e} | | | | |"),
+        (Err(e), _) => println!("| zenoh | 50 | {links} | - | failed: {e} | | | | | |"),
+        (_, Err(e)) => println!("| zenoh | 50 | {links} | - | failed: {e} | | | | | |"),
     }
 }
