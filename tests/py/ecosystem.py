@@ -154,6 +154,10 @@ def check_mcap(path, csv_path):
                 diagnostics["keys"] = sorted({kv.key for d in ros.status for kv in d.values} | set(diagnostics.get("keys", [])))
                 diagnostics["levels"] = sorted({int.from_bytes(d.level, "little") if isinstance(d.level, bytes) else int(d.level)
                                                 for d in ros.status} | set(diagnostics["levels"]))
+                for d in ros.status:
+                    level = int.from_bytes(d.level, "little") if isinstance(d.level, bytes) else int(d.level)
+                    if level != 0 and len(diagnostics.setdefault("not_ok", [])) < 10:
+                        diagnostics["not_ok"].append(f"{d.name}: {d.message}")
     extra = {"latched": latched, "nan_positions": nan_positions, "urdf": urdfs, "tf_static": tf_static, "diagnostics": diagnostics,
              "metadata": metadata, "attachments": attachments}
     if csv_path == "-":  # a live recording: no CSV to compare with

@@ -48,13 +48,25 @@ fn tools_mprd_did_not_write_inspect_record_and_drive_a_fleet() {
             let salt = 61 + 100 * (attempt as u16 - 1);
             Trio::start(&TrioOptions { salt, extra: vec!["--json-mirror".into()], ..TrioOptions::default() })
         },
-        |f| stall_in_statuses(&statuses(f), &[]),
+        // The drive's settings are saved once more midway (the bridge's settings service), which
+        // restarts the nodes' counters: a stall before that was noted then.
+        |f| {
+            stall_in_statuses(&statuses(f), &[])
+                .or_else(|| STALL_BEFORE_NEW_SETTINGS.lock().ok().and_then(|mut s| s.take()))
+        },
         inspect_record_and_drive,
     );
 }
 
+/// The longest machine stall the nodes reported before the bridge's settings service gave them
+/// new settings (and so new counters), in words: what a failure may be blamed on.
+static STALL_BEFORE_NEW_SETTINGS: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
 /// What [`tools_mprd_did_not_write_inspect_record_and_drive_a_fleet`] does with fleet `f`.
 fn inspect_record_and_drive(f: &Trio) {
+    if let Ok(mut s) = STALL_BEFORE_NEW_SETTINGS.lock() {
+        *s = None;
+    }
     f.sequence(&example("teleop.toml"), &["settings", "init", "reference", "align", "start"]);
     let dir = std::env::temp_dir().join(format!("mprd-ecosystem-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
@@ -212,6 +224,9 @@ fn inspect_record_and_drive(f: &Trio) {
     // The bridge ends the drive when it goes (SIGTERM); the recorder finishes its file.
     assert!(bridge.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()), "the bridge did not end cleanly");
     wait_for(f, "stopped", Duration::from_secs(20));
+    if let Ok(mut s) = STALL_BEFORE_NEW_SETTINGS.lock() {
+        *s = stall_in_statuses(&statuses(f), &[]);
+    }
     // A bridge given a settings file saves it on the fleet through its settings service.
     let short = example("drive-short.toml").display().to_string();
     let mut second =
