@@ -29,20 +29,9 @@ pub enum BusError {
 
 /// One endpoint (controller) on a CAN bus. Frames from other endpoints are received in bus
 /// order; an endpoint does not receive its own frames.
-pub trait CanBus: Send + Sync {
+pub trait CanBus: Send {
     /// Sends `frame`; resolves once it has been transmitted, with the transmit time stamp.
     fn send(&self, frame: CanFrame) -> impl Future<Output = Result<Instant, BusError>> + Send;
-    /// Sends `frames` back to back; resolves once all have been transmitted, with the latest
-    /// transmit time (`None` for no frames). A backend may queue them together and wait once.
-    fn send_all(&self, frames: &[CanFrame]) -> impl Future<Output = Result<Option<Instant>, BusError>> + Send {
-        async move {
-            let mut last = None;
-            for &f in frames {
-                last = Some(self.send(f).await?);
-            }
-            Ok(last)
-        }
-    }
     /// The next frame from another endpoint.
     fn recv(&mut self) -> impl Future<Output = Result<TimedFrame, BusError>> + Send;
 }

@@ -121,8 +121,6 @@ pub struct DriveBus<B: CanBus> {
     sdo: VecDeque<(u8, SdoResponse)>,
     answers: VecDeque<(u8, Answer)>,
     faults: VecDeque<DriveFault>,
-    /// The frames of a batch being sent (kept: no allocation per cycle).
-    outgoing: Vec<CanFrame>,
     /// Nodes whose heartbeats count as faults when not operational.
     pub watch_states: bool,
 }
@@ -146,7 +144,6 @@ impl<B: CanBus> DriveBus<B> {
             sdo: VecDeque::with_capacity(16),
             answers: VecDeque::with_capacity(ANSWER_BACKLOG),
             faults: VecDeque::with_capacity(64),
-            outgoing: Vec::with_capacity(32),
             watch_states: false,
         }
     }
@@ -350,12 +347,13 @@ impl<B: CanBus> DriveBus<B> {
         self.await_answer(node, &request, Instant::now() + timeout, timeout).await
     }
 
-    /// Sends all `requests` back to back (one batch for the bus), then waits for every answer
-    /// (pipelined). Returns the transmit time of the last request.
+    /// Sends all `requests` back to back, then waits for every answer (pipelined). Returns the
+    /// transmit time of the last request.
     pub async fn elmo_batch(&mut self, requests: &[(u8, Request)], timeout: Duration) -> Result<Instant, CanOpenError> {
-        self.outgoing.clear();
-        self.outgoing.extend(requests.iter().map(|(node, r)| r.frame(*node)));
-        let last = self.bus.send_all(&self.outgoing).await?.unwrap_or_else(Instant::now);
+        let mut last = Instant::now();
+        for (node, r) in requests {
+            last = self.send(r.frame(*node)).await?;
+        }
         let deadline = Instant::now() + timeout;
         for (node, r) in requests {
             self.await_answer(*node, r, deadline, timeout).await?;

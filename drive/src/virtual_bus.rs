@@ -10,20 +10,13 @@
 //! further: frames may be handed over a little before their time stamp, but every time stamp,
 //! and the order of frames on the bus, is exact. Tests may run it with tokio's paused clock.
 //! The scheduler task runs until the runtime shuts down.
-//!
-//! **Wake-ups.** The scheduler hands over everything it can in one pass (every frame whose end
-//! lies within that millisecond) and then wakes each endpoint once: a receiver finds all the
-//! frames of a burst (the TPDOs after a SYNC, the answers to a batch of requests) in its inbox
-//! at one wake-up, and [`CanBus::send_all`] waits for a whole batch with one. A node's cycle
-//! thread therefore wakes a few times per cycle, not twice per frame.
 
 use crate::bus::{BusError, CanBus, TimedFrame};
 use crate::frame::CanFrame;
-use std::collections::VecDeque;
 use std::ops::RangeInclusive;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
-use tokio::sync::{oneshot, Notify};
+use tokio::sync::{mpsc, oneshot, Notify};
 use tokio::time::Instant;
 
 /// What a fault rule does to a matching frame.
@@ -69,79 +62,17 @@ pub struct BusStats {
 /// Bits of an error frame: 6 flag bits, up to 6 echoed flag bits, 8 delimiter bits, 3 IFS bits.
 const ERROR_FRAME_BITS: u32 = 23;
 
-/// An endpoint's received frames, waiting for it to take them.
-#[derive(Default)]
-struct Inbox {
-    frames: Mutex<VecDeque<TimedFrame>>,
-    /// Woken once per scheduler pass that put frames here.
-    arrived: Notify,
-}
-
-impl Inbox {
-    fn lock(&self) -> MutexGuard<'_, VecDeque<TimedFrame>> {
-        self.frames.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-    }
-}
-
-/// Where a sender learns that its frame (or its batch) was transmitted, and when.
-type Done = oneshot::Sender<Result<Instant, BusError>>;
-
-/// A batch of frames sent together: its sender is told once, when the last one is on the bus.
-struct Batch {
-    state: Mutex<BatchState>,
-}
-
-/// How far a batch has got.
-struct BatchState {
-    /// Frames not yet transmitted.
-    remaining: usize,
-    /// The latest transmit time so far.
-    last: Option<Instant>,
-    /// Whom to tell once none remains.
-    done: Option<Done>,
-}
-
-/// Whom to tell that a frame was transmitted.
-enum Completion {
-    /// A frame sent alone.
-    One(Done),
-    /// A frame of a batch.
-    Part(Arc<Batch>),
-}
-
-impl Completion {
-    /// The frame was transmitted at `at`.
-    fn complete(self, at: Instant) {
-        match self {
-            Completion::One(done) => {
-                let _ = done.send(Ok(at));
-            }
-            Completion::Part(batch) => {
-                let mut b = batch.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-                b.remaining = b.remaining.saturating_sub(1);
-                let last = b.last.map_or(at, |t| t.max(at));
-                b.last = Some(last);
-                if b.remaining == 0 {
-                    if let Some(done) = b.done.take() {
-                        let _ = done.send(Ok(last));
-                    }
-                }
-            }
-        }
-    }
-}
-
 struct Pending {
     frame: CanFrame,
     from: usize,
     seq: u64,
     queued: Instant,
-    done: Completion,
+    done: oneshot::Sender<Result<Instant, BusError>>,
 }
 
 struct State {
     bitrate: u32,
-    receivers: Vec<Option<Arc<Inbox>>>,
+    receivers: Vec<Option<mpsc::UnboundedSender<TimedFrame>>>,
     bus_off: Vec<bool>,
     pending: Vec<Pending>,
     seq: u64,
@@ -224,11 +155,11 @@ impl VirtualBus {
 
     /// A new endpoint (controller) on the bus.
     pub fn endpoint(&self) -> VirtualEndpoint {
-        let inbox = Arc::new(Inbox::default());
+        let (tx, rx) = mpsc::unbounded_channel();
         let mut s = self.shared.lock();
-        s.receivers.push(Some(inbox.clone()));
+        s.receivers.push(Some(tx));
         s.bus_off.push(false);
-        VirtualEndpoint { index: s.receivers.len() - 1, shared: self.shared.clone(), inbox }
+        VirtualEndpoint { index: s.receivers.len() - 1, shared: self.shared.clone(), rx }
     }
 
     /// Bit rate (bit/s).
@@ -268,7 +199,7 @@ impl VirtualBus {
 pub struct VirtualEndpoint {
     index: usize,
     shared: Arc<Shared>,
-    inbox: Arc<Inbox>,
+    rx: mpsc::UnboundedReceiver<TimedFrame>,
 }
 
 impl VirtualEndpoint {
@@ -286,53 +217,24 @@ impl Drop for VirtualEndpoint {
     }
 }
 
-impl VirtualEndpoint {
-    /// Queues `frames` for transmission, each told through what `done` makes of it.
-    fn queue(&self, frames: &[CanFrame], mut done: impl FnMut() -> Completion) -> Result<(), BusError> {
+impl CanBus for VirtualEndpoint {
+    async fn send(&self, frame: CanFrame) -> Result<Instant, BusError> {
+        let (done, wait) = oneshot::channel();
         {
             let mut s = self.shared.lock();
             if s.bus_off.get(self.index).copied().unwrap_or(true) {
                 return Err(BusError::BusOff);
             }
-            let queued = Instant::now();
-            for &frame in frames {
-                let seq = s.seq;
-                s.seq += 1;
-                s.pending.push(Pending { frame, from: self.index, seq, queued, done: done() });
-            }
+            let seq = s.seq;
+            s.seq += 1;
+            s.pending.push(Pending { frame, from: self.index, seq, queued: Instant::now(), done });
         }
         self.shared.wake.notify_one();
-        Ok(())
-    }
-}
-
-impl CanBus for VirtualEndpoint {
-    async fn send(&self, frame: CanFrame) -> Result<Instant, BusError> {
-        let (done, wait) = oneshot::channel();
-        let mut done = Some(done);
-        self.queue(&[frame], || Completion::One(done.take().expect("one frame, one completion")))?;
         wait.await.unwrap_or(Err(BusError::Closed))
     }
 
-    async fn send_all(&self, frames: &[CanFrame]) -> Result<Option<Instant>, BusError> {
-        if frames.is_empty() {
-            return Ok(None);
-        }
-        let (done, wait) = oneshot::channel();
-        let batch =
-            Arc::new(Batch { state: Mutex::new(BatchState { remaining: frames.len(), last: None, done: Some(done) }) });
-        self.queue(frames, || Completion::Part(batch.clone()))?;
-        wait.await.unwrap_or(Err(BusError::Closed)).map(Some)
-    }
-
     async fn recv(&mut self) -> Result<TimedFrame, BusError> {
-        loop {
-            if let Some(f) = self.inbox.lock().pop_front() {
-                return Ok(f);
-            }
-            // One receiver: a wake-up that came before this wait is kept as a permit.
-            self.inbox.arrived.notified().await;
-        }
+        self.rx.recv().await.ok_or(BusError::Closed)
     }
 }
 
@@ -344,8 +246,6 @@ fn bit_time(bits: u32, bitrate: u32) -> Duration {
 const AHEAD: Duration = Duration::from_millis(1);
 
 async fn schedule(shared: Arc<Shared>) {
-    // Inboxes that got frames in this pass, woken together at its end.
-    let mut touched: Vec<Arc<Inbox>> = Vec::new();
     loop {
         let notified = shared.wake.notified();
         let next = {
@@ -371,26 +271,19 @@ async fn schedule(shared: Arc<Shared>) {
             })
         };
         let Some((pending, bits, bitrate, end)) = next else {
-            wake_all(&mut touched);
-            // Let the tasks just woken on this thread queue their answers before the next pass.
-            tokio::task::yield_now().await;
-            if shared.lock().pending.is_empty() {
-                notified.await;
-            }
+            notified.await;
             continue;
         };
         if end > Instant::now() + AHEAD {
-            wake_all(&mut touched);
             tokio::time::sleep_until(end - AHEAD).await;
         }
-        match deliver(&shared, pending, bits, bitrate, end, &mut touched) {
+        match deliver(&shared, pending, bits, bitrate, end) {
             Outcome::Delayed { targets, frame, delay, done } => {
-                done.complete(end);
+                let _ = done.send(Ok(end));
                 tokio::spawn(async move {
                     tokio::time::sleep_until(end + delay).await;
                     for t in targets {
-                        t.lock().push_back(TimedFrame { frame, at: end + delay });
-                        t.arrived.notify_one();
+                        let _ = t.send(TimedFrame { frame, at: end + delay });
                     }
                 });
             }
@@ -399,29 +292,19 @@ async fn schedule(shared: Arc<Shared>) {
     }
 }
 
-/// Wakes every inbox that got frames since the last call, once each.
-fn wake_all(touched: &mut Vec<Arc<Inbox>>) {
-    for inbox in touched.drain(..) {
-        inbox.arrived.notify_one();
-    }
-}
-
 enum Outcome {
     Retransmit,
-    Delayed { targets: Vec<Arc<Inbox>>, frame: CanFrame, delay: Duration, done: Completion },
+    Delayed {
+        targets: Vec<mpsc::UnboundedSender<TimedFrame>>,
+        frame: CanFrame,
+        delay: Duration,
+        done: oneshot::Sender<Result<Instant, BusError>>,
+    },
     Done,
 }
 
-/// Accounts for a transmitted frame and puts it into the receivers' inboxes (or hands it to a
-/// fault), noting each inbox in `touched` once.
-fn deliver(
-    shared: &Shared,
-    pending: Pending,
-    bits: u32,
-    bitrate: u32,
-    now: Instant,
-    touched: &mut Vec<Arc<Inbox>>,
-) -> Outcome {
+/// Accounts for a transmitted frame and hands it to the receivers (or to a fault).
+fn deliver(shared: &Shared, pending: Pending, bits: u32, bitrate: u32, now: Instant) -> Outcome {
     let mut s = shared.lock();
     s.stats.frames += 1;
     s.stats.bits += bits as u64;
@@ -438,7 +321,7 @@ fn deliver(
         }
         Some(FaultAction::Drop) => {
             s.stats.dropped += 1;
-            pending.done.complete(now);
+            let _ = pending.done.send(Ok(now));
             Outcome::Done
         }
         Some(FaultAction::Delay(delay)) => {
@@ -454,13 +337,10 @@ fn deliver(
         None => {
             for (i, r) in s.receivers.iter().enumerate() {
                 if let (true, Some(r)) = (i != pending.from, r) {
-                    r.lock().push_back(TimedFrame { frame: pending.frame, at: now });
-                    if !touched.iter().any(|t| Arc::ptr_eq(t, r)) {
-                        touched.push(r.clone());
-                    }
+                    let _ = r.send(TimedFrame { frame: pending.frame, at: now });
                 }
             }
-            pending.done.complete(now);
+            let _ = pending.done.send(Ok(now));
             Outcome::Done
         }
     }
@@ -513,29 +393,6 @@ mod tests {
             b.recv().await.expect("3").frame.id(),
         ];
         assert_eq!(order, vec![0x700, 0x080, 0x600]);
-    }
-
-    #[tokio::test(start_paused = true)]
-    async fn a_batch_is_waited_for_once_and_arrives_together() {
-        let bus = VirtualBus::new(1_000_000);
-        let a = bus.endpoint();
-        let mut b = bus.endpoint();
-        let frames = [frame(0x305, &[5; 8]), frame(0x301, &[1; 8]), frame(0x303, &[3])];
-        let start = Instant::now();
-        let last = a.send_all(&frames).await.expect("sent").expect("three frames");
-        let bits: u32 = frames.iter().map(|f| f.wire_bits()).sum();
-        assert_eq!(last - start, Duration::from_micros(bits as u64), "the batch ends with its last frame");
-        let first = b.recv().await.expect("received");
-        // The whole burst was handed over in one pass: the rest waits in the inbox, in
-        // arbitration order, stamped with its own times.
-        assert_eq!(b.inbox.lock().len(), 2);
-        let rest = [b.recv().await.expect("2"), b.recv().await.expect("3")];
-        assert_eq!([first.frame.id(), rest[0].frame.id(), rest[1].frame.id()], [0x301, 0x303, 0x305]);
-        assert!(first.at < rest[0].at && rest[0].at < rest[1].at);
-        assert_eq!(rest[1].at, last);
-        assert_eq!(a.send_all(&[]).await, Ok(None));
-        bus.set_bus_off(a.index(), true);
-        assert_eq!(a.send_all(&frames).await, Err(BusError::BusOff));
     }
 
     #[tokio::test(start_paused = true)]
