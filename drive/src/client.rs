@@ -6,6 +6,7 @@
 //! that of the frames received so far, and the order of events is deterministic.
 
 use crate::bus::{BusError, CanBus, TimedFrame};
+use crate::can_log::CanLogTap;
 use crate::canopen::{self, CobKind, Emergency, NmtCommand, NmtState, SdoResponse, Tpdo1};
 use crate::elmo::{self, Answer, Request, Value};
 use crate::frame::CanFrame;
@@ -123,6 +124,8 @@ pub struct DriveBus<B: CanBus> {
     faults: VecDeque<DriveFault>,
     /// Nodes whose heartbeats count as faults when not operational.
     pub watch_states: bool,
+    /// Where every frame sent and received goes, on this bus's clock.
+    log: Option<CanLogTap>,
 }
 
 fn describe(r: &Request) -> String {
@@ -145,7 +148,14 @@ impl<B: CanBus> DriveBus<B> {
             answers: VecDeque::with_capacity(ANSWER_BACKLOG),
             faults: VecDeque::with_capacity(64),
             watch_states: false,
+            log: None,
         }
+    }
+
+    /// Logs every frame sent and received from now on to `tap`, time-stamped on this bus's clock
+    /// (see [`DriveBus::set_time_base`]).
+    pub fn set_log(&mut self, tap: CanLogTap) {
+        self.log = Some(tap);
     }
 
     /// Replaces the bus clock (see [`TimeBase`]).
@@ -194,10 +204,17 @@ impl<B: CanBus> DriveBus<B> {
 
     /// Sends one frame; returns its transmit time.
     pub async fn send(&mut self, frame: CanFrame) -> Result<Instant, CanOpenError> {
-        Ok(self.bus.send(frame).await?)
+        let at = self.bus.send(frame).await?;
+        if let Some(log) = &self.log {
+            log.record(self.micros_at(at), frame);
+        }
+        Ok(at)
     }
 
     fn handle(&mut self, tf: TimedFrame) {
+        if let Some(log) = &self.log {
+            log.record(self.micros_at(tf.at), tf.frame);
+        }
         let f = tf.frame;
         match canopen::classify(f.id()) {
             CobKind::Tpdo1(n) => {

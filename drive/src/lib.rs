@@ -1,9 +1,10 @@
 //! mprd's drive layer: CAN buses (Linux SocketCAN and an in-process virtual bus), the CANopen
 //! master side, the Elmo binary interpreter, the wheel-cell driver, simulated Elmo drives and
-//! the bus budget. The only crate that knows CAN frames.
+//! the bus budget, and bus traffic logs in candump format. The only crate that knows CAN frames.
 
 pub mod budget;
 pub mod bus;
+pub mod can_log;
 pub mod canopen;
 pub mod client;
 pub mod driver;

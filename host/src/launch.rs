@@ -149,6 +149,11 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str, rt_priority: Opt
         if let Some(p) = rt_priority {
             cmd.arg(format!("--rt-priority={p}"));
         }
+        if scenario.can_log {
+            let dir = out.join("can");
+            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            cmd.arg("--can-log").arg(dir.join(format!("{}.log", robot.name)));
+        }
         for (_, fault) in scenario.faults.iter().filter(|(r, _)| *r == robot.name) {
             cmd.arg(format!("--sim-fault={}", fault.to_arg()));
         }
@@ -556,6 +561,9 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
          {0}/summary.json, {0}/drive.mcap (ROS 2 types: Foxglove, PlotJuggler, ros2 bag)",
         out.display()
     );
+    if scenario.can_log {
+        progress!("  CAN traffic (candump -l, master time): {}/can/<robot>.log", out.display());
+    }
     outcome?;
     if let Some(why) = &summary.stop_reason {
         bail!("the drive was stopped (the report has what was recorded): {why}");

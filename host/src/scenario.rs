@@ -25,6 +25,9 @@
 //! at_s = 5.0                             # seconds after the drive's start
 //! kind = "free"                          # steer_blocked | wheel_blocked | free
 //! ```
+//!
+//! `can_log = true` under `[simulation]` has every node log its bus traffic in candump format
+//! to `OUT/can/<robot>.log` (`--can-log`).
 
 use crate::settings_file::{settings_from, toml_error, RawSettings};
 use anyhow::{anyhow, bail, Result};
@@ -60,6 +63,8 @@ struct RawSimulation {
     clock: BTreeMap<String, RawClock>,
     #[serde(default)]
     fault: Vec<RawFault>,
+    #[serde(default)]
+    can_log: bool,
 }
 
 #[derive(Debug, Deserialize)]
@@ -115,6 +120,8 @@ pub struct Scenario {
     pub network: Impairment,
     /// Clock error of each robot (robots not named run on true time).
     pub clocks: BTreeMap<String, ClockError>,
+    /// Whether every node logs its CAN traffic (`OUT/can/<robot>.log`, candump format).
+    pub can_log: bool,
 }
 
 impl Scenario {
@@ -181,6 +188,7 @@ impl Scenario {
             settings,
             network,
             clocks,
+            can_log: sim.can_log,
         })
     }
 
@@ -225,6 +233,7 @@ mod tests {
         assert_eq!(s.clock("slave"), ClockError { offset_ms: 250.0, drift_ppm: -80.0 });
         assert_eq!(s.clock("master"), ClockError::default());
         assert_eq!(s.network.jitter_ms, 3.0);
+        assert!(!s.can_log, "no CAN log unless asked for");
         let plan = s.settings.plan().cloned().expect("plan");
         assert_eq!(plan.tracking, mprd_common::tracking::TrackingMethod::Predecessor);
     }

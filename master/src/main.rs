@@ -33,6 +33,7 @@ async fn run(cli: Cli) -> Result<()> {
     let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
     let impairment = args.impairment().map_err(|e| anyhow!(e))?;
+    let can_log = args.can_log().map_err(|e| anyhow!(e))?;
     let own = fleet.robots[0].clone();
     let data_dir = cli.data_dir.clone().unwrap_or_else(|| runtime::drive_log::default_dir(&fleet.name));
     // Everything a start checks, short of connecting: the credentials against the role and
@@ -66,6 +67,7 @@ async fn run(cli: Cli) -> Result<()> {
         rt_priority: args.rt_priority,
         json_mirror: args.json_mirror,
         data_dir: Some(data_dir.clone()),
+        can_log,
     };
     eprintln!("mprd-master: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

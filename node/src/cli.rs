@@ -62,6 +62,11 @@ pub struct NodeArgs {
     /// (e.g. `mprd/trio/json/xi`), for Zenoh tools and zenohd's REST plugin.
     #[arg(long)]
     pub json_mirror: bool,
+    /// Write the drives' CAN traffic, every frame sent and received, to FILE in can-utils'
+    /// `candump -l` format, time-stamped in master time (created or truncated at start; python-can,
+    /// SavvyCAN and cantools read it).
+    #[arg(long, value_name = "FILE")]
+    pub can_log: Option<std::path::PathBuf>,
     /// Only check the arguments and the definitions, then exit.
     #[arg(long)]
     pub check: bool,
@@ -101,6 +106,23 @@ impl NodeArgs {
         };
         i.check().map_err(|e| format!("--sim-*: {e}"))?;
         Ok(i)
+    }
+
+    /// `--can-log`, checked as a start would use it short of creating the file: its directory
+    /// exists and it is not a directory itself.
+    pub fn can_log(&self) -> Result<Option<std::path::PathBuf>, String> {
+        let Some(path) = &self.can_log else { return Ok(None) };
+        if path.is_dir() {
+            return Err(format!("--can-log {}: is a directory; give a file", path.display()));
+        }
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => std::path::Path::new("."),
+        };
+        if !dir.is_dir() {
+            return Err(format!("--can-log {}: no directory {}", path.display(), dir.display()));
+        }
+        Ok(Some(path.clone()))
     }
 
     /// The node clock, after checking the injected values.

@@ -8,6 +8,7 @@ use mprd_common::inverse::{IkConfig, InverseKinematics, SteeringState, WheelSetp
 use mprd_common::messages::WheelSample;
 use mprd_common::twist::wrap_angle;
 use mprd_common::{RobotModel, Twist, WheelMode};
+use mprd_drive::can_log::CanLogTap;
 use mprd_drive::client::DriveFault;
 use mprd_drive::driver::{DriverConfig, DriverError, WheelCellDriver, WheelCommand};
 use mprd_drive::sim::SimFault;
@@ -36,6 +37,15 @@ impl DriveSpec {
             None if s == "sim" => Ok(DriveSpec::Sim(Vec::new())),
             Some(("socketcan", iface)) if !iface.is_empty() => Ok(DriveSpec::SocketCan(iface.to_string())),
             _ => Err(format!("--drive '{s}': expected 'sim' or 'socketcan:IFACE'")),
+        }
+    }
+
+    /// The interface name a CAN log gives this bus's frames: `sim` for simulated drives, else
+    /// the interface's.
+    pub fn channel(&self) -> &str {
+        match self {
+            DriveSpec::Sim(_) => "sim",
+            DriveSpec::SocketCan(iface) => iface,
         }
     }
 
@@ -190,7 +200,8 @@ pub struct RobotDrive {
 impl RobotDrive {
     /// The drives of `model` (every wheel needs drive and steering node ids) on `spec`, on the
     /// master's time base, `lead_rows` table rows ahead; simulated drives tick on a thread of
-    /// their own under `SCHED_FIFO` at `rt_priority` (0: normal scheduling).
+    /// their own under `SCHED_FIFO` at `rt_priority` (0: normal scheduling). Every frame on the
+    /// bus goes to `can_log`, if given.
     pub fn new(
         model: &RobotModel,
         spec: &DriveSpec,
@@ -198,6 +209,7 @@ impl RobotDrive {
         lead_rows: u32,
         time: Arc<MasterTime>,
         rt_priority: i32,
+        can_log: Option<CanLogTap>,
     ) -> Result<Self, DriverError> {
         let cfg = driver_config(cycle, lead_rows);
         let mut sims = Vec::new();
@@ -238,6 +250,9 @@ impl RobotDrive {
                 }
                 let mut d = WheelCellDriver::new(bus.endpoint(), model, cfg)?;
                 d.bus().set_time_base(time);
+                if let Some(tap) = can_log {
+                    d.bus().set_log(tap);
+                }
                 (Driver::Sim(Box::new(d)), Some(bus))
             }
             #[cfg(target_os = "linux")]
@@ -245,6 +260,9 @@ impl RobotDrive {
                 let can = SocketCanBus::open(iface).map_err(|e| DriverError::Config(e.to_string()))?;
                 let mut d = WheelCellDriver::new(can, model, cfg)?;
                 d.bus().set_time_base(time);
+                if let Some(tap) = can_log {
+                    d.bus().set_log(tap);
+                }
                 (Driver::Can(Box::new(d)), None)
             }
             #[cfg(not(target_os = "linux"))]

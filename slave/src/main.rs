@@ -52,6 +52,7 @@ async fn run(cli: Cli) -> Result<()> {
     let args = &cli.node;
     let clock = args.clock().map_err(|e| anyhow!(e))?;
     let impairment = args.impairment().map_err(|e| anyhow!(e))?;
+    let can_log = args.can_log().map_err(|e| anyhow!(e))?;
     // Everything a start checks, short of connecting: the credentials against the role, fleet
     // and robot, and every endpoint against what the security allows.
     let security = args.security(&cli.fleet, Role::Slave, &robot, &[]).map_err(|e| anyhow!(e))?;
@@ -73,6 +74,7 @@ async fn run(cli: Cli) -> Result<()> {
         rt_priority: args.rt_priority,
         json_mirror: args.json_mirror,
         data_dir: None,
+        can_log,
     };
     eprintln!("mprd-slave: robot '{}' of fleet '{}' ready", cfg.robot, cfg.fleet);
     runtime::run(session, cfg).await?;

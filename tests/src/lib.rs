@@ -604,7 +604,7 @@ impl Trio {
 
 /// The Python interpreter of a virtual environment with the clients of `tests/py/requirements.txt`
 /// (the stock Zenoh client `eclipse-zenoh` of the workspace's Zenoh version, the MCAP readers,
-/// rosbags, jsonschema): `$MPRD_PYTHON` if set (CI makes one), else `target/py-zenoh`, created
+/// rosbags, jsonschema, yourdfpy, python-can): `$MPRD_PYTHON` if set (CI makes one), else `target/py-zenoh`, created
 /// on first use from PyPI.
 pub fn python_with_zenoh() -> PathBuf {
     static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
@@ -615,7 +615,7 @@ pub fn python_with_zenoh() -> PathBuf {
         let venv = workspace_root().join("target").join("py-zenoh");
         let python = venv.join("bin").join("python");
         let ready = Command::new(&python)
-            .args(["-c", "import zenoh, mcap, mcap_ros2, rosbags, jsonschema, yourdfpy"])
+            .args(["-c", "import zenoh, mcap, mcap_ros2, rosbags, jsonschema, yourdfpy, can"])
             .output()
             .is_ok_and(|o| o.status.success());
         if ready {

@@ -223,6 +223,60 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
     assert!(r["joint_values_checked"].as_u64().unwrap_or(0) >= 100, "{r}");
 }
 
+/// The CAN logs of a launch with `can_log = true` (`OUT/can/<robot>.log`), as python-can's
+/// candump reader sees them: every line parses as a classic 11-bit frame, the times never go
+/// back, and each log holds what its bus carried both ways: a SYNC for every drive cycle (sent)
+/// and every axis's TPDO1 for each (received), for `robots` (name, axes numbered 1..). The times
+/// are master time: the slaves' SYNCs, which go out at the same master times as the master's,
+/// lie within a millisecond of them (their clocks are hundreds of ms off true time here).
+fn check_can_logs(out: &Path, robots: &[(&str, u8)], cycle_s: f64, cycles: usize) {
+    let script = workspace_root().join("tests").join("py").join("candump.py");
+    let logs: Vec<PathBuf> = robots.iter().map(|(r, _)| out.join("can").join(format!("{r}.log"))).collect();
+    let o = std::process::Command::new(mprd_tests::python_with_zenoh())
+        .arg(&script)
+        .args(&logs)
+        .output()
+        .expect("python runs");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"));
+    let syncs_of = |log: &Path| -> Vec<f64> {
+        r[log.display().to_string()]["sync_times"]
+            .as_array()
+            .map(|a| a.iter().filter_map(Value::as_f64).collect())
+            .unwrap_or_default()
+    };
+    for ((robot, axes), log) in robots.iter().zip(&logs) {
+        let l = &r[log.display().to_string()];
+        assert_eq!(l["monotonic"], true, "{robot}: {l}");
+        assert_eq!(l["channels"], serde_json::json!(["sim"]), "{robot}");
+        assert_eq!(l["not_classic_11_bit"].as_array().map(Vec::len), Some(0), "{robot}: {l}");
+        assert!(syncs_of(log).len() >= cycles, "{robot}: {} SYNCs for {cycles} cycles", syncs_of(log).len());
+        for node in 1..=*axes {
+            let n = l["ids"][format!("{:03X}", 0x180 + node as u16)].as_u64().unwrap_or(0);
+            assert!(n as usize >= cycles, "{robot}: {n} TPDO1 of node {node} for {cycles} cycles: {l}");
+        }
+    }
+    let master = syncs_of(&logs[0]);
+    for ((robot, _), log) in robots.iter().zip(&logs).skip(1) {
+        let theirs = syncs_of(log);
+        // For each of the master's SYNCs, the slave's nearest, if within half a cycle.
+        let mut gaps: Vec<f64> = master
+            .iter()
+            .filter_map(|t| {
+                let i = theirs.partition_point(|x| x < t);
+                let near = [i.checked_sub(1), Some(i)].into_iter().flatten().filter_map(|j| theirs.get(j));
+                near.map(|x| (x - t).abs()).fold(None, |m: Option<f64>, g| Some(m.map_or(g, |m| m.min(g))))
+            })
+            .filter(|g| *g < cycle_s / 2.0)
+            .collect();
+        gaps.sort_by(f64::total_cmp);
+        assert!(gaps.len() >= cycles, "{robot}: {} SYNCs paired with the master's for {cycles} cycles", gaps.len());
+        let median = gaps[gaps.len() / 2];
+        assert!(median < 0.001, "{robot}: its SYNCs are {:.3} ms from the master's (median)", median * 1e3);
+    }
+}
+
 /// What every drive must meet, and the report files every launch writes.
 fn check_common(
     s: &Value,
@@ -307,6 +361,8 @@ fn drive1_five_wheels_fixed_theta() {
 fn drive2_pair_fixed_theta_keeps_the_formation() {
     launch("drive2-pair.toml", &[], |s, out| {
         check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
+        // The scenario logs the buses (`can_log = true`): python-can reads both logs.
+        check_can_logs(out, &[("master", 6), ("slave", 4)], 0.020, f(s, "cycles") as usize);
         assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
         assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
         assert!(f(s, "clock_offset_error_max_us") < 3000.0, "{s}");

@@ -52,6 +52,7 @@ async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
         rt_priority: 50,
         json_mirror: false,
         data_dir: Some(std::env::temp_dir().join(format!("mprd-teleop-bench-{}", std::process::id()))),
+        can_log: None,
     };
     let master = tokio::spawn(runtime::run(node, cfg));
     let host =

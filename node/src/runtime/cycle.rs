@@ -217,6 +217,8 @@ pub struct CycleConfig {
     pub model: RobotModel,
     /// Its drives.
     pub drive: DriveSpec,
+    /// Where the drives' bus traffic is logged (`--can-log`).
+    pub can_log: Option<mprd_drive::can_log::CanLogTap>,
     /// Master time.
     pub time: Arc<MasterTime>,
     /// Whether this is the master (plans and publishes ξ_m).
@@ -421,6 +423,7 @@ impl CycleThread {
             settings.lead_rows,
             self.cfg.time.clone(),
             self.cfg.rt_priority,
+            self.cfg.can_log.clone(),
         )
         .map_err(|e| e.to_string())?;
         let summary = until_stopped(stops, epoch, drive.init(), "init").await.map_err(|e| in_phase(e, &drive));

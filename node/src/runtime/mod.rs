@@ -70,6 +70,8 @@ pub struct NodeConfig {
     pub json_mirror: bool,
     /// Where the master records its drives (`--data-dir`); `None` on a slave.
     pub data_dir: Option<std::path::PathBuf>,
+    /// Where the drives' CAN traffic is logged in candump format (`--can-log`).
+    pub can_log: Option<std::path::PathBuf>,
 }
 
 /// Errors that end a node.
@@ -184,11 +186,20 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
     };
     let _publisher = outbox::spawn_publisher(session.clone(), publisher_keys, publications)
         .map_err(|e| NodeError::Config(format!("cannot start the publisher thread: {e}")))?;
+    // Held to the end of `run`: dropped, it writes out the last frames (the drives' stop too).
+    let can_log = match &cfg.can_log {
+        Some(path) => Some(
+            mprd_drive::can_log::CanLog::create(path, cfg.drive.channel())
+                .map_err(|e| NodeError::Config(e.to_string()))?,
+        ),
+        None => None,
+    };
     let (cycle_tx, cycle_rx) = mpsc::channel(EVENTS);
     let cycle = cycle::spawn(CycleConfig {
         robot: robot.clone(),
         model: cfg.model.clone(),
         drive: cfg.drive.clone(),
+        can_log: can_log.as_ref().map(|l| l.tap()),
         time: time.clone(),
         master: cfg.role == Role::Master,
         rt_priority: cfg.rt_priority,
