@@ -4,6 +4,7 @@
 
 pub mod budget;
 pub mod bus;
+pub mod can_hub;
 pub mod can_log;
 pub mod canopen;
 pub mod client;
@@ -14,6 +15,7 @@ pub mod ledger;
 pub mod sim;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
+pub mod socketcand;
 pub mod virtual_bus;
 
 pub use bus::{BusError, CanBus, TimedFrame};

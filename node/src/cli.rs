@@ -18,7 +18,8 @@ pub struct NodeArgs {
     /// Zenoh endpoint to connect to (repeatable).
     #[arg(long)]
     pub connect: Vec<String>,
-    /// Drive backend: `sim` (simulated drives) or `socketcan:IFACE`.
+    /// Drive backend: `sim` (simulated drives), `socketcan:IFACE`, or
+    /// `socketcand:HOST:PORT:CHANNEL` (a bus on a socketcand server such as `mprd-can-hub`).
     #[arg(long, default_value = "sim")]
     pub drive: String,
     /// Injected offset of this node's clock (ms), for simulation.

@@ -1,5 +1,5 @@
 //! One robot's wheels: inverse kinematics from its ξ_i, the drive layer (simulated Elmo drives on
-//! an in-process bus, or SocketCAN), and forward kinematics from what the drives measure.
+//! an in-process bus, SocketCAN, or a socketcand server), and forward kinematics from what the drives measure.
 
 use crate::clock::MasterTime;
 use crate::wheel_faults::{FaultClassifier, InjectedFault, WheelAxes};
@@ -15,6 +15,7 @@ use mprd_drive::sim::SimFault;
 use mprd_drive::sim::{spawn_axis, LightBarrier, SimAxisConfig, SimAxisHandle};
 #[cfg(target_os = "linux")]
 use mprd_drive::socketcan_bus::SocketCanBus;
+use mprd_drive::socketcand::{SocketcandAddress, SocketcandBus};
 use mprd_drive::virtual_bus::{VirtualBus, VirtualEndpoint};
 use std::sync::Arc;
 use std::time::Duration;
@@ -28,15 +29,20 @@ pub enum DriveSpec {
     Sim(Vec<InjectedFault>),
     /// A SocketCAN interface.
     SocketCan(String),
+    /// A bus on a socketcand server (`mprd-can-hub`, or socketcand on a remote machine).
+    Socketcand(SocketcandAddress),
 }
 
 impl DriveSpec {
-    /// Parses `sim` or `socketcan:IFACE`.
+    /// Parses `sim`, `socketcan:IFACE` or `socketcand:HOST:PORT:CHANNEL`.
     pub fn parse(s: &str) -> Result<Self, String> {
         match s.split_once(':') {
             None if s == "sim" => Ok(DriveSpec::Sim(Vec::new())),
             Some(("socketcan", iface)) if !iface.is_empty() => Ok(DriveSpec::SocketCan(iface.to_string())),
-            _ => Err(format!("--drive '{s}': expected 'sim' or 'socketcan:IFACE'")),
+            Some(("socketcand", address)) => SocketcandAddress::parse(address)
+                .map(DriveSpec::Socketcand)
+                .map_err(|e| format!("--drive socketcand:{e}")),
+            _ => Err(format!("--drive '{s}': expected 'sim', 'socketcan:IFACE' or 'socketcand:HOST:PORT:CHANNEL'")),
         }
     }
 
@@ -46,6 +52,7 @@ impl DriveSpec {
         match self {
             DriveSpec::Sim(_) => "sim",
             DriveSpec::SocketCan(iface) => iface,
+            DriveSpec::Socketcand(a) => &a.channel,
         }
     }
 
@@ -65,6 +72,7 @@ impl DriveSpec {
 
 enum Driver {
     Sim(Box<WheelCellDriver<VirtualEndpoint>>),
+    Socketcand(Box<WheelCellDriver<SocketcandBus>>),
     #[cfg(target_os = "linux")]
     Can(Box<WheelCellDriver<SocketCanBus>>),
 }
@@ -73,6 +81,7 @@ macro_rules! driver {
     ($self:ident, $d:ident => $e:expr) => {
         match &mut $self.driver {
             Driver::Sim($d) => $e,
+            Driver::Socketcand($d) => $e,
             #[cfg(target_os = "linux")]
             Driver::Can($d) => $e,
         }
@@ -255,6 +264,16 @@ impl RobotDrive {
                 }
                 (Driver::Sim(Box::new(d)), Some(bus))
             }
+            DriveSpec::Socketcand(address) => {
+                // Bounded: connecting and the handshake take at most socketcand::HANDSHAKE_TIMEOUT.
+                let can = SocketcandBus::connect(address).map_err(|e| DriverError::Config(e.to_string()))?;
+                let mut d = WheelCellDriver::new(can, model, cfg)?;
+                d.bus().set_time_base(time);
+                if let Some(tap) = can_log {
+                    d.bus().set_log(tap);
+                }
+                (Driver::Socketcand(Box::new(d)), None)
+            }
             #[cfg(target_os = "linux")]
             DriveSpec::SocketCan(iface) => {
                 let can = SocketCanBus::open(iface).map_err(|e| DriverError::Config(e.to_string()))?;
@@ -329,6 +348,7 @@ impl RobotDrive {
     pub fn phase(&self) -> &'static str {
         match &self.driver {
             Driver::Sim(d) => d.phase(),
+            Driver::Socketcand(d) => d.phase(),
             #[cfg(target_os = "linux")]
             Driver::Can(d) => d.phase(),
         }
@@ -407,6 +427,7 @@ impl RobotDrive {
         // Borrow the driver's actual values in place (no per-cycle copy).
         let actuals: &[mprd_drive::driver::WheelActual] = match &self.driver {
             Driver::Sim(d) => d.actuals(),
+            Driver::Socketcand(d) => d.actuals(),
             #[cfg(target_os = "linux")]
             Driver::Can(d) => d.actuals(),
         };
