@@ -19,6 +19,7 @@ use crate::frame::CanFrame;
 use std::fmt::Write as _;
 use std::io::{Read, Write};
 use std::net::ToSocketAddrs;
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::time::Instant;
@@ -252,20 +253,52 @@ impl std::fmt::Display for SocketcandAddress {
     }
 }
 
+/// This machine's clock as (instant, µs since the Unix epoch), read together: the tightest of a
+/// few pairs of reads.
+fn unix_anchor() -> (Instant, u64) {
+    let unix =
+        || std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64);
+    let mut best = (Duration::MAX, Instant::now(), unix());
+    for _ in 0..20 {
+        let a = Instant::now();
+        let t = unix();
+        let gap = a.elapsed();
+        if gap < best.0 {
+            best = (gap, a + gap / 2, t);
+        }
+    }
+    (best.1, best.2)
+}
+
+/// The instant of `micros` µs since the Unix epoch, on the clock `anchor` pairs with instants.
+fn instant_of_unix(anchor: (Instant, u64), micros: u64) -> Instant {
+    let (at, unix) = anchor;
+    if micros >= unix {
+        at + Duration::from_micros(micros - unix)
+    } else {
+        at.checked_sub(Duration::from_micros(unix - micros)).unwrap_or(at)
+    }
+}
+
 /// How long connecting and the whole handshake may take.
 pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(3);
 
-/// A CAN bus on a socketcand server. Frames it receives are time-stamped when their bytes
-/// arrive here (the server's time is another machine's clock); a sent frame's time stamp is when
-/// it was handed to TCP. Every wait is bounded: connecting and the handshake by
+/// A CAN bus on a socketcand server. A server on this machine (a loopback address) shares its
+/// clock: the frames it passes on keep its time stamps, the times they were on the bus. From a
+/// server elsewhere, frames are time-stamped when their bytes arrive here (its time is another
+/// machine's clock). A sent frame's time stamp is when it was handed to TCP (socketcand does not
+/// say when a frame was on the bus). Every wait is bounded: connecting and the handshake by
 /// [`HANDSHAKE_TIMEOUT`] in all; a server that goes away ends `recv` and `send` with an error naming it.
 pub struct SocketcandBus {
     address: SocketcandAddress,
     reader: tokio::net::tcp::OwnedReadHalf,
-    writer: tokio::sync::Mutex<(tokio::net::tcp::OwnedWriteHalf, String)>,
+    writer: Arc<Writer>,
     decoder: Decoder,
     /// When the bytes of the frames now in the decoder arrived.
     read_at: Instant,
+    /// The server's clock, where it is this machine's: an instant and its µs since the Unix
+    /// epoch.
+    server_clock: Option<(Instant, u64)>,
     /// Messages that could not be understood since the connection opened.
     pub bad_messages: u64,
 }
@@ -298,6 +331,7 @@ impl SocketcandBus {
         }
         let mut stream = stream.ok_or_else(|| io("cannot connect", &last))?;
         stream.set_nodelay(true).map_err(|e| io("TCP_NODELAY", &e))?;
+        let loopback = stream.peer_addr().is_ok_and(|a| a.ip().is_loopback());
         let mut decoder = Decoder::default();
         let mut expect = |stream: &mut std::net::TcpStream, want: &Message, after: &str| -> Result<(), BusError> {
             let mut chunk = [0u8; 512];
@@ -334,9 +368,13 @@ impl SocketcandBus {
         let stream = tokio::net::TcpStream::from_std(stream).map_err(|e| io("tokio", &e))?;
         let (reader, writer) = stream.into_split();
         Ok(SocketcandBus {
+            server_clock: loopback.then(unix_anchor),
             address: address.clone(),
             reader,
-            writer: tokio::sync::Mutex::new((writer, String::with_capacity(64))),
+            writer: Arc::new(Writer {
+                address: address.clone(),
+                inner: tokio::sync::Mutex::new((writer, String::with_capacity(64))),
+            }),
             decoder,
             read_at: Instant::now(),
             bad_messages: 0,
@@ -349,9 +387,15 @@ impl SocketcandBus {
     }
 }
 
-impl CanBus for SocketcandBus {
+/// The sending half of a socketcand connection, shared by the endpoints on it.
+struct Writer {
+    address: SocketcandAddress,
+    inner: tokio::sync::Mutex<(tokio::net::tcp::OwnedWriteHalf, String)>,
+}
+
+impl Writer {
     async fn send(&self, frame: CanFrame) -> Result<Instant, BusError> {
-        let mut w = self.writer.lock().await;
+        let mut w = self.inner.lock().await;
         let (writer, line) = &mut *w;
         line.clear();
         send_line(line, &frame);
@@ -361,13 +405,67 @@ impl CanBus for SocketcandBus {
             .map_err(|e| BusError::Io(format!("socketcand {}: cannot send: {e}", self.address)))?;
         Ok(Instant::now())
     }
+}
+
+impl SocketcandBus {
+    /// `n` controllers on this one connection (a drive simulator's axes, which a real bus would
+    /// give one controller each): every frame received goes to each of them; what they send goes
+    /// out on the connection in the order they send it, and they do not receive each other's
+    /// frames. A task on the current runtime reads the connection; a connection that fails ends
+    /// every endpoint's `recv` with the error.
+    pub fn share(mut self, n: usize) -> Vec<SharedEndpoint> {
+        let (senders, receivers): (Vec<_>, Vec<_>) = (0..n).map(|_| tokio::sync::mpsc::unbounded_channel()).unzip();
+        let endpoints =
+            receivers.into_iter().map(|rx| SharedEndpoint { writer: self.writer.clone(), frames: rx }).collect();
+        tokio::spawn(async move {
+            loop {
+                let received = self.recv().await;
+                let failed = received.is_err();
+                for s in &senders {
+                    let _ = s.send(received.clone());
+                }
+                if failed || senders.iter().all(|s| s.is_closed()) {
+                    return;
+                }
+            }
+        });
+        endpoints
+    }
+}
+
+/// One of several controllers on one socketcand connection ([`SocketcandBus::share`]).
+pub struct SharedEndpoint {
+    writer: Arc<Writer>,
+    frames: tokio::sync::mpsc::UnboundedReceiver<Result<TimedFrame, BusError>>,
+}
+
+impl CanBus for SharedEndpoint {
+    async fn send(&self, frame: CanFrame) -> Result<Instant, BusError> {
+        self.writer.send(frame).await
+    }
+
+    async fn recv(&mut self) -> Result<TimedFrame, BusError> {
+        self.frames.recv().await.unwrap_or(Err(BusError::Closed))
+    }
+}
+
+impl CanBus for SocketcandBus {
+    async fn send(&self, frame: CanFrame) -> Result<Instant, BusError> {
+        self.writer.send(frame).await
+    }
 
     async fn recv(&mut self) -> Result<TimedFrame, BusError> {
         let mut chunk = [0u8; 2048];
         loop {
             while let Some(m) = self.decoder.next_message() {
                 match m {
-                    Ok(Message::Frame { frame, .. }) => return Ok(TimedFrame { frame, at: self.read_at }),
+                    Ok(Message::Frame { frame, micros }) => {
+                        let at = match self.server_clock {
+                            Some(anchor) => instant_of_unix(anchor, micros),
+                            None => self.read_at,
+                        };
+                        return Ok(TimedFrame { frame, at });
+                    }
                     Ok(Message::Error(e)) => {
                         self.bad_messages += 1;
                         tracing::warn!("socketcand {}: the server reports: {e}", self.address);

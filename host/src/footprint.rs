@@ -1,5 +1,6 @@
 //! What a node process costs the machine, read from Linux's `/proc`: CPU time (whole process and
-//! the simulated drives' thread `mprd-sim-drives`) and peak resident memory. `launch` reads it at
+//! the simulated drives' thread `mprd-sim-drives`, or the drive-side processes when the drives
+//! run in processes of their own) and peak resident memory. `launch` reads it at
 //! the start and at the end of a drive and reports the share of a core in between.
 
 use serde::Serialize;
@@ -44,23 +45,32 @@ pub struct CpuReading {
     sim_drives_s: f64,
 }
 
-/// One node process whose cost is measured.
+/// One node process whose cost is measured (with its drive-side processes, if any).
 #[derive(Debug, Clone)]
 pub struct ProcessMeter {
     proc_dir: PathBuf,
+    /// The `/proc` directories of the node's drive-side processes (CAN hub, drive simulator).
+    drive_dirs: Vec<PathBuf>,
 }
 
 impl ProcessMeter {
-    /// Measures process `pid`.
-    pub fn new(pid: u32) -> Self {
-        ProcessMeter { proc_dir: PathBuf::from(format!("/proc/{pid}")) }
+    /// Measures node process `pid` and its simulated drives running as processes `drives`:
+    /// their CPU counts as the node's simulated drives (peak memory is the node's own).
+    pub fn with_drives(pid: u32, drives: Vec<u32>) -> Self {
+        let dir = |pid: u32| PathBuf::from(format!("/proc/{pid}"));
+        ProcessMeter { proc_dir: dir(pid), drive_dirs: drives.into_iter().map(dir).collect() }
     }
 
     /// The CPU time used so far; `None` where `/proc` cannot tell (not Linux, process gone).
     pub fn read(&self) -> Option<CpuReading> {
         let at = Instant::now();
-        let total_s = cpu_seconds(&std::fs::read_to_string(self.proc_dir.join("stat")).ok()?)?;
+        let mut total_s = cpu_seconds(&std::fs::read_to_string(self.proc_dir.join("stat")).ok()?)?;
         let mut sim_drives_s = 0.0;
+        for d in &self.drive_dirs {
+            let s = cpu_seconds(&std::fs::read_to_string(d.join("stat")).ok()?)?;
+            total_s += s;
+            sim_drives_s += s;
+        }
         if let Ok(tasks) = std::fs::read_dir(self.proc_dir.join("task")) {
             for task in tasks.flatten() {
                 let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else { continue };
@@ -86,7 +96,8 @@ impl ProcessMeter {
 pub struct NodeFootprint {
     /// Robot name.
     pub robot: String,
-    /// Share of one core (%) the whole node process used during the drive.
+    /// Share of one core (%) the whole node process used during the drive (with its drive-side
+    /// processes, when the drives run in processes of their own).
     pub cpu_percent: f64,
     /// Of that, the share (%) of the thread that runs its simulated drives.
     pub sim_drives_cpu_percent: f64,
@@ -143,7 +154,7 @@ mod tests {
 
     #[test]
     fn this_process_can_be_read() {
-        let meter = ProcessMeter::new(std::process::id());
+        let meter = ProcessMeter::with_drives(std::process::id(), Vec::new());
         if cfg!(target_os = "linux") {
             let r = meter.read().expect("own /proc");
             assert!(r.total_s >= 0.0);

@@ -6,7 +6,7 @@
 
 use crate::footprint::{CpuReading, NodeFootprint, ProcessMeter};
 use crate::report::{self, RunFigures, Summary};
-use crate::scenario::Scenario;
+use crate::scenario::{DrivesIn, Scenario};
 use anyhow::{anyhow, bail, Context, Result};
 use mprd_common::messages::{Command, DriveData, NodeState, Reply, Status};
 use mprd_node::client::ask;
@@ -17,21 +17,45 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-/// The node processes of one launch; dropped, it kills whatever still runs.
+/// Processes, each with what it is.
+type Named = Vec<(String, Child)>;
+
+/// How a robot's drive simulator process is named (`the drives of <robot>`).
+const DRIVES: &str = "the drives of ";
+
+/// The node processes of one launch (and, with `drives = "process"`, each robot's CAN hub and
+/// drive simulator); dropped, it kills whatever still runs.
 struct Nodes {
     children: Vec<(String, Child)>,
+    /// Each robot's drive-side processes: (robot, what it is, the process).
+    drives: Vec<(String, String, Child)>,
 }
 
 impl Nodes {
+    /// Nodes without drive-side processes.
+    fn of(children: Vec<(String, Child)>) -> Self {
+        Nodes { children, drives: Vec::new() }
+    }
+
     /// Asks every node to shut down (SIGINT: the nodes stop their drives and leave cleanly),
-    /// then kills those that have not left after `grace`.
+    /// then kills those that have not left after `grace`; then the same for the drive-side
+    /// processes, which the nodes' last frames still need.
     fn shut_down(&mut self, grace: Duration) {
-        for (_, c) in &self.children {
+        Self::stop_all(&mut self.children, grace);
+        // The drive simulators before the hubs they are connected to.
+        let (mut sims, mut hubs): (Named, Named) =
+            self.drives.drain(..).map(|(_, what, c)| (what, c)).partition(|(what, _)| what.starts_with(DRIVES));
+        Self::stop_all(&mut sims, grace);
+        Self::stop_all(&mut hubs, grace);
+    }
+
+    fn stop_all(children: &mut Vec<(String, Child)>, grace: Duration) {
+        for (_, c) in children.iter() {
             let _ =
                 std::process::Command::new("kill").arg("-INT").arg(c.id().to_string()).stderr(Stdio::null()).status();
         }
         let until = Instant::now() + grace;
-        for (name, c) in &mut self.children {
+        for (name, c) in children.iter_mut() {
             loop {
                 match c.try_wait() {
                     Ok(Some(_)) => break,
@@ -45,21 +69,28 @@ impl Nodes {
                 }
             }
         }
-        self.children.clear();
+        children.clear();
     }
 
-    /// A node that has exited, with its exit status.
+    /// A node (or drive-side process) that has exited, with its exit status.
     fn exited(&mut self) -> Option<String> {
-        self.children.iter_mut().find_map(|(name, c)| match c.try_wait() {
+        let nodes = self.children.iter_mut().map(|(name, c)| (name.as_str(), c));
+        let drives = self.drives.iter_mut().map(|(_, what, c)| (what.as_str(), c));
+        nodes.chain(drives).find_map(|(name, c)| match c.try_wait() {
             Ok(Some(status)) => Some(format!("{name} exited ({status})")),
             _ => None,
         })
+    }
+
+    /// The process ids of `robot`'s drive-side processes.
+    fn drive_pids(&self, robot: &str) -> Vec<u32> {
+        self.drives.iter().filter(|(r, _, _)| r == robot).map(|(_, _, c)| c.id()).collect()
     }
 }
 
 impl Drop for Nodes {
     fn drop(&mut self) {
-        for (_, c) in &mut self.children {
+        for c in self.children.iter_mut().map(|(_, c)| c).chain(self.drives.iter_mut().map(|(_, _, c)| c)) {
             let _ = c.kill();
             let _ = c.wait();
         }
@@ -109,9 +140,15 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str, rt_priority: Opt
     let models = out.join("models");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     std::fs::create_dir_all(&models).with_context(|| format!("cannot create {}", models.display()))?;
-    let mut nodes = Nodes { children: Vec::new() };
+    let mut nodes = Nodes::of(Vec::new());
     let net = scenario.network;
     for (i, robot) in scenario.fleet.robots.iter().enumerate() {
+        let drive = match scenario.drives {
+            DrivesIn::NodeProcess => None,
+            DrivesIn::OwnProcess => {
+                Some(start_drives(&bins, &robot.name, &robot.model, &models, &logs, rt_priority, &mut nodes)?)
+            }
+        };
         let clock = scenario.clock(&robot.name);
         let log = std::fs::File::create(logs.join(format!("{}.log", robot.name)))
             .with_context(|| format!("cannot create the log of {}", robot.name))?;
@@ -149,6 +186,9 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str, rt_priority: Opt
         if let Some(p) = rt_priority {
             cmd.arg(format!("--rt-priority={p}"));
         }
+        if let Some(d) = &drive {
+            cmd.arg("--drive").arg(d);
+        }
         if scenario.can_log {
             let dir = out.join("can");
             std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -162,6 +202,76 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str, rt_priority: Opt
         nodes.children.push((robot.name.clone(), child));
     }
     Ok(nodes)
+}
+
+/// Starts `robot`'s CAN hub and its drive simulator (`drives = "process"`), whose logs go to
+/// `logs/<robot>-hub.log` and `logs/<robot>-drives.log`, and adds them to `nodes`; returns the
+/// node's `--drive` (`socketcand:127.0.0.1:PORT:can0`).
+fn start_drives(
+    bins: &Path,
+    robot: &str,
+    model: &mprd_common::RobotModel,
+    models: &Path,
+    logs: &Path,
+    rt_priority: Option<i32>,
+    nodes: &mut Nodes,
+) -> Result<String> {
+    let (hub_bin, sim_bin) = (bins.join("mprd-can-hub"), bins.join("mprd-drive-sim"));
+    for b in [&hub_bin, &sim_bin] {
+        if !b.is_file() {
+            bail!("{} not found: build the workspace's binaries first (cargo build --release)", b.display());
+        }
+    }
+    let hub_log = logs.join(format!("{robot}-hub.log"));
+    let mut hub = std::process::Command::new(&hub_bin);
+    hub.args(["--listen", "127.0.0.1:0"]);
+    let (child, ready) =
+        start_helper(hub, &hub_log, "mprd-can-hub: socketcand on ", &format!("the CAN hub of {robot}"))?;
+    nodes.drives.push((robot.to_string(), format!("the CAN hub of {robot}"), child));
+    let port = ready
+        .split("127.0.0.1:")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|p| p.parse::<u16>().ok())
+        .ok_or_else(|| anyhow!("the CAN hub of {robot} said '{ready}': no port"))?;
+    let bus = format!("socketcand:127.0.0.1:{port}:can0");
+    let model_file = models.join(format!("{robot}-drives.toml"));
+    std::fs::write(&model_file, model.to_toml()).with_context(|| format!("cannot write {}", model_file.display()))?;
+    let mut sim = std::process::Command::new(&sim_bin);
+    sim.arg("--bus").arg(&bus).arg("--model").arg(&model_file);
+    if let Some(p) = rt_priority {
+        // One below the node's cycle thread, as the drives' thread in a node's own process.
+        sim.arg(format!("--rt-priority={}", (p - 1).max(0)));
+    }
+    let what = format!("{DRIVES}{robot}");
+    let (child, _) = start_helper(sim, &logs.join(format!("{robot}-drives.log")), "mprd-drive-sim: ", &what)?;
+    nodes.drives.push((robot.to_string(), what, child));
+    Ok(bus)
+}
+
+/// Starts `cmd` with its output to `log` and waits up to 15 s for a line starting with `ready`;
+/// returns the process and that line. An error names `what` and the log's last line.
+fn start_helper(mut cmd: std::process::Command, log: &Path, ready: &str, what: &str) -> Result<(Child, String)> {
+    let file = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+    cmd.stdin(Stdio::null()).stdout(file.try_clone()?).stderr(file);
+    let mut child = cmd.spawn().with_context(|| format!("cannot start {what}"))?;
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(line) = text.lines().find(|l| l.starts_with(ready)) {
+            return Ok((child, line.to_string()));
+        }
+        let last = text.lines().last().unwrap_or("").to_string();
+        if let Ok(Some(status)) = child.try_wait() {
+            bail!("{what} exited ({status}): {last} (log: {})", log.display());
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            bail!("{what} was not ready within 15 s: {last} (log: {})", log.display());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// The statuses in a master's status reply (its own first).
@@ -178,7 +288,7 @@ async fn start_view(fleet: &str, endpoint: &str, port: u16, out: &Path) -> Resul
         .stderr(log)
         .spawn()
         .context("cannot start mprd-host view")?;
-    let mut view = Nodes { children: vec![("the live view".to_string(), child)] };
+    let mut view = Nodes::of(vec![("the live view".to_string(), child)]);
     let deadline = Instant::now() + Duration::from_secs(15);
     loop {
         let text = std::fs::read_to_string(&log_path).unwrap_or_default();
@@ -342,8 +452,11 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
     wait_for_clocks(fleet, scenario.settings.max_uncertainty_us).await?;
     fleet.step(Command::Align { at_us: 0 }).await?;
     fleet.step(Command::Start { at_us: 0 }).await?;
-    let meters: Vec<(String, ProcessMeter)> =
-        nodes.children.iter().map(|(name, c)| (name.clone(), ProcessMeter::new(c.id()))).collect();
+    let meters: Vec<(String, ProcessMeter)> = nodes
+        .children
+        .iter()
+        .map(|(name, c)| (name.clone(), ProcessMeter::with_drives(c.id(), nodes.drive_pids(name))))
+        .collect();
     let started: Vec<Option<CpuReading>> = meters.iter().map(|(_, m)| m.read()).collect();
     let s = &scenario.settings;
     let td = s.cycle_us as f64 * 1e-6;

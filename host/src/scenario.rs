@@ -27,7 +27,9 @@
 //! ```
 //!
 //! `can_log = true` under `[simulation]` has every node log its bus traffic in candump format
-//! to `OUT/can/<robot>.log` (`--can-log`).
+//! to `OUT/can/<robot>.log` (`--can-log`). `drives = "process"` runs each robot's simulated
+//! drives in a process of their own (`mprd-drive-sim`) on a CAN hub of its own (`mprd-can-hub`),
+//! reached over socketcand; the default `"in_process"` runs them inside the node.
 
 use crate::settings_file::{settings_from, toml_error, RawSettings};
 use anyhow::{anyhow, bail, Result};
@@ -65,6 +67,8 @@ struct RawSimulation {
     fault: Vec<RawFault>,
     #[serde(default)]
     can_log: bool,
+    #[serde(default)]
+    drives: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -122,6 +126,20 @@ pub struct Scenario {
     pub clocks: BTreeMap<String, ClockError>,
     /// Whether every node logs its CAN traffic (`OUT/can/<robot>.log`, candump format).
     pub can_log: bool,
+    /// Where the simulated drives run.
+    pub drives: DrivesIn,
+}
+
+/// Where a scenario's simulated drives run (`[simulation] drives`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DrivesIn {
+    /// In each node's process, on an in-process virtual bus (`"in_process"`, the default: the
+    /// faster).
+    #[default]
+    NodeProcess,
+    /// Each robot's drives in a process of their own (`mprd-drive-sim`) on a CAN hub of its own
+    /// (`mprd-can-hub`), which the node reaches over socketcand (`"process"`).
+    OwnProcess,
 }
 
 impl Scenario {
@@ -179,6 +197,20 @@ impl Scenario {
             };
             faults.push((f.robot.clone(), InjectedFault { wheel: f.wheel, at_s: f.at_s, kind }));
         }
+        let drives = match sim.drives.as_deref() {
+            None | Some("in_process") => DrivesIn::NodeProcess,
+            Some("process") => DrivesIn::OwnProcess,
+            Some(other) => {
+                bail!("{}: [simulation]: drives = \"{other}\": expected \"in_process\" or \"process\"", path.display())
+            }
+        };
+        if drives == DrivesIn::OwnProcess && !faults.is_empty() {
+            bail!(
+                "{}: [[simulation.fault]] needs drives = \"in_process\": wheel faults are injected by the node into \
+                 the drives it simulates itself",
+                path.display()
+            );
+        }
         Ok(Scenario {
             name: raw.name,
             description: raw.description,
@@ -189,6 +221,7 @@ impl Scenario {
             network,
             clocks,
             can_log: sim.can_log,
+            drives,
         })
     }
 
@@ -236,6 +269,25 @@ mod tests {
         assert!(!s.can_log, "no CAN log unless asked for");
         let plan = s.settings.plan().cloned().expect("plan");
         assert_eq!(plan.tracking, mprd_common::tracking::TrackingMethod::Predecessor);
+    }
+
+    #[test]
+    fn drives_run_in_the_node_unless_the_scenario_says_process() {
+        let d = dir("drives");
+        let base =
+            "name = \"x\"\nfleet = \"pair.toml\"\n[drive]\ncycle_ms = 10\npath = \"s-curve.toml\"\n[simulation]\n";
+        let p = write(&d, "a.toml", base);
+        assert_eq!(Scenario::load(&p, None).map(|s| s.drives).ok(), Some(DrivesIn::NodeProcess));
+        let p = write(&d, "b.toml", &format!("{base}drives = \"process\"\ncan_log = true\n"));
+        let s = Scenario::load(&p, None).expect("valid");
+        assert_eq!((s.drives, s.can_log), (DrivesIn::OwnProcess, true));
+        let p = write(&d, "c.toml", &format!("{base}drives = \"elsewhere\"\n"));
+        let e = Scenario::load(&p, None).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("c.toml") && e.contains("\"elsewhere\"") && e.contains("\"process\""), "{e}");
+        let fault = "[[simulation.fault]]\nrobot = \"slave\"\nwheel = 13\nat_s = 1\nkind = \"free\"\n";
+        let p = write(&d, "d.toml", &format!("{base}drives = \"process\"\n{fault}"));
+        let e = Scenario::load(&p, None).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("d.toml") && e.contains("in_process"), "{e}");
     }
 
     #[test]

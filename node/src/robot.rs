@@ -128,6 +128,37 @@ pub fn drive_lag_cycles(lead_rows: u32) -> usize {
     driver_config(Duration::from_millis(10), lead_rows).drive_lag_cycles()
 }
 
+/// The simulated Elmo axes of `model`'s wheels, (drive, steering) per wheel: every drive clock
+/// off and drifting by its own amount, every steering axis with its light barrier. The same in
+/// a node's own process and in `mprd-drive-sim`. An error names a wheel without node ids.
+pub fn sim_axis_configs(model: &RobotModel) -> Result<Vec<(SimAxisConfig, SimAxisConfig)>, String> {
+    let k = model.drive.steer_counts_per_rev / std::f64::consts::TAU;
+    let mut axes = Vec::with_capacity(model.wheels.len());
+    for (i, w) in model.wheels.iter().enumerate() {
+        let (Some(d), Some(s)) = (w.drive_node, w.steer_node) else {
+            return Err(format!("wheel {} needs drive_node and steer_node", w.id));
+        };
+        let mut drive = SimAxisConfig::new(d);
+        drive.clock_offset_us = 150_000.0 * (i as f64 + 1.0);
+        drive.clock_drift_ppm = 40.0;
+        let mut steer = SimAxisConfig::new(s);
+        steer.clock_offset_us = -120_000.0 * (i as f64 + 1.0);
+        steer.clock_drift_ppm = -30.0;
+        steer.light_barrier = Some(LightBarrier {
+            at: (0.2 + 0.05 * i as f64) * k,
+            width: 0.05 * k,
+            period: model.drive.steer_counts_per_rev,
+        });
+        axes.push((drive, steer));
+    }
+    Ok(axes)
+}
+
+/// |drive − master| at SYNC (µs) below which a drive on a socketcand bus counts as locked:
+/// socketcand does not say when a frame was on the bus, so the SYNC's time stamp is when it was
+/// handed to TCP, and the time it then takes to reach the bus varies by tens to hundreds of µs.
+pub const SOCKETCAND_LOCK_THRESHOLD_US: f64 = 2000.0;
+
 /// What one cycle did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Step {
@@ -235,26 +266,12 @@ impl RobotDrive {
                     };
                     injections.push((i, *f, false));
                 }
+                let configs = sim_axis_configs(model).map_err(DriverError::Config)?;
                 let thread = sim_thread.insert(SimThread::spawn(rt_priority)?);
                 // The bus's scheduler and every axis are spawned on the simulation's thread.
                 let _on_sim_thread = thread.handle.enter();
                 let bus = VirtualBus::new(1_000_000);
-                let k = model.drive.steer_counts_per_rev / std::f64::consts::TAU;
-                for (i, w) in model.wheels.iter().enumerate() {
-                    let (Some(d), Some(s)) = (w.drive_node, w.steer_node) else {
-                        return Err(DriverError::Config(format!("wheel {} needs drive_node and steer_node", w.id)));
-                    };
-                    let mut drive = SimAxisConfig::new(d);
-                    drive.clock_offset_us = 150_000.0 * (i as f64 + 1.0);
-                    drive.clock_drift_ppm = 40.0;
-                    let mut steer = SimAxisConfig::new(s);
-                    steer.clock_offset_us = -120_000.0 * (i as f64 + 1.0);
-                    steer.clock_drift_ppm = -30.0;
-                    steer.light_barrier = Some(LightBarrier {
-                        at: (0.2 + 0.05 * i as f64) * k,
-                        width: 0.05 * k,
-                        period: model.drive.steer_counts_per_rev,
-                    });
+                for (drive, steer) in configs {
                     sims.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
                 }
                 let mut d = WheelCellDriver::new(bus.endpoint(), model, cfg)?;
@@ -267,6 +284,8 @@ impl RobotDrive {
             DriveSpec::Socketcand(address) => {
                 // Bounded: connecting and the handshake take at most socketcand::HANDSHAKE_TIMEOUT.
                 let can = SocketcandBus::connect(address).map_err(|e| DriverError::Config(e.to_string()))?;
+                let mut cfg = cfg;
+                cfg.lock_threshold_us = SOCKETCAND_LOCK_THRESHOLD_US;
                 let mut d = WheelCellDriver::new(can, model, cfg)?;
                 d.bus().set_time_base(time);
                 if let Some(tap) = can_log {

@@ -173,7 +173,9 @@ fn master_and_slave_check_their_arguments() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run("mprd-master", &["--fleet", &path("pair.toml"), "--drive", "can0", "--check"]);
     assert!(
-        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("expected 'sim' or 'socketcan:IFACE'")
+        !out.status.success()
+            && String::from_utf8_lossy(&out.stderr)
+                .contains("expected 'sim', 'socketcan:IFACE' or 'socketcand:HOST:PORT:CHANNEL'")
     );
     let out = run("mprd-slave", &["--model", &path("robot2.toml"), "--fleet", "pair", "--check"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -224,12 +224,12 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
 }
 
 /// The CAN logs of a launch with `can_log = true` (`OUT/can/<robot>.log`), as python-can's
-/// candump reader sees them: every line parses as a classic 11-bit frame, the times never go
+/// candump reader sees them: every line parses as a classic 11-bit frame of `channel`, the times never go
 /// back, and each log holds what its bus carried both ways: a SYNC for every drive cycle (sent)
 /// and every axis's TPDO1 for each (received), for `robots` (name, axes numbered 1..). The times
 /// are master time: the slaves' SYNCs, which go out at the same master times as the master's,
 /// lie within a millisecond of them (their clocks are hundreds of ms off true time here).
-fn check_can_logs(out: &Path, robots: &[(&str, u8)], cycle_s: f64, cycles: usize) {
+fn check_can_logs(out: &Path, channel: &str, robots: &[(&str, u8)], cycle_s: f64, cycles: usize) {
     let script = workspace_root().join("tests").join("py").join("candump.py");
     let logs: Vec<PathBuf> = robots.iter().map(|(r, _)| out.join("can").join(format!("{r}.log"))).collect();
     let o = std::process::Command::new(mprd_tests::python_with_zenoh())
@@ -249,7 +249,7 @@ fn check_can_logs(out: &Path, robots: &[(&str, u8)], cycle_s: f64, cycles: usize
     for ((robot, axes), log) in robots.iter().zip(&logs) {
         let l = &r[log.display().to_string()];
         assert_eq!(l["monotonic"], true, "{robot}: {l}");
-        assert_eq!(l["channels"], serde_json::json!(["sim"]), "{robot}");
+        assert_eq!(l["channels"], serde_json::json!([channel]), "{robot}");
         assert_eq!(l["not_classic_11_bit"].as_array().map(Vec::len), Some(0), "{robot}: {l}");
         assert!(syncs_of(log).len() >= cycles, "{robot}: {} SYNCs for {cycles} cycles", syncs_of(log).len());
         for node in 1..=*axes {
@@ -362,10 +362,40 @@ fn drive2_pair_fixed_theta_keeps_the_formation() {
     launch("drive2-pair.toml", &[], |s, out| {
         check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
         // The scenario logs the buses (`can_log = true`): python-can reads both logs.
-        check_can_logs(out, &[("master", 6), ("slave", 4)], 0.020, f(s, "cycles") as usize);
+        check_can_logs(out, "sim", &[("master", 6), ("slave", 4)], 0.020, f(s, "cycles") as usize);
         assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
         assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
         assert!(f(s, "clock_offset_error_max_us") < 3000.0, "{s}");
+    });
+}
+
+#[test]
+fn drive2_pair_with_its_drives_in_processes_of_their_own_drives_as_well() {
+    launch("drive2-pair-process.toml", &[], |s, out| {
+        assert_eq!(s["late_commands"], 0, "{s}");
+        assert_eq!(s["missing_commands"], 0, "{s}");
+        assert_eq!(s["pt_underruns"], 0, "{s}");
+        assert!(s["faults"].as_array().is_some_and(|a| a.is_empty()), "{s}");
+        let n = s["cycles"].as_u64().unwrap_or(0);
+        assert!(HOLONOMIC_CYCLES.contains(&n), "{n} drive cycles");
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
+        assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+        assert!(f(s, "end_error_m") < 0.01, "{s}");
+        // The drives ran where the scenario says: each robot's hub and simulator, whose CPU is
+        // the simulated drives' share of the node's.
+        for robot in ["master", "slave"] {
+            let hub = std::fs::read_to_string(out.join("logs").join(format!("{robot}-hub.log"))).unwrap_or_default();
+            let sim = std::fs::read_to_string(out.join("logs").join(format!("{robot}-drives.log"))).unwrap_or_default();
+            assert!(hub.contains("mprd-can-hub: socketcand on 127.0.0.1:"), "{robot}: {hub}");
+            assert!(sim.contains("mprd-drive-sim: ") && sim.contains(" on socketcand 127.0.0.1:"), "{robot}: {sim}");
+            // Stopped after their node and before their hub: nothing went missing.
+            assert!(!sim.contains("WARN") && !sim.contains("ERROR"), "{robot}: {sim}");
+        }
+        for node in s["footprint"].as_array().cloned().unwrap_or_default() {
+            assert!(f(&node, "sim_drives_cpu_percent") > 0.0 && f(&node, "node_cpu_percent") > 0.0, "{node}");
+        }
+        // Every frame crossed the hub: the logs hold what they hold in one process.
+        check_can_logs(out, "can0", &[("master", 6), ("slave", 4)], 0.020, n as usize);
     });
 }
 

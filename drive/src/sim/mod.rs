@@ -31,11 +31,11 @@ mod interpreter;
 mod motor;
 mod table;
 
-use crate::bus::{CanBus, TimedFrame};
+use crate::bus::{BusError, CanBus, TimedFrame};
 use crate::canopen::{self, CobKind, Emergency, NmtCommand, NmtState, SdoRequest, Tpdo1};
 use crate::elmo::{self, Answer, Request, Value};
 use crate::frame::CanFrame;
-use crate::virtual_bus::{VirtualBus, VirtualEndpoint};
+use crate::virtual_bus::VirtualBus;
 use clock::Clock;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -318,6 +318,11 @@ pub struct SimAxisHandle {
 }
 
 impl SimAxisHandle {
+    /// Whether the axis has stopped running (its bus failed or closed).
+    pub fn ended(&self) -> bool {
+        self.faults.is_closed()
+    }
+
     /// A snapshot of the axis.
     pub fn observe(&self) -> SimObservation {
         lock(&self.obs).clone()
@@ -336,7 +341,13 @@ impl SimAxisHandle {
 
 /// Starts a simulated axis on `bus`.
 pub fn spawn_axis(bus: &VirtualBus, cfg: SimAxisConfig) -> SimAxisHandle {
-    let endpoint = bus.endpoint();
+    spawn_axis_on(bus.endpoint(), cfg)
+}
+
+/// Starts a simulated axis on its own bus endpoint (a virtual bus's, or a connection to a
+/// socketcand server such as `mprd-can-hub`); it runs until the endpoint fails or its handle
+/// and fault sender are gone.
+pub fn spawn_axis_on<B: CanBus + 'static>(endpoint: B, cfg: SimAxisConfig) -> SimAxisHandle {
     let obs = Arc::new(Mutex::new(SimObservation::default()));
     let (faults, fault_rx) = watch::channel(SimFault::None);
     let now = Instant::now();
@@ -383,9 +394,9 @@ pub fn spawn_axis(bus: &VirtualBus, cfg: SimAxisConfig) -> SimAxisHandle {
     SimAxisHandle { obs, faults, clock: shared_clock }
 }
 
-async fn run_axis(
+async fn run_axis<B: CanBus>(
     mut axis: Axis,
-    mut endpoint: VirtualEndpoint,
+    mut endpoint: B,
     mut faults: watch::Receiver<SimFault>,
     clock: Arc<Mutex<Clock>>,
 ) {
@@ -400,7 +411,14 @@ async fn run_axis(
         tokio::select! {
             biased;
             received = endpoint.recv() => {
-                let Ok(tf) = received else { return };
+                let tf = match received {
+                    Ok(tf) => tf,
+                    Err(BusError::Closed) => return,
+                    Err(e) => {
+                        tracing::warn!("simulated axis {}: {e}", axis.cfg.node);
+                        return;
+                    }
+                };
                 axis.advance_to(tf.at);
                 if axis.fault != SimFault::NoAnswer {
                     axis.handle(&tf, &mut out);

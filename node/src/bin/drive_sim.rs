@@ -1,0 +1,104 @@
+//! `mprd-drive-sim`: one robot's simulated Elmo axes in a process of their own, on a socketcand
+//! bus (`mprd-can-hub`), so that every frame between a node and its drives crosses processes as
+//! it crosses a real bus. The axes are those a node simulates in its own process
+//! (`mprd_node::robot::sim_axis_configs`): the same node ids, clock errors and light barriers.
+//!
+//! ```sh
+//! mprd-drive-sim --bus socketcand:127.0.0.1:29536:can0 --model deploy/examples/robot2.toml
+//! ```
+//!
+//! All axes share one connection to the hub (one controller for the robot's drives: their
+//! frames go on the bus in the order they send them). It runs until SIGTERM or SIGINT, or until
+//! the hub goes away (an error naming it).
+
+use clap::Parser;
+use mprd_drive::sim::spawn_axis_on;
+use mprd_drive::socketcand::{SocketcandAddress, SocketcandBus};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// One robot's simulated Elmo drives on a socketcand bus.
+#[derive(Parser, Debug)]
+#[command(name = "mprd-drive-sim", version)]
+struct Cli {
+    /// The bus: `socketcand:HOST:PORT:CHANNEL`.
+    #[arg(long, value_name = "socketcand:HOST:PORT:CHANNEL")]
+    bus: String,
+    /// The robot's model file: its wheels' drive and steering node ids.
+    #[arg(long)]
+    model: PathBuf,
+    /// `SCHED_FIFO` priority of the axes' thread (0: normal scheduling); where not permitted,
+    /// the simulator warns once and runs normally.
+    #[arg(long, default_value_t = 49, value_parser = clap::value_parser!(i32).range(0..=99))]
+    rt_priority: i32,
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    let address = cli
+        .bus
+        .strip_prefix("socketcand:")
+        .ok_or_else(|| format!("--bus '{}': expected socketcand:HOST:PORT:CHANNEL", cli.bus))
+        .and_then(|a| SocketcandAddress::parse(a).map_err(|e| format!("--bus socketcand:{e}")))?;
+    let model = mprd_node::files::load_model(&cli.model)?;
+    let configs = mprd_node::robot::sim_axis_configs(&model).map_err(|e| format!("{}: {e}", cli.model.display()))?;
+    if cli.rt_priority > 0 {
+        if let mprd_node::realtime::Scheduling::Normal(why) = mprd_node::realtime::make_thread_realtime(cli.rt_priority)
+        {
+            tracing::warn!("the axes run at normal priority: {why}");
+        }
+    }
+    // One thread for every axis, as in a node's process.
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the runtime: {e}"))?;
+    let _on = runtime.enter();
+    // One connection for all axes: the hub passes every frame once to this process, not once
+    // to each axis.
+    let bus = SocketcandBus::connect(&address).map_err(|e| e.to_string())?;
+    let configs: Vec<_> = configs.into_iter().flat_map(|(drive, steer)| [drive, steer]).collect();
+    let endpoints = bus.share(configs.len());
+    let axes: Vec<_> = configs.into_iter().zip(endpoints).map(|(cfg, e)| (cfg.node, spawn_axis_on(e, cfg))).collect();
+    println!("mprd-drive-sim: {} axes of robot '{}' on socketcand {address}", axes.len(), model.name);
+    runtime.block_on(async {
+        let mut check = tokio::time::interval(Duration::from_millis(100));
+        loop {
+            tokio::select! {
+                _ = shutdown() => return Ok(()),
+                _ = check.tick() => {
+                    if let Some((node, _)) = axes.iter().find(|(_, a)| a.ended()) {
+                        return Err(format!("axis {node}: its bus socketcand {address} is gone"));
+                    }
+                }
+            }
+        }
+    })
+}
+
+/// SIGTERM or SIGINT.
+async fn shutdown() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = term.recv() => {},
+                _ = tokio::signal::ctrl_c() => {},
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
+}
+
+fn main() -> ExitCode {
+    let _logs = mprd_node::cli::init_logging();
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mprd-drive-sim: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
