@@ -259,3 +259,27 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for ForeignLinesLimit 
 
 /// Log lines queued for the writer thread at most.
 const LOG_QUEUE_LINES: usize = 4096;
+
+/// Waits for SIGTERM (what `systemctl stop` sends) or SIGINT (ctrl-c): how every mprd process
+/// is told to end.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = term.recv() => {},
+                    _ = tokio::signal::ctrl_c() => {},
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}

@@ -15,16 +15,5 @@ pub mod view;
 
 /// Waits for Ctrl-C (SIGINT) or SIGTERM (what `systemctl stop` and test harnesses send).
 pub async fn interrupted() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        if let Ok(mut term) = signal(SignalKind::terminate()) {
-            tokio::select! {
-                _ = term.recv() => {},
-                _ = tokio::signal::ctrl_c() => {},
-            }
-            return;
-        }
-    }
-    let _ = tokio::signal::ctrl_c().await;
+    mprd_node::cli::shutdown_signal().await;
 }

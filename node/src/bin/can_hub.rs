@@ -44,25 +44,9 @@ async fn run(cli: Cli) -> Result<(), String> {
     let cfg = HubConfig { bitrate: cli.bitrate, faults, seed: cli.seed, max_clients: cli.max_clients as usize };
     tokio::select! {
         r = serve(listener, cfg) => r.map_err(|e| format!("accepting clients: {e}"))?,
-        _ = shutdown() => {}
+        _ = mprd_node::cli::shutdown_signal() => {}
     }
     Ok(())
-}
-
-/// SIGTERM or SIGINT.
-async fn shutdown() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        if let Ok(mut term) = signal(SignalKind::terminate()) {
-            tokio::select! {
-                _ = term.recv() => {},
-                _ = tokio::signal::ctrl_c() => {},
-            }
-            return;
-        }
-    }
-    let _ = tokio::signal::ctrl_c().await;
 }
 
 fn main() -> ExitCode {

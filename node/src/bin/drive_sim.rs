@@ -65,7 +65,7 @@ fn run(cli: Cli) -> Result<(), String> {
         let mut check = tokio::time::interval(Duration::from_millis(100));
         loop {
             tokio::select! {
-                _ = shutdown() => return Ok(()),
+                _ = mprd_node::cli::shutdown_signal() => return Ok(()),
                 _ = check.tick() => {
                     if let Some((node, _)) = axes.iter().find(|(_, a)| a.ended()) {
                         return Err(format!("axis {node}: its bus socketcand {address} is gone"));
@@ -74,22 +74,6 @@ fn run(cli: Cli) -> Result<(), String> {
             }
         }
     })
-}
-
-/// SIGTERM or SIGINT.
-async fn shutdown() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        if let Ok(mut term) = signal(SignalKind::terminate()) {
-            tokio::select! {
-                _ = term.recv() => {},
-                _ = tokio::signal::ctrl_c() => {},
-            }
-            return;
-        }
-    }
-    let _ = tokio::signal::ctrl_c().await;
 }
 
 fn main() -> ExitCode {

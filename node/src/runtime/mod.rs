@@ -384,7 +384,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         .await
         .map_err(zerr)?;
 
-    shutdown_signal().await;
+    crate::cli::shutdown_signal().await;
     tracing::info!("{robot}: shutting down: stopping the drives");
     let _ = events_tx.send(Event::Shutdown).await;
     let _ = tokio::time::timeout(Duration::from_secs(5), actor).await;
@@ -392,27 +392,4 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         f.abort();
     }
     Ok(())
-}
-
-/// Waits for SIGTERM (what `systemctl stop` sends) or SIGINT (ctrl-c).
-async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = term.recv() => {},
-                    _ = tokio::signal::ctrl_c() => {},
-                }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
 }
