@@ -264,12 +264,18 @@ pub async fn follow_master(
         .await
         .ok();
     let report_mirror = JsonMirror::<ClockReport>::declare(&session, &report_key, json_mirror);
-    let mut reported_at = tokio::time::Instant::now();
+    // On a one-second grid, not a second after the last report: the bursts between them would
+    // stretch every interval by up to a period.
+    let mut report_due = tokio::time::Instant::now() + Duration::from_secs(1);
     let mut estimator = ClockEstimator::new(64);
     let mut n = 0u32;
     loop {
-        if reported_at.elapsed() >= Duration::from_secs(1) {
-            reported_at = tokio::time::Instant::now();
+        let now = tokio::time::Instant::now();
+        if now >= report_due {
+            report_due += Duration::from_secs(1);
+            if report_due <= now {
+                report_due = now + Duration::from_secs(1);
+            }
             if let (Some(p), Some(e)) = (&report, estimator.estimate(clock.local_now())) {
                 let r =
                     ClockReport { offset_us: e.offset_us, uncertainty_us: e.uncertainty_us, drift_ppm: e.drift_ppm };

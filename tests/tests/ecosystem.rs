@@ -125,7 +125,8 @@ fn inspect_record_and_drive(f: &Trio) {
     assert!(samples["mprd/trio/json/xi"]["count"].as_u64().unwrap_or(0) >= 50, "{r}");
 
     // `mprd-host topic list` and `topic info`, like `ros2 topic`: the same keys, their types, rates.
-    let (ok, text) = host(&["topic", "list", "--fleet", "trio", "--connect", &f.endpoint]);
+    // Three seconds: two samples, and so a rate, of the clock reports that come once a second.
+    let (ok, text) = host(&["topic", "list", "--fleet", "trio", "--connect", &f.endpoint, "--seconds", "3"]);
     assert!(ok, "{text}");
     for key in ["mprd/trio/xi", "mprd/trio/odom", "mprd/trio/state/front", "mprd/trio/clock/rear"] {
         let line = text.lines().find(|l| l.starts_with(&format!("{key}  "))).unwrap_or_else(|| panic!("{key}: {text}"));
