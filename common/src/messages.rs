@@ -172,6 +172,26 @@ pub struct Settings {
     /// Characteristic length L (m) that weighs rotation against translation when ξ_m is
     /// compared with or projected onto B_m, in the metric diag(1, 1, L²) (SPEC §3).
     pub characteristic_length: f64,
+    /// Consumer time (ms) every drive is given for its node's CANopen heartbeat (object
+    /// 0x1016): a drive that hears none for longer quick-stops on its own. 0: three cycles and
+    /// at least 30 ms ([`default_heartbeat_consumer_ms`]); else at least that, at most 65 535.
+    pub heartbeat_consumer_ms: u32,
+}
+
+/// The heartbeat consumer time (ms) for cycle time `cycle_us` (µs) when the settings give none:
+/// three cycles, and at least 30 ms.
+pub fn default_heartbeat_consumer_ms(cycle_us: u32) -> u32 {
+    (3 * cycle_us as u64).div_ceil(1000).max(30) as u32
+}
+
+impl Settings {
+    /// The drives' heartbeat consumer time (ms) these settings give, or their default.
+    pub fn heartbeat_consumer_ms(&self) -> u32 {
+        match self.heartbeat_consumer_ms {
+            0 => default_heartbeat_consumer_ms(self.cycle_us),
+            ms => ms,
+        }
+    }
 }
 
 impl Default for Settings {
@@ -193,6 +213,7 @@ impl Default for Settings {
             lead_rows: 1,
             max_speed: DEFAULT_MAX_SPEED,
             characteristic_length: DEFAULT_CHARACTERISTIC_LENGTH,
+            heartbeat_consumer_ms: 0,
         }
     }
 }
@@ -484,6 +505,17 @@ impl Settings {
             return Err(refuse(
                 "characteristic_length",
                 format!("{} m: must be from 0.01 to 100", self.characteristic_length),
+            ));
+        }
+        let least = default_heartbeat_consumer_ms(self.cycle_us);
+        if self.heartbeat_consumer_ms != 0 && !(least..=u16::MAX as u32).contains(&self.heartbeat_consumer_ms) {
+            return Err(refuse(
+                "heartbeat_consumer_ms",
+                format!(
+                    "{}: must be 0 (the default, {least} ms) or {least} to {} (three cycles and at least 30 ms)",
+                    self.heartbeat_consumer_ms,
+                    u16::MAX
+                ),
             ));
         }
         match &self.source {

@@ -1,7 +1,8 @@
 //! The CAN bus budget of the control cycle: frames and bits per cycle for a number of wheel
 //! cells, and the shortest cycle time T_d the bus allows (SPEC §7, §8).
 //!
-//! Per cycle the bus carries one SYNC (no data) and one time stamp (4 bytes), and per wheel cell
+//! Per cycle the bus carries one SYNC (no data), one time stamp (4 bytes) and up to
+//! [`HEARTBEATS_PER_CYCLE`] of the node's heartbeats (1 byte), and per wheel cell
 //! (two axes) one TPDO1 per axis (8 bytes), and per axis `rows_per_axis` QP writes (8 bytes) each
 //! answered by its echo (8 bytes). mprd writes two rows per axis per cycle: the setpoint and a
 //! guard copy of it, so that a late cycle holds position instead of replaying an old row.
@@ -31,6 +32,10 @@ pub struct CycleBudget {
     pub min_cycle_100_us: f64,
 }
 
+/// The node's heartbeats per cycle, at most: one per fifth of a consumer time of at least three
+/// cycles ([`crate::heartbeat`]) is 5/3 per cycle, rounded up.
+pub const HEARTBEATS_PER_CYCLE: u32 = 2;
+
 fn round_up_to_step(us: f64) -> f64 {
     (us / STEP_US).ceil().max(1.0) * STEP_US
 }
@@ -39,8 +44,10 @@ fn round_up_to_step(us: f64) -> f64 {
 /// table rows written per axis and cycle.
 pub fn cycle_budget(wheels: usize, bitrate: u32, rows_per_axis: u32) -> CycleBudget {
     let axes = 2 * wheels as u32;
-    let shared_frames = 2;
-    let shared_bits = CanFrame::worst_case_bits(0) + CanFrame::worst_case_bits(4);
+    let shared_frames = 2 + HEARTBEATS_PER_CYCLE;
+    let shared_bits = CanFrame::worst_case_bits(0)
+        + CanFrame::worst_case_bits(4)
+        + HEARTBEATS_PER_CYCLE * CanFrame::worst_case_bits(1);
     let per_axis_frames = 1 + 2 * rows_per_axis;
     let per_axis_bits = CanFrame::worst_case_bits(8) * per_axis_frames;
     let frames = shared_frames + axes * per_axis_frames;
@@ -63,18 +70,19 @@ mod tests {
     #[test]
     fn one_wheel_at_one_megabit() {
         let b = cycle_budget(1, 1_000_000, 2);
-        // SYNC 55 + time stamp 95 + 2 axes × 5 frames × 135 bits.
-        assert_eq!(b.frames, 12);
-        assert_eq!(b.bits, 55 + 95 + 2 * 5 * 135);
-        assert!((b.bus_time_us - 1500.0).abs() < 1e-9);
-        assert_eq!(b.min_cycle_100_us, 1600.0);
-        assert_eq!(b.min_cycle_50_us, 3200.0);
+        // SYNC 55 + time stamp 95 + two heartbeats of 65 + 2 axes × 5 frames × 135 bits.
+        assert_eq!(b.frames, 14);
+        assert_eq!(b.bits, 55 + 95 + 2 * 65 + 2 * 5 * 135);
+        assert!((b.bus_time_us - 1630.0).abs() < 1e-9);
+        assert_eq!(b.min_cycle_100_us, 2000.0);
+        assert_eq!(b.min_cycle_50_us, 3600.0);
     }
 
     #[test]
     fn grows_linearly_with_wheels() {
         let one = cycle_budget(1, 500_000, 1);
         let twelve = cycle_budget(12, 500_000, 1);
-        assert_eq!(twelve.bits - 150, 12 * (one.bits - 150));
+        let shared = 55 + 95 + 2 * 65;
+        assert_eq!(twelve.bits - shared, 12 * (one.bits - shared));
     }
 }

@@ -31,6 +31,16 @@ pub const TPDO1_MAPPING: u16 = 0x1A00;
 pub const TPDO1_COMM: u16 = 0x1800;
 /// Heartbeat producer time (ms).
 pub const HEARTBEAT_TIME: u16 = 0x1017;
+/// Consumer heartbeat time (0x1016): sub 1 holds the monitored node (bits 16–23) and its
+/// heartbeat time in ms (bits 0–15); 0 switches monitoring off.
+pub const HEARTBEAT_CONSUMER: u16 = 0x1016;
+/// Identity object (0x1018): vendor id, product code, revision, serial number.
+pub const IDENTITY: u16 = 0x1018;
+/// EMCY code of a missed heartbeat ("life guard error or heartbeat error", CiA 301).
+pub const EMCY_HEARTBEAT: u16 = 0x8130;
+/// The CANopen node id of the node that drives the bus (mprd's master or slave), for its own
+/// heartbeat: the highest id, which no drive of a model may use.
+pub const CONTROLLER_NODE: u8 = 127;
 /// Mapping entry: position actual value 0x6064, 32 bit.
 pub const MAP_POSITION_ACTUAL: u32 = 0x6064_0020;
 /// Mapping entry: PT head pointer 0x2F11, 16 bit.
@@ -140,6 +150,20 @@ pub fn parse_time_stamp(f: &CanFrame) -> Option<u32> {
     (f.id() == TIME_STAMP && d.len() >= 4).then(|| u32::from_le_bytes([d[0], d[1], d[2], d[3]]))
 }
 
+/// The 0x1016 sub-index value that makes a drive consume `node`'s heartbeat with consumer time
+/// `ms` (1 to 65 535 ms; 0 switches monitoring off).
+pub fn heartbeat_consumer_entry(node: u8, ms: u16) -> u32 {
+    (node as u32) << 16 | ms as u32
+}
+
+/// The monitored node and consumer time (ms) of a 0x1016 sub-index value; `None` where
+/// monitoring is off (node 0 or above 127, or time 0).
+pub fn parse_heartbeat_consumer_entry(value: u32) -> Option<(u8, u16)> {
+    let node = (value >> 16) as u8;
+    let ms = value as u16;
+    (value >> 24 == 0 && (1..=127).contains(&node) && ms > 0).then_some((node, ms))
+}
+
 /// Wrap-safe difference a − b of two 32-bit µs time stamps (valid while |a − b| < 35.8 min).
 pub fn wrapping_diff_us(a: u32, b: u32) -> i32 {
     a.wrapping_sub(b) as i32
@@ -153,6 +177,8 @@ pub const ABORT_COMMAND: u32 = 0x0504_0001;
 pub const ABORT_NO_OBJECT: u32 = 0x0602_0000;
 /// SDO abort code: subindex does not exist.
 pub const ABORT_NO_SUBINDEX: u32 = 0x0609_0011;
+/// SDO abort code: attempt to write a read-only object.
+pub const ABORT_READ_ONLY: u32 = 0x0601_0002;
 /// SDO abort code: value range exceeded.
 pub const ABORT_RANGE: u32 = 0x0609_0030;
 
@@ -164,7 +190,7 @@ pub fn abort_text(code: u32) -> &'static str {
         ABORT_NO_OBJECT => "object does not exist",
         ABORT_NO_SUBINDEX => "subindex does not exist",
         ABORT_RANGE => "value range exceeded",
-        0x0601_0002 => "attempt to write a read-only object",
+        ABORT_READ_ONLY => "attempt to write a read-only object",
         0x0800_0000 => "general error",
         _ => "unknown abort code",
     }
@@ -237,6 +263,14 @@ pub fn sdo_upload_ok(node: u8, index: u16, sub: u8, value: u32) -> CanFrame {
     let [i0, i1] = index.to_le_bytes();
     let v = value.to_le_bytes();
     frame(SDO_TX_BASE + node as u16, &[0x43, i0, i1, sub, v[0], v[1], v[2], v[3]])
+}
+
+/// A server's reply to an upload with `size` (1 to 4) bytes of `value` (size indicated).
+pub fn sdo_upload_sized(node: u8, index: u16, sub: u8, value: u32, size: u8) -> CanFrame {
+    let size = size.clamp(1, 4);
+    let [i0, i1] = index.to_le_bytes();
+    let v = value.to_le_bytes();
+    frame(SDO_TX_BASE + node as u16, &[0x43 | ((4 - size) << 2), i0, i1, sub, v[0], v[1], v[2], v[3]])
 }
 
 /// An SDO abort.
@@ -407,6 +441,25 @@ pub fn classify(id: u16) -> CobKind {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sized_uploads_carry_only_their_bytes() {
+        let f = sdo_upload_sized(3, 0x1017, 0, 0xABCD_0014, 2);
+        assert_eq!(f.data()[0], 0x4B);
+        assert_eq!(parse_sdo_response(&f), Some(SdoResponse::UploadOk { index: 0x1017, sub: 0, value: 0x14 }));
+        assert_eq!(sdo_upload_sized(3, 0x1000, 0, 7, 4).data()[0], 0x43);
+        assert_eq!(sdo_upload_sized(3, 0x1A00, 0, 3, 1).data()[0], 0x4F);
+    }
+
+    #[test]
+    fn heartbeat_consumer_entries_round_trip_and_off_is_none() {
+        let v = heartbeat_consumer_entry(CONTROLLER_NODE, 60);
+        assert_eq!(v, 0x007F_003C);
+        assert_eq!(parse_heartbeat_consumer_entry(v), Some((127, 60)));
+        assert_eq!(parse_heartbeat_consumer_entry(0), None);
+        assert_eq!(parse_heartbeat_consumer_entry(heartbeat_consumer_entry(5, 0)), None);
+        assert_eq!(parse_heartbeat_consumer_entry(0x0100_0000 | 60), None, "reserved bits set");
+    }
 
     #[test]
     fn sdo_round_trips() {

@@ -1,6 +1,7 @@
 //! The wheel-cell driver: the low-level interface of SPEC §8 for all wheel cells on one bus.
 //!
-//! - `init`: NMT start, TPDO1 remap, PT-table parameterisation (MO=0, UM=5, PX=0, MP[1]=1,
+//! - `init`: NMT start, TPDO1 remap, the heartbeat consumer (0x1016: this node's heartbeat,
+//!   [`DriverConfig::heartbeat_consumer`]), PT-table parameterisation (MO=0, UM=5, PX=0, MP[1]=1,
 //!   MP[2]=10, MP[3]=1, MP[4]=N with T_d = N × 0.4 ms, QP[1..3]=0, PT=1, MO=1), a coarse clock
 //!   preset (TM), then SYNC/time-stamp pairs until every drive clock is locked; the residual is
 //!   reported.
@@ -64,6 +65,11 @@ pub struct DriverConfig {
     /// Extra rows written ahead of the one the drive reads next: each adds one cycle of
     /// latency and one cycle of tolerance to a late writer (0: the SPEC's three-cycle lag).
     pub lead_rows: u64,
+    /// The CANopen node id of this node's own heartbeat (no drive may use it).
+    pub heartbeat_node: u8,
+    /// Consumer time given to every drive for that heartbeat (0x1016): a drive that hears none
+    /// for longer quick-stops on its own and sends EMCY 0x8130. 1 to 65 535 ms.
+    pub heartbeat_consumer: Duration,
 }
 
 impl DriverConfig {
@@ -84,6 +90,8 @@ impl DriverConfig {
             guard_row: true,
             sync_phase: cycle / 10,
             lead_rows: 0,
+            heartbeat_node: canopen::CONTROLLER_NODE,
+            heartbeat_consumer: crate::heartbeat::default_consumer_time(cycle),
         }
     }
 
@@ -109,6 +117,17 @@ pub enum DriverError {
     /// The model or the settings cannot be driven.
     #[error("configuration: {0}")]
     Config(String),
+    /// A drive missed this node's heartbeat and quick-stopped on its own.
+    #[error(
+        "node {node} stopped on its own: it heard no heartbeat of this node for more than {consumer_ms} ms \
+         (the node's process or its bus was held that long)"
+    )]
+    HeartbeatMissed {
+        /// The drive's node id.
+        node: u8,
+        /// Its consumer time (ms).
+        consumer_ms: u64,
+    },
     /// A drive clock did not lock.
     #[error("node {node}: drive clock not locked after {pairs} SYNC/time-stamp pairs (residual {residual_us:.1} µs)")]
     ClockNotLocked {
@@ -283,6 +302,20 @@ impl<B: CanBus> WheelCellDriver<B> {
         if cells.is_empty() {
             return Err(DriverError::Config(format!("robot '{}' has no wheel with CANopen node ids", model.name)));
         }
+        if let Some(c) = cells.iter().find(|c| c.steer.node == cfg.heartbeat_node || c.wheel.node == cfg.heartbeat_node)
+        {
+            return Err(DriverError::Config(format!(
+                "robot '{}': wheel {} uses CANopen node id {}, which is the node's own (its heartbeat)",
+                model.name, c.id, cfg.heartbeat_node
+            )));
+        }
+        let consumer_ms = cfg.heartbeat_consumer.as_millis();
+        if !(1..=u16::MAX as u128).contains(&consumer_ms) {
+            return Err(DriverError::Config(format!(
+                "heartbeat consumer time {consumer_ms} ms: must be 1 to {} ms",
+                u16::MAX
+            )));
+        }
         let actual = cells.iter().map(|c| WheelActual { id: c.id, ..WheelActual::default() }).collect();
         let batch = Vec::with_capacity(4 * cells.len());
         Ok(WheelCellDriver {
@@ -297,6 +330,11 @@ impl<B: CanBus> WheelCellDriver<B> {
             phase: "idle",
             late_actuals: 0,
         })
+    }
+
+    /// The driver's settings.
+    pub fn config(&self) -> &DriverConfig {
+        &self.cfg
     }
 
     /// The CANopen bus (for its clock and fault queue).
@@ -360,10 +398,14 @@ impl<B: CanBus> WheelCellDriver<B> {
         self.phase = "parameterising the drives and locking their clocks";
         let nodes: Vec<u8> = self.nodes().collect();
         self.bus.nmt(NmtCommand::Start, 0).await?;
+        // Every drive consumes this node's heartbeat: when the node stops, they stop.
+        let consumer_ms = self.cfg.heartbeat_consumer.as_millis().min(u16::MAX as u128) as u16;
+        let consumer = canopen::heartbeat_consumer_entry(self.cfg.heartbeat_node, consumer_ms);
         for &node in &nodes {
             for (index, sub, value, size) in canopen::TPDO1_REMAP {
                 self.bus.sdo_write(node, index, sub, value, size, self.cfg.sdo_timeout).await?;
             }
+            self.bus.sdo_write(node, canopen::HEARTBEAT_CONSUMER, 1, consumer, 4, self.cfg.sdo_timeout).await?;
         }
         let steps = self.steps as i32;
         let sequence = [

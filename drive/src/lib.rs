@@ -11,6 +11,7 @@ pub mod client;
 pub mod driver;
 pub mod elmo;
 pub mod frame;
+pub mod heartbeat;
 pub mod ledger;
 pub mod sim;
 #[cfg(target_os = "linux")]

@@ -10,6 +10,7 @@ use mprd_drive::driver::{DriverError, WheelCommand};
 use mprd_drive::elmo::{self, Request, Value};
 use mprd_drive::sim::SimFault;
 use mprd_drive::virtual_bus::{FaultAction, FaultRule};
+use mprd_drive::CanBus;
 use std::time::Duration;
 use support::{perfect_clock, profile, rig, steer_counts_per_rad, Rig};
 use tokio::time::Instant;
@@ -472,4 +473,97 @@ async fn a_reference_search_held_past_the_barrier_searches_on() {
     assert!((o.reported as f64 - offset * k).abs() < 0.01 * k, "reported {} want {}", o.reported, offset * k);
     let barrier = (0.3 + std::f64::consts::TAU) * k;
     assert!((o.position - (barrier + offset * k)).abs() < 0.01 * k, "at {} want {}", o.position, barrier + offset * k);
+}
+
+#[tokio::test(start_paused = true)]
+async fn drives_whose_node_heartbeat_stops_quick_stop_on_their_own() {
+    use mprd_drive::canopen::{CONTROLLER_NODE, EMCY_HEARTBEAT};
+    use mprd_drive::heartbeat::{producer_period, HeartbeatProducer};
+    let mut r = rig(2, TD, perfect_clock);
+    let consumer = r.driver.config().heartbeat_consumer;
+    assert_eq!(consumer, Duration::from_millis(30), "three 10 ms cycles, at least 30 ms");
+    let producer = HeartbeatProducer::spawn(r.bus.endpoint(), CONTROLLER_NODE, producer_period(consumer));
+    r.driver.init().await.expect("init");
+    let t = Duration::from_millis(50);
+    let entry = r.driver.bus().sdo_read(1, mprd_drive::canopen::HEARTBEAT_CONSUMER, 1, t).await;
+    assert_eq!(entry, Ok(0x007F_001E), "node 127, 30 ms");
+    r.driver.reference().await.expect("referenced");
+    start(&mut r).await;
+    let model = r.model.clone();
+    // While the heartbeat beats, nothing stops: a hundred cycles at 10 rad/s.
+    assert_eq!(run(&mut r, 0..100, straight(&model)).await, 0);
+    let f = faults(&mut r);
+    assert!(f.is_empty(), "{f:?}");
+    let moving: Vec<f64> = r.axes.iter().map(|(d, _)| d.observe().position).collect();
+
+    // The node dies (its heartbeat stops) but its rows still come: the drives stop regardless.
+    drop(producer);
+    let dropped = Instant::now();
+    run(&mut r, 100..140, straight(&model)).await;
+    let reported = faults(&mut r);
+    for (drive, steer) in &r.axes {
+        for axis in [drive, steer] {
+            let o = axis.observe();
+            assert_eq!((o.heartbeat_losses, o.quick_stops), (1, 1), "{o:?}");
+            assert_eq!(o.heartbeat_consumer_ms, 30);
+            // Detected at the first 0.4 ms tick past the consumer time, never before it.
+            assert!((0.030..=0.0305).contains(&o.heartbeat_silence_s), "{o:?}");
+            let braking = o.quick_stop_from_counts_per_s.abs() / mprd_drive::sim::MotorParams::default().max_accel;
+            let total = o.standstill_after_heartbeat_s.unwrap_or_else(|| panic!("not standing: {o:?}"));
+            // The speed ramp ends on a 0.4 ms tick.
+            assert!(total <= 0.0305 + braking + 0.0004, "{total} s after the last heartbeat: {o:?}");
+            assert!(!o.pt_running);
+        }
+        let node = drive.observe();
+        assert!(node.quick_stop_from_counts_per_s.abs() > 10_000.0, "the wheel was rolling: {node:?}");
+    }
+    for node in 1..=4u8 {
+        assert!(
+            reported.iter().any(|f| matches!(f, DriveFault::Emergency { node: n, emergency }
+                if *n == node && emergency.code == EMCY_HEARTBEAT)),
+            "no heartbeat EMCY from node {node}: {reported:?}"
+        );
+    }
+    // The wheels stand, although rows kept coming.
+    let stood: Vec<f64> = r.axes.iter().map(|(d, _)| d.observe().position).collect();
+    run(&mut r, 140..160, straight(&model)).await;
+    let still: Vec<f64> = r.axes.iter().map(|(d, _)| d.observe().position).collect();
+    assert_eq!(stood, still, "moved after the quick stop (from {moving:?})");
+    assert!(dropped.elapsed() >= Duration::from_millis(400));
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_simulated_drive_answers_as_a_cia_301_device() {
+    use mprd_drive::canopen::{self, NmtCommand};
+    let mut r = rig(1, TD, perfect_clock);
+    let mut listener = r.bus.endpoint();
+    r.driver.init().await.expect("init");
+    let t = Duration::from_millis(50);
+    let bus = r.driver.bus();
+    assert_eq!(bus.sdo_read(1, 0x1000, 0, t).await, Ok(0x0002_0192));
+    assert_eq!(bus.sdo_read(1, canopen::IDENTITY, 0, t).await, Ok(4));
+    assert_eq!(bus.sdo_read(1, canopen::IDENTITY, 1, t).await, Ok(mprd_drive::sim::ELMO_VENDOR_ID));
+    assert_eq!(bus.sdo_read(1, canopen::IDENTITY, 4, t).await, Ok(1), "serial number: the node id");
+    assert!(matches!(
+        bus.sdo_read(1, canopen::IDENTITY, 5, t).await,
+        Err(CanOpenError::SdoAbort { code: canopen::ABORT_NO_SUBINDEX, .. })
+    ));
+    assert!(matches!(
+        bus.sdo_write(1, canopen::IDENTITY, 1, 7, 4, t).await,
+        Err(CanOpenError::SdoAbort { code: canopen::ABORT_READ_ONLY, .. })
+    ));
+    assert_eq!(bus.sdo_read(1, canopen::HEARTBEAT_CONSUMER, 0, t).await, Ok(1));
+    assert_ne!(bus.sdo_read(1, canopen::HEARTBEAT_CONSUMER, 1, t).await, Ok(0));
+    // A reset: a boot-up message, and the communication objects back to their defaults.
+    bus.nmt(NmtCommand::ResetCommunication, 1).await.expect("nmt");
+    let boot = loop {
+        let tf = tokio::time::timeout(Duration::from_millis(100), listener.recv()).await;
+        let f = tf.expect("a frame within 100 ms").expect("bus").frame;
+        if f.id() == canopen::HEARTBEAT_BASE + 1 {
+            break f;
+        }
+    };
+    assert_eq!(boot.data(), &[0x00], "boot-up");
+    assert_eq!(bus.sdo_read(1, canopen::HEARTBEAT_CONSUMER, 1, t).await, Ok(0));
+    assert_eq!(bus.sdo_read(1, canopen::HEARTBEAT_TIME, 0, t).await, Ok(0));
 }

@@ -205,7 +205,8 @@ fn start_nodes(scenario: &Scenario, out: &Path, endpoint: &str, rt_priority: Opt
 }
 
 /// Starts `robot`'s CAN hub and its drive simulator (`drives = "process"`), whose logs go to
-/// `logs/<robot>-hub.log` and `logs/<robot>-drives.log`, and adds them to `nodes`; returns the
+/// `logs/<robot>-hub.log` and `logs/<robot>-drives.log` (its quick stops to
+/// `logs/<robot>-quick-stops.jsonl`), and adds them to `nodes`; returns the
 /// node's `--drive` (`socketcand:127.0.0.1:PORT:can0`).
 fn start_drives(
     bins: &Path,
@@ -239,6 +240,8 @@ fn start_drives(
     std::fs::write(&model_file, model.to_toml()).with_context(|| format!("cannot write {}", model_file.display()))?;
     let mut sim = std::process::Command::new(&sim_bin);
     sim.arg("--bus").arg(&bus).arg("--model").arg(&model_file);
+    // The drives' own quick stops (their node's heartbeat missed), one JSON line each.
+    sim.arg("--events").arg(logs.join(format!("{robot}-quick-stops.jsonl")));
     if let Some(p) = rt_priority {
         // One below the node's cycle thread, as the drives' thread in a node's own process.
         sim.arg(format!("--rt-priority={}", (p - 1).max(0)));

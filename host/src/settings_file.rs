@@ -65,6 +65,8 @@ pub struct RawSettings {
     max_speed: Option<f64>,
     /// The characteristic length (m) of the metric diag(1, 1, L²).
     characteristic_length: Option<f64>,
+    /// The drives' heartbeat consumer time (ms; default three cycles and at least 30 ms).
+    heartbeat_consumer_ms: Option<u32>,
 }
 
 /// `teleop = { max = [vx, vy, ω], accel = [ax, ay, α], timeout_ms = 500 }`.
@@ -163,6 +165,7 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         lead_rows: raw.lead_rows.unwrap_or(defaults.lead_rows),
         max_speed: raw.max_speed.unwrap_or(defaults.max_speed),
         characteristic_length: raw.characteristic_length.unwrap_or(defaults.characteristic_length),
+        heartbeat_consumer_ms: raw.heartbeat_consumer_ms.unwrap_or(defaults.heartbeat_consumer_ms),
     };
     // The one check the nodes make too.
     settings.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
@@ -190,6 +193,8 @@ mod tests {
             ("cycle_ms = 10.0\nmax_speed = -1.0\n", "max_speed"),
             ("cycle_ms = 10.0\ncharacteristic_length = 0.0\n", "characteristic_length"),
             ("cycle_ms = 10.0\nlead_rows = 99\n", "lead_rows"),
+            ("cycle_ms = 20.0\nheartbeat_consumer_ms = 40\n", "heartbeat_consumer_ms"),
+            ("cycle_ms = 20.0\nheartbeat_consumer_ms = 70000\n", "heartbeat_consumer_ms"),
             ("cycle_ms = 10.0\nstate_timeout_cycles = 0\n", "state_timeout_cycles"),
             ("cycle_ms = 10.0\nalign_cycles = 4294967295\n", "align_cycles"),
         ];

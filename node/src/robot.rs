@@ -9,8 +9,10 @@ use mprd_common::messages::WheelSample;
 use mprd_common::twist::wrap_angle;
 use mprd_common::{RobotModel, Twist, WheelMode};
 use mprd_drive::can_log::CanLogTap;
+use mprd_drive::canopen;
 use mprd_drive::client::DriveFault;
 use mprd_drive::driver::{DriverConfig, DriverError, WheelCellDriver, WheelCommand};
+use mprd_drive::heartbeat::HeartbeatProducer;
 use mprd_drive::sim::SimFault;
 use mprd_drive::sim::{spawn_axis, LightBarrier, SimAxisConfig, SimAxisHandle};
 #[cfg(target_os = "linux")]
@@ -89,11 +91,16 @@ macro_rules! driver {
 }
 
 /// The driver configuration a node uses for cycle time `cycle`, writing `lead_rows` rows
-/// ahead of the one the drive reads next (`Settings::lead_rows`).
-pub fn driver_config(cycle: Duration, lead_rows: u32) -> DriverConfig {
+/// ahead of the one the drive reads next (`Settings::lead_rows`), its drives consuming the
+/// node's heartbeat with consumer time `heartbeat_consumer` (`None`: the default,
+/// [`mprd_drive::heartbeat::default_consumer_time`]).
+pub fn driver_config(cycle: Duration, lead_rows: u32, heartbeat_consumer: Option<Duration>) -> DriverConfig {
     let mut cfg = DriverConfig::new(cycle);
     cfg.reference_speed = 2.0;
     cfg.lead_rows = lead_rows as u64;
+    if let Some(consumer) = heartbeat_consumer {
+        cfg.heartbeat_consumer = consumer;
+    }
     cfg.answer_timeout = Duration::from_millis(50);
     cfg
 }
@@ -125,7 +132,7 @@ pub fn steering_lead(now: &WheelSetpoint, next: Option<&WheelSetpoint>, roll: bo
 /// Cycles between the cycle a command is issued for and its effect in the measured wheel
 /// motion, for a driver with `lead_rows` lead rows: derived from the driver's configuration.
 pub fn drive_lag_cycles(lead_rows: u32) -> usize {
-    driver_config(Duration::from_millis(10), lead_rows).drive_lag_cycles()
+    driver_config(Duration::from_millis(10), lead_rows, None).drive_lag_cycles()
 }
 
 /// The simulated Elmo axes of `model`'s wheels, (drive, steering) per wheel: every drive clock
@@ -233,25 +240,29 @@ pub struct RobotDrive {
     stale_seen: u64,
     /// Bus busy time at the last [`RobotDrive::bus_load`] reading.
     busy_mark: Duration,
+    /// The node's heartbeat on the drives' bus (stops when dropped).
+    _heartbeat: HeartbeatProducer,
     /// Where the simulated drives run (declared last: dropped after the handles above).
     _sim_thread: Option<SimThread>,
 }
 
 impl RobotDrive {
-    /// The drives of `model` (every wheel needs drive and steering node ids) on `spec`, on the
-    /// master's time base, `lead_rows` table rows ahead; simulated drives tick on a thread of
-    /// their own under `SCHED_FIFO` at `rt_priority` (0: normal scheduling). Every frame on the
-    /// bus goes to `can_log`, if given.
+    /// The drives of `model` (every wheel needs drive and steering node ids) on `spec`, driven
+    /// with `cfg` ([`driver_config`]: cycle time, lead rows, heartbeat consumer time) on the
+    /// master's time base; simulated drives tick on a thread of their own under `SCHED_FIFO` at
+    /// `rt_priority` (0: normal scheduling). Every frame on the bus goes to `can_log`, if given.
+    /// The node's heartbeat goes on the bus from a task on the calling runtime (the cycle's).
     pub fn new(
         model: &RobotModel,
         spec: &DriveSpec,
-        cycle: Duration,
-        lead_rows: u32,
+        cfg: DriverConfig,
         time: Arc<MasterTime>,
         rt_priority: i32,
         can_log: Option<CanLogTap>,
     ) -> Result<Self, DriverError> {
-        let cfg = driver_config(cycle, lead_rows);
+        let cycle = cfg.cycle;
+        let beat = mprd_drive::heartbeat::producer_period(cfg.heartbeat_consumer);
+        let heartbeat: HeartbeatProducer;
         let mut sims = Vec::new();
         let mut sim_thread = None;
         let mut injections = Vec::new();
@@ -268,12 +279,17 @@ impl RobotDrive {
                 }
                 let configs = sim_axis_configs(model).map_err(DriverError::Config)?;
                 let thread = sim_thread.insert(SimThread::spawn(rt_priority)?);
-                // The bus's scheduler and every axis are spawned on the simulation's thread.
-                let _on_sim_thread = thread.handle.enter();
-                let bus = VirtualBus::new(1_000_000);
-                for (drive, steer) in configs {
-                    sims.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
-                }
+                let bus = {
+                    // The bus's scheduler and every axis are spawned on the simulation's thread.
+                    let _on_sim_thread = thread.handle.enter();
+                    let bus = VirtualBus::new(1_000_000);
+                    for (drive, steer) in configs {
+                        sims.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
+                    }
+                    bus
+                };
+                // The node's heartbeat runs on this (the cycle's) thread.
+                heartbeat = HeartbeatProducer::spawn(bus.endpoint(), cfg.heartbeat_node, beat);
                 let mut d = WheelCellDriver::new(bus.endpoint(), model, cfg)?;
                 d.bus().set_time_base(time);
                 if let Some(tap) = can_log {
@@ -284,6 +300,10 @@ impl RobotDrive {
             DriveSpec::Socketcand(address) => {
                 // Bounded: connecting and the handshake take at most socketcand::HANDSHAKE_TIMEOUT.
                 let can = SocketcandBus::connect(address).map_err(|e| DriverError::Config(e.to_string()))?;
+                // The heartbeat on a connection of its own (socketcand passes every client's
+                // frames to the bus and to the other clients).
+                let beats = SocketcandBus::connect(address).map_err(|e| DriverError::Config(e.to_string()))?;
+                heartbeat = HeartbeatProducer::spawn(beats, cfg.heartbeat_node, beat);
                 let mut cfg = cfg;
                 cfg.lock_threshold_us = SOCKETCAND_LOCK_THRESHOLD_US;
                 let mut d = WheelCellDriver::new(can, model, cfg)?;
@@ -296,6 +316,9 @@ impl RobotDrive {
             #[cfg(target_os = "linux")]
             DriveSpec::SocketCan(iface) => {
                 let can = SocketCanBus::open(iface).map_err(|e| DriverError::Config(e.to_string()))?;
+                // The heartbeat on a socket of its own (the kernel passes its frames to the bus).
+                let beats = SocketCanBus::open(iface).map_err(|e| DriverError::Config(e.to_string()))?;
+                heartbeat = HeartbeatProducer::spawn(beats, cfg.heartbeat_node, beat);
                 let mut d = WheelCellDriver::new(can, model, cfg)?;
                 d.bus().set_time_base(time);
                 if let Some(tap) = can_log {
@@ -339,6 +362,7 @@ impl RobotDrive {
             sampled: false,
             stale_seen: 0,
             busy_mark: Duration::ZERO,
+            _heartbeat: heartbeat,
             _sim_thread: sim_thread,
         })
     }
@@ -475,9 +499,18 @@ impl RobotDrive {
             };
             *m = WheelMeasurement { beta: beta_mean, omega: a.omega };
         }
+        let mut missed_heartbeat = None;
         while let Some(f) = driver!(self, d => d.take_fault()) {
             if self.faults.len() < 64 {
                 self.faults.push(describe(&f));
+            }
+            // A drive that missed this node's heartbeat has quick-stopped on its own: the robot
+            // no longer follows, whatever the other drives do.
+            if let DriveFault::Emergency { node, emergency } = f {
+                if emergency.code == canopen::EMCY_HEARTBEAT {
+                    missed_heartbeat.get_or_insert(node);
+                    continue;
+                }
             }
             // An axis whose drive is off gets no more rows (and is not checked).
             if let DriveFault::Emergency { node, emergency } = f {
@@ -505,6 +538,10 @@ impl RobotDrive {
             if self.faults.len() < 64 {
                 self.faults.push(format!("simulated drives replayed {stale} stale rows so far"));
             }
+        }
+        if let Some(node) = missed_heartbeat {
+            let consumer_ms = driver!(self, d => d.config().heartbeat_consumer.as_millis()) as u64;
+            return Err(DriverError::HeartbeatMissed { node, consumer_ms });
         }
         let odometry = forward(&self.model.wheels, &self.measured).map(|e| e.twist).unwrap_or(Twist::ZERO);
         Ok(Step { underruns: r.underruns, rows_lost: r.rows_lost, odometry })

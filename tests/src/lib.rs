@@ -483,6 +483,8 @@ pub struct TrioOptions {
     /// The slaves' clock uncertainty (µs) below which the fleet counts as up (default 1000, what
     /// direct links on loopback reach; router hops lengthen the exchanges' round trips).
     pub settled_uncertainty_us: Option<f64>,
+    /// More arguments for the rear slave only (e.g. `--drive socketcand:…`).
+    pub rear_extra: Vec<String>,
 }
 
 /// The statuses of fleet `trio` from its master at `endpoint` (`mprd-host status --json`), which
@@ -502,6 +504,25 @@ pub struct Trio {
     pub nodes: Vec<Node>,
     /// Where the master records its drives (`drive-NNN.mprd`).
     pub data_dir: PathBuf,
+    /// Processes that belong to the fleet besides its nodes (CAN hubs, drive simulators), ended
+    /// with it.
+    pub helpers: Vec<Node>,
+}
+
+/// Starts `mprd-can-hub` on a free loopback port with `args` (faults); returns it and its port.
+pub fn can_hub(args: &[&str]) -> (Node, u16) {
+    let mut all = vec!["--listen", "127.0.0.1:0"];
+    all.extend(args);
+    let mut hub = Node::start("mprd-can-hub", &all);
+    hub.wait_log("socketcand on", std::time::Duration::from_secs(20));
+    let text = hub.log_text();
+    let port = text
+        .split("socketcand on 127.0.0.1:")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|p| p.parse::<u16>().ok())
+        .unwrap_or_else(|| panic!("no port in: {text}"));
+    (hub, port)
 }
 
 impl Trio {
@@ -532,16 +553,17 @@ impl Trio {
         if o.master_net.is_none() {
             master.wait_listening(port(o.salt), std::time::Duration::from_secs(20));
         }
-        let slave = |robot: &str, connect: &str, offset: &str, drift: &str| {
+        let slave = |robot: &str, connect: &str, offset: &str, drift: &str, own: &[String]| {
             let mut args = vec!["--model", &robot2, "--robot", robot, "--fleet", "trio", "--connect", connect];
             args.extend(["--clock-offset-ms", offset, "--clock-drift-ppm", drift]);
             args.extend(&extra);
+            args.extend(own.iter().map(String::as_str));
             Node::start("mprd-slave", &args)
         };
         let slaves_connect = o.slaves_connect.clone().unwrap_or_else(|| listen.clone());
-        let front = slave("front", &slaves_connect, "500", "100");
-        let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&slaves_connect), "-500", "-100");
-        let fleet = Trio { endpoint, nodes: vec![master, front, rear], data_dir };
+        let front = slave("front", &slaves_connect, "500", "100", &[]);
+        let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&slaves_connect), "-500", "-100", &o.rear_extra);
+        let fleet = Trio { endpoint, nodes: vec![master, front, rear], data_dir, helpers: Vec::new() };
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
         let settled = o.settled_uncertainty_us.unwrap_or(1000.0);
         loop {
@@ -604,7 +626,7 @@ impl Trio {
 
 /// The Python interpreter of a virtual environment with the clients of `tests/py/requirements.txt`
 /// (the stock Zenoh client `eclipse-zenoh` of the workspace's Zenoh version, the MCAP readers,
-/// rosbags, jsonschema, yourdfpy, python-can): `$MPRD_PYTHON` if set (CI makes one), else `target/py-zenoh`, created
+/// rosbags, jsonschema, yourdfpy, python-can, python-canopen): `$MPRD_PYTHON` if set (CI makes one), else `target/py-zenoh`, created
 /// on first use from PyPI.
 pub fn python_with_zenoh() -> PathBuf {
     static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
@@ -615,7 +637,7 @@ pub fn python_with_zenoh() -> PathBuf {
         let venv = workspace_root().join("target").join("py-zenoh");
         let python = venv.join("bin").join("python");
         let ready = Command::new(&python)
-            .args(["-c", "import zenoh, mcap, mcap_ros2, rosbags, jsonschema, yourdfpy, can"])
+            .args(["-c", "import zenoh, mcap, mcap_ros2, rosbags, jsonschema, yourdfpy, can, canopen"])
             .output()
             .is_ok_and(|o| o.status.success());
         if ready {

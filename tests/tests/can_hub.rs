@@ -9,18 +9,7 @@ use std::time::Duration;
 
 /// Starts a hub on a free port with `args`; returns it and its port.
 fn hub(args: &[&str]) -> (Node, u16) {
-    let mut all = vec!["--listen", "127.0.0.1:0"];
-    all.extend(args);
-    let mut hub = Node::start("mprd-can-hub", &all);
-    hub.wait_log("socketcand on", Duration::from_secs(20));
-    let text = hub.log_text();
-    let port = text
-        .split("socketcand on 127.0.0.1:")
-        .nth(1)
-        .and_then(|rest| rest.split_whitespace().next())
-        .and_then(|p| p.parse::<u16>().ok())
-        .unwrap_or_else(|| panic!("no port in: {text}"));
-    (hub, port)
+    mprd_tests::can_hub(args)
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
@@ -125,4 +114,65 @@ fn a_socketcand_drive_is_checked_with_the_other_arguments() {
     assert!(!o.status.success() && text.contains("HOST:PORT:CHANNEL"), "{text}");
     let o = run("mprd-slave", &["--model", &model, "--fleet", "f", "--drive", &drive, "--check"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn python_canopen_reads_the_simulated_drive_as_mprd_configured_it() {
+    let (_hub, port) = hub(&[]);
+    let bus = format!("socketcand:127.0.0.1:{port}:can0");
+    let model_file = mprd_tests::example("robot2.toml");
+    let model_arg = model_file.display().to_string();
+    let mut drives = Node::start("mprd-drive-sim", &["--bus", &bus, "--model", &model_arg]);
+    drives.wait_log("axes of robot", Duration::from_secs(20));
+    // mprd's driver configures the drives (NMT start, TPDO1 remap, heartbeat consumer, PT table,
+    // clock lock), then leaves the bus.
+    let model = mprd_node::files::load_model(&model_file).expect("robot2");
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+    runtime.block_on(async {
+        let address = SocketcandAddress { host: "127.0.0.1".into(), port, channel: "can0".into() };
+        let can = SocketcandBus::connect(&address).expect("mprd connects");
+        let mut cfg = mprd_node::robot::driver_config(Duration::from_millis(20), 1, None);
+        cfg.lock_threshold_us = mprd_node::robot::SOCKETCAND_LOCK_THRESHOLD_US;
+        let mut driver = mprd_drive::driver::WheelCellDriver::new(can, &model, cfg).expect("driver");
+        driver.init().await.expect("init");
+    });
+    let script = workspace_root().join("tests").join("py").join("canopen_client.py");
+    let out = std::process::Command::new(python_with_zenoh())
+        .arg(script)
+        .args(["127.0.0.1", &port.to_string(), "can0", "3"])
+        .output()
+        .expect("python runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"));
+    eprintln!("python-canopen read: {r}");
+    assert!(r.get("error").is_none(), "{r}");
+    let value = |v: &serde_json::Value| v["value"].as_u64().unwrap_or_else(|| panic!("{v} in {r}"));
+    let size = |v: &serde_json::Value| v["size"].as_u64().unwrap_or_else(|| panic!("{v} in {r}"));
+    assert_eq!(value(&r["device_type"]), 0x0002_0192);
+    let identity: Vec<(u64, u64)> =
+        r["identity"].as_array().map(|a| a.iter().map(|v| (size(v), value(v))).collect()).unwrap_or_default();
+    assert_eq!(
+        identity,
+        [
+            (1, 4),
+            (4, mprd_drive::sim::ELMO_VENDOR_ID as u64),
+            (4, mprd_drive::sim::SIM_PRODUCT_CODE as u64),
+            (4, mprd_drive::sim::SIM_REVISION as u64),
+            (4, 3)
+        ]
+    );
+    // The mapping mprd wrote: position actual value, PT head and tail, on every SYNC.
+    let mapping: Vec<(u64, u64)> =
+        r["mapping"].as_array().map(|a| a.iter().map(|v| (size(v), value(v))).collect()).unwrap_or_default();
+    assert_eq!(mapping, [(1, 3), (4, 0x6064_0020), (4, 0x2F11_0010), (4, 0x2F12_0010)]);
+    assert_eq!((size(&r["transmission"]), value(&r["transmission"])), (1, 1));
+    // This node's heartbeat (node 127) with three 20 ms cycles.
+    assert_eq!(value(&r["consumer"]), 0x007F_003C);
+    assert_eq!(r["missing"], mprd_drive::canopen::ABORT_NO_OBJECT as u64);
+    assert_eq!(r["read_only"], mprd_drive::canopen::ABORT_READ_ONLY as u64);
+    assert_eq!(r["heartbeat_state"], "OPERATIONAL");
+    assert_eq!(r["booted"], true);
+    assert_eq!((size(&r["heartbeat_after_reset"]), value(&r["heartbeat_after_reset"])), (2, 0));
+    assert_eq!(value(&r["consumer_after_reset"]), 0);
 }

@@ -1,7 +1,8 @@
 //! The distributed runtime with real processes on loopback: a master and two slaves with
 //! simulated drives and injected clock offsets (±500 ms) and drifts (±100 ppm) run the full
 //! command sequence for a short path at T_d = 10 ms. Faults end the drive with the reason
-//! recorded: a slave killed, frozen (SIGSTOP), cut off by a proxy, or stopped by SIGTERM; a peer
+//! recorded: a slave killed (its drives, in a process of their own, then stop on their own),
+//! frozen (SIGSTOP), cut off by a proxy, or stopped by SIGTERM; a peer
 //! that stops reading does not hold the master up; `stop` is answered while the nodes are busy.
 
 use mprd_tests::statuses_at as status;
@@ -177,6 +178,81 @@ fn a_slave_that_dies_stops_the_formation() {
     assert!(f.nodes[0].running(), "the master keeps running");
 }
 
+/// The quick stops `mprd-drive-sim --events` reported, once `count` are in (within 10 s).
+fn quick_stops(events: &std::path::Path, count: usize) -> Vec<Value> {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let text = std::fs::read_to_string(events).unwrap_or_default();
+        let lines: Vec<Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+        if lines.len() >= count {
+            return lines;
+        }
+        assert!(Instant::now() < deadline, "{} of {count} quick stops reported: {text}", lines.len());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn a_killed_slave_s_drives_in_a_process_of_their_own_stop_on_their_own() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = std::env::temp_dir().join(format!("mprd-runtime-heartbeat-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let events = |salt: u16| dir.join(format!("rear-drives-{salt}.jsonl"));
+    let flow = |salt: u16| {
+        // The rear slave's drives on a CAN hub, in a process of their own: they outlive it.
+        let (hub, port) = mprd_tests::can_hub(&[]);
+        let bus = format!("socketcand:127.0.0.1:{port}:can0");
+        let model = example("robot2.toml").display().to_string();
+        let file = events(salt).display().to_string();
+        let mut drives = Node::start("mprd-drive-sim", &["--bus", &bus, "--model", &model, "--events", &file]);
+        drives.wait_log("axes of robot", Duration::from_secs(20));
+        let options = TrioOptions { salt, rear_extra: vec!["--drive".into(), bus.clone()], ..TrioOptions::default() };
+        let mut f = Trio::start(&options);
+        f.helpers.extend([drives, hub]);
+        sequence(&f, &["settings", "init", "reference", "align", "start"]);
+        until_driving(&f);
+        f.nodes[2].kill();
+        until_master_stopped(&f, Duration::from_secs(20));
+        f
+    };
+    let salt = 29;
+    let mut f = judged_flow("a killed slave's drives", salt, &["rear"], flow, |f| {
+        let (ok, text) = host(&["data", "--fleet", "trio", "--connect", &f.endpoint]);
+        assert!(ok, "{text}");
+        assert!(text.contains("robot 'rear'") && text.contains("stopping the formation"), "{text}");
+        // Which run this is: the one whose events file exists last.
+        let file = [salt, salt + RERUN_SALT].into_iter().map(events).rfind(|p| p.exists());
+        let file = file.unwrap_or_else(|| panic!("no events file in {}", dir.display()));
+        // Robot 2's four axes (two wheels, each driven and steered) each stopped once.
+        let stops = quick_stops(&file, 4);
+        eprintln!("quick stops: {stops:?}");
+        assert_eq!(stops.len(), 4, "one quick stop per axis: {stops:?}");
+        let mut nodes: Vec<u64> = stops.iter().filter_map(|e| e["node"].as_u64()).collect();
+        nodes.sort_unstable();
+        assert_eq!(nodes, [1, 2, 3, 4]);
+        let n = |e: &Value, key: &str| e[key].as_f64().unwrap_or_else(|| panic!("no '{key}' in {e}"));
+        let mut fastest: f64 = 0.0;
+        for e in &stops {
+            // drive-short.toml: 60 ms. Detected at the first 0.4 ms loop tick past it.
+            let consumer = n(e, "consumer_ms");
+            assert_eq!(consumer, 60.0, "{e}");
+            let silence = n(e, "silence_ms");
+            assert!((consumer..=consumer + 0.5).contains(&silence), "{e}");
+            // Standing within the consumer time plus the braking time at the largest
+            // deceleration (each ending on a 0.4 ms loop tick).
+            let braking = n(e, "from_counts_per_s").abs() / n(e, "max_accel_counts_per_s2") * 1e3;
+            assert!(n(e, "standstill_after_heartbeat_ms") <= consumer + 0.5 + braking + 0.5, "{e}");
+            fastest = fastest.max(n(e, "from_counts_per_s").abs());
+        }
+        assert!(fastest > 5_000.0, "no axis was moving when its node died: {stops:?}");
+    });
+    // The drives outlived their node (and its death is no error of theirs).
+    let drives = &mut f.helpers[0];
+    assert!(drives.running(), "the drive simulator ended: {}", drives.log_text());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn the_formation_tracks_a_planned_path() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
@@ -300,13 +376,18 @@ fn events_of(f: &Fleet, name: &str) -> String {
 #[test]
 fn a_briefly_held_slave_reports_the_stall_and_catches_up() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    // With the formation stop for lost motion off and the longest state timeout (32 cycles),
-    // a slave held for 20 cycles catches up and the drive ends.
+    // With the formation stop for lost motion off, the longest state timeout (32 cycles) and a
+    // heartbeat consumer time of 400 ms, a slave held for 20 cycles catches up and the drive ends.
     let dir = std::env::temp_dir().join(format!("mprd-runtime-held-{}", std::process::id()));
     let tolerant = settings_variant(
         &dir,
         "drive-short-tolerant.toml",
-        &[("max_rows_behind = 5", "max_rows_behind = 0"), ("state_timeout_cycles = 3", "state_timeout_cycles = 32")],
+        &[
+            ("max_rows_behind = 5", "max_rows_behind = 0"),
+            ("state_timeout_cycles = 3", "state_timeout_cycles = 32"),
+            // Drives that tolerate a node held this long (they would quick-stop after 60 ms).
+            ("heartbeat_consumer_ms = 60", "heartbeat_consumer_ms = 400"),
+        ],
     );
     let flow = |salt| {
         let f = start_fleet(salt);

@@ -2,6 +2,13 @@
 
 use super::*;
 
+/// CiA's vendor id of Elmo Motion Control (identity object 0x1018:1).
+pub const ELMO_VENDOR_ID: u32 = 0x0000_009A;
+/// The simulated drive's product code (0x1018:2): "MPRD" in ASCII, not an Elmo product.
+pub const SIM_PRODUCT_CODE: u32 = 0x4D50_5244;
+/// The simulated drive's revision number (0x1018:3).
+pub const SIM_REVISION: u32 = 0x0001_0000;
+
 impl Axis {
     pub(super) fn status(&self) -> i32 {
         let mut sr = 0;
@@ -148,7 +155,17 @@ impl Axis {
                     (canopen::TPDO1_MAPPING, 0..=3) => &mut self.mapping[sub as usize],
                     (canopen::TPDO1_COMM, 2) => &mut self.transmission,
                     (canopen::HEARTBEAT_TIME, 0) => &mut self.heartbeat_ms,
-                    (canopen::TPDO1_MAPPING | canopen::TPDO1_COMM, _) => {
+                    (canopen::HEARTBEAT_CONSUMER, 1) => {
+                        // A new entry: monitoring begins with the next heartbeat heard.
+                        self.heard = None;
+                        &mut self.consumer_entry
+                    }
+                    (0x1000 | 0x1001 | canopen::IDENTITY, _)
+                    | (canopen::HEARTBEAT_CONSUMER, 0)
+                    | (canopen::TPDO1_COMM, 0 | 1) => {
+                        return canopen::sdo_abort(node, index, sub, canopen::ABORT_READ_ONLY)
+                    }
+                    (canopen::TPDO1_MAPPING | canopen::TPDO1_COMM | canopen::HEARTBEAT_CONSUMER, _) => {
                         return canopen::sdo_abort(node, index, sub, canopen::ABORT_NO_SUBINDEX)
                     }
                     _ => return canopen::sdo_abort(node, index, sub, canopen::ABORT_NO_OBJECT),
@@ -157,15 +174,31 @@ impl Axis {
                 canopen::sdo_download_ok(node, index, sub)
             }
             SdoRequest::Upload { index, sub } => {
-                let value = match (index, sub) {
-                    (0x1000, 0) => 0x0002_0192, // device type: DS402 servo drive
-                    (canopen::TPDO1_MAPPING, 0..=3) => self.mapping[sub as usize],
-                    (canopen::TPDO1_COMM, 2) => self.transmission,
-                    (canopen::HEARTBEAT_TIME, 0) => self.heartbeat_ms,
-                    (0x6064, 0) => self.reported() as i32 as u32,
+                // (value, size in bytes): the object's own type, as a CiA 301 device indicates it.
+                let (value, size) = match (index, sub) {
+                    (0x1000, 0) => (0x0002_0192, 4), // device type: DS402 servo drive
+                    (0x1001, 0) => (matches!(self.fault, SimFault::DriveFault(_)) as u32, 1), // error register
+                    (canopen::TPDO1_MAPPING, 0) => (self.mapping[0], 1),
+                    (canopen::TPDO1_MAPPING, 1..=3) => (self.mapping[sub as usize], 4),
+                    (canopen::TPDO1_COMM, 0) => (2, 1),
+                    (canopen::TPDO1_COMM, 1) => ((canopen::TPDO1_BASE + node as u16) as u32, 4),
+                    (canopen::TPDO1_COMM, 2) => (self.transmission, 1),
+                    (canopen::HEARTBEAT_TIME, 0) => (self.heartbeat_ms, 2),
+                    (canopen::HEARTBEAT_CONSUMER, 0) => (1, 1),
+                    (canopen::HEARTBEAT_CONSUMER, 1) => (self.consumer_entry, 4),
+                    (canopen::IDENTITY, 0) => (4, 1),
+                    (canopen::IDENTITY, 1) => (ELMO_VENDOR_ID, 4),
+                    (canopen::IDENTITY, 2) => (SIM_PRODUCT_CODE, 4),
+                    (canopen::IDENTITY, 3) => (SIM_REVISION, 4),
+                    (canopen::IDENTITY, 4) => (node as u32, 4),
+                    (
+                        canopen::TPDO1_MAPPING | canopen::TPDO1_COMM | canopen::HEARTBEAT_CONSUMER | canopen::IDENTITY,
+                        _,
+                    ) => return canopen::sdo_abort(node, index, sub, canopen::ABORT_NO_SUBINDEX),
+                    (0x6064, 0) => (self.reported() as i32 as u32, 4),
                     _ => return canopen::sdo_abort(node, index, sub, canopen::ABORT_NO_OBJECT),
                 };
-                canopen::sdo_upload_ok(node, index, sub, value)
+                canopen::sdo_upload_sized(node, index, sub, value, size)
             }
         }
     }

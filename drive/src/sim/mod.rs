@@ -2,7 +2,8 @@
 //! of the "DUO Whistle" as mprd drives it (SPEC §8).
 //!
 //! - NMT states; an SDO server for the objects used (TPDO1 mapping and transmission type,
-//!   heartbeat time, device type, position actual value); TPDO1 on every SYNC once mapped.
+//!   heartbeat producer time and consumer entry, device type, identity, position actual value)
+//!   that aborts with CiA 301's codes for other objects; TPDO1 on every SYNC once mapped.
 //! - A µs clock with configurable offset and drift. At SYNC it latches its clock; the time stamp
 //!   on 0x100 that follows tells it the master's time of that SYNC, and it corrects its phase by
 //!   at most `max_sync_step_us` per pair and its rate by a fraction of the observed drift.
@@ -19,6 +20,8 @@
 //!   simulator counts it. So a row written now is reached about three cycles later.
 //! - A motor: position loop with feed-forward and a first-order lag, speed and acceleration
 //!   limits, integer encoder counts. A light barrier at a configurable position.
+//! - A heartbeat consumer (0x1016): when the node's heartbeat stops for longer than the consumer
+//!   time, an EMCY 0x8130 and a quick stop to standstill (`consumer`).
 //! - Fault injection: blocked axis, free-rolling axis, drive fault (EMCY, motor off), no answer.
 //!
 //! Modules along the same seams: `clock` (the drifting drive clock), `table` (the cyclic PT
@@ -27,6 +30,7 @@
 //! handling and the task that runs it.
 
 mod clock;
+mod consumer;
 mod interpreter;
 mod motor;
 mod table;
@@ -37,6 +41,8 @@ use crate::elmo::{self, Answer, Request, Value};
 use crate::frame::CanFrame;
 use crate::virtual_bus::VirtualBus;
 use clock::Clock;
+pub use consumer::STANDSTILL_COUNTS_PER_S;
+pub use interpreter::{ELMO_VENDOR_ID, SIM_PRODUCT_CODE, SIM_REVISION};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use table::{Motion, TableRun};
@@ -148,6 +154,20 @@ pub struct SimObservation {
     pub pt_running: bool,
     /// NMT state.
     pub operational: bool,
+    /// Heartbeats of the monitored node missed (quick stops of the heartbeat consumer).
+    pub heartbeat_losses: u64,
+    /// At the last miss: the consumer time it ran out of (ms).
+    pub heartbeat_consumer_ms: u16,
+    /// At the last miss: the time since the last heartbeat heard (s).
+    pub heartbeat_silence_s: f64,
+    /// Quick stops the misses caused (those with the motor on).
+    pub quick_stops: u64,
+    /// At the last quick stop: the axis speed it braked from (counts/s).
+    pub quick_stop_from_counts_per_s: f64,
+    /// The last quick stop's time from the miss to standstill (s); `None` while braking.
+    pub quick_stop_s: Option<f64>,
+    /// The last quick stop's time from the last heartbeat heard to standstill (s).
+    pub standstill_after_heartbeat_s: Option<f64>,
 }
 
 struct Axis {
@@ -156,6 +176,14 @@ struct Axis {
     mapping: [u32; 4],
     transmission: u32,
     heartbeat_ms: u32,
+    /// Object 0x1016:1, the heartbeat consumer entry (node, consumer time in ms).
+    consumer_entry: u32,
+    /// When the monitored node's heartbeat was last heard (monitoring active).
+    heard: Option<Instant>,
+    /// A quick stop braking towards standstill.
+    quick_stop: Option<consumer::QuickStop>,
+    /// An EMCY code to send after the ticks that raised it.
+    pending_emcy: Option<u16>,
     clock: Clock,
     latched: Option<f64>,
     motor_on: bool,
@@ -217,7 +245,9 @@ impl Axis {
             let at = t.checked_sub(behind).unwrap_or(t).max(self.last_tick);
             self.last_tick = at;
             self.last_tick_local = Some(next_local);
+            self.check_heartbeat(at);
             self.tick(at);
+            self.note_standstill(at);
         }
         let mut o = lock(&self.obs);
         o.position = self.x;
@@ -248,7 +278,12 @@ impl Axis {
                         Some(NmtCommand::Stop) => self.state = NmtState::Stopped,
                         Some(NmtCommand::PreOperational) => self.state = NmtState::PreOperational,
                         Some(NmtCommand::ResetNode | NmtCommand::ResetCommunication) => {
+                            // Communication objects back to their defaults: no heartbeat produced
+                            // or consumed.
                             self.state = NmtState::PreOperational;
+                            self.heartbeat_ms = 0;
+                            self.consumer_entry = 0;
+                            self.heard = None;
                             out.push(canopen::heartbeat(node, NmtState::BootUp));
                         }
                         None => {}
@@ -283,6 +318,7 @@ impl Axis {
                     o.last_sync_error_us = error;
                 }
             }
+            CobKind::Heartbeat(n) => self.heard_heartbeat(n, tf.at),
             CobKind::SdoRx(n) if n == node => match canopen::parse_sdo_request(f) {
                 Ok(req) => out.push(self.sdo(req)),
                 Err((index, sub, code)) => out.push(canopen::sdo_abort(node, index, sub, code)),
@@ -365,6 +401,10 @@ pub fn spawn_axis_on<B: CanBus + 'static>(endpoint: B, cfg: SimAxisConfig) -> Si
         mapping: [0; 4],
         transmission: 0,
         heartbeat_ms: 0,
+        consumer_entry: 0,
+        heard: None,
+        quick_stop: None,
+        pending_emcy: None,
         clock,
         latched: None,
         motor_on: false,
@@ -404,6 +444,14 @@ async fn run_axis<B: CanBus>(
     let mut next_heartbeat = Instant::now();
     loop {
         let heartbeat_period = Duration::from_millis(axis.heartbeat_ms as u64);
+        // One tick past the consumer time's end; every 2 ms while a quick stop brakes.
+        let tick = Duration::from_micros(TICK_US as u64);
+        let wake = match (axis.quick_stop.is_some(), axis.heartbeat_deadline()) {
+            (true, _) => Some(Instant::now() + Duration::from_millis(2)),
+            (false, deadline) => deadline.map(|d| d + tick),
+        };
+        let watch_needed = wake.is_some();
+        let wake_at = wake.unwrap_or_else(Instant::now);
         // Received frames first: after the thread was held, a SYNC already on the bus must latch
         // the position of its own time. A heartbeat due meanwhile would advance the axis to now
         // first, and the SYNC would then report where the axis is after the hold (the measured
@@ -434,6 +482,16 @@ async fn run_axis<B: CanBus>(
                 axis.advance_to(Instant::now());
                 out.push(canopen::heartbeat(axis.cfg.node, axis.state));
                 next_heartbeat += heartbeat_period;
+            }
+            // Nothing arrives once the node is gone: the consumer time's end and the quick stop
+            // that follows run on timers of their own.
+            _ = tokio::time::sleep_until(wake_at), if watch_needed => {
+                axis.advance_to(Instant::now());
+            }
+        }
+        if let Some(code) = axis.pending_emcy.take() {
+            if axis.fault != SimFault::NoAnswer {
+                out.push(canopen::emergency(axis.cfg.node, &Emergency { code, register: 0x11, vendor: [0; 5] }));
             }
         }
         if axis.heartbeat_ms == 0 {

@@ -28,6 +28,8 @@ impl Axis {
                     self.reference += step * d.signum();
                 }
             }
+            // The drive brakes the motor itself (below), not through the position loop.
+            Motion::QuickStop => {}
             Motion::Table => {
                 if let Some(mut run) = self.table {
                     let n = self.mp[4].max(1) as u32;
@@ -60,6 +62,16 @@ impl Axis {
                 self.x += self.v * LOOP_PERIOD;
             }
             _ if !self.motor_on => self.v = 0.0,
+            _ if self.motion == Motion::QuickStop => {
+                // A quick stop ramps the speed down at the largest deceleration and holds where
+                // the axis comes to stand.
+                self.v = self.quick_stop_speed(self.v);
+                self.x += self.v * LOOP_PERIOD;
+                self.reference = self.x;
+                if self.v == 0.0 {
+                    self.motion = Motion::Hold;
+                }
+            }
             _ => {
                 // Feed-forward of the reference speed plus a proportional correction, the latter
                 // no faster than the axis can still brake from within the remaining error.

@@ -8,9 +8,16 @@ use tokio::time::Instant;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) enum Motion {
     Hold,
-    Jog { speed: f64 },
-    PointToPoint { target: f64, speed: f64 },
+    Jog {
+        speed: f64,
+    },
+    PointToPoint {
+        target: f64,
+        speed: f64,
+    },
     Table,
+    /// Braking at the largest acceleration to standstill (the heartbeat consumer's quick stop).
+    QuickStop,
 }
 
 #[derive(Debug, Clone, Copy)]

@@ -26,6 +26,7 @@ use crate::stall::{Held, StallWatch};
 use mprd_common::messages::{CycleCommand, Settings, TeleopCommand, COMMAND_RING, MAX_LOOKAHEAD};
 use mprd_common::motion::CommandSpace;
 use mprd_common::{Pose2, RobotModel, Twist, TwistShift};
+use mprd_drive::driver::DriverError;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
@@ -419,8 +420,11 @@ impl CycleThread {
         let mut drive = RobotDrive::new(
             &self.cfg.model,
             &self.cfg.drive,
-            cycle,
-            settings.lead_rows,
+            crate::robot::driver_config(
+                cycle,
+                settings.lead_rows,
+                Some(Duration::from_millis(settings.heartbeat_consumer_ms() as u64)),
+            ),
             self.cfg.time.clone(),
             self.cfg.rt_priority,
             self.cfg.can_log.clone(),
@@ -602,6 +606,11 @@ impl CycleThread {
                 Ok(s) => {
                     failures = 0;
                     s
+                }
+                // The drives stopped on their own: nothing this node writes moves them now.
+                Err(e @ DriverError::HeartbeatMissed { .. }) => {
+                    tracing::error!("{robot}: cycle {k}: {e}");
+                    return Some(format!("cycle {k}: {e}"));
                 }
                 Err(e) => {
                     tracing::error!("{robot}: cycle {k}: {e}");
