@@ -194,6 +194,32 @@ impl<B: CanBus> DriveBus<B> {
         self.faults.pop_front()
     }
 
+    /// Forgets the heartbeat misses (EMCY 0x8130) reported so far, and the faulted mark of the
+    /// drives that sent them (unless another emergency of theirs is still queued): they predate
+    /// a heartbeat consumer that was configured again. Returns how many were forgotten.
+    pub fn forget_heartbeat_misses(&mut self) -> usize {
+        let before = self.faults.len();
+        let mut missed = [false; 128];
+        self.faults.retain(|f| match f {
+            DriveFault::Emergency { node, emergency } if emergency.code == canopen::EMCY_HEARTBEAT => {
+                missed[*node as usize & 127] = true;
+                false
+            }
+            _ => true,
+        });
+        for (n, status) in self.nodes.iter_mut().enumerate() {
+            if missed[n] {
+                status.faulted = false;
+            }
+        }
+        for f in &self.faults {
+            if let DriveFault::Emergency { node, .. } = f {
+                self.nodes[*node as usize & 127].faulted = true;
+            }
+        }
+        before - self.faults.len()
+    }
+
     /// Records a fault found by the driver.
     pub fn report(&mut self, fault: DriveFault) {
         if self.faults.len() == self.faults.capacity() {

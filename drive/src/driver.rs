@@ -407,6 +407,13 @@ impl<B: CanBus> WheelCellDriver<B> {
             }
             self.bus.sdo_write(node, canopen::HEARTBEAT_CONSUMER, 1, consumer, 4, self.cfg.sdo_timeout).await?;
         }
+        // A drive that missed the heartbeat while this node was re-initialising (its last drive
+        // object gone, the new producer not yet beating) sent its EMCY before it answered the
+        // write above: that miss is over.
+        let forgotten = self.bus.forget_heartbeat_misses();
+        if forgotten > 0 {
+            tracing::info!("{forgotten} drives had missed the heartbeat before init configured them again");
+        }
         let steps = self.steps as i32;
         let sequence = [
             Request::set(elmo::MO, 0, int(0)),

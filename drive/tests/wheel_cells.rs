@@ -567,3 +567,33 @@ async fn the_simulated_drive_answers_as_a_cia_301_device() {
     assert_eq!(bus.sdo_read(1, canopen::HEARTBEAT_CONSUMER, 1, t).await, Ok(0));
     assert_eq!(bus.sdo_read(1, canopen::HEARTBEAT_TIME, 0, t).await, Ok(0));
 }
+
+#[tokio::test(start_paused = true)]
+async fn init_forgets_the_heartbeat_misses_of_a_pause_between_two_drive_objects() {
+    use mprd_drive::canopen::{CONTROLLER_NODE, EMCY_HEARTBEAT};
+    use mprd_drive::heartbeat::{producer_period, HeartbeatProducer};
+    let mut r = rig(1, TD, perfect_clock);
+    let period = producer_period(r.driver.config().heartbeat_consumer);
+    let first = HeartbeatProducer::spawn(r.bus.endpoint(), CONTROLLER_NODE, period);
+    r.driver.init().await.expect("init");
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    // The node's heartbeat pauses longer than the consumer time: both drives miss it.
+    drop(first);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let _second = HeartbeatProducer::spawn(r.bus.endpoint(), CONTROLLER_NODE, period);
+    r.driver.init().await.expect("init again");
+    assert!(r.axes.iter().all(|(d, s)| d.observe().heartbeat_losses == 1 && s.observe().heartbeat_losses == 1));
+    let f = faults(&mut r);
+    assert!(
+        !f.iter().any(|f| matches!(f, DriveFault::Emergency { emergency, .. } if emergency.code == EMCY_HEARTBEAT)),
+        "{f:?}"
+    );
+    assert!(!r.driver.bus().node(1).faulted && !r.driver.bus().node(2).faulted);
+    // And the drives drive again.
+    r.driver.reference().await.expect("referenced");
+    start(&mut r).await;
+    let model = r.model.clone();
+    assert_eq!(run(&mut r, 0..50, straight(&model)).await, 0);
+    let f = faults(&mut r);
+    assert!(f.is_empty(), "{f:?}");
+}

@@ -4,6 +4,7 @@
 //!
 //! Together with the three binaries this is the only code that knows key expressions.
 
+pub mod bench;
 pub mod cells;
 pub mod cli;
 pub mod client;

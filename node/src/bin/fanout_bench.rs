@@ -9,6 +9,7 @@
 //! TLS, each role's access control) side by side in the same run. Prints tables.
 
 use mprd_common::messages::CycleCommand;
+use mprd_node::bench::percentiles;
 use mprd_node::clock::{follow_master, serve_time, MasterTime, NodeClock};
 use mprd_node::impair::{Channel, Impairment};
 use mprd_node::secure;
@@ -16,15 +17,6 @@ use mprd_node::session::{self, Endpoints, Security};
 use mprd_node::{keys, wire};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-fn percentiles(mut v: Vec<f64>) -> (f64, f64, f64, f64) {
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN, f64::NAN);
-    }
-    v.sort_by(f64::total_cmp);
-    let at = |p: f64| v[((v.len() as f64 - 1.0) * p).round() as usize];
-    (at(0.5), at(0.99), at(0.999), v[v.len() - 1])
-}
 
 async fn sessions(n: usize, port: u16) -> Result<(zenoh::Session, Vec<zenoh::Session>), String> {
     linked_sessions(n, port, None).await

@@ -8,6 +8,7 @@
 //! a table per lookahead.
 
 use mprd_common::messages::{Command, CommandSource, RobotState, Role, Settings, TeleopCommand, TeleopSettings};
+use mprd_node::bench::percentile;
 use mprd_node::client::ask;
 use mprd_node::clock::{true_now_us, NodeClock};
 use mprd_node::impair::Impairment;
@@ -19,13 +20,6 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 const STEPS: usize = 40;
-
-fn percentile(v: &[f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v[((v.len() as f64 - 1.0) * p).round() as usize]
-}
 
 /// Latencies (ms) of `STEPS` input steps with `lookahead` cycles, on a master listening at `port`.
 async fn measure(lookahead: u32, port: u16) -> Result<Vec<f64>, String> {
