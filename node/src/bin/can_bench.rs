@@ -213,6 +213,15 @@ fn drive(scenario: &Path, cycle_ms: f64, in_process: bool, dir: &Path) -> Result
         .stderr(Stdio::null())
         .status()
         .map_err(|e| format!("cannot run mprd-host launch: {e}"))?;
+    if !in_process {
+        // That the drives really crossed processes: launch started a hub for the master.
+        let hubs = std::fs::read_dir(run_dir.join("logs"))
+            .map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().ends_with("-hub.log")).count())
+            .unwrap_or(0);
+        if hubs == 0 {
+            return Err(format!("{name}: no CAN hub ran (no logs/*-hub.log in {})", run_dir.display()));
+        }
+    }
     let summary = run_dir.join("summary.json");
     let text = std::fs::read_to_string(&summary)
         .map_err(|e| format!("{name}: launch {status}, no {}: {e}", summary.display()))?;
