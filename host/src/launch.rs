@@ -226,6 +226,10 @@ fn start_drives(
     let hub_log = logs.join(format!("{robot}-hub.log"));
     let mut hub = std::process::Command::new(&hub_bin);
     hub.args(["--listen", "127.0.0.1:0"]);
+    if let Some(p) = rt_priority {
+        // The bus: as the drives' thread, one below the node's cycle thread.
+        hub.arg(format!("--rt-priority={}", (p - 1).max(0)));
+    }
     let (child, ready) =
         start_helper(hub, &hub_log, "mprd-can-hub: socketcand on ", &format!("the CAN hub of {robot}"))?;
     nodes.drives.push((robot.to_string(), format!("the CAN hub of {robot}"), child));

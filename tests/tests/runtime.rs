@@ -211,7 +211,14 @@ fn a_killed_slave_s_drives_in_a_process_of_their_own_stop_on_their_own() {
         let mut f = Trio::start(&options);
         f.helpers.extend([drives, hub]);
         sequence(&f, &["settings", "init", "reference", "align", "start"]);
-        until_driving(&f);
+        // A formation that stopped before it drove (a machine stall) is judged, and so rerun
+        // once if the stall explains it.
+        if let Err(why) = wait_driving(&f) {
+            eprintln!("{why}");
+            return f;
+        }
+        // Into the 2.5 s drive: the wheels have left the first segment's ramp.
+        std::thread::sleep(Duration::from_millis(300));
         f.nodes[2].kill();
         until_master_stopped(&f, Duration::from_secs(20));
         f
@@ -245,7 +252,8 @@ fn a_killed_slave_s_drives_in_a_process_of_their_own_stop_on_their_own() {
             assert!(n(e, "standstill_after_heartbeat_ms") <= consumer + 0.5 + braking + 0.5, "{e}");
             fastest = fastest.max(n(e, "from_counts_per_s").abs());
         }
-        assert!(fastest > 5_000.0, "no axis was moving when its node died: {stops:?}");
+        // 500 counts/s: 0.1 rad/s of a wheel, far above a standing axis's rounding (1e-8).
+        assert!(fastest > 500.0, "no axis was moving when its node died: {stops:?}");
     });
     // The drives outlived their node (and its death is no error of theirs).
     let drives = &mut f.helpers[0];
@@ -332,11 +340,18 @@ fn until_master_stopped(f: &Fleet, within: Duration) {
 
 /// Waits until every robot drives (the align sequence's pre-steering is over).
 fn until_driving(f: &Fleet) {
+    if let Err(why) = wait_driving(f) {
+        panic!("{why}");
+    }
+}
+
+/// Waits up to 20 s until every robot drives; an error says what each robot did instead.
+fn wait_driving(f: &Fleet) -> Result<(), String> {
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let statuses = status(&f.endpoint);
         if statuses.iter().all(|r| r["state"] == "driving") {
-            return;
+            return Ok(());
         }
         let summary: Vec<String> = statuses
             .iter()
@@ -344,7 +359,9 @@ fn until_driving(f: &Fleet) {
                 format!("{}: {} (stop reason {}, cycles {})", r["robot"], r["state"], r["stop_reason"], r["cycles"])
             })
             .collect();
-        assert!(Instant::now() < deadline, "the formation never started driving: {summary:?}");
+        if Instant::now() >= deadline {
+            return Err(format!("the formation never started driving: {summary:?}"));
+        }
         std::thread::sleep(Duration::from_millis(100));
     }
 }

@@ -7,6 +7,9 @@
 //! ```sh
 //! mprd-can-hub --listen 127.0.0.1:29536 [--bitrate 1000000] [--fault 0x181-0x186:drop:0.01]
 //! ```
+//!
+//! It runs on one thread, under `SCHED_FIFO` (`--rt-priority`, default 49, as the drive
+//! simulator) where permitted.
 
 use clap::Parser;
 use mprd_drive::can_hub::{parse_fault, serve, HubConfig};
@@ -32,6 +35,11 @@ struct Cli {
     /// Most clients connected at once.
     #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..=1024))]
     max_clients: u32,
+    /// `SCHED_FIFO` priority of the hub's one thread (0: normal scheduling): it is the bus, and
+    /// a bus is never late because a computer is busy. Where not permitted, the hub warns once
+    /// and runs normally.
+    #[arg(long, default_value_t = 49, value_parser = clap::value_parser!(i32).range(0..=99))]
+    rt_priority: i32,
 }
 
 async fn run(cli: Cli) -> Result<(), String> {
@@ -50,5 +58,27 @@ async fn run(cli: Cli) -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    mprd_node::cli::node_main("mprd-can-hub", || run(Cli::parse()))
+    let _logs = mprd_node::cli::init_logging();
+    let cli = Cli::parse();
+    if cli.rt_priority > 0 {
+        if let mprd_node::realtime::Scheduling::Normal(why) = mprd_node::realtime::make_thread_realtime(cli.rt_priority)
+        {
+            tracing::warn!("the hub runs at normal priority: {why}");
+        }
+    }
+    // One thread, real-time where permitted: every client, every channel's bus.
+    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("mprd-can-hub: error: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mprd-can-hub: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }
