@@ -231,13 +231,9 @@ fn start_drives(
         hub.arg(format!("--rt-priority={}", (p - 1).max(0)));
     }
     let (child, ready) =
-        start_helper(hub, &hub_log, "mprd-can-hub: socketcand on ", &format!("the CAN hub of {robot}"))?;
+        start_helper(hub, &hub_log, mprd_node::hub_ready::READY_PREFIX, &format!("the CAN hub of {robot}"))?;
     nodes.drives.push((robot.to_string(), format!("the CAN hub of {robot}"), child));
-    let port = ready
-        .split("127.0.0.1:")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse::<u16>().ok())
+    let port = mprd_node::hub_ready::port_of_ready_line(&ready)
         .ok_or_else(|| anyhow!("the CAN hub of {robot} said '{ready}': no port"))?;
     let bus = format!("socketcand:127.0.0.1:{port}:can0");
     let model_file = models.join(format!("{robot}-drives.toml"));

@@ -10,6 +10,7 @@ pub mod cli;
 pub mod client;
 pub mod clock;
 pub mod files;
+pub mod hub_ready;
 pub mod impair;
 pub mod keys;
 pub mod mirror;

@@ -514,14 +514,9 @@ pub fn can_hub(args: &[&str]) -> (Node, u16) {
     let mut all = vec!["--listen", "127.0.0.1:0"];
     all.extend(args);
     let mut hub = Node::start("mprd-can-hub", &all);
-    hub.wait_log("socketcand on", std::time::Duration::from_secs(20));
+    hub.wait_log(mprd_node::hub_ready::READY_PREFIX, std::time::Duration::from_secs(20));
     let text = hub.log_text();
-    let port = text
-        .split("socketcand on 127.0.0.1:")
-        .nth(1)
-        .and_then(|rest| rest.split_whitespace().next())
-        .and_then(|p| p.parse::<u16>().ok())
-        .unwrap_or_else(|| panic!("no port in: {text}"));
+    let port = mprd_node::hub_ready::port_of_ready_line(&text).unwrap_or_else(|| panic!("no port in: {text}"));
     (hub, port)
 }
 

@@ -131,11 +131,7 @@ fn start_hub() -> Result<(Hub, u16), String> {
         let _ = std::io::BufRead::read_line(out, &mut line);
     }
     let hub = Hub { child, _stdout: stdout };
-    let port = line
-        .split("127.0.0.1:")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse::<u16>().ok())
+    let port = mprd_node::hub_ready::port_of_ready_line(&line)
         .ok_or_else(|| format!("mprd-can-hub said '{}': no port", line.trim()))?;
     Ok((hub, port))
 }

@@ -48,7 +48,7 @@ async fn run(cli: Cli) -> Result<(), String> {
         .await
         .map_err(|e| format!("--listen {}: cannot listen: {e}", cli.listen))?;
     let addr = listener.local_addr().map_err(|e| format!("the address listened on: {e}"))?;
-    println!("mprd-can-hub: socketcand on {addr} at {} bit/s", cli.bitrate);
+    println!("{}", mprd_node::hub_ready::ready_line(addr, cli.bitrate));
     let cfg = HubConfig { bitrate: cli.bitrate, faults, seed: cli.seed, max_clients: cli.max_clients as usize };
     tokio::select! {
         r = serve(listener, cfg) => r.map_err(|e| format!("accepting clients: {e}"))?,
