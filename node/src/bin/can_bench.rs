@@ -3,7 +3,8 @@
 //! 1. **Frame latency**: 8-byte frames, one per millisecond, from one bus endpoint to another,
 //!    from the sender's `send` call to the receiver's wake-up with the frame, on the in-process
 //!    virtual bus and through `mprd-can-hub` (socketcand over loopback TCP, another process).
-//!    Both run the bus at 1 Mbit/s, so both include the frame's bit time (111 µs here).
+//!    Both run the bus at 1 Mbit/s (a frame's bit time is 111 µs here); the virtual bus's own
+//!    timeline runs up to 1 ms ahead of real time, so in process a frame can arrive sooner.
 //! 2. **The shortest T_d**: the pair drive (`deploy/scenarios/ci/drive2-pair.toml`, without its
 //!    simulated network delay, so that only the drives' transport differs) through
 //!    `mprd-host launch` at decreasing cycle times, with the drives in the nodes' processes and
