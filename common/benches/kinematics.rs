@@ -27,6 +27,8 @@ fn ring(n: usize) -> RobotModel {
                 radius: 0.05,
                 roller_angle: 0.0,
                 drive_node: None,
+                drive_profile: None,
+                steer_profile: None,
                 steer_node: None,
             }
         })

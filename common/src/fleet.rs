@@ -220,6 +220,29 @@ radius = 0.05
 "#;
 
     #[test]
+    fn the_formation_s_drive_lag_is_its_slowest_robot_s() {
+        use crate::messages::{Settings, MAX_DRIVE_LAG_CYCLES};
+        let csp = INLINE.replace("pose = [-0.13, 0.0, 3.0]\n", "pose = [-0.13, 0.0, 3.0]\n[robot.drive]\nprofile = \"cia402_csp\"\n");
+        let all_csp = csp.replace("pose = [0.13, 0.0, 0.0]\n", "pose = [0.13, 0.0, 0.0]\n[robot.drive]\nprofile = \"cia402_csp\"\n");
+        let lead = Settings { lead_rows: 2, ..Settings::default() };
+        let lag = |text: &str| {
+            let fleet = Fleet::from_toml_str(text, "f.toml", &mut no_files).expect("valid");
+            let s = lead.clone().for_fleet(&fleet);
+            assert!(s.validate().is_ok());
+            (s.drive_lag_cycles, s.drive_lag_for(&fleet.robots[1].model))
+        };
+        assert_eq!(lag(INLINE), (5, 5), "Elmo PT: 3 + 2 lead rows");
+        assert_eq!(lag(&csp), (5, 5), "a CSP robot among PT robots drives with their lag");
+        assert_eq!(lag(&all_csp), (2, 2), "a CSP formation: two cycles, lead rows or not");
+        // Unset (a node given settings by no master): the robot's own.
+        let csp_fleet = Fleet::from_toml_str(&csp, "f.toml", &mut no_files).expect("valid");
+        assert_eq!(lead.drive_lag_for(&csp_fleet.robots[1].model), 2);
+        let bad = Settings { drive_lag_cycles: MAX_DRIVE_LAG_CYCLES + 1, ..Settings::default() };
+        let e = bad.validate().err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("drive_lag_cycles"), "{e}");
+    }
+
+    #[test]
     fn inline_fleet_loads() {
         let f = Fleet::from_toml_str(INLINE, "f.toml", &mut no_files).expect("valid");
         assert_eq!(f.robots.len(), 2);

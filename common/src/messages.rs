@@ -176,7 +176,17 @@ pub struct Settings {
     /// 0x1016): a drive that hears none for longer quick-stops on its own. 0: three cycles and
     /// at least 30 ms ([`default_heartbeat_consumer_ms`]); else at least that, at most 65 535.
     pub heartbeat_consumer_ms: u32,
+    /// Cycles from the cycle a command is issued for to its effect in the wheels of every robot
+    /// of the formation: the slowest robot's (its drives' profile and the lead rows). The master
+    /// sets it from its fleet ([`Settings::for_fleet`]) in the settings it forwards, plans with
+    /// it, and every robot's driver holds its faster axes back to it, so that the formation moves
+    /// in step. 0: not set (a node then uses its own robot's).
+    pub drive_lag_cycles: u32,
 }
+
+/// The largest formation drive lag (cycles) settings may give: position-time tables with the
+/// most lead rows.
+pub const MAX_DRIVE_LAG_CYCLES: u32 = crate::timing::INTERPOLATION_LAG_CYCLES + MAX_LEAD_ROWS;
 
 /// The heartbeat consumer time (ms) for cycle time `cycle_us` (µs) when the settings give none:
 /// three cycles, and at least 30 ms.
@@ -191,6 +201,12 @@ impl Settings {
             0 => default_heartbeat_consumer_ms(self.cycle_us),
             ms => ms,
         }
+    }
+
+    /// The drive lag (cycles) a robot of model `model` drives with under these settings: the
+    /// formation's, and never less than its own ([`crate::model::RobotModel::drive_lag_cycles`]).
+    pub fn drive_lag_for(&self, model: &crate::model::RobotModel) -> usize {
+        (self.drive_lag_cycles as usize).max(model.drive_lag_cycles(self.lead_rows as u64))
     }
 }
 
@@ -214,6 +230,7 @@ impl Default for Settings {
             max_speed: DEFAULT_MAX_SPEED,
             characteristic_length: DEFAULT_CHARACTERISTIC_LENGTH,
             heartbeat_consumer_ms: 0,
+            drive_lag_cycles: 0,
         }
     }
 }
@@ -362,6 +379,9 @@ impl Settings {
         if let CommandSource::Path(plan) = &mut self.source {
             plan.steering = fleet.steering_limits();
         }
+        let lead = self.lead_rows as u64;
+        let slowest = fleet.robots.iter().map(|r| r.model.drive_lag_cycles(lead)).max().unwrap_or(0);
+        self.drive_lag_cycles = self.drive_lag_cycles.max(slowest as u32);
         self
     }
 
@@ -505,6 +525,12 @@ impl Settings {
             return Err(refuse(
                 "characteristic_length",
                 format!("{} m: must be from 0.01 to 100", self.characteristic_length),
+            ));
+        }
+        if self.drive_lag_cycles > MAX_DRIVE_LAG_CYCLES {
+            return Err(refuse(
+                "drive_lag_cycles",
+                format!("{}: must be 0 (not set) to {MAX_DRIVE_LAG_CYCLES}", self.drive_lag_cycles),
             ));
         }
         let least = default_heartbeat_consumer_ms(self.cycle_us);

@@ -94,9 +94,23 @@ pub struct Wheel {
     pub drive_node: Option<u8>,
     /// CANopen node id of the steering axis, if known.
     pub steer_node: Option<u8>,
+    /// Drive profile of the wheel (drive) axis, where it differs from the model's `[drive]`.
+    pub drive_profile: Option<DriveProfile>,
+    /// Drive profile of the steering axis, where it differs from the model's `[drive]`.
+    pub steer_profile: Option<DriveProfile>,
 }
 
 impl Wheel {
+    /// The profile of the wheel's drive axis under the model's drive constants `drive`.
+    pub fn drive_axis_profile(&self, drive: &DriveConstants) -> DriveProfile {
+        self.drive_profile.unwrap_or(drive.profile)
+    }
+
+    /// The profile of the wheel's steering axis under the model's drive constants `drive`.
+    pub fn steer_axis_profile(&self, drive: &DriveConstants) -> DriveProfile {
+        self.steer_profile.unwrap_or(drive.profile)
+    }
+
     /// Distance l (m) of the wheel from the robot centre p0.
     pub fn l(&self) -> f64 {
         self.x.hypot(self.y)
@@ -163,6 +177,40 @@ impl Wheel {
     }
 }
 
+/// How the node drives an axis: the drive's device profile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DriveProfile {
+    /// Elmo's position-time tables through the binary interpreter, begun at a drive-clock time
+    /// (SPEC §8): a row is reached about three cycles after it is written.
+    #[default]
+    ElmoPt,
+    /// CiA 402 cyclic synchronous position: one target per SYNC in an RPDO, the drive
+    /// interpolating across one communication cycle (0x1006): a target is reached two cycles after
+    /// it is written.
+    Cia402Csp,
+}
+
+impl DriveProfile {
+    /// The TOML name of the profile.
+    pub fn name(self) -> &'static str {
+        match self {
+            DriveProfile::ElmoPt => "elmo_pt",
+            DriveProfile::Cia402Csp => "cia402_csp",
+        }
+    }
+}
+
+/// How a steering axis finds its reference β_ref.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SteerHoming {
+    /// The node turns the axis until its light barrier darkens (SPEC §6).
+    #[default]
+    LightBarrier,
+    /// The drive's own CiA 402 homing method (object 0x6098, homing mode 6); CiA 402 drives only.
+    DriveMethod(i8),
+}
+
 /// Drive constants of a wheel cell (SPEC §8): one source of truth for the unit conversions.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveConstants {
@@ -170,6 +218,10 @@ pub struct DriveConstants {
     pub wheel_counts_per_rev: f64,
     /// Encoder counts per steering cage revolution (48.148 counts per 0.1°).
     pub steer_counts_per_rev: f64,
+    /// The drives' profile, unless a wheel's axis says otherwise.
+    pub profile: DriveProfile,
+    /// How the steering axes find their reference.
+    pub homing: SteerHoming,
 }
 
 impl Default for DriveConstants {
@@ -177,6 +229,8 @@ impl Default for DriveConstants {
         DriveConstants {
             wheel_counts_per_rev: 2000.0 * 91.0 / 6.0,
             steer_counts_per_rev: 2000.0 * 91.0 / 6.0 * 40.0 / 7.0,
+            profile: DriveProfile::ElmoPt,
+            homing: SteerHoming::LightBarrier,
         }
     }
 }
@@ -211,6 +265,26 @@ pub struct RobotModel {
     pub drive: DriveConstants,
     /// Wheel and steering limits.
     pub limits: MotionLimits,
+}
+
+impl RobotModel {
+    /// The profiles of every axis with a CANopen node id: (node, profile, is steering).
+    pub fn axis_profiles(&self) -> impl Iterator<Item = (u8, DriveProfile, bool)> + '_ {
+        self.wheels.iter().flat_map(move |w| {
+            let drive = w.drive_node.map(|n| (n, w.drive_axis_profile(&self.drive), false));
+            let steer = w.steer_node.map(|n| (n, w.steer_axis_profile(&self.drive), true));
+            drive.into_iter().chain(steer)
+        })
+    }
+
+    /// Cycles from the cycle a command is issued for to its effect in the measured motion of
+    /// this robot's wheels, with `lead_rows` lead rows on its position-time axes: the slowest
+    /// of its axes' profiles ([`crate::timing::profile_lag_cycles`]; the driver holds the
+    /// faster axes' targets back to it, so that every wheel moves in step).
+    pub fn drive_lag_cycles(&self, lead_rows: u64) -> usize {
+        let lag = |p| crate::timing::profile_lag_cycles(p, lead_rows);
+        self.axis_profiles().map(|(_, p, _)| lag(p)).max().unwrap_or_else(|| lag(self.drive.profile))
+    }
 }
 
 /// A model or fleet definition error, naming where it is and what is wrong.
@@ -276,6 +350,8 @@ pub(crate) struct RawWheel {
     roller_angle: Option<f64>,
     drive_node: Option<u8>,
     steer_node: Option<u8>,
+    drive_profile: Option<DriveProfile>,
+    steer_profile: Option<DriveProfile>,
 }
 
 /// The `[drive]` table.
@@ -284,6 +360,8 @@ pub(crate) struct RawWheel {
 pub(crate) struct RawDrive {
     wheel_counts_per_rev: Option<f64>,
     steer_counts_per_rev: Option<f64>,
+    profile: Option<DriveProfile>,
+    homing_method: Option<i8>,
 }
 
 /// The `[limits]` table.
@@ -328,6 +406,10 @@ impl RobotModel {
         let _ = writeln!(out, "\n[drive]");
         let _ = writeln!(out, "wheel_counts_per_rev = {:?}", self.drive.wheel_counts_per_rev);
         let _ = writeln!(out, "steer_counts_per_rev = {:?}", self.drive.steer_counts_per_rev);
+        let _ = writeln!(out, "profile = \"{}\"", self.drive.profile.name());
+        if let SteerHoming::DriveMethod(m) = self.drive.homing {
+            let _ = writeln!(out, "homing_method = {m}");
+        }
         let _ = writeln!(out, "\n[limits]");
         let _ = writeln!(out, "wheel_speed = {:?}", self.limits.wheel_speed);
         let _ = writeln!(out, "steer_rate = {:?}", self.limits.steer_rate);
@@ -353,6 +435,12 @@ impl RobotModel {
             }
             if let Some(n) = w.steer_node {
                 let _ = writeln!(out, "steer_node = {n}");
+            }
+            if let Some(p) = w.drive_profile {
+                let _ = writeln!(out, "drive_profile = \"{}\"", p.name());
+            }
+            if let Some(p) = w.steer_profile {
+                let _ = writeln!(out, "steer_profile = \"{}\"", p.name());
             }
         }
         out
@@ -402,6 +490,21 @@ pub(crate) fn drive_constants(
         }
         if let Some(v) = d.get_ref().steer_counts_per_rev {
             constants.steer_counts_per_rev = positive(src, at, "drive.steer_counts_per_rev", v)?;
+        }
+        if let Some(p) = d.get_ref().profile {
+            constants.profile = p;
+        }
+        if let Some(m) = d.get_ref().homing_method {
+            // CiA 402 homing methods are -128..=-1 (manufacturer's) and 1..=37; 0 is none.
+            if m == 0 || m > 37 {
+                return Err(src.error(
+                    Some(at),
+                    format!(
+                        "drive.homing_method {m}: CiA 402 homing methods are 1 to 37, or negative for a manufacturer's"
+                    ),
+                ));
+            }
+            constants.homing = SteerHoming::DriveMethod(m);
         }
     }
     Ok(constants)
@@ -512,6 +615,19 @@ pub(crate) fn build_model(
         for node in [wheel.drive_node, wheel.steer_node].into_iter().flatten() {
             nodes.insert(node, wheel.id);
         }
+        if matches!(constants.homing, SteerHoming::DriveMethod(_))
+            && wheel.steer_node.is_some()
+            && wheel.steer_axis_profile(&constants) != DriveProfile::Cia402Csp
+        {
+            return Err(src.error(
+                Some(at),
+                format!(
+                    "wheel {}: drive.homing_method needs a cia402_csp steering axis (this one is {})",
+                    wheel.id,
+                    wheel.steer_axis_profile(&constants).name()
+                ),
+            ));
+        }
         wheels.push(wheel);
     }
     Ok(RobotModel { name, wheels, drive: constants, limits: lim })
@@ -602,6 +718,8 @@ fn build_wheel(src: &Source, at: usize, raw: &RawWheel) -> Result<Wheel, Definit
         roller_angle,
         drive_node: raw.drive_node,
         steer_node: raw.steer_node,
+        drive_profile: raw.drive_profile,
+        steer_profile: raw.steer_profile,
     })
 }
 
@@ -758,6 +876,43 @@ radius = 0.03
         assert!(err("name = \"r\"\n").contains("no [[wheel]]"));
         let e = err("name = \"r\"\n[limits]\nsteer_range = [-1.0, 1.0]\n[[wheel]]\nid = 1\nkind = \"steered\"\nx = 0.1\ny = 0.0\nradius = 0.05\n");
         assert!(e.starts_with("r.toml:2:") && e.contains("at least π"), "{e}");
+    }
+
+    #[test]
+    fn drive_profiles_by_model_and_by_axis() {
+        let m = RobotModel::from_toml_str(GOOD, "r.toml").expect("valid");
+        assert_eq!(m.drive.profile, DriveProfile::ElmoPt);
+        assert_eq!(m.drive.homing, SteerHoming::LightBarrier);
+        assert_eq!(m.drive_lag_cycles(0), 3);
+        assert_eq!(m.drive_lag_cycles(2), 5);
+        let csp = GOOD.replace("name = \"robot1\"", "name = \"robot1\"\n[drive]\nprofile = \"cia402_csp\"\nhoming_method = 19");
+        let m = RobotModel::from_toml_str(&csp, "r.toml").expect("valid");
+        assert_eq!((m.drive.profile, m.drive.homing), (DriveProfile::Cia402Csp, SteerHoming::DriveMethod(19)));
+        assert_eq!(m.drive_lag_cycles(2), 2, "CSP has no table rows to lead by");
+        // The model as written is the model as read.
+        assert_eq!(RobotModel::from_toml_str(&m.to_toml(), "again").expect("round trip"), m);
+        // One axis of another profile: the robot's lag is its slowest axis's.
+        let mixed = GOOD.replace("steer_node = 2", "steer_node = 2\nsteer_profile = \"cia402_csp\"");
+        let m = RobotModel::from_toml_str(&mixed, "r.toml").expect("valid");
+        let profiles: Vec<(u8, DriveProfile, bool)> = m.axis_profiles().collect();
+        assert_eq!(profiles, [(1, DriveProfile::ElmoPt, false), (2, DriveProfile::Cia402Csp, true)]);
+        assert_eq!(m.drive_lag_cycles(1), 4);
+        assert_eq!(RobotModel::from_toml_str(&m.to_toml(), "again").expect("round trip"), m);
+    }
+
+    #[test]
+    fn bad_profiles_and_homing_methods_are_named() {
+        let with = |drive: &str| GOOD.replace("name = \"robot1\"", &format!("name = \"robot1\"\n[drive]\n{drive}"));
+        let e = err(&with("profile = \"canopen_magic\""));
+        assert!(e.contains("r.toml:") && e.contains("canopen_magic") && e.contains("cia402_csp"), "{e}");
+        let e = err(&with("homing_method = 19"));
+        assert!(e.contains("wheel 1") && e.contains("homing_method needs a cia402_csp steering axis"), "{e}");
+        let e = err(&with("profile = \"cia402_csp\"\nhoming_method = 40"));
+        assert!(e.contains("homing_method 40"), "{e}");
+        let e = err(&with("profile = \"cia402_csp\"\nhoming_method = 0"));
+        assert!(e.contains("homing_method 0"), "{e}");
+        let e = err(&GOOD.replace("steer_node = 2", "steer_node = 2\nsteer_profile = \"pt\""));
+        assert!(e.contains("steer_profile") || e.contains("unknown variant"), "{e}");
     }
 
     #[test]

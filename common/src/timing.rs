@@ -29,10 +29,24 @@ pub fn steps_per_row(cycle_us: u64) -> Result<u32, CycleTimeError> {
     Ok((cycle_us / PT_TICK_US as u64) as u32)
 }
 
+/// Cycles between a CiA 402 CSP target written and the drive standing at it: it takes effect at
+/// the next SYNC and is reached, interpolated across one communication cycle, at the one after.
+pub const CSP_LAG_CYCLES: u32 = 2;
+
 /// Cycles from the cycle a command is issued for to its effect in the measured wheel motion,
 /// for a driver that writes `lead_rows` rows ahead of the one the drive reads next.
 pub fn drive_lag_cycles(lead_rows: u64) -> usize {
     INTERPOLATION_LAG_CYCLES as usize + lead_rows as usize
+}
+
+/// Cycles from the cycle a command is issued for to its effect in the measured motion of an
+/// axis of profile `profile`: position-time tables lag by their interpolation and the lead rows
+/// ([`drive_lag_cycles`]); a CSP target has no rows to lead by ([`CSP_LAG_CYCLES`]).
+pub fn profile_lag_cycles(profile: crate::model::DriveProfile, lead_rows: u64) -> usize {
+    match profile {
+        crate::model::DriveProfile::ElmoPt => drive_lag_cycles(lead_rows),
+        crate::model::DriveProfile::Cia402Csp => CSP_LAG_CYCLES as usize,
+    }
 }
 
 #[cfg(test)]

@@ -364,15 +364,28 @@ pub fn heartbeat(node: u8, state: NmtState) -> CanFrame {
     frame(HEARTBEAT_BASE + node as u16, &[state.byte()])
 }
 
-/// TPDO1 contents after the SPEC §8 remap.
+/// TPDO1 contents after the SPEC §8 remap (an Elmo PT axis), or after the CiA 402 CSP one
+/// ([`crate::cia402`]: statusword and position; no table pointers).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Tpdo1 {
     /// Position actual value (counts).
     pub position: i32,
-    /// PT head pointer: the table row the drive reads next.
+    /// PT head pointer: the table row the drive reads next (0 for a CSP drive).
     pub head: u16,
-    /// PT tail pointer: the table row after the last one written.
+    /// PT tail pointer: the table row after the last one written (0 for a CSP drive).
     pub tail: u16,
+    /// Statusword (CSP drive; 0 for an Elmo PT axis).
+    pub statusword: u16,
+}
+
+/// Which TPDO1 mapping a node's frames carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Tpdo1Layout {
+    /// Position, PT head and tail pointers (SPEC §8, 8 bytes).
+    #[default]
+    ElmoPt,
+    /// Statusword and position (CiA 402 CSP, 6 bytes).
+    Cia402,
 }
 
 /// The TPDO1 frame of `node`.
@@ -383,14 +396,25 @@ pub fn tpdo1(node: u8, t: &Tpdo1) -> CanFrame {
     frame(TPDO1_BASE + node as u16, &[p[0], p[1], p[2], p[3], h[0], h[1], tl[0], tl[1]])
 }
 
-/// Decodes a TPDO1 frame.
+/// Decodes a TPDO1 frame of an Elmo PT axis.
 pub fn parse_tpdo1(f: &CanFrame) -> Option<Tpdo1> {
     let d = f.data();
     (d.len() == 8).then(|| Tpdo1 {
         position: i32::from_le_bytes([d[0], d[1], d[2], d[3]]),
         head: u16::from_le_bytes([d[4], d[5]]),
         tail: u16::from_le_bytes([d[6], d[7]]),
+        statusword: 0,
     })
+}
+
+/// Decodes a TPDO1 frame in `layout`.
+pub fn parse_tpdo1_as(f: &CanFrame, layout: Tpdo1Layout) -> Option<Tpdo1> {
+    match layout {
+        Tpdo1Layout::ElmoPt => parse_tpdo1(f),
+        Tpdo1Layout::Cia402 => {
+            crate::cia402::parse_tpdo1(f).map(|(statusword, position)| Tpdo1 { position, head: 0, tail: 0, statusword })
+        }
+    }
 }
 
 /// What kind of message a COB-ID carries, and for which node.
@@ -408,6 +432,8 @@ pub enum CobKind {
     Tpdo1(u8),
     /// Binary interpreter answer of a node.
     Tpdo2(u8),
+    /// RPDO1 to a node (a CSP drive's controlword and target).
+    Rpdo1(u8),
     /// Binary interpreter request to a node.
     Rpdo2(u8),
     /// SDO response of a node.
@@ -429,6 +455,7 @@ pub fn classify(id: u16) -> CobKind {
         TIME_STAMP => CobKind::TimeStamp,
         0x081..=0x0FF => CobKind::Emergency(node(EMCY_BASE)),
         0x181..=0x1FF => CobKind::Tpdo1(node(TPDO1_BASE)),
+        0x201..=0x27F => CobKind::Rpdo1(node(crate::cia402::RPDO1_BASE)),
         0x281..=0x2FF => CobKind::Tpdo2(node(TPDO2_BASE)),
         0x301..=0x37F => CobKind::Rpdo2(node(RPDO2_BASE)),
         0x581..=0x5FF => CobKind::SdoTx(node(SDO_TX_BASE)),
@@ -502,7 +529,7 @@ mod tests {
 
     #[test]
     fn tpdo1_and_emcy_round_trip() {
-        let t = Tpdo1 { position: -123_456, head: 4, tail: 7 };
+        let t = Tpdo1 { position: -123_456, head: 4, tail: 7, statusword: 0 };
         assert_eq!(parse_tpdo1(&tpdo1(3, &t)), Some(t));
         let e = Emergency { code: 0x8611, register: 0x81, vendor: [1, 2, 3, 4, 5] };
         assert_eq!(parse_emergency(&emergency(3, &e)), Some(e));

@@ -101,6 +101,8 @@ pub struct NodeStatus {
     pub state: Option<NmtState>,
     /// The drive sent an emergency (any code but the error reset) since the bus was opened.
     pub faulted: bool,
+    /// How its TPDO1 is mapped.
+    pub layout: canopen::Tpdo1Layout,
 }
 
 /// The clock the bus master uses for SYNC time stamps and time-triggered commands: by default
@@ -189,6 +191,11 @@ impl<B: CanBus> DriveBus<B> {
         &self.nodes[(node & 0x7F) as usize]
     }
 
+    /// Sets how node `node`'s TPDO1 is mapped, for decoding it.
+    pub fn set_tpdo1_layout(&mut self, node: u8, layout: canopen::Tpdo1Layout) {
+        self.nodes[(node & 0x7F) as usize].layout = layout;
+    }
+
     /// Takes the faults reported since the last call.
     pub fn take_fault(&mut self) -> Option<DriveFault> {
         self.faults.pop_front()
@@ -244,7 +251,7 @@ impl<B: CanBus> DriveBus<B> {
         let f = tf.frame;
         match canopen::classify(f.id()) {
             CobKind::Tpdo1(n) => {
-                if let Some(t) = canopen::parse_tpdo1(&f) {
+                if let Some(t) = canopen::parse_tpdo1_as(&f, self.nodes[n as usize].layout) {
                     let s = &mut self.nodes[n as usize];
                     s.tpdo1 = Some((t, tf.at));
                     s.tpdo1_count += 1;

@@ -7,6 +7,7 @@ pub mod bus;
 pub mod can_hub;
 pub mod can_log;
 pub mod canopen;
+pub mod cia402;
 pub mod client;
 pub mod driver;
 pub mod elmo;

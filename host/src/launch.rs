@@ -525,11 +525,12 @@ fn write_report(
     let planned = path.sample(dt, plan.mode);
     let initial = report::initial_pose(plan, &planned);
     let tracks = report::tracks(data, &scenario.fleet, initial);
-    let lag_cycles = mprd_node::robot::drive_lag_cycles(scenario.settings.lead_rows);
+    // The formation's lag, as the master plans with it.
+    let lag_cycles = scenario.settings.clone().for_fleet(&scenario.fleet).drive_lag_cycles as usize;
     let summary =
         report::summarize(&scenario.name, plan, &planned, data, &scenario.fleet, &tracks, figures, lag_cycles);
     let title = format!("{} — tracking: {}", scenario.name, summary.tracking);
-    let lag_s = mprd_node::robot::drive_lag_cycles(scenario.settings.lead_rows) as f64 * dt;
+    let lag_s = lag_cycles as f64 * dt;
     let fleet = &scenario.fleet;
     let master_drift = scenario.clock(&fleet.robots[0].name).drift_ppm;
     let files: [(&str, String); 9] = [

@@ -54,6 +54,12 @@ pub struct Summary {
     /// Largest difference of any wheel's actual steering angle from its set value of the drive
     /// lag before (rad), over align and drive: how far the wheels were behind their commands.
     pub steer_error_max_rad: f64,
+    /// The drive lag the master planned with (cycles): the slowest robot's drives
+    /// (Elmo PT: 3 + lead rows; CiA 402 CSP: 2).
+    pub drive_lag_cycles: usize,
+    /// The drive delay measured in this drive (cycles, to 0.05): the shift d by which every
+    /// wheel's measured speed best follows its set speed of d cycles before (least RMS).
+    pub drive_delay_cycles: Option<f64>,
     /// RMS distance of p0,m from the planned path (m).
     pub tracking_rms_m: f64,
     /// Largest distance of p0,m from the planned path (m).
@@ -343,6 +349,8 @@ pub fn summarize(
         reconfigured_max_distance: run.statuses.iter().map(|s| s.reconfigured_max_distance).fold(0.0, f64::max),
         tracking_law: run.statuses.iter().find_map(|s| s.tracking_law.clone()),
         steer_error_max_rad: steer_error_max(data, fleet, lag_cycles),
+        drive_lag_cycles: lag_cycles,
+        drive_delay_cycles: measured_delay_cycles(data, fleet),
         tracking_rms_m: rms(sum_d),
         tracking_max_m: max_d,
         heading_rms_rad: rms(sum_h),
@@ -364,6 +372,71 @@ pub fn summarize(
         fault_events: data.fault_events.clone(),
         stop_reason: run.statuses.iter().find_map(|s| s.stop_reason.clone()),
     }
+}
+
+/// The most cycles [`measured_delay_cycles`] tries.
+const MAX_MEASURED_DELAY: f64 = 10.0;
+
+/// The drive delay (cycles, to 0.05) of a drive: the shift d that minimises the RMS of
+/// ω_actual(k) − ω_set(k − d) over every driven wheel of every robot in `ok` mode and every
+/// cycle, ω_set interpolated linearly between cycles. `None` if no wheel's set speed changed (a
+/// delay has nothing to show itself in).
+pub fn measured_delay_cycles(data: &DriveData, fleet: &Fleet) -> Option<f64> {
+    let records = in_order(data);
+    let mut series: Vec<(Vec<f64>, Vec<f64>)> = Vec::new();
+    for robot in &fleet.robots {
+        for (j, wheel) in robot.model.wheels.iter().enumerate() {
+            if wheel.drive_node.is_none() {
+                continue;
+            }
+            let (mut set, mut actual) = (Vec::with_capacity(records.len()), Vec::with_capacity(records.len()));
+            for r in &records {
+                let w = r.robots.iter().find(|s| s.robot == robot.name).and_then(|s| s.wheels.get(j));
+                let w = w.filter(|w| w.mode == wheel.mode);
+                set.push(w.map_or(f64::NAN, |w| w.omega_set));
+                actual.push(w.map_or(f64::NAN, |w| w.omega_actual));
+            }
+            if set.iter().filter(|v| v.is_finite()).any(|v| (v - set[0]).abs() > 1e-6) {
+                series.push((set, actual));
+            }
+        }
+    }
+    if series.is_empty() {
+        return None;
+    }
+    let rms = |d: f64| {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (set, actual) in &series {
+            for (k, a) in actual.iter().enumerate() {
+                let t = k as f64 - d;
+                if t < 0.0 {
+                    continue;
+                }
+                let i = (t.floor() as usize).min(set.len().saturating_sub(2));
+                let u = t - i as f64;
+                let s = set[i] * (1.0 - u) + set[i + 1] * u;
+                let e = a - s;
+                if e.is_finite() {
+                    sum += e * e;
+                    n += 1;
+                }
+            }
+        }
+        if n > 0 {
+            (sum / n as f64).sqrt()
+        } else {
+            f64::INFINITY
+        }
+    };
+    let steps = (MAX_MEASURED_DELAY / 0.05) as usize;
+    let best = (0..=steps).map(|i| i as f64 * 0.05).map(|d| (d, rms(d))).fold((0.0, f64::INFINITY), |b, c| {
+        if c.1 < b.1 {
+            c
+        } else {
+            b
+        }
+    });
+    best.1.is_finite().then_some(best.0)
 }
 
 /// The largest |β_actual(k) − β_set(k − lag)| of any wheel with a steering axis (rad).
@@ -797,6 +870,13 @@ pub fn table(s: &Summary) -> String {
         (
             "steering error max",
             format!("{:.1} ° (actual vs set, drive lag aligned)", s.steer_error_max_rad.to_degrees()),
+        ),
+        (
+            "drive delay",
+            match s.drive_delay_cycles {
+                Some(d) => format!("{d:.2} cycles measured, {} planned with", s.drive_lag_cycles),
+                None => format!("{} cycles planned with (no speed change to measure it in)", s.drive_lag_cycles),
+            },
         ),
         ("end error", drove(format!("{:.1} mm", s.end_error_m * 1e3))),
         (

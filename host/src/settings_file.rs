@@ -166,6 +166,8 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         max_speed: raw.max_speed.unwrap_or(defaults.max_speed),
         characteristic_length: raw.characteristic_length.unwrap_or(defaults.characteristic_length),
         heartbeat_consumer_ms: raw.heartbeat_consumer_ms.unwrap_or(defaults.heartbeat_consumer_ms),
+        // The master sets it from its fleet.
+        drive_lag_cycles: defaults.drive_lag_cycles,
     };
     // The one check the nodes make too.
     settings.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;

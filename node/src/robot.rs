@@ -129,12 +129,6 @@ pub fn steering_lead(now: &WheelSetpoint, next: Option<&WheelSetpoint>, roll: bo
     }
 }
 
-/// Cycles between the cycle a command is issued for and its effect in the measured wheel
-/// motion, for a driver with `lead_rows` lead rows: derived from the driver's configuration.
-pub fn drive_lag_cycles(lead_rows: u32) -> usize {
-    driver_config(Duration::from_millis(10), lead_rows, None).drive_lag_cycles()
-}
-
 /// The simulated Elmo axes of `model`'s wheels, (drive, steering) per wheel: every drive clock
 /// off and drifting by its own amount, every steering axis with its light barrier. The same in
 /// a node's own process and in `mprd-drive-sim`. An error names a wheel without node ids.
@@ -146,9 +140,11 @@ pub fn sim_axis_configs(model: &RobotModel) -> Result<Vec<(SimAxisConfig, SimAxi
             return Err(format!("wheel {} needs drive_node and steer_node", w.id));
         };
         let mut drive = SimAxisConfig::new(d);
+        drive.profile = w.drive_axis_profile(&model.drive);
         drive.clock_offset_us = 150_000.0 * (i as f64 + 1.0);
         drive.clock_drift_ppm = 40.0;
         let mut steer = SimAxisConfig::new(s);
+        steer.profile = w.steer_axis_profile(&model.drive);
         steer.clock_offset_us = -120_000.0 * (i as f64 + 1.0);
         steer.clock_drift_ppm = -30.0;
         steer.light_barrier = Some(LightBarrier {
@@ -377,7 +373,15 @@ impl RobotDrive {
         let report = driver!(self, d => d.init().await)?;
         let worst = report.clocks.iter().map(|c| c.residual_us).fold(0.0, f64::max);
         self.state = self.ik.initial_state();
-        Ok(format!("{} drives locked in {} pairs (residual ≤ {worst:.1} µs)", report.clocks.len(), report.pairs))
+        let csp =
+            self.model.axis_profiles().filter(|(_, p, _)| *p == mprd_common::model::DriveProfile::Cia402Csp).count();
+        let locked =
+            format!("{} drives locked in {} pairs (residual ≤ {worst:.1} µs)", report.clocks.len(), report.pairs);
+        Ok(match (report.clocks.len(), csp) {
+            (_, 0) => locked,
+            (0, _) => format!("{csp} CiA 402 CSP drives enabled (they act on SYNC: no clock to lock)"),
+            _ => format!("{locked}, {csp} CiA 402 CSP drives enabled"),
+        })
     }
 
     /// References every steering axis.
@@ -571,9 +575,17 @@ impl RobotDrive {
         Some(load)
     }
 
-    /// The earliest instant at which a simulated drive began its table motion.
+    /// The earliest instant at which a simulated drive began its table motion, or at which the
+    /// CiA 402 CSP drives began the drive (the SYNC of its first cycle).
     pub fn began_at(&self) -> Option<Instant> {
-        self.sims.iter().flat_map(|(d, s)| [d.observe().began_at, s.observe().began_at]).flatten().min()
+        let sims = self.sims.iter().flat_map(|(d, s)| [d.observe().began_at, s.observe().began_at]).flatten();
+        let csp = match &self.driver {
+            Driver::Sim(d) => d.csp_began_at(),
+            Driver::Socketcand(d) => d.csp_began_at(),
+            #[cfg(target_os = "linux")]
+            Driver::Can(d) => d.csp_began_at(),
+        };
+        sims.chain(csp).min()
     }
 }
 

@@ -366,6 +366,9 @@ fn drive2_pair_fixed_theta_keeps_the_formation() {
         assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
         assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "the gap the predecessor opened: {s}");
         assert!(f(s, "clock_offset_error_max_us") < 3000.0, "{s}");
+        // Elmo PT: three cycles of interpolation and two lead rows, as measured.
+        assert_eq!(s["drive_lag_cycles"], 5, "{s}");
+        assert!((f(s, "drive_delay_cycles") - 5.0).abs() <= 0.25, "{s}");
     });
 }
 
@@ -396,6 +399,44 @@ fn drive2_pair_with_its_drives_in_processes_of_their_own_drives_as_well() {
         }
         // Every frame crossed the hub: the logs hold what they hold in one process.
         check_can_logs(out, "can0", &[("master", 6), ("slave", 4)], 0.020, n as usize);
+    });
+}
+
+/// The pair with CiA 402 CSP drives on both robots (the slave's homed by the drives' own
+/// method): the same drive, with a drive delay of two cycles instead of 3 + lead rows.
+#[test]
+fn drive2_pair_with_cia402_csp_drives_keeps_the_formation_two_cycles_behind() {
+    launch("drive2-pair-csp.toml", &[], |s, out| {
+        check_common(s, out, 5, &["master", "slave"], HOLONOMIC_CYCLES);
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
+        assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+        assert_eq!(s["drive_lag_cycles"], 2, "{s}");
+        assert!((f(s, "drive_delay_cycles") - 2.0).abs() <= 0.25, "{s}");
+        // Every target crossed the bus as an RPDO1 (0x200 + node, controlword and target).
+        let log = std::fs::read_to_string(out.join("can").join("slave.log")).expect("slave's CAN log");
+        let rpdos = log.lines().filter(|l| l.contains(" 201#0F00")).count() as f64;
+        assert!(rpdos >= f(s, "cycles"), "{rpdos} RPDO1s to node 1 for {} cycles", f(s, "cycles"));
+    });
+}
+
+/// Drives of both profiles in one formation, each robot's in a process of its own: the CSP
+/// slave holds its targets back to the Elmo master's lag, and the formation moves in step.
+#[test]
+fn drive2_pair_of_both_profiles_moves_in_step() {
+    launch("drive2-pair-mixed.toml", &[], |s, _| {
+        // (Drives in processes of their own: no simulated drive in the node to time the start by.)
+        assert_eq!(
+            (&s["late_commands"], &s["missing_commands"], &s["pt_underruns"]),
+            (&0.into(), &0.into(), &0.into()),
+            "{s}"
+        );
+        assert!(s["faults"].as_array().is_some_and(|a| a.is_empty()), "{s}");
+        assert!(HOLONOMIC_CYCLES.contains(&s["cycles"].as_u64().unwrap_or(0)), "{s}");
+        assert!(f(s, "end_error_m") < 0.01, "{s}");
+        assert!(f(s, "tracking_rms_m") < 0.006 && f(s, "tracking_max_m") < 0.015, "{s}");
+        assert!(f(s, "formation_max_m") < FORMATION_BOUND_M, "{s}");
+        assert_eq!(s["drive_lag_cycles"], 5, "three cycles of PT interpolation and two lead rows: {s}");
+        assert!((f(s, "drive_delay_cycles") - 5.0).abs() <= 0.25, "{s}");
     });
 }
 

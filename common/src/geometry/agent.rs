@@ -630,6 +630,8 @@ impl CellAgent {
             roller_angle: 0.0,
             drive_node: params.drive_node,
             steer_node: params.steer_node,
+            drive_profile: None,
+            steer_profile: None,
         }
     }
 

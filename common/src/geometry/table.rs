@@ -174,6 +174,11 @@ impl CellsFile {
             cells.push(CellDef { id: r.id, kind: r.kind, master: r.master, cockpit: r.cockpit, contacts, wheel });
         }
         let drive = drive_constants(&src, raw.drive.as_ref())?;
+        if matches!(drive.homing, crate::model::SteerHoming::DriveMethod(_))
+            && drive.profile != crate::model::DriveProfile::Cia402Csp
+        {
+            return Err(src.error(None, "drive.homing_method needs drive.profile = \"cia402_csp\""));
+        }
         let limits = motion_limits(&src, raw.limits.as_ref())?;
         let file = CellsFile { name: raw.name.unwrap_or_else(|| "robot".to_string()), cells, drive, limits };
         file.validate().map_err(|message| src.error(None, message))?;

@@ -17,6 +17,8 @@ pub fn wheel(id: u32, x: f64, y: f64) -> Wheel {
         radius: 0.05,
         roller_angle: 0.0,
         drive_node: None,
+        drive_profile: None,
+        steer_profile: None,
         steer_node: None,
     }
 }

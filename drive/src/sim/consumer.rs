@@ -59,6 +59,10 @@ impl Axis {
         self.begin_at = None;
         self.pending = None;
         self.reference = self.x;
+        if self.motor_on {
+            // A CiA 402 drive shows it: quick stop active, then switch on disabled.
+            self.set_state(crate::cia402::State::QuickStopActive);
+        }
         let mut o = lock(&self.obs);
         o.pt_running = false;
         o.heartbeat_losses += 1;

@@ -151,6 +151,11 @@ impl Axis {
         let node = self.cfg.node;
         match req {
             SdoRequest::Download { index, sub, value } => {
+                match self.csp_download(index, sub, value) {
+                    Some(Ok(())) => return canopen::sdo_download_ok(node, index, sub),
+                    Some(Err(code)) => return canopen::sdo_abort(node, index, sub, code),
+                    None => {}
+                }
                 let slot = match (index, sub) {
                     (canopen::TPDO1_MAPPING, 0..=3) => &mut self.mapping[sub as usize],
                     (canopen::TPDO1_COMM, 2) => &mut self.transmission,
@@ -174,6 +179,11 @@ impl Axis {
                 canopen::sdo_download_ok(node, index, sub)
             }
             SdoRequest::Upload { index, sub } => {
+                match self.csp_upload(index, sub) {
+                    Some(Ok((value, size))) => return canopen::sdo_upload_sized(node, index, sub, value, size),
+                    Some(Err(code)) => return canopen::sdo_abort(node, index, sub, code),
+                    None => {}
+                }
                 // (value, size in bytes): the object's own type, as a CiA 301 device indicates it.
                 let (value, size) = match (index, sub) {
                     (0x1000, 0) => (0x0002_0192, 4), // device type: DS402 servo drive

@@ -23,6 +23,8 @@
 //! - A heartbeat consumer (0x1016): when the node's heartbeat stops for longer than the consumer
 //!   time, an EMCY 0x8130 and a quick stop to standstill (`consumer`).
 //! - Fault injection: blocked axis, free-rolling axis, drive fault (EMCY, motor off), no answer.
+//! - Or, with [`DriveProfile::Cia402Csp`], a CiA 402 drive in cyclic synchronous position
+//!   instead of the binary interpreter and the table (`csp`).
 //!
 //! Modules along the same seams: `clock` (the drifting drive clock), `table` (the cyclic PT
 //! table and its interpolation), `motor` (the position loop's tick and the motor), and
@@ -31,6 +33,7 @@
 
 mod clock;
 mod consumer;
+mod csp;
 mod interpreter;
 mod motor;
 mod table;
@@ -43,6 +46,7 @@ use crate::virtual_bus::VirtualBus;
 use clock::Clock;
 pub use consumer::STANDSTILL_COUNTS_PER_S;
 pub use interpreter::{ELMO_VENDOR_ID, SIM_PRODUCT_CODE, SIM_REVISION};
+pub use mprd_common::model::DriveProfile;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use table::{Motion, TableRun};
@@ -101,6 +105,9 @@ pub struct SimAxisConfig {
     pub motor: MotorParams,
     /// Light barrier, for steering axes.
     pub light_barrier: Option<LightBarrier>,
+    /// The drive's profile: an Elmo axis with the binary interpreter and PT tables, or a
+    /// CiA 402 CSP drive.
+    pub profile: DriveProfile,
 }
 
 impl SimAxisConfig {
@@ -113,6 +120,7 @@ impl SimAxisConfig {
             max_sync_step_us: 5000.0,
             motor: MotorParams::default(),
             light_barrier: None,
+            profile: DriveProfile::ElmoPt,
         }
     }
 }
@@ -168,6 +176,14 @@ pub struct SimObservation {
     pub quick_stop_s: Option<f64>,
     /// The last quick stop's time from the last heartbeat heard to standstill (s).
     pub standstill_after_heartbeat_s: Option<f64>,
+    /// A CSP drive's CiA 402 states, in the order it entered them.
+    pub cia402_states: Vec<&'static str>,
+    /// SYNCs a CSP drive received.
+    pub csp_syncs: u64,
+    /// RPDO1s a CSP drive took over at a SYNC.
+    pub csp_rpdos: u64,
+    /// The target (counts) of the last RPDO1 taken over.
+    pub csp_last_target: Option<i32>,
 }
 
 struct Axis {
@@ -208,6 +224,8 @@ struct Axis {
     last_tick: Instant,
     /// Drive-clock time (µs, a multiple of 400) of the last loop tick.
     last_tick_local: Option<f64>,
+    /// The CiA 402 profile's state (a CSP drive only).
+    csp: Option<csp::Csp>,
     obs: Arc<Mutex<SimObservation>>,
 }
 
@@ -284,6 +302,12 @@ impl Axis {
                             self.heartbeat_ms = 0;
                             self.consumer_entry = 0;
                             self.heard = None;
+                            if self.is_csp() {
+                                self.set_state(crate::cia402::State::SwitchOnDisabled);
+                                self.csp = Some(csp::Csp::new(node));
+                                self.mapping = [0; 4];
+                                self.transmission = 0;
+                            }
                             out.push(canopen::heartbeat(node, NmtState::BootUp));
                         }
                         None => {}
@@ -291,14 +315,29 @@ impl Axis {
                     lock(&self.obs).operational = self.state == NmtState::Operational;
                 }
             }
+            CobKind::Sync if self.is_csp() => {
+                self.latched = Some(self.clock.at(tf.at).floor());
+                if let Some(f) = self.csp_tpdo1() {
+                    out.push(f);
+                }
+                self.csp_sync();
+            }
+            CobKind::Rpdo1(n) if n == node => self.receive_rpdo1(f),
             CobKind::Sync => {
                 self.latched = Some(self.clock.at(tf.at).floor());
                 if self.tpdo_enabled() {
-                    let t =
-                        Tpdo1 { position: self.reported() as i32, head: self.head() as u16, tail: self.tail as u16 };
+                    let t = Tpdo1 {
+                        position: self.reported() as i32,
+                        head: self.head() as u16,
+                        tail: self.tail as u16,
+                        statusword: 0,
+                    };
                     out.push(canopen::tpdo1(node, &t));
                 }
             }
+            // A CSP drive's loop follows the SYNCs, not a clock set by time stamps: stepping its
+            // tick grid would stretch or cut the interpolation of each target.
+            CobKind::TimeStamp if self.is_csp() => {}
             CobKind::TimeStamp => {
                 if let (Some(master), Some(latched)) = (canopen::parse_time_stamp(f), self.latched) {
                     let error = canopen::wrapping_diff_us(master, latched as i64 as u32) as f64;
@@ -323,7 +362,7 @@ impl Axis {
                 Ok(req) => out.push(self.sdo(req)),
                 Err((index, sub, code)) => out.push(canopen::sdo_abort(node, index, sub, code)),
             },
-            CobKind::Rpdo2(n) if n == node && self.state == NmtState::Operational => {
+            CobKind::Rpdo2(n) if n == node && self.state == NmtState::Operational && !self.is_csp() => {
                 if let Some(req) = Request::parse(f) {
                     let answer = self.interpret(&req, tf.at);
                     out.push(answer.frame(node));
@@ -336,6 +375,7 @@ impl Axis {
     fn inject(&mut self, fault: SimFault, out: &mut Vec<CanFrame>) {
         self.fault = fault;
         if let SimFault::DriveFault(code) = fault {
+            self.set_state(crate::cia402::State::Fault);
             self.motor_on = false;
             self.motion = Motion::Hold;
             self.table = None;
@@ -395,7 +435,9 @@ pub fn spawn_axis_on<B: CanBus + 'static>(endpoint: B, cfg: SimAxisConfig) -> Si
         last_pair_local: None,
     };
     let shared_clock = Arc::new(Mutex::new(clock));
+    let csp = (cfg.profile == DriveProfile::Cia402Csp).then(|| csp::Csp::new(cfg.node));
     let axis = Axis {
+        csp,
         cfg,
         state: NmtState::PreOperational,
         mapping: [0; 4],

@@ -15,8 +15,19 @@ impl Axis {
             }
         }
         let previous = self.reference;
+        self.homing_tick();
         match self.motion {
             Motion::Hold => {}
+            Motion::Csp { from, to, step, steps } => {
+                let step = step + 1;
+                if step >= steps {
+                    self.reference = to;
+                    self.motion = Motion::Hold;
+                } else {
+                    self.reference = from + (to - from) * step as f64 / steps as f64;
+                    self.motion = Motion::Csp { from, to, step, steps };
+                }
+            }
             Motion::Jog { speed } => self.reference += speed * LOOP_PERIOD,
             Motion::PointToPoint { target, speed } => {
                 let step = speed.abs() * LOOP_PERIOD;
@@ -70,6 +81,7 @@ impl Axis {
                 self.reference = self.x;
                 if self.v == 0.0 {
                     self.motion = Motion::Hold;
+                    self.quick_stop_ended();
                 }
             }
             _ => {

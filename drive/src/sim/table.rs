@@ -18,6 +18,13 @@ pub(super) enum Motion {
     Table,
     /// Braking at the largest acceleration to standstill (the heartbeat consumer's quick stop).
     QuickStop,
+    /// A CSP drive's move from `from` to `to` (true counts) in `steps` ticks, `step` done.
+    Csp {
+        from: f64,
+        to: f64,
+        step: u32,
+        steps: u32,
+    },
 }
 
 #[derive(Debug, Clone, Copy)]

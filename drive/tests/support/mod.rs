@@ -38,24 +38,41 @@ pub fn steer_counts_per_rad(model: &RobotModel) -> f64 {
 }
 
 pub fn rig(n: usize, cycle: Duration, clock: impl Fn(usize) -> (f64, f64)) -> Rig {
-    let model = model(n);
+    rig_of(model(n), DriverConfig::new(cycle), clock)
+}
+
+/// [`model`] of `n` wheels with `drive` as its `[drive]` table's lines and `wheel` added to
+/// every wheel's (e.g. `steer_profile = "cia402_csp"`).
+pub fn model_with(n: usize, drive: &str, wheel: &str) -> RobotModel {
+    let text = model(n).to_toml();
+    let text = text.replacen("[drive]\n", &format!("[drive]\n{drive}\n"), 1);
+    let text = text.replace("\n[[wheel]]\n", &format!("\n[[wheel]]\n{wheel}\n"));
+    // A key twice is an error in TOML: the profile given replaces the one `to_toml` wrote.
+    let text = if drive.contains("profile") { text.replace("profile = \"elmo_pt\"\n", "") } else { text };
+    RobotModel::from_toml_str(&text, "sim").expect("valid model")
+}
+
+/// Simulated axes (each of its model's profile) for `model` on a new bus, and a driver.
+pub fn rig_of(model: RobotModel, cfg: DriverConfig, clock: impl Fn(usize) -> (f64, f64)) -> Rig {
     let bus = VirtualBus::new(1_000_000);
     let k = steer_counts_per_rad(&model);
     let mut axes = Vec::new();
     for (i, w) in model.wheels.iter().enumerate() {
         let (offset, drift) = clock(2 * i);
         let mut drive = SimAxisConfig::new(w.drive_node.expect("node"));
+        drive.profile = w.drive_axis_profile(&model.drive);
         drive.clock_offset_us = offset;
         drive.clock_drift_ppm = drift;
         let (offset, drift) = clock(2 * i + 1);
         let mut steer = SimAxisConfig::new(w.steer_node.expect("node"));
+        steer.profile = w.steer_axis_profile(&model.drive);
         steer.clock_offset_us = offset;
         steer.clock_drift_ppm = drift;
         steer.light_barrier =
             Some(LightBarrier { at: (0.3 + 0.7 * i as f64) * k, width: 0.02 * k, period: std::f64::consts::TAU * k });
         axes.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
     }
-    let driver = WheelCellDriver::new(bus.endpoint(), &model, DriverConfig::new(cycle)).expect("driver");
+    let driver = WheelCellDriver::new(bus.endpoint(), &model, cfg).expect("driver");
     Rig { bus, driver, axes, model }
 }
 

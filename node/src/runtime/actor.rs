@@ -136,9 +136,6 @@ pub struct ActorConfig {
     pub model: RobotModel,
     /// The fleet (master).
     pub fleet_def: Option<Arc<Fleet>>,
-    /// Cycles from a command to its effect in the odometry (the drives' lag), for a number of
-    /// lead rows.
-    pub drive_lag: fn(u32) -> usize,
     /// How the cycle thread is scheduled, for the status.
     pub realtime: String,
     /// Where the master records its drives.
@@ -537,7 +534,6 @@ impl NodeActor {
             role: self.cfg.role,
             model: self.cfg.model.clone(),
             fleet: self.cfg.fleet_def.clone(),
-            drive_lag: self.cfg.drive_lag,
         };
         self.busy = Some("settings");
         self.stopped_during_op = false;

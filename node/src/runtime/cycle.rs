@@ -417,14 +417,17 @@ impl CycleThread {
         let cycle = Duration::from_micros(settings.cycle_us as u64);
         // A new drive object (simulated axes get a thread of their own).
         self.drive = None;
+        let mut driver_config = crate::robot::driver_config(
+            cycle,
+            settings.lead_rows,
+            Some(Duration::from_millis(settings.heartbeat_consumer_ms() as u64)),
+        );
+        // Every axis moves with the formation's lag, the faster ones held back to it.
+        driver_config.lag_cycles = Some(settings.drive_lag_for(&self.cfg.model));
         let mut drive = RobotDrive::new(
             &self.cfg.model,
             &self.cfg.drive,
-            crate::robot::driver_config(
-                cycle,
-                settings.lead_rows,
-                Some(Duration::from_millis(settings.heartbeat_consumer_ms() as u64)),
-            ),
+            driver_config,
             self.cfg.time.clone(),
             self.cfg.rt_priority,
             self.cfg.can_log.clone(),

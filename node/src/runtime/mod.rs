@@ -235,7 +235,6 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
             role: cfg.role,
             model: cfg.model,
             fleet_def: fleet_def.clone(),
-            drive_lag: crate::robot::drive_lag_cycles,
             drive_log,
             realtime,
             outbox,

@@ -29,8 +29,6 @@ pub struct Preparer {
     pub model: RobotModel,
     /// The fleet (master).
     pub fleet: Option<Arc<Fleet>>,
-    /// Cycles from a command to its effect in the odometry, for a number of lead rows.
-    pub drive_lag: fn(u32) -> usize,
 }
 
 /// Settings ready to install.
@@ -100,7 +98,8 @@ impl Preparer {
                 // B_m of the fleet as defined: a plan outside it is refused before anything moves.
                 let b = Formation::of_fleet(fleet, DEFAULT_TOLERANCE).spaces.b;
                 let space = CommandSpace::new(b, DEFAULT_TOLERANCE, settings.characteristic_length);
-                let lag = (self.drive_lag)(settings.lead_rows);
+                // The formation's lag (`Settings::for_fleet` set it from every robot's drives).
+                let lag = settings.drive_lag_for(&self.model);
                 let monitor = FaultMonitor::new(fleet, &settings, path.clone()).map_err(Refusal::Settings)?;
                 go_on()?;
                 let planner = Planner::new(&settings, align, lag, Some(space), Some(limits.clone()), path)?;

@@ -18,12 +18,20 @@
 //!
 //! Positions on the drive: steering counts = drive angle (β + β_os) × steer counts per rad, zero
 //! at the light barrier; wheel counts integrate speed, inc_k = inc_{k−1} + ω·T_d × counts per rad.
+//!
+//! An axis whose model says `profile = "cia402_csp"` is a CiA 402 drive in cyclic synchronous
+//! position instead (`csp`): mapped, enabled and homed by SDO, one target per cycle in its RPDO1,
+//! taken over at the next SYNC. Every axis's commands pass a [`delay::Delay`] that holds it back
+//! to [`DriverConfig::lag_cycles`], so that axes of different profiles move in step.
+
+mod csp;
+pub mod delay;
 
 use crate::bus::CanBus;
 use crate::canopen::{self, NmtCommand};
 use crate::client::{CanOpenError, DriveBus, DriveFault};
 use crate::elmo::{self, Request, Value};
-use mprd_common::model::DriveConstants;
+use mprd_common::model::{DriveConstants, DriveProfile, SteerHoming};
 use mprd_common::RobotModel;
 use std::f64::consts::TAU;
 use std::time::Duration;
@@ -70,6 +78,12 @@ pub struct DriverConfig {
     /// Consumer time given to every drive for that heartbeat (0x1016): a drive that hears none
     /// for longer quick-stops on its own and sends EMCY 0x8130. 1 to 65 535 ms.
     pub heartbeat_consumer: Duration,
+    /// Cycles from the cycle a command is issued for to its effect, for every axis: the
+    /// formation's (`Settings::drive_lag_cycles`). Faster axes are held back to it. `None`: the
+    /// slowest axis's of this robot.
+    pub lag_cycles: Option<usize>,
+    /// How long a CiA 402 drive may take to reach a state the controlword asked for.
+    pub state_timeout: Duration,
 }
 
 impl DriverConfig {
@@ -92,6 +106,8 @@ impl DriverConfig {
             lead_rows: 0,
             heartbeat_node: canopen::CONTROLLER_NODE,
             heartbeat_consumer: crate::heartbeat::default_consumer_time(cycle),
+            lag_cycles: None,
+            state_timeout: Duration::from_millis(200),
         }
     }
 
@@ -101,10 +117,10 @@ impl DriverConfig {
         mprd_common::timing::steps_per_row(us).map_err(|e| DriverError::Config(e.to_string()))
     }
 
-    /// Cycles between the cycle a row is written for and the drive standing at it (the
-    /// interpolation's three cycles plus the lead rows): the delay every tracking law models.
-    pub fn drive_lag_cycles(&self) -> usize {
-        mprd_common::timing::drive_lag_cycles(self.lead_rows)
+    /// Cycles between the cycle a command is written for and an axis of profile `profile`
+    /// standing at it, before any delay (Elmo PT: three plus the lead rows; CSP: two).
+    pub fn profile_lag_cycles(&self, profile: DriveProfile) -> usize {
+        mprd_common::timing::profile_lag_cycles(profile, self.lead_rows)
     }
 }
 
@@ -212,6 +228,17 @@ pub struct CycleReport {
 #[derive(Debug, Clone, Copy)]
 struct Axis {
     node: u8,
+    /// The drive's profile.
+    profile: DriveProfile,
+    /// Its commands, held back to the formation's lag.
+    delay: delay::Delay,
+    /// CSP: the raw drive position (counts) of this axis's zero (its home, found by the node).
+    origin: i32,
+    /// CSP: the target (counts from `origin`) of the last cycle, and the one before it: the
+    /// drive stands at the older at this SYNC.
+    targets: [f64; 2],
+    /// CSP: the last statusword.
+    statusword: u16,
     counts_per_rad: f64,
     following_limit_counts: f64,
     /// Which table rows are written and read (see [`RowLedger`]).
@@ -228,9 +255,14 @@ struct Axis {
 }
 
 impl Axis {
-    fn new(node: u8, counts_per_rad: f64, limit_rad: f64) -> Self {
+    fn new(node: u8, profile: DriveProfile, counts_per_rad: f64, limit_rad: f64) -> Self {
         Axis {
             node,
+            profile,
+            delay: delay::Delay::new(0),
+            origin: 0,
+            targets: [0.0; 2],
+            statusword: 0,
             counts_per_rad,
             following_limit_counts: limit_rad * counts_per_rad,
             rows: RowLedger::default(),
@@ -241,6 +273,10 @@ impl Axis {
             following_reported: false,
             retired: false,
         }
+    }
+
+    fn is_csp(&self) -> bool {
+        self.profile == DriveProfile::Cia402Csp
     }
 }
 
@@ -262,6 +298,15 @@ pub struct WheelCellDriver<B: CanBus> {
     cells: Vec<Cell>,
     actual: Vec<WheelActual>,
     batch: Vec<(u8, Request)>,
+    /// This cycle's RPDO1s to the CSP drives.
+    rpdos: Vec<crate::frame::CanFrame>,
+    /// How the steering axes find their reference.
+    homing: SteerHoming,
+    /// Master time (µs) of the last SYNC, for the cycles a CSP drive went without one.
+    last_sync_us: Option<u64>,
+    /// The SYNC of the drive's first cycle on the armed schedule, if it has CSP axes: when they
+    /// began the drive (they have no time-triggered begin).
+    csp_began: Option<Instant>,
     start_us: Option<u64>,
     initialised: bool,
     /// Consecutive cycles in which some TPDO1 missed its deadline.
@@ -282,7 +327,7 @@ impl<B: CanBus> WheelCellDriver<B> {
     /// A driver for the wheels of `model` (steered wheels with both node ids) on `bus`.
     pub fn new(bus: B, model: &RobotModel, cfg: DriverConfig) -> Result<Self, DriverError> {
         let steps = cfg.steps_per_row()?;
-        let DriveConstants { wheel_counts_per_rev, steer_counts_per_rev } = model.drive;
+        let DriveConstants { wheel_counts_per_rev, steer_counts_per_rev, homing, .. } = model.drive;
         let mut cells = Vec::new();
         for w in &model.wheels {
             let (Some(drive), Some(steer)) = (w.drive_node, w.steer_node) else {
@@ -291,13 +336,44 @@ impl<B: CanBus> WheelCellDriver<B> {
                 }
                 continue;
             };
+            let (steer_profile, drive_profile) =
+                (w.steer_axis_profile(&model.drive), w.drive_axis_profile(&model.drive));
             cells.push(Cell {
                 id: w.id,
                 offset: w.offset,
                 rest: w.rest_beta() + w.offset,
-                steer: Axis::new(steer, steer_counts_per_rev / TAU, cfg.steer_following_limit),
-                wheel: Axis::new(drive, wheel_counts_per_rev / TAU, cfg.wheel_following_limit),
+                steer: Axis::new(steer, steer_profile, steer_counts_per_rev / TAU, cfg.steer_following_limit),
+                wheel: Axis::new(drive, drive_profile, wheel_counts_per_rev / TAU, cfg.wheel_following_limit),
             });
+        }
+        // Every axis moves with one lag: the faster ones are held back to the slowest (or to the
+        // formation's, which is never shorter).
+        let slowest = cells
+            .iter()
+            .flat_map(|c| [c.steer.profile, c.wheel.profile])
+            .map(|p| cfg.profile_lag_cycles(p))
+            .max()
+            .unwrap_or(0);
+        let lag = cfg.lag_cycles.unwrap_or(slowest);
+        if lag < slowest {
+            return Err(DriverError::Config(format!(
+                "robot '{}': the formation's drive lag of {lag} cycles is shorter than its own drives' {slowest}",
+                model.name
+            )));
+        }
+        for c in &mut cells {
+            for a in [&mut c.steer, &mut c.wheel] {
+                let hold_back = lag - cfg.profile_lag_cycles(a.profile);
+                if hold_back > delay::MAX_DELAY_CYCLES {
+                    return Err(DriverError::Config(format!(
+                        "robot '{}': node {} would have to be held back {hold_back} cycles (at most {})",
+                        model.name,
+                        a.node,
+                        delay::MAX_DELAY_CYCLES
+                    )));
+                }
+                a.delay = delay::Delay::new(hold_back);
+            }
         }
         if cells.is_empty() {
             return Err(DriverError::Config(format!("robot '{}' has no wheel with CANopen node ids", model.name)));
@@ -318,13 +394,22 @@ impl<B: CanBus> WheelCellDriver<B> {
         }
         let actual = cells.iter().map(|c| WheelActual { id: c.id, ..WheelActual::default() }).collect();
         let batch = Vec::with_capacity(4 * cells.len());
+        let rpdos = Vec::with_capacity(2 * cells.len());
+        let mut bus = DriveBus::new(bus);
+        for a in cells.iter().flat_map(|c| [c.steer, c.wheel]).filter(|a| a.is_csp()) {
+            bus.set_tpdo1_layout(a.node, canopen::Tpdo1Layout::Cia402);
+        }
         Ok(WheelCellDriver {
-            bus: DriveBus::new(bus),
+            bus,
             cfg,
             steps,
             cells,
             actual,
             batch,
+            rpdos,
+            homing,
+            last_sync_us: None,
+            csp_began: None,
             start_us: None,
             initialised: false,
             phase: "idle",
@@ -371,9 +456,15 @@ impl<B: CanBus> WheelCellDriver<B> {
         self.cells.iter().flat_map(|c| [c.steer.node, c.wheel.node])
     }
 
+    /// The nodes of the Elmo PT axes (the binary interpreter's).
+    fn pt_nodes(&self) -> impl Iterator<Item = u8> + '_ {
+        self.cells.iter().flat_map(|c| [c.steer, c.wheel]).filter(|a| !a.is_csp()).map(|a| a.node)
+    }
+
+    /// Every Elmo PT axis gets `request`.
     async fn all(&mut self, request: Request) -> Result<(), DriverError> {
         self.batch.clear();
-        let nodes: Vec<u8> = self.nodes().collect();
+        let nodes: Vec<u8> = self.pt_nodes().collect();
         self.batch.extend(nodes.into_iter().map(|n| (n, request)));
         self.bus.elmo_batch(&self.batch, self.cfg.answer_timeout).await?;
         Ok(())
@@ -396,8 +487,11 @@ impl<B: CanBus> WheelCellDriver<B> {
     /// Parameterises every drive and locks its clock.
     pub async fn init(&mut self) -> Result<InitReport, DriverError> {
         self.phase = "parameterising the drives and locking their clocks";
-        let nodes: Vec<u8> = self.nodes().collect();
-        self.bus.nmt(NmtCommand::Start, 0).await?;
+        self.last_sync_us = None;
+        let nodes: Vec<u8> = self.pt_nodes().collect();
+        let csp_nodes: Vec<u8> = self.csp_nodes().collect();
+        // PDOs are mapped in pre-operational, then every drive is started.
+        self.bus.nmt(NmtCommand::PreOperational, 0).await?;
         // Every drive consumes this node's heartbeat: when the node stops, they stop.
         let consumer_ms = self.cfg.heartbeat_consumer.as_millis().min(u16::MAX as u128) as u16;
         let consumer = canopen::heartbeat_consumer_entry(self.cfg.heartbeat_node, consumer_ms);
@@ -405,8 +499,12 @@ impl<B: CanBus> WheelCellDriver<B> {
             for (index, sub, value, size) in canopen::TPDO1_REMAP {
                 self.bus.sdo_write(node, index, sub, value, size, self.cfg.sdo_timeout).await?;
             }
+        }
+        self.configure_csp(&csp_nodes).await?;
+        for node in self.nodes().collect::<Vec<_>>() {
             self.bus.sdo_write(node, canopen::HEARTBEAT_CONSUMER, 1, consumer, 4, self.cfg.sdo_timeout).await?;
         }
+        self.bus.nmt(NmtCommand::Start, 0).await?;
         // A drive that missed the heartbeat while this node was re-initialising (its last drive
         // object gone, the new producer not yet beating) sent its EMCY before it answered the
         // write above: that miss is over.
@@ -429,10 +527,18 @@ impl<B: CanBus> WheelCellDriver<B> {
             Request::set(elmo::PT, 0, int(1)),
             Request::set(elmo::MO, 0, int(1)),
         ];
-        for r in sequence {
-            self.all(r).await?;
+        if !nodes.is_empty() {
+            for r in sequence {
+                self.all(r).await?;
+            }
         }
-        let report = self.lock_clocks(&nodes).await?;
+        self.enable_csp(&csp_nodes).await?;
+        // CSP drives act on SYNC: they have no clock to lock.
+        let report = if nodes.is_empty() {
+            InitReport { pairs: 0, clocks: Vec::new() }
+        } else {
+            self.lock_clocks(&nodes).await?
+        };
         for c in &mut self.cells {
             for a in [&mut c.steer, &mut c.wheel] {
                 a.rows = RowLedger::default();
@@ -482,7 +588,8 @@ impl<B: CanBus> WheelCellDriver<B> {
             return Err(DriverError::State("reference before init".into()));
         }
         let t = self.cfg.answer_timeout;
-        let speeds: Vec<(u8, f64)> = self.cells.iter().map(|c| (c.steer.node, c.steer.counts_per_rad)).collect();
+        let speeds: Vec<(u8, f64)> =
+            self.cells.iter().filter(|c| !c.steer.is_csp()).map(|c| (c.steer.node, c.steer.counts_per_rad)).collect();
         let poll = Duration::from_millis(2);
         self.phase = "backing the steering out of the light barriers";
         // An axis that starts inside the barrier first backs out of it, so that every axis
@@ -538,7 +645,9 @@ impl<B: CanBus> WheelCellDriver<B> {
             tokio::time::sleep(poll).await;
         }
         if let Some(i) = found.iter().position(|f| !f) {
-            return Err(DriverError::ReferenceNotFound { wheel: self.cells[i].id, node: speeds[i].0 });
+            let node = speeds[i].0;
+            let wheel = self.cells.iter().find(|c| c.steer.node == node).map_or(0, |c| c.id);
+            return Err(DriverError::ReferenceNotFound { wheel, node });
         }
         self.phase = "moving the steering to its rest angles";
         // A profiled move (the drive's own speed limit SP) to the rest angle: β = 0 for a wheel
@@ -546,6 +655,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         let targets: Vec<(u8, i32, i32)> = self
             .cells
             .iter()
+            .filter(|c| !c.steer.is_csp())
             .map(|c| {
                 let k = c.steer.counts_per_rad;
                 (c.steer.node, (c.rest * k).round() as i32, (self.cfg.reference_speed * 4.0 * k).round() as i32)
@@ -572,7 +682,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 tokio::time::sleep(poll).await;
             }
         }
-        Ok(())
+        self.reference_csp().await
     }
 
     /// Arms a time-triggered begin of every axis at master time `start_us` (µs of this bus's
@@ -593,12 +703,13 @@ impl<B: CanBus> WheelCellDriver<B> {
         if lead < 2 * self.cfg.cycle {
             return Err(DriverError::State(format!("start time is only {lead:?} ahead; needs at least two cycles")));
         }
-        let nodes: Vec<u8> = self.nodes().collect();
+        let nodes: Vec<u8> = self.pt_nodes().collect();
         let mut held = Vec::with_capacity(nodes.len());
         for node in nodes {
             let px = self.bus.elmo(node, Request::query(elmo::PX, 0), t).await?.as_int();
             held.push((node, px));
         }
+        self.arm_csp().await?;
         let prefill = ROWS_AT_BEGIN as u16 + 1 + self.cfg.lead_rows as u16;
         for &(node, px) in &held {
             for row in 1..=prefill {
@@ -609,16 +720,27 @@ impl<B: CanBus> WheelCellDriver<B> {
         }
         for c in &mut self.cells {
             for a in [&mut c.steer, &mut c.wheel] {
+                a.delay.clear();
+                a.previous_position = None;
+                if a.is_csp() {
+                    continue;
+                }
                 let px = held.iter().find(|(n, _)| *n == a.node).map_or(0, |h| h.1);
                 a.rows.arm(prefill as u64, px as f64);
-                a.previous_position = None;
                 self.late_actuals = 0;
                 a.following_count = 0;
                 a.following_reported = false;
             }
         }
         self.start_us = Some(start_us);
+        self.csp_began = None;
         Ok(())
+    }
+
+    /// When the CSP axes began the armed drive: the SYNC of its first cycle (`None` before, or
+    /// without CSP axes; the Elmo axes begin at the armed time).
+    pub fn csp_began_at(&self) -> Option<Instant> {
+        self.csp_began
     }
 
     /// The master time (µs) before which absolute row `row` must be written: the drive reads it
@@ -644,6 +766,9 @@ impl<B: CanBus> WheelCellDriver<B> {
         }
         report.wrote = true;
         report.held |= setpoints.is_none();
+        if self.csp_began.is_none() && self.cells.iter().any(|c| c.steer.is_csp() || c.wheel.is_csp()) {
+            self.csp_began = Some(report.sync_at);
+        }
         let td = self.cfg.cycle.as_secs_f64();
         let guard = self.cfg.guard_row;
         let lead = self.cfg.lead_rows;
@@ -651,9 +776,10 @@ impl<B: CanBus> WheelCellDriver<B> {
         // Whether this cycle sets the next row for the first time (not again, as a cycle repeated
         // before the drive moved on does): only then is a late write an underrun.
         // (Judged on the first axis still driven: a retired one's rows stand still.)
-        let pilot = |cells: &[Cell]| cells.iter().flat_map(|c| [c.steer, c.wheel]).find(|a| !a.retired);
+        let pilot = |cells: &[Cell]| cells.iter().flat_map(|c| [c.steer, c.wheel]).find(|a| !a.retired && !a.is_csp());
         let first_setting = pilot(&self.cells).is_some_and(|a| a.rows.first_setting(lead));
         let mut filled = 0u64;
+        self.rpdos.clear();
         for (i, cell) in self.cells.iter_mut().enumerate() {
             let command = setpoints.map(|s| s[i]);
             for (axis, steering) in [(&mut cell.steer, true), (&mut cell.wheel, false)] {
@@ -665,7 +791,12 @@ impl<B: CanBus> WheelCellDriver<B> {
                     Some(c) => RowCommand::Step(c.omega * td * axis.counts_per_rad),
                     None => RowCommand::Hold,
                 };
+                let row_command = axis.delay.push(row_command);
                 let node = axis.node;
+                if axis.is_csp() {
+                    self.rpdos.push(csp::next_target(axis, row_command));
+                    continue;
+                }
                 let batch = &mut self.batch;
                 let written = axis.rows.write(row_command, lead, guard, axis.position, |row, value| {
                     batch.push((node, Request::set(elmo::QP, row, int(value.round() as i32))));
@@ -676,6 +807,11 @@ impl<B: CanBus> WheelCellDriver<B> {
         }
         if filled > 0 {
             tracing::warn!("the setpoint writer ran late: {filled} skipped table rows filled");
+        }
+        // The CSP targets first: no answers to wait for, and the next SYNC takes them over.
+        for i in 0..self.rpdos.len() {
+            let f = self.rpdos[i];
+            self.bus.send(f).await?;
         }
         let last_sent = self.bus.elmo_batch(&self.batch, self.cfg.answer_timeout).await?;
         // A row that reached the drive after it entered that segment was replayed.
@@ -743,6 +879,19 @@ impl<B: CanBus> WheelCellDriver<B> {
         };
         let mut underruns = 0;
         let mut rows_lost = 0;
+        // A CSP drive moves one cycle per SYNC: the SYNCs that did not come (the node was held)
+        // are cycles of motion lost.
+        let csp_missed = match (self.last_sync_us.replace(now_us), self.start_us) {
+            (Some(last), Some(s)) if last >= s => {
+                let cycles = now_us.saturating_sub(last) as f64 / (td_nominal * 1e6);
+                if cycles > 1.5 {
+                    cycles.round() as u64 - 1
+                } else {
+                    0
+                }
+            }
+            _ => 0,
+        };
         // The rows a drive has read by now, from the time since the armed begin (its clock is
         // locked to master time): the read pointer alone cannot tell laps of the table apart, and
         // a writer held for a lap or more would otherwise count whole laps too few.
@@ -757,22 +906,34 @@ impl<B: CanBus> WheelCellDriver<B> {
                     continue;
                 }
                 axis.previous_position = Some((axis.position, axis.position_at_us));
-                axis.position = t.position;
+                axis.position = t.position.wrapping_sub(axis.origin);
                 axis.position_at_us = now_us;
+                axis.statusword = t.statusword;
                 // A drive that sent an emergency stopped its table: its rows are not an underrun.
                 axis.retired |= self.bus.node(axis.node).faulted;
                 if axis.retired {
                     continue;
                 }
-                if let Some(missed) = axis.rows.observe_head(t.head, rows_by_time) {
+                if axis.is_csp() {
+                    if csp_missed > 0 {
+                        underruns += csp_missed;
+                        rows_lost = rows_lost.max(csp_missed);
+                        self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows: csp_missed });
+                    }
+                } else if let Some(missed) = axis.rows.observe_head(t.head, rows_by_time) {
                     let missing_rows = missed.rows();
                     underruns += missing_rows;
                     rows_lost = rows_lost.max(missing_rows);
                     self.bus.report(DriveFault::Underrun { node: axis.node, missing_rows });
                 }
-                // Following error against the row the drive is interpolating from.
-                if let Some(expected) = axis.rows.interpolating_from() {
-                    let error = (t.position as f64 - expected).abs();
+                // Following error against the row the drive is interpolating from (CSP: the target
+                // it has just reached).
+                let expected = match axis.profile {
+                    DriveProfile::Cia402Csp => self.start_us.map(|_| axis.targets[0]),
+                    DriveProfile::ElmoPt => axis.rows.interpolating_from(),
+                };
+                if let Some(expected) = expected {
+                    let error = (axis.position as f64 - expected).abs();
                     if error > axis.following_limit_counts {
                         axis.following_count += 1;
                         if axis.following_count >= self.cfg.following_cycles && !axis.following_reported {
@@ -801,8 +962,10 @@ impl<B: CanBus> WheelCellDriver<B> {
         Ok(CycleReport { sync_at, wrote: false, underruns, rows_lost, held: underruns > 0 })
     }
 
-    /// Motor on (true) or off (false) for every axis.
+    /// Motor on (true) or off (false) for every axis (a CSP drive: operation enabled, or
+    /// switched on).
     pub async fn enable(&mut self, on: bool) -> Result<(), DriverError> {
+        self.enable_csp_all(on).await?;
         self.all(Request::set(elmo::MO, 0, int(on as i32))).await
     }
 
@@ -813,8 +976,11 @@ impl<B: CanBus> WheelCellDriver<B> {
 
     /// Stops every motion and switches the motors off.
     pub async fn stop(&mut self) -> Result<(), DriverError> {
+        // CSP drives first: a quick stop by SDO, no waiting for the interpreter's answers.
+        let csp = self.stop_csp().await;
         self.all(Request::set(elmo::ST, 0, int(0))).await?;
         self.all(Request::set(elmo::MO, 0, int(0))).await?;
+        csp?;
         self.start_us = None;
         Ok(())
     }
