@@ -222,8 +222,12 @@ radius = 0.05
     #[test]
     fn the_formation_s_drive_lag_is_its_slowest_robot_s() {
         use crate::messages::{Settings, MAX_DRIVE_LAG_CYCLES};
-        let csp = INLINE.replace("pose = [-0.13, 0.0, 3.0]\n", "pose = [-0.13, 0.0, 3.0]\n[robot.drive]\nprofile = \"cia402_csp\"\n");
-        let all_csp = csp.replace("pose = [0.13, 0.0, 0.0]\n", "pose = [0.13, 0.0, 0.0]\n[robot.drive]\nprofile = \"cia402_csp\"\n");
+        let csp = INLINE.replace(
+            "pose = [-0.13, 0.0, 3.0]\n",
+            "pose = [-0.13, 0.0, 3.0]\n[robot.drive]\nprofile = \"cia402_csp\"\n",
+        );
+        let all_csp = csp
+            .replace("pose = [0.13, 0.0, 0.0]\n", "pose = [0.13, 0.0, 0.0]\n[robot.drive]\nprofile = \"cia402_csp\"\n");
         let lead = Settings { lead_rows: 2, ..Settings::default() };
         let lag = |text: &str| {
             let fleet = Fleet::from_toml_str(text, "f.toml", &mut no_files).expect("valid");

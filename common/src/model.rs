@@ -885,7 +885,8 @@ radius = 0.03
         assert_eq!(m.drive.homing, SteerHoming::LightBarrier);
         assert_eq!(m.drive_lag_cycles(0), 3);
         assert_eq!(m.drive_lag_cycles(2), 5);
-        let csp = GOOD.replace("name = \"robot1\"", "name = \"robot1\"\n[drive]\nprofile = \"cia402_csp\"\nhoming_method = 19");
+        let csp = GOOD
+            .replace("name = \"robot1\"", "name = \"robot1\"\n[drive]\nprofile = \"cia402_csp\"\nhoming_method = 19");
         let m = RobotModel::from_toml_str(&csp, "r.toml").expect("valid");
         assert_eq!((m.drive.profile, m.drive.homing), (DriveProfile::Cia402Csp, SteerHoming::DriveMethod(19)));
         assert_eq!(m.drive_lag_cycles(2), 2, "CSP has no table rows to lead by");

@@ -485,6 +485,10 @@ pub struct TrioOptions {
     pub settled_uncertainty_us: Option<f64>,
     /// More arguments for the rear slave only (e.g. `--drive socketcand:…`).
     pub rear_extra: Vec<String>,
+    /// The master's fleet file (default `deploy/examples/trio.toml`; its fleet must be `trio`).
+    pub fleet_file: Option<PathBuf>,
+    /// The rear slave's model file (default `deploy/examples/robot2.toml`).
+    pub rear_model: Option<PathBuf>,
 }
 
 /// The statuses of fleet `trio` from its master at `endpoint` (`mprd-host status --json`), which
@@ -527,8 +531,9 @@ impl Trio {
     pub fn start(o: &TrioOptions) -> Trio {
         let listen = format!("tcp/127.0.0.1:{}", port(o.salt));
         let endpoint = o.tools_connect.clone().unwrap_or_else(|| listen.clone());
-        let trio = example("trio.toml").display().to_string();
+        let trio = o.fleet_file.clone().unwrap_or_else(|| example("trio.toml")).display().to_string();
         let robot2 = example("robot2.toml").display().to_string();
+        let rear_model = o.rear_model.clone().unwrap_or_else(|| example("robot2.toml")).display().to_string();
         let extra: Vec<&str> = o.extra.iter().map(String::as_str).collect();
         let data_dir = std::env::temp_dir().join(format!("mprd-trio-{}-{}", o.salt, std::process::id()));
         let _ = std::fs::remove_dir_all(&data_dir);
@@ -548,16 +553,17 @@ impl Trio {
         if o.master_net.is_none() {
             master.wait_listening(port(o.salt), std::time::Duration::from_secs(20));
         }
-        let slave = |robot: &str, connect: &str, offset: &str, drift: &str, own: &[String]| {
-            let mut args = vec!["--model", &robot2, "--robot", robot, "--fleet", "trio", "--connect", connect];
+        let slave = |robot: &str, model: &str, connect: &str, offset: &str, drift: &str, own: &[String]| {
+            let mut args = vec!["--model", model, "--robot", robot, "--fleet", "trio", "--connect", connect];
             args.extend(["--clock-offset-ms", offset, "--clock-drift-ppm", drift]);
             args.extend(&extra);
             args.extend(own.iter().map(String::as_str));
             Node::start("mprd-slave", &args)
         };
         let slaves_connect = o.slaves_connect.clone().unwrap_or_else(|| listen.clone());
-        let front = slave("front", &slaves_connect, "500", "100", &[]);
-        let rear = slave("rear", o.rear_connect.as_deref().unwrap_or(&slaves_connect), "-500", "-100", &o.rear_extra);
+        let front = slave("front", &robot2, &slaves_connect, "500", "100", &[]);
+        let rear_connect = o.rear_connect.as_deref().unwrap_or(&slaves_connect);
+        let rear = slave("rear", &rear_model, rear_connect, "-500", "-100", &o.rear_extra);
         let fleet = Trio { endpoint, nodes: vec![master, front, rear], data_dir, helpers: Vec::new() };
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
         let settled = o.settled_uncertainty_us.unwrap_or(1000.0);

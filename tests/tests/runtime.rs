@@ -6,7 +6,10 @@
 //! that stops reading does not hold the master up; `stop` is answered while the nodes are busy.
 
 use mprd_tests::statuses_at as status;
-use mprd_tests::{example, host, port, rerun_once_on_stall, run, stall_in_statuses, Node, Trio, TrioOptions};
+use mprd_tests::{
+    example, host, port, python_with_zenoh, rerun_once_on_stall, run, stall_in_statuses, workspace_root, Node, Trio,
+    TrioOptions,
+};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -258,6 +261,198 @@ fn a_killed_slave_s_drives_in_a_process_of_their_own_stop_on_their_own() {
     // The drives outlived their node (and its death is no error of theirs).
     let drives = &mut f.helpers[0];
     assert!(drives.running(), "the drive simulator ended: {}", drives.log_text());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The events a Python CSP drive logged (`tests/py/csp_drive.py`), once `count` of kind `kind`
+/// are there (within 10 s).
+fn python_drive_events(log: &std::path::Path, kind: &str, count: usize) -> Vec<Value> {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        let events: Vec<Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+        if events.iter().filter(|e| e["event"] == kind).count() >= count {
+            return events;
+        }
+        assert!(Instant::now() < deadline, "fewer than {count} '{kind}' events in {}:\n{text}", log.display());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// python-canopen's `LocalNode` as a CiA 402 CSP drive (the rear robot's four axes, its object
+/// dictionary `deploy/eds/mprd-cia402-csp.eds`) on a CAN hub, configured and driven by an mprd
+/// slave along a planned path, then left by it: the slave is killed in mid-drive.
+#[test]
+fn a_python_canopen_csp_drive_is_driven_by_a_slave_and_stops_when_it_dies() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = std::env::temp_dir().join(format!("mprd-runtime-python-csp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    // The rear robot with CiA 402 CSP drives, homed by the drives' own method 35 (here).
+    let model = std::fs::read_to_string(example("robot2-csp.toml")).expect("model");
+    let model = model.replace("homing_method = 19", "homing_method = 35");
+    assert!(model.contains("homing_method = 35"));
+    std::fs::write(dir.join("robot2-csp35.toml"), &model).expect("model file");
+    let trio = std::fs::read_to_string(example("trio.toml")).expect("fleet");
+    let trio = trio.replacen("model = \"robot2.toml\"", "model = \"ROBOT2\"", 1);
+    let trio = trio.replacen("model = \"robot2.toml\"", "model = \"robot2-csp35.toml\"", 1);
+    let trio = trio.replace("ROBOT2", &example("robot2.toml").display().to_string());
+    let trio = trio.replace("model = \"robot3.toml\"", &format!("model = \"{}\"", example("robot3.toml").display()));
+    std::fs::write(dir.join("trio.toml"), &trio).expect("fleet file");
+    // A planned path at T_d = 20 ms: a Python drive answers every SYNC within half of it.
+    let settings = std::fs::read_to_string(example("drive-path.toml")).expect("settings");
+    let settings = settings
+        .replace("cycle_ms = 10.0", "cycle_ms = 20.0")
+        .replace("path = \"s-curve.toml\"", &format!("path = \"{}\"", example("s-curve.toml").display()))
+        + "heartbeat_consumer_ms = 100\n";
+    let settings_file = dir.join("drive.toml");
+    std::fs::write(&settings_file, settings).expect("settings file");
+    let log = |salt: u16| dir.join(format!("csp-drive-{salt}.jsonl"));
+    let flow = |salt: u16| {
+        let (hub, port) = mprd_tests::can_hub(&[]);
+        let bus = format!("socketcand:127.0.0.1:{port}:can0");
+        let script = workspace_root().join("tests").join("py").join("csp_drive.py");
+        let eds = workspace_root().join("deploy").join("eds").join("mprd-cia402-csp.eds");
+        let (script, eds, file) =
+            (script.display().to_string(), eds.display().to_string(), log(salt).display().to_string());
+        let port_s = port.to_string();
+        let args = [script.as_str(), "127.0.0.1", &port_s, "can0", &eds, &file, "1", "2", "3", "4"];
+        let mut drive = Node::start_program(&python_with_zenoh(), "csp_drive", &args);
+        drive.wait_log("csp_drive: nodes [1, 2, 3, 4]", Duration::from_secs(30));
+        let options = TrioOptions {
+            salt,
+            rear_extra: vec!["--drive".into(), bus.clone()],
+            fleet_file: Some(dir.join("trio.toml")),
+            rear_model: Some(dir.join("robot2-csp35.toml")),
+            ..TrioOptions::default()
+        };
+        let mut f = Trio::start(&options);
+        f.helpers.extend([drive, hub]);
+        f.sequence(&settings_file, &["settings", "init", "reference", "align", "start"]);
+        if let Err(why) = wait_driving(&f) {
+            eprintln!("{why}");
+            return f;
+        }
+        std::thread::sleep(Duration::from_millis(1500));
+        f.nodes[2].kill();
+        until_master_stopped(&f, Duration::from_secs(20));
+        f
+    };
+    let salt = 31;
+    let f = judged_flow("a Python CSP drive", salt, &["rear"], flow, |f| {
+        let file = [salt, salt + RERUN_SALT].into_iter().map(log).rfind(|p| p.exists());
+        let file = file.unwrap_or_else(|| panic!("no drive log in {}", dir.display()));
+        let events = python_drive_events(&file, "heartbeat_miss", 4);
+        let of = |node: u64, kind: &str| -> Vec<&Value> {
+            events.iter().filter(|e| e["node"] == node && e["event"] == kind).collect()
+        };
+        let states = |node: u64, kind: &str| -> Vec<String> {
+            of(node, kind).iter().filter_map(|e| e["state"].as_str().map(String::from)).collect()
+        };
+        for node in 1..=4u64 {
+            // CiA 301: power-on, boot-up, pre-operational; mprd's init started it.
+            assert_eq!(states(node, "nmt"), ["INITIALISING", "PRE-OPERATIONAL", "OPERATIONAL"], "node {node}");
+            // CiA 402: enabled by shutdown, switch on, enable operation; then, its node gone, a
+            // quick stop that ends switched off.
+            assert_eq!(
+                states(node, "cia402"),
+                [
+                    "SWITCH ON DISABLED",
+                    "READY TO SWITCH ON",
+                    "SWITCHED ON",
+                    "OPERATION ENABLED",
+                    "QUICK STOP ACTIVE",
+                    "SWITCH ON DISABLED"
+                ],
+                "node {node}"
+            );
+            let miss = of(node, "heartbeat_miss")[0];
+            let consumer = miss["consumer_ms"].as_f64().unwrap_or(0.0);
+            let silence = miss["silence_ms"].as_f64().unwrap_or(0.0);
+            assert_eq!(consumer, 100.0, "{miss}");
+            // Python's own timing: a 0.5 ms watch loop on a shared machine.
+            assert!((consumer..consumer + 30.0).contains(&silence), "{miss}");
+            let stood = of(node, "standstill");
+            assert_eq!(stood.len(), 1, "node {node}: {stood:?}");
+            // The steering (even nodes) homed by the drive's own method 35.
+            if node % 2 == 0 {
+                let homing = of(node, "homing");
+                assert!(homing.iter().any(|h| h["method"] == 35 && h["result"] == "attained"), "{homing:?}");
+            }
+        }
+        // The wheels were rolling when their node died: its last targets still moved them. (A
+        // CSP drive stands at its last target one cycle after the last SYNC; the heartbeat's
+        // miss then switches it off.)
+        for node in [1u64, 3] {
+            let targets: Vec<f64> = of(node, "sync").iter().filter_map(|e| e["target"].as_f64()).collect();
+            let last = &targets[targets.len().saturating_sub(2)..];
+            assert!(last.len() == 2 && (last[1] - last[0]).abs() > 10.0, "node {node}: last targets {last:?}");
+        }
+        // A target on every SYNC of the drive: the last run of SYNCs that took a target lasts
+        // until the node died, and covers every cycle the slave recorded.
+        let data = f.drive_data("python-csp");
+        let cycles = data["cycles"].as_array().cloned().unwrap_or_default();
+        let rear: Vec<(bool, Vec<Value>)> = cycles
+            .iter()
+            .filter_map(|c| {
+                let r = c["robots"].as_array()?.iter().find(|r| r["robot"] == "rear")?;
+                Some((c["align"] == true, r["wheels"].as_array()?.clone()))
+            })
+            .collect();
+        assert!(rear.len() > 100, "{} cycles of the rear robot recorded", rear.len());
+        let td = 0.020;
+        let m = mprd_common::RobotModel::from_toml_str(&model, "robot2-csp35.toml").expect("model");
+        let kw = m.drive.wheel_counts_per_rev / std::f64::consts::TAU;
+        let ks = m.drive.steer_counts_per_rev / std::f64::consts::TAU;
+        for (w, (drive_node, steer_node)) in [(0usize, (1u64, 2u64)), (1, (3, 4))] {
+            let syncs =
+                |node: u64| -> Vec<Option<f64>> { of(node, "sync").iter().map(|e| e["target"].as_f64()).collect() };
+            let (d, s) = (syncs(drive_node), syncs(steer_node));
+            let run_start = d.iter().rposition(Option::is_none).map_or(0, |i| i + 1);
+            let run: Vec<f64> = d[run_start..].iter().flatten().copied().collect();
+            assert!(
+                run.len() + 2 >= rear.len(),
+                "node {drive_node}: {} SYNCs with a target for {} cycles",
+                run.len(),
+                rear.len()
+            );
+            let steer: Vec<f64> = s[run_start..].iter().map(|t| t.unwrap_or(f64::NAN)).collect();
+            assert!(steer.iter().all(|t| t.is_finite()), "node {steer_node}: a SYNC without a target");
+            // The targets are the IK's setpoints in counts: the wheel's steps ω·T_d·counts/rad
+            // exactly (to the rounding of each target), the steering's β + β_os (plus its lead
+            // of half a cycle's change), at one shift for the whole drive (the hold-back to the
+            // formation's lag).
+            let omega: Vec<f64> = rear.iter().map(|(_, ws)| ws[w]["omega_set"].as_f64().unwrap_or(f64::NAN)).collect();
+            let beta: Vec<f64> = rear.iter().map(|(_, ws)| ws[w]["beta_set"].as_f64().unwrap_or(f64::NAN)).collect();
+            let offset = m.wheels[w].offset;
+            // Target i (of the run) is the command of recorded cycle i + d, for one d.
+            let fits = |d: i64| {
+                let mut n = 0;
+                for i in 1..run.len() {
+                    let Some(k) = usize::try_from(i as i64 + d).ok().filter(|&k| k < omega.len()) else { continue };
+                    if !omega[k].is_finite() || !beta[k].is_finite() {
+                        continue;
+                    }
+                    if (run[i] - run[i - 1] - omega[k] * td * kw).abs() > 1.5 {
+                        return None;
+                    }
+                    let next = beta.get(k + 1).copied().filter(|b| b.is_finite()).unwrap_or(beta[k]);
+                    if (steer[i] - (beta[k] + offset) * ks).abs() > 0.5 * (next - beta[k]).abs() * ks + 2.0 {
+                        return None;
+                    }
+                    n += omega[k].abs().gt(&1.0) as usize;
+                }
+                Some(n)
+            };
+            let near = rear.len() as i64 - run.len() as i64;
+            let matched = (near - 12..=near + 4).find_map(|d| fits(d).map(|n| (d, n)));
+            let (d, n) =
+                matched.unwrap_or_else(|| panic!("wheel {w}: the targets match the IK's setpoints at no shift"));
+            eprintln!("wheel {w}: {} targets, {n} rolling cycles match the IK's setpoints (shift {d})", run.len());
+            assert!(n > 50, "wheel {w}: {n} rolling cycles compared");
+        }
+    });
+    drop(f);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
