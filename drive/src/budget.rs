@@ -6,6 +6,8 @@
 //! (two axes) one TPDO1 per axis (8 bytes), and per axis `rows_per_axis` QP writes (8 bytes) each
 //! answered by its echo (8 bytes). mprd writes two rows per axis per cycle: the setpoint and a
 //! guard copy of it, so that a late cycle holds position instead of replaying an old row.
+//! A CiA 402 CSP axis instead carries one TPDO1 (statusword and position, 6 bytes) and one
+//! RPDO1 (controlword and target, 6 bytes) per cycle, with no answer ([`csp_cycle_budget`]).
 //! Bits are worst case (maximum stuffing); T_d is rounded up to a whole number of 0.4 ms steps.
 
 use crate::frame::CanFrame;
@@ -43,13 +45,21 @@ fn round_up_to_step(us: f64) -> f64 {
 /// The budget of one cycle for `wheels` wheel cells at `bitrate` bit/s with `rows_per_axis`
 /// table rows written per axis and cycle.
 pub fn cycle_budget(wheels: usize, bitrate: u32, rows_per_axis: u32) -> CycleBudget {
+    let per_axis_frames = 1 + 2 * rows_per_axis;
+    budget(wheels, bitrate, per_axis_frames, CanFrame::worst_case_bits(8) * per_axis_frames)
+}
+
+/// The budget of one cycle for `wheels` wheel cells of CiA 402 CSP drives at `bitrate` bit/s.
+pub fn csp_cycle_budget(wheels: usize, bitrate: u32) -> CycleBudget {
+    budget(wheels, bitrate, 2, 2 * CanFrame::worst_case_bits(6))
+}
+
+fn budget(wheels: usize, bitrate: u32, per_axis_frames: u32, per_axis_bits: u32) -> CycleBudget {
     let axes = 2 * wheels as u32;
     let shared_frames = 2 + HEARTBEATS_PER_CYCLE;
     let shared_bits = CanFrame::worst_case_bits(0)
         + CanFrame::worst_case_bits(4)
         + HEARTBEATS_PER_CYCLE * CanFrame::worst_case_bits(1);
-    let per_axis_frames = 1 + 2 * rows_per_axis;
-    let per_axis_bits = CanFrame::worst_case_bits(8) * per_axis_frames;
     let frames = shared_frames + axes * per_axis_frames;
     let bits = shared_bits + axes * per_axis_bits;
     let bus_time_us = bits as f64 * 1e6 / bitrate.max(1) as f64;
@@ -76,6 +86,14 @@ mod tests {
         assert!((b.bus_time_us - 1630.0).abs() < 1e-9);
         assert_eq!(b.min_cycle_100_us, 2000.0);
         assert_eq!(b.min_cycle_50_us, 3600.0);
+    }
+
+    #[test]
+    fn a_csp_axis_costs_two_six_byte_frames() {
+        let b = csp_cycle_budget(1, 1_000_000);
+        assert_eq!(b.frames, 4 + 2 * 2);
+        assert_eq!(b.bits, 55 + 95 + 2 * 65 + 2 * 2 * CanFrame::worst_case_bits(6));
+        assert!(b.bits < cycle_budget(1, 1_000_000, 2).bits / 2);
     }
 
     #[test]

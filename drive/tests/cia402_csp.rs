@@ -279,3 +279,14 @@ async fn csp_drives_whose_node_heartbeat_stops_quick_stop_on_their_own() {
         );
     }
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_csp_drive_that_never_answers_is_named_within_the_sdo_timeout() {
+    let mut r = csp_rig(2, CSP);
+    r.axes[1].1.set_fault(SimFault::NoAnswer);
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    let began = tokio::time::Instant::now();
+    let e = r.driver.init().await.expect_err("node 4 is silent");
+    assert!(e.to_string().contains("node 4: no answer to SDO"), "{e}");
+    assert!(began.elapsed() < Duration::from_secs(2), "{:?}", began.elapsed());
+}
