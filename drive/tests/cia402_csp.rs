@@ -152,18 +152,22 @@ async fn csp_follows_one_target_per_sync_two_cycles_behind_where_elmo_pt_is_thre
                 assert_eq!(s.observe().csp_syncs, o.csp_syncs, "one SYNC for all");
             }
             // The last target taken over (cycle 598's), in counts, is the IK's wheel speeds
-            // integrated from where the wheel stood: ω·T_d per cycle.
+            // integrated from where the wheel stood: ω·T_d per cycle, extrapolated by the SYNC's
+            // phase after the cycle boundary (a tenth of its last step).
+            let phase = r.driver.config().sync_phase.as_secs_f64() / TD.as_secs_f64();
             let kw = r.model.drive.wheel_counts_per_rev / std::f64::consts::TAU;
             for (i, (d, _)) in r.axes.iter().enumerate() {
                 let stood = wheels[0][i] * kw;
-                let ik = stood + setpoints[..599].iter().map(|s| s[i].omega * TD.as_secs_f64() * kw).sum::<f64>();
+                let step = |k: usize| setpoints[k][i].omega * TD.as_secs_f64() * kw;
+                let ik = stood + (0..599).map(step).sum::<f64>() + phase * step(598);
                 let last = d.observe().csp_last_target.expect("a target") as f64;
                 assert!((last - ik).abs() < 2.0, "wheel {i}: target {last}, IK {ik}");
             }
             // And the steering's, the IK's angle of cycle 598 in counts from the axis's zero.
             for (i, (_, s)) in r.axes.iter().enumerate() {
                 let last = s.observe().csp_last_target.expect("a target") as f64;
-                let ik = setpoints[598][i].drive_angle * ks + origins[i];
+                let angle = |k: usize| setpoints[k][i].drive_angle * ks;
+                let ik = angle(598) + phase * (angle(598) - angle(597)) + origins[i];
                 assert!((last - ik).abs() < 2.0, "steering {i}: target {last}, IK {ik}");
             }
         }

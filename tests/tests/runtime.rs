@@ -433,11 +433,17 @@ fn a_python_canopen_csp_drive_is_driven_by_a_slave_and_stops_when_it_dies() {
                     if !omega[k].is_finite() || !beta[k].is_finite() {
                         continue;
                     }
-                    if (run[i] - run[i - 1] - omega[k] * td * kw).abs() > 1.5 {
+                    // Each target is extrapolated by the SYNC's phase after the cycle boundary, a
+                    // tenth of a cycle (`DriverConfig::sync_phase`), of its last step.
+                    let previous = omega.get(k.wrapping_sub(1)).copied().filter(|w| w.is_finite()).unwrap_or(omega[k]);
+                    let step = (omega[k] + 0.1 * (omega[k] - previous)) * td * kw;
+                    if (run[i] - run[i - 1] - step).abs() > 1.5 {
                         return None;
                     }
                     let next = beta.get(k + 1).copied().filter(|b| b.is_finite()).unwrap_or(beta[k]);
-                    if (steer[i] - (beta[k] + offset) * ks).abs() > 0.5 * (next - beta[k]).abs() * ks + 2.0 {
+                    let before = beta.get(k.wrapping_sub(1)).copied().filter(|b| b.is_finite()).unwrap_or(beta[k]);
+                    let lead = (0.5 * (next - beta[k]).abs() + 0.1 * (beta[k] - before).abs()) * ks + 2.0;
+                    if (steer[i] - (beta[k] + offset) * ks).abs() > lead {
                         return None;
                     }
                     n += omega[k].abs().gt(&1.0) as usize;

@@ -298,7 +298,12 @@ impl<B: CanBus> WheelCellDriver<B> {
 
 /// The RPDO1 that carries CSP axis `axis`'s next target for `command` (after its delay), and the
 /// target noted as the axis's latest.
-pub(super) fn next_target(axis: &mut Axis, command: RowCommand) -> CanFrame {
+///
+/// A CSP drive moves on its SYNCs, which the node sends `phase` (a fraction of a cycle) after
+/// the cycle's boundary on master time, where an Elmo axis's table rows are due. The target sent
+/// is therefore the command extrapolated by that fraction of its last step, so that CSP and
+/// Elmo axes (and robots) stand where the cycle grid puts them at the same instants.
+pub(super) fn next_target(axis: &mut Axis, command: RowCommand, phase: f64) -> CanFrame {
     let last = axis.targets[1];
     let target = match command {
         RowCommand::Position(p) => p,
@@ -306,7 +311,8 @@ pub(super) fn next_target(axis: &mut Axis, command: RowCommand) -> CanFrame {
         RowCommand::Hold => last,
     };
     axis.targets = [last, target];
+    let sent = target + phase * (target - last);
     // Positions wrap as the drive's 32-bit counter does.
-    let raw = (target.round() as i64).wrapping_add(axis.origin as i64) as i32;
+    let raw = (sent.round() as i64).wrapping_add(axis.origin as i64) as i32;
     cia402::rpdo1(axis.node, cia402::CW_ENABLE_OPERATION, raw)
 }

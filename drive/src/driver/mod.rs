@@ -772,6 +772,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         let td = self.cfg.cycle.as_secs_f64();
         let guard = self.cfg.guard_row;
         let lead = self.cfg.lead_rows;
+        let phase = self.cfg.sync_phase.as_secs_f64() / self.cfg.cycle.as_secs_f64().max(1e-9);
         self.batch.clear();
         // Whether this cycle sets the next row for the first time (not again, as a cycle repeated
         // before the drive moved on does): only then is a late write an underrun.
@@ -794,7 +795,7 @@ impl<B: CanBus> WheelCellDriver<B> {
                 let row_command = axis.delay.push(row_command);
                 let node = axis.node;
                 if axis.is_csp() {
-                    self.rpdos.push(csp::next_target(axis, row_command));
+                    self.rpdos.push(csp::next_target(axis, row_command, phase));
                     continue;
                 }
                 let batch = &mut self.batch;
