@@ -22,14 +22,7 @@ fn csp_rig(n: usize, drive: &str) -> Rig {
 }
 
 async fn start(r: &mut Rig) -> u64 {
-    let start_us = r.driver.bus().micros() + 50_000;
-    r.driver.arm_start(start_us).await.expect("armed");
-    while r.driver.bus().micros() + 10_000 < start_us {
-        let report = r.driver.read_actuals().await.expect("cycle");
-        assert!(!report.wrote);
-        tokio::time::sleep(TD).await;
-    }
-    start_us
+    support::start(r, TD).await
 }
 
 /// Drives `cycles` cycles of [`profile`]; returns per cycle the setpoints and the actual drive

@@ -18,15 +18,7 @@ use tokio::time::Instant;
 const TD: Duration = Duration::from_millis(10);
 
 async fn start(r: &mut Rig) -> u64 {
-    let start_us = r.driver.bus().micros() + 50_000;
-    r.driver.arm_start(start_us).await.expect("armed");
-    // Cycles before the start keep the clocks locked and write nothing.
-    while r.driver.bus().micros() + 10_000 < start_us {
-        let report = r.driver.read_actuals().await.expect("cycle");
-        assert!(!report.wrote);
-        tokio::time::sleep(TD).await;
-    }
-    start_us
+    support::start(r, TD).await
 }
 
 async fn run(

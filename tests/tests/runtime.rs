@@ -181,18 +181,24 @@ fn a_slave_that_dies_stops_the_formation() {
     assert!(f.nodes[0].running(), "the master keeps running");
 }
 
-/// The quick stops `mprd-drive-sim --events` reported, once `count` are in (within 10 s).
-fn quick_stops(events: &std::path::Path, count: usize) -> Vec<Value> {
+/// The JSON lines of file `file` once `enough` holds of them (within 10 s); `what` names them
+/// in the failure.
+fn json_lines_once(file: &std::path::Path, what: &str, enough: impl Fn(&[Value]) -> bool) -> Vec<Value> {
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        let text = std::fs::read_to_string(events).unwrap_or_default();
+        let text = std::fs::read_to_string(file).unwrap_or_default();
         let lines: Vec<Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-        if lines.len() >= count {
+        if enough(&lines) {
             return lines;
         }
-        assert!(Instant::now() < deadline, "{} of {count} quick stops reported: {text}", lines.len());
+        assert!(Instant::now() < deadline, "not yet {what} in {}:\n{text}", file.display());
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// The quick stops `mprd-drive-sim --events` reported, once `count` are in (within 10 s).
+fn quick_stops(events: &std::path::Path, count: usize) -> Vec<Value> {
+    json_lines_once(events, &format!("{count} quick stops"), |lines| lines.len() >= count)
 }
 
 #[test]
@@ -267,16 +273,9 @@ fn a_killed_slave_s_drives_in_a_process_of_their_own_stop_on_their_own() {
 /// The events a Python CSP drive logged (`tests/py/csp_drive.py`), once `count` of kind `kind`
 /// are there (within 10 s).
 fn python_drive_events(log: &std::path::Path, kind: &str, count: usize) -> Vec<Value> {
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        let text = std::fs::read_to_string(log).unwrap_or_default();
-        let events: Vec<Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-        if events.iter().filter(|e| e["event"] == kind).count() >= count {
-            return events;
-        }
-        assert!(Instant::now() < deadline, "fewer than {count} '{kind}' events in {}:\n{text}", log.display());
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    json_lines_once(log, &format!("{count} '{kind}' events"), |events| {
+        events.iter().filter(|e| e["event"] == kind).count() >= count
+    })
 }
 
 /// python-canopen's `LocalNode` as a CiA 402 CSP drive (the rear robot's four axes, its object

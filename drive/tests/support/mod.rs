@@ -93,3 +93,16 @@ pub fn profile(model: &RobotModel, k: u64) -> Vec<WheelCommand> {
         })
         .collect()
 }
+
+/// Arms the start 50 ms ahead and runs the cycles before it, which keep the clocks locked and
+/// write nothing, every `cycle`; returns the start (master µs).
+pub async fn start(r: &mut Rig, cycle: Duration) -> u64 {
+    let start_us = r.driver.bus().micros() + 50_000;
+    r.driver.arm_start(start_us).await.expect("armed");
+    while r.driver.bus().micros() + 10_000 < start_us {
+        let report = r.driver.read_actuals().await.expect("cycle");
+        assert!(!report.wrote);
+        tokio::time::sleep(cycle).await;
+    }
+    start_us
+}
