@@ -12,7 +12,7 @@ use mprd_drive::client::DriveFault;
 use mprd_drive::driver::{DriverConfig, DriverError, WheelCommand};
 use mprd_drive::sim::SimFault;
 use std::time::Duration;
-use support::{model_with, perfect_clock, profile, rig_of, steer_counts_per_rad, Rig};
+use support::{assert_steering_at_rest, model_with, perfect_clock, profile, rig_of, steer_counts_per_rad, Rig};
 
 const TD: Duration = Duration::from_millis(10);
 const CSP: &str = "profile = \"cia402_csp\"";
@@ -94,15 +94,8 @@ async fn csp_drives_are_enabled_by_the_state_machine_and_homed_on_the_light_barr
     assert_eq!(cia402::State::of(sw), cia402::State::OperationEnabled);
 
     r.driver.reference().await.expect("referenced");
-    let k = steer_counts_per_rad(&r.model);
-    for ((_, steer), w) in r.axes.iter().zip(&r.model.wheels) {
-        let o = steer.observe();
-        // At its barrier edge plus β_os; the drive's own counter was never reset (the node keeps
-        // the edge as the axis's zero).
-        let barrier = (0.3 + 0.7 * (w.id - 1) as f64) * k;
-        let expected = barrier + w.offset * k;
-        assert!((o.position - expected).abs() < 0.01 * k, "wheel {}: at {} want {}", w.id, o.position, expected);
-    }
+    // The node homed on the barrier: the drive's own counter was never reset.
+    assert_steering_at_rest(&r, false);
     for a in r.driver.actuals() {
         assert!(a.beta.abs() < 0.01, "β after reference: {a:?}");
     }
@@ -198,14 +191,8 @@ async fn the_drives_own_homing_method_homes_the_steering() {
     let mut r = csp_rig(2, &format!("{CSP}\nhoming_method = 19"));
     r.driver.init().await.expect("init");
     r.driver.reference().await.expect("referenced");
-    let k = steer_counts_per_rad(&r.model);
-    for ((_, steer), w) in r.axes.iter().zip(&r.model.wheels) {
-        let o = steer.observe();
-        let barrier = (0.3 + 0.7 * (w.id - 1) as f64) * k;
-        assert!((o.position - (barrier + w.offset * k)).abs() < 0.01 * k, "wheel {}: {o:?}", w.id);
-        // The drive's own counter is 0 at home.
-        assert!((o.reported as f64 - w.offset * k).abs() < 0.01 * k, "reported {}", o.reported);
-    }
+    // The drive's own counter is 0 at home.
+    assert_steering_at_rest(&r, true);
     // A method the drive does not have: a homing error, named.
     let mut r = csp_rig(1, &format!("{CSP}\nhoming_method = 1"));
     r.driver.init().await.expect("init");

@@ -12,7 +12,7 @@ use mprd_drive::sim::SimFault;
 use mprd_drive::virtual_bus::{FaultAction, FaultRule};
 use mprd_drive::CanBus;
 use std::time::Duration;
-use support::{perfect_clock, profile, rig, steer_counts_per_rad, Rig};
+use support::{assert_steering_at_rest, perfect_clock, profile, rig, steer_counts_per_rad, Rig};
 use tokio::time::Instant;
 
 const TD: Duration = Duration::from_millis(10);
@@ -67,15 +67,7 @@ async fn six_wheel_cells_initialise_and_reference() {
         assert!(d.observe().operational && s.observe().operational);
     }
     r.driver.reference().await.expect("referenced");
-    let k = steer_counts_per_rad(&r.model);
-    for ((_, steer), w) in r.axes.iter().zip(&r.model.wheels) {
-        let o = steer.observe();
-        // The axis sits at its barrier edge plus β_os: β = 0.
-        let barrier = (0.3 + 0.7 * (w.id - 1) as f64) * k;
-        let expected = barrier + w.offset * k;
-        assert!((o.position - expected).abs() < 0.01 * k, "wheel {}: at {} want {}", w.id, o.position, expected);
-        assert!((o.reported as f64 - w.offset * k).abs() < 0.01 * k, "reported {}", o.reported);
-    }
+    assert_steering_at_rest(&r, true);
 }
 
 #[tokio::test(start_paused = true)]

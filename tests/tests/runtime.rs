@@ -181,6 +181,22 @@ fn a_slave_that_dies_stops_the_formation() {
     assert!(f.nodes[0].running(), "the master keeps running");
 }
 
+/// Drives fleet `f` with the settings file `settings`, kills the rear slave `into` the drive, and
+/// waits until the master has stopped the formation. A formation that stopped before it drove
+/// (a machine stall) is returned as it is, to be judged, and so rerun once if the stall explains it.
+fn kill_the_rear_in_mid_drive(f: Fleet, settings: &std::path::Path, into: Duration) -> Fleet {
+    let mut f = f;
+    f.sequence(settings, &["settings", "init", "reference", "align", "start"]);
+    if let Err(why) = wait_driving(&f) {
+        eprintln!("{why}");
+        return f;
+    }
+    std::thread::sleep(into);
+    f.nodes[2].kill();
+    until_master_stopped(&f, Duration::from_secs(20));
+    f
+}
+
 /// The JSON lines of file `file` once `enough` holds of them (within 10 s); `what` names them
 /// in the failure.
 fn json_lines_once(file: &std::path::Path, what: &str, enough: impl Fn(&[Value]) -> bool) -> Vec<Value> {
@@ -219,18 +235,8 @@ fn a_killed_slave_s_drives_in_a_process_of_their_own_stop_on_their_own() {
         let options = TrioOptions { salt, rear_extra: vec!["--drive".into(), bus.clone()], ..TrioOptions::default() };
         let mut f = Trio::start(&options);
         f.helpers.extend([drives, hub]);
-        sequence(&f, &["settings", "init", "reference", "align", "start"]);
-        // A formation that stopped before it drove (a machine stall) is judged, and so rerun
-        // once if the stall explains it.
-        if let Err(why) = wait_driving(&f) {
-            eprintln!("{why}");
-            return f;
-        }
         // Into the 2.5 s drive: the wheels have left the first segment's ramp.
-        std::thread::sleep(Duration::from_millis(300));
-        f.nodes[2].kill();
-        until_master_stopped(&f, Duration::from_secs(20));
-        f
+        kill_the_rear_in_mid_drive(f, &example("drive-short.toml"), Duration::from_millis(300))
     };
     let salt = 29;
     let mut f = judged_flow("a killed slave's drives", salt, &["rear"], flow, |f| {
@@ -327,15 +333,7 @@ fn a_python_canopen_csp_drive_is_driven_by_a_slave_and_stops_when_it_dies() {
         };
         let mut f = Trio::start(&options);
         f.helpers.extend([drive, hub]);
-        f.sequence(&settings_file, &["settings", "init", "reference", "align", "start"]);
-        if let Err(why) = wait_driving(&f) {
-            eprintln!("{why}");
-            return f;
-        }
-        std::thread::sleep(Duration::from_millis(1500));
-        f.nodes[2].kill();
-        until_master_stopped(&f, Duration::from_secs(20));
-        f
+        kill_the_rear_in_mid_drive(f, &settings_file, Duration::from_millis(1500))
     };
     let salt = 31;
     let f = judged_flow("a Python CSP drive", salt, &["rear"], flow, |f| {

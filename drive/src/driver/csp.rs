@@ -31,6 +31,18 @@ impl<B: CanBus> WheelCellDriver<B> {
         Ok(self.bus.sdo_read(node, cia402::STATUSWORD, 0, self.cfg.sdo_timeout).await? as u16)
     }
 
+    async fn set_mode(&mut self, node: u8, mode: i8) -> Result<(), DriverError> {
+        self.bus.sdo_write(node, cia402::MODES_OF_OPERATION, 0, mode as u8 as u32, 1, self.cfg.sdo_timeout).await?;
+        Ok(())
+    }
+
+    /// Sets the drive's target to where it stands (so that a SYNC or an enable does not move it).
+    async fn hold_where_it_stands(&mut self, node: u8) -> Result<(), DriverError> {
+        let here = self.sdo_read_i32(node, cia402::POSITION_ACTUAL).await?;
+        self.bus.sdo_write(node, cia402::TARGET_POSITION, 0, here as u32, 4, self.cfg.sdo_timeout).await?;
+        Ok(())
+    }
+
     /// Writes controlword `cw` and waits until the statusword shows `want`.
     async fn command_state(&mut self, node: u8, cw: u16, want: State) -> Result<(), DriverError> {
         self.controlword(node, cw).await?;
@@ -61,7 +73,7 @@ impl<B: CanBus> WheelCellDriver<B> {
             for (index, sub, value, size) in cia402::csp_configuration(node, cycle_us) {
                 self.bus.sdo_write(node, index, sub, value, size, t).await?;
             }
-            self.bus.sdo_write(node, cia402::MODES_OF_OPERATION, 0, cia402::MODE_CSP as u8 as u32, 1, t).await?;
+            self.set_mode(node, cia402::MODE_CSP).await?;
         }
         Ok(())
     }
@@ -70,13 +82,14 @@ impl<B: CanBus> WheelCellDriver<B> {
     /// is in fault, then shutdown, switch on, enable operation.
     pub(super) async fn enable_csp(&mut self, nodes: &[u8]) -> Result<(), DriverError> {
         for &node in nodes {
-            let sw = self.statusword(node).await?;
-            if matches!(State::of(sw), State::Fault | State::FaultReactionActive) {
+            let mut state = State::of(self.statusword(node).await?);
+            if matches!(state, State::Fault | State::FaultReactionActive) {
                 // The reset acts on bit 7's rising edge.
                 self.controlword(node, cia402::CW_DISABLE_VOLTAGE).await?;
                 self.command_state(node, cia402::CW_FAULT_RESET, State::SwitchOnDisabled).await.map_err(|e| {
                     DriverError::State(format!("node {node} is in fault and a fault reset did not clear it: {e}"))
                 })?;
+                state = State::SwitchOnDisabled;
             }
             let mode = self.bus.sdo_read(node, cia402::MODES_DISPLAY, 0, self.cfg.sdo_timeout).await? as u8 as i8;
             if mode != cia402::MODE_CSP {
@@ -85,9 +98,8 @@ impl<B: CanBus> WheelCellDriver<B> {
                     cia402::MODE_CSP
                 )));
             }
-            let here = self.sdo_read_i32(node, cia402::POSITION_ACTUAL).await?;
-            self.bus.sdo_write(node, cia402::TARGET_POSITION, 0, here as u32, 4, self.cfg.sdo_timeout).await?;
-            if State::of(self.statusword(node).await?) == State::OperationEnabled {
+            self.hold_where_it_stands(node).await?;
+            if state == State::OperationEnabled {
                 continue;
             }
             self.command_state(node, cia402::CW_SHUTDOWN, State::ReadyToSwitchOn).await?;
@@ -210,7 +222,7 @@ impl<B: CanBus> WheelCellDriver<B> {
         let speed = (self.cfg.reference_speed * k).round().max(1.0) as u32;
         self.bus.sdo_write(node, cia402::HOMING_METHOD, 0, method as u8 as u32, 1, t).await?;
         self.bus.sdo_write(node, cia402::HOMING_SPEEDS, 1, speed, 4, t).await?;
-        self.bus.sdo_write(node, cia402::MODES_OF_OPERATION, 0, cia402::MODE_HOMING as u8 as u32, 1, t).await?;
+        self.set_mode(node, cia402::MODE_HOMING).await?;
         self.controlword(node, cia402::CW_ENABLE_OPERATION).await?;
         self.controlword(node, cia402::CW_ENABLE_OPERATION | cia402::CW_HOMING_START).await?;
         let deadline = Instant::now() + Duration::from_secs_f64(1.5 * TAU / self.cfg.reference_speed + 1.0);
@@ -231,9 +243,8 @@ impl<B: CanBus> WheelCellDriver<B> {
         };
         // Back to CSP, holding where homing ended, whether it succeeded or not.
         self.controlword(node, cia402::CW_ENABLE_OPERATION).await?;
-        let here = self.sdo_read_i32(node, cia402::POSITION_ACTUAL).await?;
-        self.bus.sdo_write(node, cia402::TARGET_POSITION, 0, here as u32, 4, t).await?;
-        self.bus.sdo_write(node, cia402::MODES_OF_OPERATION, 0, cia402::MODE_CSP as u8 as u32, 1, t).await?;
+        self.hold_where_it_stands(node).await?;
+        self.set_mode(node, cia402::MODE_CSP).await?;
         outcome.map(|_| 0)
     }
 

@@ -237,8 +237,6 @@ struct Axis {
     /// CSP: the target (counts from `origin`) of the last cycle, and the one before it: the
     /// drive stands at the older at this SYNC.
     targets: [f64; 2],
-    /// CSP: the last statusword.
-    statusword: u16,
     counts_per_rad: f64,
     following_limit_counts: f64,
     /// Which table rows are written and read (see [`RowLedger`]).
@@ -262,7 +260,6 @@ impl Axis {
             delay: delay::Delay::new(0),
             origin: 0,
             targets: [0.0; 2],
-            statusword: 0,
             counts_per_rad,
             following_limit_counts: limit_rad * counts_per_rad,
             rows: RowLedger::default(),
@@ -909,7 +906,6 @@ impl<B: CanBus> WheelCellDriver<B> {
                 axis.previous_position = Some((axis.position, axis.position_at_us));
                 axis.position = t.position.wrapping_sub(axis.origin);
                 axis.position_at_us = now_us;
-                axis.statusword = t.statusword;
                 // A drive that sent an emergency stopped its table: its rows are not an underrun.
                 axis.retired |= self.bus.node(axis.node).faulted;
                 if axis.retired {

@@ -69,11 +69,31 @@ pub fn rig_of(model: RobotModel, cfg: DriverConfig, clock: impl Fn(usize) -> (f6
         steer.clock_offset_us = offset;
         steer.clock_drift_ppm = drift;
         steer.light_barrier =
-            Some(LightBarrier { at: (0.3 + 0.7 * i as f64) * k, width: 0.02 * k, period: std::f64::consts::TAU * k });
+            Some(LightBarrier { at: barrier_edge(i) * k, width: 0.02 * k, period: std::f64::consts::TAU * k });
         axes.push((spawn_axis(&bus, drive), spawn_axis(&bus, steer)));
     }
     let driver = WheelCellDriver::new(bus.endpoint(), &model, cfg).expect("driver");
     Rig { bus, driver, axes, model }
+}
+
+/// Where wheel `i`'s light barrier edge is, from the steering's power-up position (rad).
+pub fn barrier_edge(i: usize) -> f64 {
+    0.3 + 0.7 * i as f64
+}
+
+/// After `reference`: every steering axis stands at its barrier edge plus β_os (β = 0); with
+/// `counter_zeroed`, the drive's own counter also reads 0 at the edge (Elmo's PX, a CiA 402
+/// drive's own homing), else it was never reset (the node keeps the edge as the axis's zero).
+pub fn assert_steering_at_rest(r: &Rig, counter_zeroed: bool) {
+    let k = steer_counts_per_rad(&r.model);
+    for (i, ((_, steer), w)) in r.axes.iter().zip(&r.model.wheels).enumerate() {
+        let o = steer.observe();
+        let expected = (barrier_edge(i) + w.offset) * k;
+        assert!((o.position - expected).abs() < 0.01 * k, "wheel {}: at {} want {expected}: {o:?}", w.id, o.position);
+        if counter_zeroed {
+            assert!((o.reported as f64 - w.offset * k).abs() < 0.01 * k, "wheel {}: reported {}", w.id, o.reported);
+        }
+    }
 }
 
 pub fn perfect_clock(_: usize) -> (f64, f64) {
