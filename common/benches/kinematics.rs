@@ -33,7 +33,13 @@ fn ring(n: usize) -> RobotModel {
             }
         })
         .collect();
-    RobotModel { name: format!("ring{n}"), wheels, drive: DriveConstants::default(), limits: MotionLimits::default() }
+    RobotModel {
+        name: format!("ring{n}"),
+        wheels,
+        drive: DriveConstants::default(),
+        limits: MotionLimits::default(),
+        footprint: None,
+    }
 }
 
 fn feasibility_and_ik(c: &mut Criterion) {

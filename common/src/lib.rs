@@ -5,6 +5,7 @@
 pub mod align;
 pub mod clock;
 pub mod constraints;
+pub mod coordination;
 pub mod describe;
 pub mod fleet;
 pub mod formation;

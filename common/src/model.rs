@@ -265,7 +265,15 @@ pub struct RobotModel {
     pub drive: DriveConstants,
     /// Wheel and steering limits.
     pub limits: MotionLimits,
+    /// The robot's outline in Σ_R (m): points whose convex hull the coordinator of robots on
+    /// their own paths keeps apart from other robots (`footprint` in a model file; every cell's
+    /// hexagon for a robot given by its contact tables). `None`: the hull of its wheel cells'
+    /// hexagons ([`crate::coordination::Footprint::of_model`]).
+    pub footprint: Option<Vec<[f64; 2]>>,
 }
+
+/// The most points a model's `footprint` may list.
+pub const MAX_FOOTPRINT_POINTS: usize = 1024;
 
 impl RobotModel {
     /// The profiles of every axis with a CANopen node id: (node, profile, is steering).
@@ -379,6 +387,7 @@ pub(crate) struct RawLimits {
 #[serde(deny_unknown_fields)]
 struct RawModel {
     name: String,
+    footprint: Option<Spanned<Vec<[f64; 2]>>>,
     drive: Option<Spanned<RawDrive>>,
     limits: Option<Spanned<RawLimits>>,
     #[serde(default)]
@@ -390,7 +399,31 @@ impl RobotModel {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<RobotModel, DefinitionError> {
         let src = Source { origin, text };
         let raw: RawModel = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
-        build_model(&src, raw.name, raw.drive.as_ref(), raw.limits.as_ref(), &raw.wheel)
+        let mut model = build_model(&src, raw.name, raw.drive.as_ref(), raw.limits.as_ref(), &raw.wheel)?;
+        if let Some(points) = &raw.footprint {
+            let at = Some(points.span().start);
+            let points = points.get_ref();
+            if points.len() > MAX_FOOTPRINT_POINTS {
+                return Err(
+                    src.error(at, format!("footprint: {} points, at most {MAX_FOOTPRINT_POINTS}", points.len()))
+                );
+            }
+            if let Some(p) = points
+                .iter()
+                .find(|p| !(p[0].is_finite() && p[1].is_finite() && p[0].abs() <= 100.0 && p[1].abs() <= 100.0))
+            {
+                return Err(src.error(
+                    at,
+                    format!(
+                        "footprint: point [{}, {}] must be finite and within 100 m of the robot's origin",
+                        p[0], p[1]
+                    ),
+                ));
+            }
+            crate::coordination::Footprint::hull(points).map_err(|e| src.error(at, e))?;
+            model.footprint = Some(points.clone());
+        }
+        Ok(model)
     }
 
     /// The wheel with cell id `id`, if any.
@@ -403,6 +436,10 @@ impl RobotModel {
         use fmt::Write;
         let mut out = String::new();
         let _ = writeln!(out, "name = {}", toml_string(&self.name));
+        if let Some(points) = &self.footprint {
+            let list: Vec<String> = points.iter().map(|p| format!("[{:?}, {:?}]", p[0], p[1])).collect();
+            let _ = writeln!(out, "footprint = [{}]", list.join(", "));
+        }
         let _ = writeln!(out, "\n[drive]");
         let _ = writeln!(out, "wheel_counts_per_rev = {:?}", self.drive.wheel_counts_per_rev);
         let _ = writeln!(out, "steer_counts_per_rev = {:?}", self.drive.steer_counts_per_rev);
@@ -630,7 +667,7 @@ pub(crate) fn build_model(
         }
         wheels.push(wheel);
     }
-    Ok(RobotModel { name, wheels, drive: constants, limits: lim })
+    Ok(RobotModel { name, wheels, drive: constants, limits: lim, footprint: None })
 }
 
 fn build_wheel(src: &Source, at: usize, raw: &RawWheel) -> Result<Wheel, DefinitionError> {
@@ -768,6 +805,29 @@ radius = 0.03
         assert!((m.wheels[1].x + 0.13).abs() < 1e-6 && (m.wheels[1].y - 0.22517).abs() < 1e-4);
         assert!((m.wheels[0].l() - 0.26).abs() < 1e-12 && m.wheels[0].alpha() == 0.0);
         assert_eq!(m.wheels[0].drive_node, Some(1));
+    }
+
+    #[test]
+    fn a_footprint_is_read_checked_and_written() {
+        let with = GOOD.replace(
+            "name = \"robot1\"",
+            "name = \"robot1\"\nfootprint = [[0.5, 0.4], [-0.4, 0.4], [-0.4, -0.4], [0.5, -0.4]]",
+        );
+        let m = RobotModel::from_toml_str(&with, "r.toml").expect("valid");
+        assert_eq!(m.footprint.as_deref(), Some(&[[0.5, 0.4], [-0.4, 0.4], [-0.4, -0.4], [0.5, -0.4]][..]));
+        assert_eq!(RobotModel::from_toml_str(&m.to_toml(), "again.toml").expect("round trip"), m);
+        assert_eq!(RobotModel::from_toml_str(GOOD, "r.toml").expect("valid").footprint, None);
+        for (bad, want) in [
+            ("footprint = [[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]", "not on one line"),
+            ("footprint = [[0.0, 0.0], [1.0, 0.0]]", "three points"),
+            ("footprint = [[0.0, 0.0], [1.0, 0.0], [0.0, 1e300]]", "within 100 m"),
+            ("footprint = [[0.0, 0.0], [1.0, 0.0], [0.0, nan]]", "finite"),
+            ("footprint = [0.0, 1.0]", "expected an array"),
+        ] {
+            let text = GOOD.replace("name = \"robot1\"", &format!("name = \"robot1\"\n{bad}"));
+            let e = err(&text);
+            assert!(e.contains(want) && e.contains("r.toml:3"), "{bad}: {e}");
+        }
     }
 
     #[test]

@@ -44,6 +44,30 @@ fn the_public_worked_example() {
 }
 
 #[test]
+fn a_robot_given_by_its_cells_has_every_cells_hexagon_as_its_footprint() {
+    use mprd_common::coordination::Footprint;
+    let file = CellsFile::from_toml_str(SPEC4, "spec4.toml").expect("valid");
+    let out = simulate(&file, 0).expect("solves");
+    let got = Footprint::of_model(&out.model).expect("footprint");
+
+    // The centre cell (no wheel) and the three wheel cells, corners at 30° + k·60° in Σ_R.
+    let want = Footprint::of_cells(&[[0.0, 0.0], [0.26, 0.0], [-0.13, 0.2252], [-0.13, -0.2252]]).expect("hull");
+    assert_eq!(got.vertices().len(), want.vertices().len(), "{:?}", got.vertices());
+    for v in want.vertices() {
+        assert!(
+            got.vertices().iter().any(|g| (g[0] - v[0]).hypot(g[1] - v[1]) < 1e-3),
+            "corner {v:?} missing from {:?}",
+            got.vertices()
+        );
+    }
+    // Without the tables, only the wheel cells count.
+    let mut wheels_only = out.model.clone();
+    wheels_only.footprint = None;
+    let smaller = Footprint::of_model(&wheels_only).expect("footprint");
+    assert!(smaller.vertices().len() >= 6 && smaller.radius() <= got.radius() + 1e-9);
+}
+
+#[test]
 fn delivery_order_does_not_change_the_answer() {
     let file = CellsFile::from_toml_str(SPEC4, "spec4.toml").expect("valid");
     let reference = simulate(&file, 0).expect("solves");

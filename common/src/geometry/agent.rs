@@ -33,6 +33,7 @@
 use super::table::{CellDef, CellKind, CellsFile, WheelParams};
 use super::{relative_rotation, Lattice, Side};
 use crate::constraints::WheelRows;
+use crate::coordination::footprint::CELL_CIRCUMRADIUS;
 use crate::model::{DriveConstants, MotionLimits, RobotModel, Wheel, WheelKind, WheelMode};
 use crate::twist::wrap_angle;
 use serde::{Deserialize, Serialize};
@@ -670,11 +671,24 @@ impl CellAgent {
             w.id = *id;
             wheels.push(w);
         }
+        // Every cell's hexagon in Σ_R: corners at k·60° in the lattice's frame (its sides face
+        // 30° + k·60°), turned as the positions are.
+        let mut outline = Vec::with_capacity(6 * view.positions.len());
+        for &(px, py) in view.positions.values() {
+            let (qx, qy) = (px - view.p0_local.0, py - view.p0_local.1);
+            for k in 0..6 {
+                let (ks, kc) = (k as f64 * std::f64::consts::FRAC_PI_3).sin_cos();
+                let (cx, cy) = (qx + CELL_CIRCUMRADIUS * kc, qy + CELL_CIRCUMRADIUS * ks);
+                outline.push([c * cx - s * cy, s * cx + c * cy]);
+            }
+        }
+        let footprint = crate::coordination::Footprint::hull(&outline).ok().map(|f| f.vertices().to_vec());
         Some(Ok(RobotModel {
             name: self.robot_name.clone(),
             wheels,
             drive: DriveConstants::default(),
             limits: MotionLimits::default(),
+            footprint,
         }))
     }
 

@@ -30,7 +30,13 @@ pub fn wheel_as(id: u32, x: f64, y: f64, kind: WheelKind, mode: WheelMode, beta:
 
 /// A model from wheels with default constants and limits.
 pub fn robot(name: &str, wheels: Vec<Wheel>) -> RobotModel {
-    RobotModel { name: name.into(), wheels, drive: DriveConstants::default(), limits: MotionLimits::default() }
+    RobotModel {
+        name: name.into(),
+        wheels,
+        drive: DriveConstants::default(),
+        limits: MotionLimits::default(),
+        footprint: None,
+    }
 }
 
 /// The three-wheel robot of the public worked example (SPEC §4), in Σ_R.
