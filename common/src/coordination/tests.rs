@@ -166,3 +166,69 @@ proptest! {
         }
     }
 }
+
+/// A three-cell robot (the trio's shape) turning with the path's tangent along a line of
+/// `first` m, an arc and a line, from `from` heading `heading`.
+fn curved(name: &str, from: [f64; 2], heading: f64, first: f64, turn: f64) -> Lane {
+    let pieces =
+        vec![Piece::Line { length: first }, Piece::Arc { radius: 1.2, angle: turn }, Piece::Line { length: 1.0 }];
+    let path = Path::new(Pose2::new(from[0], from[1], heading), pieces, 0.4, 0.3, 0.3).expect("path");
+    let trio = Footprint::of_cells(&[[0.0, 0.0], [0.26, 0.0], [0.13, 0.225]]).expect("three cells");
+    Lane::new(name, trio, &path, DriveMode::Tangent).expect("lane")
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+    /// Robots of three cells that turn as they drive along curves, crossing each other: a
+    /// returned schedule keeps the clearance by an all-pairs check every 2 ms, and a refusal
+    /// names two different robots.
+    #[test]
+    fn turning_robots_of_several_cells_on_curves_never_collide(
+        turns in proptest::array::uniform3((0.1f64..1.2, any::<bool>())),
+        first in 1.0f64..2.6,
+        rot in 0.0f64..6.3,
+    ) {
+        let at = |k: f64| {
+            let phi = rot + k * std::f64::consts::FRAC_PI_2 * 1.3;
+            ([-2.5 * phi.cos(), -2.5 * phi.sin()], phi)
+        };
+        let lanes: Vec<Lane> = turns
+            .iter()
+            .enumerate()
+            .map(|(i, &(turn, left))| {
+                let (from, heading) = at(i as f64);
+                curved(&format!("t{i}"), from, heading, first, if left { turn } else { -turn })
+            })
+            .collect();
+        match coordinate(&lanes, 0.1) {
+            Ok(s) => {
+                let brute = brute_force_min_gap(&lanes, &s.trajectories);
+                prop_assert!(brute >= 0.1, "all pairs every 2 ms: {brute} m");
+                // The check reports gaps up to 0.25 m above the clearance.
+                if s.min_gap.is_finite() {
+                    prop_assert!((brute - s.min_gap).abs() < 0.01, "{brute} vs {}", s.min_gap);
+                } else {
+                    prop_assert!(brute >= 0.35 - 0.01, "{brute}");
+                }
+            }
+            Err(CoordinationError::Blocked { robot, by, .. }) => prop_assert!(robot != by),
+            Err(CoordinationError::TooClose { .. }) => {}
+            Err(e) => prop_assert!(false, "{e}"),
+        }
+    }
+}
+
+#[test]
+fn turning_robots_crossing_at_the_centre_get_a_schedule() {
+    let lanes: Vec<Lane> = (0..3)
+        .map(|i| {
+            let phi = i as f64 * 2.1;
+            curved(&format!("t{i}"), [-2.5 * phi.cos(), -2.5 * phi.sin()], phi, 2.4, 0.3)
+        })
+        .collect();
+    let s = coordinate(&lanes, 0.1).expect("a schedule");
+    assert!(brute_force_min_gap(&lanes, &s.trajectories) >= 0.1);
+    let unhindered: Vec<Trajectory> = lanes.iter().map(Trajectory::unhindered).collect();
+    assert!(check(&lanes, &unhindered, 0.1).is_err(), "they would collide alone");
+}
