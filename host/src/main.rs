@@ -5,6 +5,7 @@
 #[macro_use]
 mod out;
 mod analysis;
+mod coordinate;
 mod fleet_cmd;
 mod footprint;
 mod geometry;
@@ -64,6 +65,23 @@ enum Command {
         command: Option<Twist>,
         #[command(flatten)]
         common: AnalysisArgs,
+    },
+    /// Plan robots on their own paths (a settings file with coupled = false and a [[robot]] per
+    /// robot): check every robot's path as the nodes would, give each a time scaling that keeps
+    /// the footprints clearance_m apart, and print what every robot does (or refuse, naming
+    /// both robots, the place and the time).
+    Coordinate {
+        /// Settings file (TOML) with coupled = false and a [[robot]] per robot.
+        settings: PathBuf,
+        /// The fleet (TOML): the robots' models and footprints.
+        #[arg(long)]
+        fleet: PathBuf,
+        /// Print exactly one JSON document instead of the readable report.
+        #[arg(long)]
+        json: bool,
+        /// Write the paths with time marks as an SVG here.
+        #[arg(long, value_name = "OUT.svg")]
+        svg: Option<PathBuf>,
     },
     /// Work out the robot's geometry from the cells' contact tables (SPEC §4) by running one
     /// agent per cell, and print every cell's view and the wheel coordinates.
@@ -504,6 +522,19 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Topic { action: TopicAction::Info { key, fleet, seconds } } => {
             block_on(fleet_cmd::topic_info(&fleet, &key, seconds))
+        }
+        Command::Coordinate { settings, fleet, json, svg } => {
+            let (report, lanes, schedule) = coordinate::plan(&settings, &load_fleet(&fleet)?)?;
+            if let Some(out) = svg {
+                std::fs::write(&out, coordinate::svg(&lanes, &schedule))
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+            }
+            if json {
+                print_json(&report)
+            } else {
+                out!("{}", coordinate::text(&report));
+                Ok(())
+            }
         }
         Command::Geometry { cells, json, emit_model, zenoh, zenoh_config } => {
             let text = read(&cells)?;

@@ -67,6 +67,62 @@ pub struct RawSettings {
     characteristic_length: Option<f64>,
     /// The drives' heartbeat consumer time (ms; default three cycles and at least 30 ms).
     heartbeat_consumer_ms: Option<u32>,
+    /// false: the robots move independently, each on its own path (`[[robot]]`).
+    pub(crate) coupled: Option<bool>,
+    /// The least gap between two robots' footprints at every instant (m), robots on their own
+    /// paths.
+    pub(crate) clearance_m: Option<f64>,
+    /// Every robot's own path, robots on their own paths.
+    #[serde(default)]
+    pub(crate) robot: Vec<RawRobotPath>,
+}
+
+/// `[[robot]]`: one robot's own path (its `start` is the robot's start pose in Σ_I) and mode.
+#[derive(Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct RawRobotPath {
+    /// The robot's name in the fleet.
+    pub name: String,
+    /// Its path file, relative to the settings file.
+    pub path: String,
+    /// fixed_theta | eye_catcher | tangent
+    pub mode: Option<String>,
+    /// θ of fixed_theta (rad).
+    pub theta: Option<f64>,
+    /// p_eye of eye_catcher (Σ_I, m).
+    pub eye: Option<[f64; 2]>,
+}
+
+impl RawSettings {
+    /// The settings of one robot of an independent drive driving its own path as a formation
+    /// of one: these settings with that robot's path and mode.
+    pub(crate) fn for_robot(&self, robot: &RawRobotPath) -> RawSettings {
+        RawSettings {
+            cycle_ms: self.cycle_ms,
+            lookahead: self.lookahead,
+            schedule_lead_ms: self.schedule_lead_ms,
+            max_uncertainty_us: self.max_uncertainty_us,
+            align_cycles: self.align_cycles,
+            segment: Vec::new(),
+            path: Some(robot.path.clone()),
+            mode: robot.mode.clone(),
+            theta: robot.theta,
+            eye: robot.eye,
+            tracking: self.tracking.clone(),
+            horizon_s: self.horizon_s,
+            initial_heading: None,
+            teleop: None,
+            max_rows_behind: self.max_rows_behind,
+            state_timeout_cycles: self.state_timeout_cycles,
+            lead_rows: self.lead_rows,
+            max_speed: self.max_speed,
+            characteristic_length: self.characteristic_length,
+            heartbeat_consumer_ms: self.heartbeat_consumer_ms,
+            coupled: None,
+            clearance_m: None,
+            robot: Vec::new(),
+        }
+    }
 }
 
 /// `teleop = { max = [vx, vy, ω], accel = [ax, ay, α], timeout_ms = 500 }`.
@@ -83,15 +139,27 @@ const DEFAULT_TELEOP_TIMEOUT_MS: u32 = 500;
 
 /// Reads a settings file (TOML).
 pub fn load_settings(path: &Path) -> Result<Settings> {
+    settings_from(load_raw(path)?, path)
+}
+
+/// Reads a settings file (TOML) as written.
+pub fn load_raw(path: &Path) -> Result<RawSettings> {
     let text = mprd_node::files::read_text(path).map_err(|e| anyhow!(e))?;
-    let raw: RawSettings = toml::from_str(&text).map_err(|e| anyhow!(toml_error(path, &text, &e)))?;
-    settings_from(raw, path)
+    toml::from_str(&text).map_err(|e| anyhow!(toml_error(path, &text, &e)))
 }
 
 /// Checks raw settings and builds [`Settings`]; `path` names the file in errors, and files the
 /// settings name (the path) are relative to it.
 pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
     let defaults = Settings::default();
+    if raw.coupled == Some(false) || !raw.robot.is_empty() || raw.clearance_m.is_some() {
+        bail!(
+            "{}: robots on their own paths (coupled = false, [[robot]], clearance_m) are planned by \
+             `mprd-host coordinate {} --fleet FLEET`; the nodes do not drive them yet (issue 21)",
+            path.display(),
+            path.display()
+        );
+    }
     let cycle_us = (raw.cycle_ms * 1000.0).round();
     if !(raw.cycle_ms.is_finite() && (0.0..=u32::MAX as f64).contains(&cycle_us)) {
         bail!("{}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", path.display(), raw.cycle_ms);

@@ -90,7 +90,8 @@ impl Trajectory {
 
     /// Total time standing between the first and the last knot (s).
     pub fn waiting(&self) -> f64 {
-        self.knots.windows(2).filter(|w| w[1].1 == w[0].1).map(|w| w[1].0 - w[0].0).sum()
+        // A fold from +0: an empty f64 sum is -0.
+        self.knots.windows(2).filter(|w| w[1].1 == w[0].1).map(|w| w[1].0 - w[0].0).fold(0.0, |a, b| a + b)
     }
 
     /// The trajectory of driving `lane` unhindered from time 0.
