@@ -636,16 +636,8 @@ impl SpeedProfile {
                 }
             }
         }
-        // Forward (acceleration) and backward (deceleration) passes from rest to rest.
         let mut speed = cap;
-        speed[0] = 0.0;
-        speed[cells] = 0.0;
-        for i in 0..cells {
-            speed[i + 1] = speed[i + 1].min((speed[i] * speed[i] + 2.0 * path.accel * step).sqrt());
-        }
-        for i in (0..cells).rev() {
-            speed[i] = speed[i].min((speed[i + 1] * speed[i + 1] + 2.0 * path.decel * step).sqrt());
-        }
+        rest_to_rest(&mut speed, step, path.accel, path.decel);
         let mut time = Vec::with_capacity(cells + 1);
         let mut t = 0.0;
         time.push(t);
@@ -690,6 +682,21 @@ impl SpeedProfile {
             0.0
         };
         i as f64 * self.step + s
+    }
+}
+
+/// Limits `speed` (m/s at grid points `step` m apart) to a drive from rest to rest: 0 at both
+/// ends, and the forward (acceleration, `accel` m/s²) and backward (deceleration, `decel` m/s²)
+/// passes, so that no cell asks for more.
+pub fn rest_to_rest(speed: &mut [f64], step: f64, accel: f64, decel: f64) {
+    let Some(last) = speed.len().checked_sub(1) else { return };
+    speed[0] = 0.0;
+    speed[last] = 0.0;
+    for i in 0..last {
+        speed[i + 1] = speed[i + 1].min((speed[i] * speed[i] + 2.0 * accel * step).sqrt());
+    }
+    for i in (0..last).rev() {
+        speed[i] = speed[i].min((speed[i + 1] * speed[i + 1] + 2.0 * decel * step).sqrt());
     }
 }
 

@@ -3,7 +3,7 @@
 
 use super::footprint::Footprint;
 use super::CoordinationError;
-use crate::path::{DriveMode, Path, SpeedProfile};
+use crate::path::{rest_to_rest, DriveMode, Path, SpeedProfile};
 use crate::twist::{wrap_angle, Pose2};
 
 /// Arc-length step of a lane's grid (m).
@@ -49,14 +49,7 @@ impl Lane {
             })
             .collect();
         let mut free: Vec<f64> = (0..=cells).map(|k| profile.speed_at(k as f64 * step).max(1e-3)).collect();
-        free[0] = 0.0;
-        free[cells] = 0.0;
-        for i in 0..cells {
-            free[i + 1] = free[i + 1].min((free[i] * free[i] + 2.0 * path.accel * step).sqrt());
-        }
-        for i in (0..cells).rev() {
-            free[i] = free[i].min((free[i + 1] * free[i + 1] + 2.0 * path.decel * step).sqrt());
-        }
+        rest_to_rest(&mut free, step, path.accel, path.decel);
         let v_max = free.iter().copied().fold(0.0, f64::max);
         let cells_to = |a: f64| ((v_max * v_max / (2.0 * a * step)).ceil() as usize + 1).min(cells);
         let radius = footprint.radius();
