@@ -23,7 +23,7 @@ pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> String {
     }
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 struct RawSegment {
     xi: [f64; 3],
@@ -31,7 +31,7 @@ struct RawSegment {
 }
 
 /// The settings of a drive as written in a settings file or a scenario's `[drive]` table.
-#[derive(Deserialize)]
+#[derive(Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct RawSettings {
     cycle_ms: f64,
@@ -98,35 +98,23 @@ impl RawSettings {
     /// of one: these settings with that robot's path and mode.
     pub(crate) fn for_robot(&self, robot: &RawRobotPath) -> RawSettings {
         RawSettings {
-            cycle_ms: self.cycle_ms,
-            lookahead: self.lookahead,
-            schedule_lead_ms: self.schedule_lead_ms,
-            max_uncertainty_us: self.max_uncertainty_us,
-            align_cycles: self.align_cycles,
             segment: Vec::new(),
             path: Some(robot.path.clone()),
             mode: robot.mode.clone(),
             theta: robot.theta,
             eye: robot.eye,
-            tracking: self.tracking.clone(),
-            horizon_s: self.horizon_s,
             initial_heading: None,
             teleop: None,
-            max_rows_behind: self.max_rows_behind,
-            state_timeout_cycles: self.state_timeout_cycles,
-            lead_rows: self.lead_rows,
-            max_speed: self.max_speed,
-            characteristic_length: self.characteristic_length,
-            heartbeat_consumer_ms: self.heartbeat_consumer_ms,
             coupled: None,
             clearance_m: None,
             robot: Vec::new(),
+            ..self.clone()
         }
     }
 }
 
 /// `teleop = { max = [vx, vy, ω], accel = [ax, ay, α], timeout_ms = 500 }`.
-#[derive(Deserialize)]
+#[derive(Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 struct RawTeleop {
     max: [f64; 3],

@@ -165,7 +165,7 @@ impl Conflicts {
     }
 
     /// The boxes of lane `own` against lane `other`, cut into slices of [`SLICE_CELLS`] of
-    /// `own`'s grid, appended to `out`.
+    /// `own`'s grid, appended to `out` (in no particular order: the search sorts them).
     pub fn boxes(&self, own: usize, other: usize, out: &mut Vec<ConflictBox>) {
         let (key, flip) =
             if own < other { ((own as u32, other as u32), false) } else { ((other as u32, own as u32), true) };
@@ -181,8 +181,6 @@ impl Conflicts {
             entry.own = (entry.own.0.min(mine), entry.own.1.max(mine));
             entry.theirs = (entry.theirs.0.min(theirs), entry.theirs.1.max(theirs));
         }
-        let start = out.len();
         out.extend(slices.into_values());
-        out[start..].sort_by_key(|b| b.own.0);
     }
 }

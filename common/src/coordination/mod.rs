@@ -220,7 +220,6 @@ fn priorities(lanes: &[Lane], precedences: &[(u32, u32)]) -> Vec<usize> {
         waiting_for[b as usize] += 1;
         after[a as usize].push(b as usize);
     }
-    let longer = |a: usize, b: usize| lanes[a].duration().total_cmp(&lanes[b].duration()).then(b.cmp(&a));
     let mut done = vec![false; n];
     let mut order = Vec::with_capacity(n);
     let mut ready: BinaryHeap<ByDuration> =
@@ -229,8 +228,8 @@ fn priorities(lanes: &[Lane], precedences: &[(u32, u32)]) -> Vec<usize> {
         let next = match ready.pop() {
             Some(ByDuration(r, _)) if !done[r] => r,
             Some(_) => continue,
-            None => match (0..n).filter(|&r| !done[r]).max_by(|&a, &b| longer(a, b)) {
-                Some(r) => r,
+            None => match (0..n).filter(|&r| !done[r]).map(|r| ByDuration(r, lanes)).max() {
+                Some(ByDuration(r, _)) => r,
                 None => break,
             },
         };

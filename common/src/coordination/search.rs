@@ -5,10 +5,10 @@
 //! that is taken while the other robot is inside its own part of the box. A robot may stand at
 //! its start, at its end and just before every other robot's zone (where the first of that
 //! robot's boxes begins); it moves between two stops from rest to rest on its own speed
-//! profile, to one of the next few stops or to the end. For a move departing at t_d the times it enters and leaves
-//! each obstacle on the way are known, so the departures that would meet the other robot are
-//! closed intervals, and the earliest departure that avoids them all and arrives in a safe
-//! interval of the next stop is found exactly, without a time grid.
+//! profile, to one of the next few stops or to the end. For a move departing at t_d the times
+//! it enters and leaves each obstacle on the way are known, so the departures that would meet
+//! the other robot are closed intervals, and the earliest departure that avoids them all and
+//! arrives in a safe interval of the next stop is found exactly, without a time grid.
 
 use super::{Lane, Trajectory};
 use std::collections::BinaryHeap;
@@ -115,7 +115,7 @@ pub fn plan(lane: &Lane, obstacles: &mut [Obstacle]) -> Result<Trajectory, Stuck
     let last = lane.last();
     obstacles.sort_by(|a, b| a.from.total_cmp(&b.from));
     let longest = obstacles.iter().map(|o| o.to - o.from).fold(0.0, f64::max);
-    // Stops: the start, the end, and the grid point before every obstacle.
+    // Stops: the start, the end, and the grid point before every other robot's zone.
     let mut stops: Vec<usize> = vec![0, last];
     let mut reach_of: rustc_hash::FxHashMap<u32, f64> = Default::default();
     for o in obstacles.iter() {
@@ -177,10 +177,8 @@ pub fn plan(lane: &Lane, obstacles: &mut [Obstacle]) -> Result<Trajectory, Stuck
             farthest = (stop, arrived);
         }
         let leave_by = safe[stop][interval].1;
-        let mut targets: Vec<usize> = (stop + 1..(stop + 1 + NEAR_TARGETS).min(end)).collect();
-        targets.push(end);
         let sp = stops[stop];
-        for target in targets {
+        for target in (stop + 1..(stop + 1 + NEAR_TARGETS).min(end)).chain(std::iter::once(end)) {
             let sq = stops[target];
             let moving = lane.moving(sp, sq);
             let duration = moving.duration();
@@ -198,9 +196,8 @@ pub fn plan(lane: &Lane, obstacles: &mut [Obstacle]) -> Result<Trajectory, Stuck
                 forbidden.push((o.busy.0 - t_out, o.busy.1 - t_in));
             }
             forbidden.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let intervals = &safe[target];
-            let from_interval = if target == end { intervals.len() - 1 } else { 0 };
-            for (j, &(open, close)) in intervals.iter().enumerate().skip(from_interval) {
+            for (j, &(open, close)) in safe[target].iter().enumerate() {
+                // At the end it stands for good: only the last interval, if it has no end.
                 if target == end && close != f64::INFINITY {
                     continue;
                 }
