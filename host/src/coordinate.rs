@@ -68,6 +68,9 @@ pub fn plan(settings_path: &Path, fleet: &Fleet) -> Result<(Report, Vec<Lane>, S
     if raw.coupled != Some(false) {
         bail!("{file}: coordinate plans robots on their own paths: set coupled = false and give a [[robot]] per robot");
     }
+    if raw.has_formation_source() {
+        bail!("{file}: coupled = false: every robot's path goes in its [[robot]] table, not in path, [[segment]] or teleop");
+    }
     let clearance = raw.clearance_m.unwrap_or(DEFAULT_CLEARANCE_M);
     if !(clearance.is_finite() && (0.0..=MAX_CLEARANCE_M).contains(&clearance)) {
         bail!("{file}: clearance_m {clearance} must be from 0 to {MAX_CLEARANCE_M} m");

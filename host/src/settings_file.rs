@@ -94,6 +94,11 @@ pub struct RawRobotPath {
 }
 
 impl RawSettings {
+    /// Whether the file gives the formation's own source of ξ_m (segments, a path or teleop).
+    pub(crate) fn has_formation_source(&self) -> bool {
+        !self.segment.is_empty() || self.path.is_some() || self.teleop.is_some()
+    }
+
     /// The settings of one robot of an independent drive driving its own path as a formation
     /// of one: these settings with that robot's path and mode.
     pub(crate) fn for_robot(&self, robot: &RawRobotPath) -> RawSettings {

@@ -186,6 +186,11 @@ fn bad_independent_settings_are_named() {
             "mode 'sideways'",
         ),
         (format!("coupled = false\ncycle_ms = 20.0\n{}", both.replace("right.toml", "missing.toml")), "missing.toml"),
+        (format!("coupled = false\ncycle_ms = 20.0\npath = \"left.toml\"\n{both}"), "[[robot]] table"),
+        (
+            format!("coupled = false\ncycle_ms = 20.0\n[[segment]]\nxi = [0.1, 0.0, 0.0]\nduration_s = 1.0\n{both}"),
+            "[[robot]] table",
+        ),
     ]
     .iter()
     .enumerate()
