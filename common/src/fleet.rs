@@ -80,6 +80,15 @@ struct RawFleet {
 pub type LoadedText = (String, String);
 
 impl Fleet {
+    /// `member` as a formation of its own: the one robot at the origin of Σ_R,m, so that
+    /// ξ_m is that robot's own twist (how a robot on its own path is planned and checked).
+    pub fn alone(member: &FleetRobot) -> Fleet {
+        Fleet {
+            name: format!("{} alone", member.name),
+            robots: vec![FleetRobot { pose: Pose2::IDENTITY, ..member.clone() }],
+        }
+    }
+
     /// Every wheel whose steering is commanded, in Σ_R,m, with its robot's steering limits: what
     /// a path's speed profile must respect ([`crate::path::SteeringLimit`]).
     pub fn steering_limits(&self) -> Vec<crate::path::SteeringLimit> {

@@ -135,7 +135,40 @@ pub enum CommandSource {
     Path(PlanSettings),
     /// Teleoperation: ξ_m comes from [`TeleopCommand`]s.
     Teleop(TeleopSettings),
+    /// Robots on their own paths (SPEC §1 "coupled or not"): each robot tracks its own path,
+    /// coordinated in time by the master so that no two footprints come closer than the
+    /// clearance.
+    Independent(IndependentSettings),
 }
+
+/// One robot's own path in a drive of robots on their own paths.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct RobotPath {
+    /// The robot (a name of the fleet).
+    pub robot: String,
+    /// Its path, its start being the robot's start pose in Σ_I; its steering limits are the
+    /// robot's own wheels (the master fills them in).
+    pub plan: PlanSettings,
+}
+
+/// A drive of robots on their own paths.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct IndependentSettings {
+    /// The least gap (m) between two robots' footprints, at every instant.
+    pub clearance: f64,
+    /// Every robot's path, in the fleet's order (the order of [`XiWindow::robots`]).
+    pub robots: Vec<RobotPath>,
+    /// Cycles of the coordinated drive (its makespan): 0 until the master has planned it; the
+    /// master sets it in the settings it forwards to the slaves.
+    pub cycles: u64,
+}
+
+/// The largest clearance settings may ask for (m).
+pub const MAX_CLEARANCE: f64 = 10.0;
+/// The most robots a drive of robots on their own paths may have.
+pub const MAX_INDEPENDENT_ROBOTS: usize = 64;
 
 /// The drive settings (SPEC §2 "save settings").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -365,6 +398,21 @@ impl Settings {
         }
     }
 
+    /// The robots' own paths, if that is the source.
+    pub fn independent(&self) -> Option<&IndependentSettings> {
+        match &self.source {
+            CommandSource::Independent(i) => Some(i),
+            _ => None,
+        }
+    }
+
+    /// Robot `name`'s settings as a formation of that robot alone: its own path as the source
+    /// (`None` if these settings are not of robots on their own paths, or it has none).
+    pub fn for_robot(&self, name: &str) -> Option<Settings> {
+        let plan = self.independent()?.robots.iter().find(|r| r.robot == name)?.plan.clone();
+        Some(Settings { source: CommandSource::Path(plan), ..self.clone() })
+    }
+
     /// The teleop limits, if that is the source.
     pub fn teleop(&self) -> Option<&TeleopSettings> {
         match &self.source {
@@ -376,8 +424,19 @@ impl Settings {
     /// The settings with a path's speed profile bound to the steering of `fleet`'s wheels
     /// ([`PlanSettings::steering`]); other sources are unchanged.
     pub fn for_fleet(mut self, fleet: &crate::fleet::Fleet) -> Settings {
-        if let CommandSource::Path(plan) = &mut self.source {
-            plan.steering = fleet.steering_limits();
+        match &mut self.source {
+            CommandSource::Path(plan) => plan.steering = fleet.steering_limits(),
+            CommandSource::Independent(ind) => {
+                for r in &mut ind.robots {
+                    if let Some(member) = fleet.robots.iter().find(|m| m.name == r.robot) {
+                        let alone = crate::fleet::Fleet::alone(member);
+                        r.plan.steering = alone.steering_limits();
+                    }
+                }
+                // The fleet's order: the order of every ξ window's robots.
+                ind.robots.sort_by_key(|r| fleet.robots.iter().position(|m| m.name == r.robot));
+            }
+            _ => {}
         }
         let lead = self.lead_rows as u64;
         let slowest = fleet.robots.iter().map(|r| r.model.drive_lag_cycles(lead)).max().unwrap_or(0);
@@ -406,6 +465,15 @@ impl Settings {
                 plan.path().map_or(0, |p| (p.duration(plan.mode) / (self.cycle_us as f64 * 1e-6)).ceil() as u64)
             }
             CommandSource::Segments(s) => s.iter().map(|s| s.cycles as u64).sum(),
+            // Before the master planned it: the longest robot's drive alone, a lower bound.
+            CommandSource::Independent(ind) if ind.cycles == 0 => ind
+                .robots
+                .iter()
+                .filter_map(|r| r.plan.path().ok().map(|p| p.duration(r.plan.mode)))
+                .map(|d| (d / (self.cycle_us as f64 * 1e-6)).ceil() as u64)
+                .max()
+                .unwrap_or(0),
+            CommandSource::Independent(ind) => ind.cycles,
         }
     }
 
@@ -446,6 +514,9 @@ impl Settings {
                     }
                 }
             }
+            // Each robot's path is checked against its own wheels, as a formation of one
+            // ([`Settings::for_robot`]), by whoever knows them.
+            CommandSource::Independent(_) => {}
             CommandSource::Path(plan) => {
                 let built;
                 let p = match path {
@@ -571,6 +642,36 @@ impl Settings {
                 plan.path().map_err(|e| refuse("path", e))?;
                 if plan.initial_heading.is_some_and(|h| !h.is_finite()) {
                     return Err(refuse("initial_heading", "must be finite"));
+                }
+            }
+            CommandSource::Independent(ind) => {
+                if !(ind.clearance.is_finite() && (0.0..=MAX_CLEARANCE).contains(&ind.clearance)) {
+                    return Err(refuse(
+                        "clearance_m",
+                        format!("{} m: must be from 0 to {MAX_CLEARANCE}", ind.clearance),
+                    ));
+                }
+                if ind.robots.is_empty() || ind.robots.len() > MAX_INDEPENDENT_ROBOTS {
+                    return Err(refuse(
+                        "robot",
+                        format!("{} robots: must be 1 to {MAX_INDEPENDENT_ROBOTS}", ind.robots.len()),
+                    ));
+                }
+                for (i, r) in ind.robots.iter().enumerate() {
+                    if ind.robots[..i].iter().any(|o| o.robot == r.robot) {
+                        return Err(refuse("robot", format!("robot '{}' has two paths", r.robot)));
+                    }
+                    let named = |e: SettingsError| refuse("robot", format!("robot '{}': {}", r.robot, e));
+                    if r.plan.steering.len() > MAX_STEERED_WHEELS {
+                        return Err(named(refuse("steering", format!("at most {MAX_STEERED_WHEELS} wheels"))));
+                    }
+                    r.plan.path().map_err(|e| named(refuse("path", e)))?;
+                    if r.plan.initial_heading.is_some_and(|h| !h.is_finite()) {
+                        return Err(named(refuse("initial_heading", "must be finite")));
+                    }
+                }
+                if ind.cycles > MAX_DRIVE_CYCLES {
+                    return Err(refuse("cycles", format!("{}: at most {MAX_DRIVE_CYCLES}", ind.cycles)));
                 }
             }
             CommandSource::Teleop(t) => {
@@ -792,8 +893,13 @@ pub struct CycleCommand {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct XiWindow {
-    /// The commands, by increasing cycle.
+    /// The commands, by increasing cycle: ξ_m of the formation, or in a drive of robots on
+    /// their own paths the master robot's own.
     pub commands: Vec<CycleCommand>,
+    /// In a drive of robots on their own paths, every robot's own commands for the cycles of
+    /// `commands`, robot after robot in the fleet's order (`commands.len()` each); each `xi` is
+    /// that robot's own twist (ẋ, ẏ, θ̇) at the origin of its Σ_R, in Σ_R. Empty for a formation.
+    pub robots: Vec<CycleCommand>,
 }
 
 /// One wheel's set and actual values in a cycle.
@@ -892,6 +998,9 @@ pub struct FormationOdometry {
     pub twist: [f64; 3],
     /// Every robot's pose [x m, y m, θ rad] in Σ_R,m (fleet order), for transforms.
     pub robots: Vec<(String, [f64; 3])>,
+    /// Whether the robots' poses change from cycle to cycle: robots on their own paths, each
+    /// given by its pose in Σ_I from its own odometry (and `pose` is then the origin).
+    pub robots_move: bool,
 }
 
 /// The fleet's robots as viewers draw them (master's queryable `mprd/<fleet>/description`):
@@ -944,6 +1053,28 @@ pub struct PlannedPath {
     pub cycle_us: u32,
     /// Planned poses [x m, y m, θ rad] of p0,m in Σ_I, one per `cycle_us`.
     pub poses: Vec<[f64; 3]>,
+    /// A drive of robots on their own paths: the coordinated plan (`poses` is then empty).
+    pub own_paths: Option<OwnPathsPlan>,
+}
+
+/// The master's plan of a drive of robots on their own paths.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct OwnPathsPlan {
+    /// The least gap asked for between two footprints (m).
+    pub clearance_m: f64,
+    /// The smallest gap between two footprints in the schedule, as checked (m; `None`: no two
+    /// came near).
+    pub min_gap_m: Option<f64>,
+    /// When the last robot stands at its end (s from the drive's start).
+    pub makespan_s: f64,
+    /// The longest drive alone (s).
+    pub longest_alone_s: f64,
+    /// The coordinator's time (ms).
+    pub plan_ms: f64,
+    /// Every robot's planned poses [x m, y m, θ rad] in Σ_I, one per `cycle_us` of the
+    /// [`PlannedPath`] from the drive's first cycle, by name in the fleet's order.
+    pub robots: Vec<(String, Vec<[f64; 3]>)>,
 }
 
 /// The status a node serves as JSON on its status queryable.
@@ -1040,6 +1171,9 @@ pub struct CycleRecord {
     /// Fused odometry twist of p0,m [ẋ m/s, ẏ m/s, θ̇ rad/s] in Σ_R,m from every robot's
     /// wheels (zero while the wheels only steer).
     pub twist: [f64; 3],
+    /// In a drive of robots on their own paths, every robot's pose [x m, y m, θ rad] in Σ_I
+    /// from its own wheels' odometry, in the fleet's order; empty for a formation.
+    pub robot_poses: Vec<[f64; 3]>,
 }
 
 /// The recorded drive data.

@@ -9,22 +9,11 @@
 use crate::settings_file::{load_raw, settings_from};
 use crate::svg::{xy_plot, Marker, Panel, Series};
 use anyhow::{anyhow, bail, Result};
-use mprd_common::coordination::{coordinate, Footprint, Lane, Schedule};
-use mprd_common::fleet::{Fleet, FleetRobot};
-use mprd_common::formation::Formation;
-use mprd_common::limits::FormationLimits;
-use mprd_common::motion::CommandSpace;
-use mprd_common::subspace::DEFAULT_TOLERANCE;
-use mprd_common::Pose2;
-use mprd_node::runtime::planner::{align_limits, Planner};
+use mprd_common::coordination::{Lane, Schedule};
+use mprd_common::fleet::Fleet;
+use mprd_node::runtime::independent;
 use serde::Serialize;
 use std::path::Path;
-use std::time::Instant;
-
-/// The default least gap between two robots' footprints (m).
-pub const DEFAULT_CLEARANCE_M: f64 = 0.10;
-/// The largest clearance a settings file may ask for (m).
-pub const MAX_CLEARANCE_M: f64 = 10.0;
 /// Seconds between two time marks on the plot.
 const MARK_EVERY_S: f64 = 5.0;
 
@@ -61,49 +50,26 @@ pub struct Report {
     pub robots: Vec<RobotReport>,
 }
 
-/// Reads the settings and plans the drive of `fleet`: the report, the lanes and the schedule.
+/// Reads the settings and plans the drive of `fleet` as its master will: the report, the
+/// lanes and the schedule.
 pub fn plan(settings_path: &Path, fleet: &Fleet) -> Result<(Report, Vec<Lane>, Schedule)> {
     let file = settings_path.display();
-    let mut raw = load_raw(settings_path)?;
+    let raw = load_raw(settings_path)?;
     if raw.coupled != Some(false) {
         bail!("{file}: coordinate plans robots on their own paths: set coupled = false and give a [[robot]] per robot");
     }
-    if raw.has_formation_source() {
-        bail!("{file}: coupled = false: every robot's path goes in its [[robot]] table, not in path, [[segment]] or teleop");
-    }
-    let clearance = raw.clearance_m.unwrap_or(DEFAULT_CLEARANCE_M);
-    if !(clearance.is_finite() && (0.0..=MAX_CLEARANCE_M).contains(&clearance)) {
-        bail!("{file}: clearance_m {clearance} must be from 0 to {MAX_CLEARANCE_M} m");
-    }
-    let robots = std::mem::take(&mut raw.robot);
-    if robots.is_empty() {
-        bail!("{file}: no [[robot]] tables: every robot of the fleet needs its own path");
-    }
-    for (i, r) in robots.iter().enumerate() {
-        if robots[..i].iter().any(|o| o.name == r.name) {
-            bail!("{file}: robot '{}' has two [[robot]] tables", r.name);
-        }
-    }
-    if let Some(missing) = fleet.robots.iter().find(|f| !robots.iter().any(|r| r.name == f.name)) {
-        bail!("{file}: robot '{}' of fleet '{}' has no [[robot]] table (its own path)", missing.name, fleet.name);
-    }
-    let mut lanes = Vec::with_capacity(robots.len());
-    for r in &robots {
-        let Some(member) = fleet.robots.iter().find(|f| f.name == r.name) else {
-            bail!("{file}: robot '{}' is not in fleet '{}'", r.name, fleet.name);
-        };
-        lanes.push(lane_of(raw.for_robot(r), member, settings_path)?);
-    }
-    let began = Instant::now();
-    let schedule = coordinate(&lanes, clearance).map_err(|e| anyhow!("{file}: {e}"))?;
-    let plan_ms = began.elapsed().as_secs_f64() * 1e3;
+    let settings = settings_from(raw, settings_path)?.for_fleet(fleet);
+    let clearance = settings.independent().map_or(0.0, |i| i.clearance);
+    let plan = independent::plan(&settings, fleet).map_err(|e| anyhow!("{file}: {e}"))?;
+    let schedule = plan.schedule;
     let report = Report {
         clearance_m: clearance,
         min_clearance_m: schedule.min_gap.is_finite().then_some(schedule.min_gap),
         makespan_s: schedule.makespan,
-        longest_alone_s: lanes.iter().map(Lane::duration).fold(0.0, f64::max),
-        plan_ms,
-        robots: lanes
+        longest_alone_s: plan.longest_alone_s,
+        plan_ms: plan.plan_ms,
+        robots: plan
+            .lanes
             .iter()
             .zip(&schedule.trajectories)
             .map(|(lane, t)| RobotReport {
@@ -115,30 +81,7 @@ pub fn plan(settings_path: &Path, fleet: &Fleet) -> Result<(Report, Vec<Lane>, S
             })
             .collect(),
     };
-    Ok((report, lanes, schedule))
-}
-
-/// One robot's path as a formation of that robot alone, checked as a node checks a plan, and
-/// its lane.
-fn lane_of(raw: crate::settings_file::RawSettings, member: &FleetRobot, file: &Path) -> Result<Lane> {
-    let name = &member.name;
-    let alone = Fleet {
-        name: format!("{name} alone"),
-        robots: vec![FleetRobot { pose: Pose2::new(0.0, 0.0, 0.0), ..member.clone() }],
-    };
-    let settings = settings_from(raw, file)?.for_fleet(&alone);
-    let refused = |e: &dyn std::fmt::Display| anyhow!("{}: robot '{name}': {e}", file.display());
-    let plan = settings.plan().ok_or_else(|| refused(&"no path"))?;
-    let profiled = plan.profiled().map_err(|e| refused(&format!("path: {e}")))?;
-    let limits = FormationLimits::of_fleet(&alone, settings.max_speed);
-    settings.check_limits(&limits, Some(&profiled)).map_err(|e| refused(&e))?;
-    let b = Formation::of_fleet(&alone, DEFAULT_TOLERANCE).spaces.b;
-    let space = CommandSpace::new(b, DEFAULT_TOLERANCE, settings.characteristic_length);
-    let align = align_limits(alone.robots.iter().map(|r| (&r.model, r.pose)), settings.max_speed);
-    let lag = settings.drive_lag_for(&member.model);
-    Planner::new(&settings, align, lag, Some(space), Some(limits), Some(profiled.clone())).map_err(|e| refused(&e))?;
-    let footprint = Footprint::of_model(&member.model).map_err(|e| refused(&e))?;
-    Lane::new(name, footprint, &profiled.path, profiled.mode).map_err(|e| refused(&e))
+    Ok((report, plan.lanes, schedule))
 }
 
 /// The report as text.

@@ -167,9 +167,28 @@ pub async fn master_state(session: &zenoh::Session, fleet: &str) -> Option<mprd_
 
 /// The master's recorded drive data, over `session`.
 pub async fn fetch_data(session: &zenoh::Session, fleet: &str, timeout: Duration) -> Result<DriveData> {
-    let replies = session.get(keys::data(fleet)).timeout(timeout).await.map_err(|e| anyhow!("{e}"))?;
-    let reply =
-        replies.recv_async().await.map_err(|_| anyhow!("fleet '{fleet}': the master did not send drive data"))?;
+    fetch(session, &keys::data(fleet), fleet, "drive data", timeout).await
+}
+
+/// The master's planned path of the current settings (`mprd/<fleet>/plan`).
+pub async fn fetch_plan(
+    session: &zenoh::Session,
+    fleet: &str,
+    timeout: Duration,
+) -> Result<mprd_common::messages::PlannedPath> {
+    fetch(session, &keys::plan(fleet), fleet, "its planned path", timeout).await
+}
+
+/// The master's one answer on `key` (`what` names it in errors).
+async fn fetch<T: mprd_node::wire::Message>(
+    session: &zenoh::Session,
+    key: &str,
+    fleet: &str,
+    what: &str,
+    timeout: Duration,
+) -> Result<T> {
+    let replies = session.get(key).timeout(timeout).await.map_err(|e| anyhow!("{e}"))?;
+    let reply = replies.recv_async().await.map_err(|_| anyhow!("fleet '{fleet}': the master did not send {what}"))?;
     let sample = reply
         .result()
         .map_err(|e| anyhow!("fleet '{fleet}': error reply: {}", String::from_utf8_lossy(&e.payload().to_bytes())))?;

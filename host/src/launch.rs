@@ -8,7 +8,8 @@ use crate::footprint::{CpuReading, NodeFootprint, ProcessMeter};
 use crate::report::{self, RunFigures, Summary};
 use crate::scenario::{DrivesIn, Scenario};
 use anyhow::{anyhow, bail, Context, Result};
-use mprd_common::messages::{Command, DriveData, NodeState, Reply, Status};
+use mprd_common::messages::{Command, DriveData, NodeState, OwnPathsPlan, PlannedPath, Reply, Status};
+use mprd_common::Pose2;
 use mprd_node::client::ask;
 use mprd_node::keys;
 use mprd_node::session::{self, Endpoints};
@@ -365,6 +366,10 @@ impl Fleet {
     async fn data(&self) -> Result<DriveData> {
         crate::fleet_cmd::fetch_data(&self.session, &self.name, Duration::from_secs(20)).await
     }
+
+    async fn plan(&self) -> Result<PlannedPath> {
+        crate::fleet_cmd::fetch_plan(&self.session, &self.name, Duration::from_secs(20)).await
+    }
 }
 
 /// Shows the drive's progress on stderr.
@@ -429,9 +434,20 @@ async fn wait_for_clocks(fleet: &Fleet, allowed_us: f64) -> Result<()> {
 }
 
 /// The command sequence and the wait for the end of the drive; returns the figures gathered.
-async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &mut RunFigures) -> Result<()> {
+async fn drive(
+    fleet: &Fleet,
+    scenario: &Scenario,
+    nodes: &mut Nodes,
+    figures: &mut RunFigures,
+    plan: &mut Option<PlannedPath>,
+) -> Result<()> {
     let robots = scenario.fleet.robots.len();
     fleet.step(Command::Settings { settings: scenario.settings.clone(), pose: [0.0; 3] }).await?;
+    // Robots on their own paths: the master's coordinated plan (how long the drive takes, and
+    // every robot's planned poses for the report).
+    if scenario.settings.independent().is_some() {
+        *plan = Some(fleet.plan().await?);
+    }
     // The slaves need a few clock exchanges before init can lock their drives to master time.
     let until = Instant::now() + Duration::from_secs(20);
     loop {
@@ -463,7 +479,10 @@ async fn drive(fleet: &Fleet, scenario: &Scenario, nodes: &mut Nodes, figures: &
     let started: Vec<Option<CpuReading>> = meters.iter().map(|(_, m)| m.read()).collect();
     let s = &scenario.settings;
     let td = s.cycle_us as f64 * 1e-6;
-    let total = s.drive_cycles();
+    let total = match plan.as_ref().and_then(|p| p.own_paths.as_ref()) {
+        Some(own) => (own.makespan_s / td).ceil() as u64,
+        None => s.drive_cycles(),
+    };
     let timeout = Duration::from_secs_f64(total as f64 * td + 60.0);
     let master_drift = scenario.clock(&scenario.fleet.robots[0].name).drift_ppm;
     let begun = Instant::now();
@@ -558,6 +577,78 @@ fn write_report(
     Ok(summary)
 }
 
+/// Writes the report files of a drive of robots on their own paths (`own`: the master's plan,
+/// sampled every `plan_cycle_us`); returns the summary.
+fn write_own_paths_report(
+    scenario: &Scenario,
+    scenario_file: &Path,
+    data: &DriveData,
+    own: &OwnPathsPlan,
+    plan_cycle_us: u32,
+    figures: &RunFigures,
+    out: &Path,
+) -> Result<Summary> {
+    use crate::own_paths;
+    let settings = scenario.settings.clone().for_fleet(&scenario.fleet);
+    let fleet = &scenario.fleet;
+    let planned = own_paths::planned_poses(own, settings.cycle_us, plan_cycle_us);
+    if planned.len() != fleet.robots.len() {
+        bail!("the master's plan has {} robots, the fleet {}", planned.len(), fleet.robots.len());
+    }
+    let initial: Vec<Pose2> = fleet
+        .robots
+        .iter()
+        .zip(&planned)
+        .map(|(r, p)| {
+            let start = p.first().copied().unwrap_or_default();
+            let heading = settings.for_robot(&r.name).and_then(|s| s.plan().and_then(|p| p.initial_heading));
+            Pose2::new(start.x, start.y, heading.unwrap_or(start.theta))
+        })
+        .collect();
+    let tracks = own_paths::tracks(data, fleet, &initial);
+    let lag_cycles = settings.drive_lag_cycles as usize;
+    let tracking = match settings.independent().and_then(|i| i.robots.first()).map(|r| r.plan.tracking) {
+        Some(mprd_common::tracking::TrackingMethod::Predecessor) => "predecessor",
+        _ => "mprd",
+    };
+    let summary = own_paths::summarize(
+        &scenario.name,
+        tracking.to_string(),
+        own,
+        &planned,
+        data,
+        fleet,
+        &tracks,
+        figures,
+        lag_cycles,
+    );
+    let title = format!("{} — {}", scenario.name, summary.mode_text);
+    let dt = settings.cycle_us as f64 * 1e-6;
+    let lag_s = lag_cycles as f64 * dt;
+    let master_drift = scenario.clock(&fleet.robots[0].name).drift_ppm;
+    let files: [(&str, String); 8] = [
+        ("drive.csv", own_paths::csv(fleet, &planned, &tracks)),
+        ("path.svg", own_paths::path_svg(&title, fleet, &planned, &tracks, dt)),
+        ("errors.svg", own_paths::errors_svg(&format!("{title}: errors"), fleet, &planned, &tracks)),
+        ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, fleet, &tracks, lag_s)),
+        ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, fleet, &tracks, lag_s)),
+        ("following.svg", report::following_svg(&format!("{title}: following errors"), data, fleet, &tracks, lag_s)),
+        (
+            "timing.svg",
+            report::timing_svg(&format!("{title}: timing"), data, fleet, &tracks, &figures.timeline, master_drift),
+        ),
+        ("summary.json", serde_json::to_string_pretty(&summary)? + "\n"),
+    ];
+    for (name, text) in files {
+        let p = out.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    let mut context = mcap_context(scenario, scenario_file, &summary)?;
+    context.statuses = figures.timeline.clone();
+    crate::ros::record::write_drive(&out.join("drive.mcap"), fleet, data, &[], &context)?;
+    Ok(summary)
+}
+
 /// What `drive.mcap` says about its drive: metadata `mprd` (versions, scenario, mode, cycle
 /// time), `settings` (the settings as the nodes got them, JSON), and the scenario file, the
 /// fleet file and summary.json attached.
@@ -603,11 +694,14 @@ fn mcap_context(
 pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<Summary> {
     let scenario = Scenario::load(path, options.tracking.as_deref())?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let length = match scenario.settings.independent() {
+        Some(_) => "on their own paths".to_string(),
+        None => format!("{} drive cycles", scenario.settings.drive_cycles()),
+    };
     progress!(
-        "mprd-host launch: scenario '{}' ({} robots, {} drive cycles of {:.1} ms), results in {}",
+        "mprd-host launch: scenario '{}' ({} robots, {length} of {:.1} ms), results in {}",
         scenario.name,
         scenario.fleet.robots.len(),
-        scenario.settings.drive_cycles(),
         scenario.settings.cycle_us as f64 / 1000.0,
         out.display()
     );
@@ -645,7 +739,8 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
         None => None,
     };
     let mut figures = RunFigures::default();
-    let outcome = drive(&fleet, &scenario, &mut nodes, &mut figures).await;
+    let mut plan = None;
+    let outcome = drive(&fleet, &scenario, &mut nodes, &mut figures, &mut plan).await;
     // Whatever happened, the recorded data is fetched and written before the nodes go.
     let data = fleet.data().await;
     let _ = fleet.ask(&Command::Stop).await;
@@ -670,13 +765,23 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
         outcome?;
         bail!("the master recorded no cycles");
     }
-    let summary = write_report(&scenario, path, &data, &figures, out)?;
+    let summary = match plan.as_ref().and_then(|p| p.own_paths.as_ref().map(|own| (p.cycle_us, own))) {
+        Some((plan_cycle_us, own)) => {
+            write_own_paths_report(&scenario, path, &data, own, plan_cycle_us, &figures, out)?
+        }
+        None => write_report(&scenario, path, &data, &figures, out)?,
+    };
     progress!("{}", report::table(&summary));
+    let mut pictures = vec!["path.svg", "errors.svg", "steering.svg", "speeds.svg", "following.svg"];
+    if summary.own_paths.is_none() {
+        pictures.push("twist.svg");
+    }
+    pictures.push("timing.svg");
+    let dir = out.display();
     progress!(
-        "  pictures: {0}/path.svg, {0}/errors.svg, {0}/steering.svg, {0}/speeds.svg, {0}/following.svg, \
-         {0}/twist.svg, {0}/timing.svg; data: {0}/drive.csv, \
-         {0}/summary.json, {0}/drive.mcap (ROS 2 types: Foxglove, PlotJuggler, ros2 bag)",
-        out.display()
+        "  pictures: {}; data: {dir}/drive.csv, {dir}/summary.json, {dir}/drive.mcap (ROS 2 types: Foxglove, \
+         PlotJuggler, ros2 bag)",
+        pictures.iter().map(|p| format!("{dir}/{p}")).collect::<Vec<_>>().join(", ")
     );
     if scenario.can_log {
         progress!("  CAN traffic (candump -l, master time): {}/can/<robot>.log", out.display());
@@ -685,7 +790,10 @@ pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<
     if let Some(why) = &summary.stop_reason {
         bail!("the drive was stopped (the report has what was recorded): {why}");
     }
-    let planned = scenario.settings.drive_cycles();
+    let planned = match summary.own_paths.as_ref() {
+        Some(own) => (own.makespan_s / (scenario.settings.cycle_us as f64 * 1e-6)).ceil() as u64,
+        None => scenario.settings.drive_cycles(),
+    };
     if summary.cycles < planned {
         bail!(
             "the drive ended after {} of its {planned} cycles (the report has what was recorded): {}",

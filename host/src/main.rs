@@ -10,6 +10,7 @@ mod fleet_cmd;
 mod footprint;
 mod geometry;
 mod launch;
+mod own_paths;
 mod pki;
 mod report;
 mod ros;

@@ -106,6 +106,28 @@ pub struct Summary {
     pub stop_reason: Option<String>,
     /// Events the master recorded.
     pub events: Vec<String>,
+    /// A drive of robots on their own paths: every robot's tracking, the gaps between them and
+    /// the coordinated plan (the tracking figures above are then over every robot's reference
+    /// point).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub own_paths: Option<crate::own_paths::OwnPathsSummary>,
+}
+
+/// The tracking figures of a drive (m, rad), over its drive cycles.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TrackingFigures {
+    /// RMS distance from the planned path (m).
+    pub rms_m: f64,
+    /// Largest distance from the planned path (m).
+    pub max_m: f64,
+    /// RMS heading error (rad).
+    pub heading_rms_rad: f64,
+    /// Largest heading error (rad).
+    pub heading_max_rad: f64,
+    /// Largest deviation of a robot from its place in the formation (m).
+    pub formation_max_m: f64,
+    /// Distance of the final pose from the end of the path (m).
+    pub end_error_m: f64,
 }
 
 /// The drive mode as `summary.json` gives it: `kind` is `fixed_theta`, `eye_catcher` or
@@ -320,25 +342,50 @@ pub fn summarize(
         n += 1;
     }
     let rms = |s: f64| if n > 0 { (s / n as f64).sqrt() } else { 0.0 };
-    let formation_max = e.formation_m.iter().copied().fold(0.0, f64::max);
     let end_error = match (tracks.formation.last(), planned.last()) {
         (Some(a), Some(b)) => (a.x - b.x).hypot(a.y - b.y),
         _ => f64::NAN,
     };
+    let figures = TrackingFigures {
+        rms_m: rms(sum_d),
+        max_m: max_d,
+        heading_rms_rad: rms(sum_h),
+        heading_max_rad: max_h,
+        formation_max_m: e.formation_m.iter().copied().fold(0.0, f64::max),
+        end_error_m: end_error,
+    };
+    let tracking = match plan.tracking {
+        mprd_common::tracking::TrackingMethod::Predecessor => "predecessor".to_string(),
+        mprd_common::tracking::TrackingMethod::Planned { .. } => "mprd".to_string(),
+    };
+    let mode = (ModeSummary::of(plan.mode), plan.mode.to_string());
+    summary_of(scenario, tracking, mode, data, fleet, tracks, run, lag_cycles, figures)
+}
+
+/// The summary of a drive whose tracking `figures` are known: everything else from the data,
+/// the tracks and the nodes' figures.
+#[allow(clippy::too_many_arguments)]
+pub fn summary_of(
+    scenario: &str,
+    tracking: String,
+    (mode, mode_text): (ModeSummary, String),
+    data: &DriveData,
+    fleet: &Fleet,
+    tracks: &Tracks,
+    run: &RunFigures,
+    lag_cycles: usize,
+    figures: TrackingFigures,
+) -> Summary {
     let began: Vec<f64> = run.statuses.iter().filter_map(|s| s.began_true_us).collect();
     let skew = (began.len() == run.statuses.len() && !began.is_empty()).then(|| {
         began.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - began.iter().cloned().fold(f64::INFINITY, f64::min)
     });
     let loads: Vec<f64> = run.statuses.iter().filter_map(|s| s.bus_load_max).collect();
-    let tracking = match plan.tracking {
-        mprd_common::tracking::TrackingMethod::Predecessor => "predecessor".to_string(),
-        mprd_common::tracking::TrackingMethod::Planned { .. } => "mprd".to_string(),
-    };
     Summary {
         scenario: scenario.to_string(),
         tracking,
-        mode: ModeSummary::of(plan.mode),
-        mode_text: plan.mode.to_string(),
+        mode,
+        mode_text,
         cycle_ms: data.cycle_us as f64 / 1000.0,
         cycles: tracks.align.iter().filter(|a| !**a).count() as u64,
         align_cycles: tracks.align.iter().filter(|a| **a).count() as u64,
@@ -351,12 +398,12 @@ pub fn summarize(
         steer_error_max_rad: steer_error_max(data, fleet, lag_cycles),
         drive_lag_cycles: lag_cycles,
         drive_delay_cycles: measured_delay_cycles(data, fleet),
-        tracking_rms_m: rms(sum_d),
-        tracking_max_m: max_d,
-        heading_rms_rad: rms(sum_h),
-        heading_max_rad: max_h,
-        formation_max_m: formation_max,
-        end_error_m: end_error,
+        tracking_rms_m: figures.rms_m,
+        tracking_max_m: figures.max_m,
+        heading_rms_rad: figures.heading_rms_rad,
+        heading_max_rad: figures.heading_max_rad,
+        formation_max_m: figures.formation_max_m,
+        end_error_m: figures.end_error_m,
         start_skew_max_us: skew,
         start_held_max_us: run.statuses.iter().map(|s| s.start_held_us).max().unwrap_or(0) as f64,
         clock_offset_error_max_us: run.clock_errors_us.iter().map(|e| e.abs()).reduce(f64::max),
@@ -371,6 +418,7 @@ pub fn summarize(
         events: data.events.clone(),
         fault_events: data.fault_events.clone(),
         stop_reason: run.statuses.iter().find_map(|s| s.stop_reason.clone()),
+        own_paths: None,
     }
 }
 
@@ -992,6 +1040,7 @@ mod tests {
                 robots: vec![state("left", v), state("right", v * slow)],
                 pose: [v * dt * (k + 1) as f64, 0.0, 0.0],
                 twist: [v, 0.0, 0.0],
+                robot_poses: Vec::new(),
             });
         }
         DriveData {

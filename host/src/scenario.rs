@@ -156,8 +156,11 @@ impl Scenario {
         // The speed profile respects the fleet's steering, as the master's plan will.
         let settings = settings_from(raw.drive, path)?.for_fleet(&fleet);
         settings.validate().map_err(|e| anyhow!("{}: [drive]: {e}", path.display()))?;
-        if settings.plan().is_none() {
-            bail!("{}: [drive] needs a path: a scenario drives a planned path", path.display());
+        if settings.plan().is_none() && settings.independent().is_none() {
+            bail!(
+                "{}: [drive] needs a path (or coupled = false with every robot's own path): a scenario drives planned paths",
+                path.display()
+            );
         }
         let sim = raw.simulation;
         let network = Impairment { delay_ms: sim.delay_ms, jitter_ms: sim.jitter_ms, loss: sim.loss, seed: sim.seed };

@@ -4,7 +4,9 @@
 //! leaves out take [`Settings::default`]'s values; the nodes check the result once more.
 
 use anyhow::{anyhow, bail, Result};
-use mprd_common::messages::{CommandSource, PlanSettings, Segment, Settings, TeleopSettings};
+use mprd_common::messages::{
+    CommandSource, IndependentSettings, PlanSettings, RobotPath, Segment, Settings, TeleopSettings, MAX_CLEARANCE,
+};
 use mprd_common::path::{DriveMode, Path as PlannedPath};
 use mprd_common::tracking::TrackingMethod;
 use serde::Deserialize;
@@ -94,11 +96,6 @@ pub struct RawRobotPath {
 }
 
 impl RawSettings {
-    /// Whether the file gives the formation's own source of ξ_m (segments, a path or teleop).
-    pub(crate) fn has_formation_source(&self) -> bool {
-        !self.segment.is_empty() || self.path.is_some() || self.teleop.is_some()
-    }
-
     /// The settings of one robot of an independent drive driving its own path as a formation
     /// of one: these settings with that robot's path and mode.
     pub(crate) fn for_robot(&self, robot: &RawRobotPath) -> RawSettings {
@@ -145,74 +142,46 @@ pub fn load_raw(path: &Path) -> Result<RawSettings> {
 /// settings name (the path) are relative to it.
 pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
     let defaults = Settings::default();
-    if raw.coupled == Some(false) || !raw.robot.is_empty() || raw.clearance_m.is_some() {
-        bail!(
-            "{}: robots on their own paths (coupled = false, [[robot]], clearance_m) are planned by \
-             `mprd-host coordinate {} --fleet FLEET`; the nodes do not drive them yet (issue 21)",
-            path.display(),
-            path.display()
-        );
-    }
+    let file = path.display();
     let cycle_us = (raw.cycle_ms * 1000.0).round();
     if !(raw.cycle_ms.is_finite() && (0.0..=u32::MAX as f64).contains(&cycle_us)) {
-        bail!("{}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", path.display(), raw.cycle_ms);
+        bail!("{file}: cycle_ms {} must be a multiple of 0.4 ms, at most 102.4 ms", raw.cycle_ms);
     }
     let lead_ms = raw.schedule_lead_ms.unwrap_or(defaults.schedule_lead_us as f64 / 1000.0);
     if !(lead_ms.is_finite() && (0.0..=60_000.0).contains(&lead_ms)) {
-        bail!("{}: schedule_lead_ms {lead_ms} must be from 0 to 60 000", path.display());
+        bail!("{file}: schedule_lead_ms {lead_ms} must be from 0 to 60 000");
     }
     let mut segments = Vec::new();
     for (i, s) in raw.segment.iter().enumerate() {
         if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.duration_s < 1e7 && s.xi.iter().all(|v| v.is_finite()))
         {
-            bail!("{}: segment {}: xi must be finite and duration_s positive", path.display(), i + 1);
+            bail!("{file}: segment {}: xi must be finite and duration_s positive", i + 1);
         }
         segments.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us.max(1.0)).round().max(1.0) as u32 });
     }
-    let plan = match &raw.path {
-        Some(file) => {
-            let file = path.parent().map(|d| d.join(file)).unwrap_or_else(|| PathBuf::from(file));
-            let text = mprd_node::files::read_text(&file).map_err(|e| anyhow!(e))?;
-            let p = PlannedPath::from_toml_str(&text, &file.display().to_string()).map_err(|e| anyhow!(e))?;
-            let mode = match raw.mode.as_deref().unwrap_or("fixed_theta") {
-                "fixed_theta" => DriveMode::FixedTheta(raw.theta.unwrap_or(0.0)),
-                "tangent" => DriveMode::Tangent,
-                "eye_catcher" => match raw.eye {
-                    Some([x, y]) => DriveMode::EyeCatcher(x, y),
-                    None => bail!("{}: mode eye_catcher needs eye = [x, y]", path.display()),
-                },
-                other => bail!("{}: mode '{other}': expected fixed_theta, eye_catcher or tangent", path.display()),
-            };
-            let tracking = match raw.tracking.as_deref().unwrap_or("mprd") {
-                "mprd" => TrackingMethod::Planned { horizon: raw.horizon_s.unwrap_or(0.3) },
-                "predecessor" => TrackingMethod::Predecessor,
-                other => bail!("{}: tracking '{other}': expected mprd or predecessor", path.display()),
-            };
-            Some(PlanSettings {
-                start: [p.start.x, p.start.y, p.start.theta],
-                pieces: p.pieces.clone(),
-                speed: p.speed,
-                accel: p.accel,
-                decel: p.decel,
-                mode,
-                tracking,
-                initial_heading: raw.initial_heading,
-                steering: Vec::new(),
-            })
+    let independent = match raw.coupled {
+        Some(false) => Some(own_paths(&raw, path)?),
+        _ if !raw.robot.is_empty() || raw.clearance_m.is_some() => {
+            bail!("{file}: [[robot]] and clearance_m are for robots on their own paths: set coupled = false")
         }
-        None => None,
+        _ => None,
     };
+    let plan = plan_of(&raw, path)?;
     let teleop = raw.teleop.map(|t| TeleopSettings {
         max: t.max,
         accel: t.accel,
         timeout_ms: t.timeout_ms.unwrap_or(DEFAULT_TELEOP_TIMEOUT_MS),
     });
-    let source = match (segments.is_empty(), plan, teleop) {
-        (false, None, None) => CommandSource::Segments(segments),
-        (true, Some(plan), None) => CommandSource::Path(plan),
-        (true, None, Some(teleop)) => CommandSource::Teleop(teleop),
-        (true, None, None) => bail!("{}: no [[segment]], no path and no teleop", path.display()),
-        _ => bail!("{}: give exactly one of [[segment]]s, path and teleop", path.display()),
+    let source = match (independent, segments.is_empty(), plan, teleop) {
+        (Some(own), true, None, None) => CommandSource::Independent(own),
+        (Some(_), ..) => {
+            bail!("{file}: coupled = false: every robot's path goes in its [[robot]] table, not in path, [[segment]] or teleop")
+        }
+        (None, false, None, None) => CommandSource::Segments(segments),
+        (None, true, Some(plan), None) => CommandSource::Path(plan),
+        (None, true, None, Some(teleop)) => CommandSource::Teleop(teleop),
+        (None, true, None, None) => bail!("{file}: no [[segment]], no path and no teleop"),
+        _ => bail!("{file}: give exactly one of [[segment]]s, path and teleop"),
     };
     let settings = Settings {
         cycle_us: cycle_us as u32,
@@ -231,9 +200,70 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         drive_lag_cycles: defaults.drive_lag_cycles,
     };
     // The one check the nodes make too.
-    settings.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    settings.validate().map_err(|e| anyhow!("{file}: {e}"))?;
     Ok(settings)
 }
+
+/// The path of `raw` (a path file relative to the settings file `path`) with its mode and
+/// tracking law, if it names one.
+fn plan_of(raw: &RawSettings, path: &Path) -> Result<Option<PlanSettings>> {
+    let Some(file) = &raw.path else { return Ok(None) };
+    let file = path.parent().map(|d| d.join(file)).unwrap_or_else(|| PathBuf::from(file));
+    let text = mprd_node::files::read_text(&file).map_err(|e| anyhow!(e))?;
+    let p = PlannedPath::from_toml_str(&text, &file.display().to_string()).map_err(|e| anyhow!(e))?;
+    let mode = match raw.mode.as_deref().unwrap_or("fixed_theta") {
+        "fixed_theta" => DriveMode::FixedTheta(raw.theta.unwrap_or(0.0)),
+        "tangent" => DriveMode::Tangent,
+        "eye_catcher" => match raw.eye {
+            Some([x, y]) => DriveMode::EyeCatcher(x, y),
+            None => bail!("{}: mode eye_catcher needs eye = [x, y]", path.display()),
+        },
+        other => bail!("{}: mode '{other}': expected fixed_theta, eye_catcher or tangent", path.display()),
+    };
+    let tracking = match raw.tracking.as_deref().unwrap_or("mprd") {
+        "mprd" => TrackingMethod::Planned { horizon: raw.horizon_s.unwrap_or(0.3) },
+        "predecessor" => TrackingMethod::Predecessor,
+        other => bail!("{}: tracking '{other}': expected mprd or predecessor", path.display()),
+    };
+    Ok(Some(PlanSettings {
+        start: [p.start.x, p.start.y, p.start.theta],
+        pieces: p.pieces.clone(),
+        speed: p.speed,
+        accel: p.accel,
+        decel: p.decel,
+        mode,
+        tracking,
+        initial_heading: raw.initial_heading,
+        steering: Vec::new(),
+    }))
+}
+
+/// Every robot's own path of `raw` (`coupled = false`), in the file's order (the master puts
+/// them in the fleet's).
+fn own_paths(raw: &RawSettings, path: &Path) -> Result<IndependentSettings> {
+    let file = path.display();
+    let clearance = raw.clearance_m.unwrap_or(DEFAULT_CLEARANCE_M);
+    if !(clearance.is_finite() && (0.0..=MAX_CLEARANCE).contains(&clearance)) {
+        bail!("{file}: clearance_m {clearance} must be from 0 to {MAX_CLEARANCE} m");
+    }
+    if raw.robot.is_empty() {
+        bail!("{file}: coupled = false and no [[robot]] tables: every robot of the fleet needs its own path");
+    }
+    let mut robots = Vec::with_capacity(raw.robot.len());
+    for (i, r) in raw.robot.iter().enumerate() {
+        if raw.robot[..i].iter().any(|o| o.name == r.name) {
+            bail!("{file}: robot '{}' has two [[robot]] tables", r.name);
+        }
+        let plan = plan_of(&raw.for_robot(r), path)
+            .map_err(|e| anyhow!("robot '{}': {e}", r.name))?
+            .ok_or_else(|| anyhow!("{file}: robot '{}' has no path", r.name))?;
+        robots.push(RobotPath { robot: r.name.clone(), plan });
+    }
+    Ok(IndependentSettings { clearance, robots, cycles: 0 })
+}
+
+/// The default least gap between two robots' footprints (m).
+pub const DEFAULT_CLEARANCE_M: f64 = 0.10;
 
 #[cfg(test)]
 mod tests {

@@ -98,7 +98,9 @@ fn planning_encoding_and_master_time_do_not_allocate() {
                 let ahead = p.command(k + 5, 1_000_000, Some(40), Some((k.saturating_sub(4), Pose2::IDENTITY)), now);
                 let c = p.command(k, 1_000_000, Some(40), Some((k.saturating_sub(4), Pose2::IDENTITY)), now);
                 let window = [c, ahead];
-                let xi = Encoded::encode(&XiWindowView { commands: &window }).map(|e| e.bytes().len()).unwrap_or(0);
+                let xi = Encoded::encode(&XiWindowView { commands: &window, robots: &[] })
+                    .map(|e| e.bytes().len())
+                    .unwrap_or(0);
                 let view = RobotStateView {
                     robot: "rear",
                     k,
@@ -118,4 +120,50 @@ fn planning_encoding_and_master_time_do_not_allocate() {
     assert!(checksum.is_finite());
     assert!(planners[1].reconfigured() > 0, "the segments' sideways motion was reconfigured");
     assert_eq!(allocations, 0, "the node's per-cycle path allocated {allocations} times");
+}
+
+#[test]
+fn every_robot_s_window_on_its_own_path_does_not_allocate() {
+    use mprd_common::messages::{IndependentSettings, RobotPath};
+    use mprd_node::runtime::independent::{plan, Lanes};
+    let fleet_file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples/swap4/fleet.toml");
+    let fleet = mprd_node::files::load_fleet(&fleet_file).unwrap_or_else(|e| panic!("{e}"));
+    // Every robot on a line of its own, two of them crossing.
+    let line = |start: [f64; 3]| PlanSettings {
+        start,
+        pieces: vec![Piece::Line { length: 2.0 }],
+        speed: 0.3,
+        accel: 0.3,
+        decel: 0.3,
+        mode: DriveMode::FixedTheta(start[2]),
+        tracking: TrackingMethod::Planned { horizon: 0.3 },
+        initial_heading: None,
+        steering: Vec::new(),
+    };
+    let starts = [[0.0, 0.0, 0.0], [1.0, -1.0, std::f64::consts::FRAC_PI_2], [0.0, 3.0, 0.0], [0.0, 6.0, 0.0]];
+    let robots = fleet.robots.iter().zip(starts).map(|(r, s)| RobotPath { robot: r.name.clone(), plan: line(s) });
+    let s = Settings {
+        source: CommandSource::Independent(IndependentSettings { clearance: 0.1, robots: robots.collect(), cycles: 0 }),
+        ..settings(CommandSource::Segments(Vec::new()))
+    }
+    .for_fleet(&fleet);
+    let planned = plan(&s, &fleet).unwrap_or_else(|e| panic!("{e}"));
+    let cycles = planned.cycles;
+    let mut lanes = Lanes::new(planned.planners, 0);
+    let now = Instant::now();
+    let (checksum, allocations) = count(|| {
+        let mut checksum = 0.0;
+        for k in 0..cycles + 60 {
+            for lane in 0..4 {
+                lanes.odometry(lane, k.saturating_sub(4), Pose2::IDENTITY);
+            }
+            let own = [lanes.own_command(k, 1_000_000, Some(40), now)];
+            let robots = lanes.window(k, k + 5, 1_000_000, Some(40), now);
+            let bytes = Encoded::encode(&XiWindowView { commands: &own, robots }).map(|e| e.bytes().len()).unwrap_or(0);
+            checksum += own[0].xi[0] + bytes as f64 + robots.len() as f64;
+        }
+        checksum
+    });
+    assert!(checksum.is_finite());
+    assert_eq!(allocations, 0, "the windows of robots on their own paths allocated {allocations} times");
 }

@@ -6,6 +6,8 @@
   ecosystem.py mcap FILE.mcap DRIVE.csv|-
       mcap + mcap-ros2-support decode every message; the counts and values are compared with
       drive.csv (not for `-`).
+  ecosystem.py mcap-own FILE.mcap DRIVE.csv
+      robots on their own paths: every robot's frame moves on /tf where drive.csv puts it.
   ecosystem.py ros2 ENDPOINT SECONDS VX W
       rosbags' CDR and type hashes: publish geometry_msgs/msg/Twist on rmw_zenoh's cmd_vel key
       for SECONDS, read nav_msgs/msg/Odometry from its odom key, list the ROS 2 graph's
@@ -208,6 +210,47 @@ def check_mcap(path, csv_path):
     }))
 
 
+def check_mcap_own(path, csv_path):
+    """A drive of robots on their own paths: every robot's frame moves on /tf
+    (base_link -> ROBOT/base_link) where drive.csv says it was, one transform per record, and
+    every robot has its own odometry stream."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    import math
+
+    rows = list(csv.DictReader(open(csv_path)))
+    robots = [c[: -len("_x_m")] for c in rows[0].keys() if c.endswith("_x_m") and not c.endswith("_plan_m")]
+    moves = {r: [] for r in robots}
+    counts = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, ros in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic != "/tf":
+                continue
+            for x in ros.transforms:
+                for r in robots:
+                    if x.header.frame_id == "base_link" and x.child_frame_id == f"{r}/base_link":
+                        q = x.transform.rotation
+                        moves[r].append((x.transform.translation.x, x.transform.translation.y,
+                                         2 * math.atan2(q.z, q.w)))
+    mismatches = []
+    for r in robots:
+        if len(moves[r]) != len(rows):
+            mismatches.append(f"{r}: {len(moves[r])} transforms for {len(rows)} records")
+        for i, (m, row) in enumerate(zip(moves[r], rows)):
+            want = (float(row[f"{r}_x_m"]), float(row[f"{r}_y_m"]), float(row[f"{r}_theta_rad"]))
+            dtheta = (m[2] - want[2] + math.pi) % (2 * math.pi) - math.pi
+            if abs(m[0] - want[0]) > 2e-5 or abs(m[1] - want[1]) > 2e-5 or abs(dtheta) > 2e-5:
+                mismatches.append(f"{r} record {i}: {m} vs {want}")
+                break
+    travelled = {r: math.hypot(moves[r][-1][0] - moves[r][0][0], moves[r][-1][1] - moves[r][0][1]) if moves[r] else 0.0
+                 for r in robots}
+    print(json.dumps({"robots": robots, "counts": counts, "travelled_m": travelled, "records": len(rows),
+                      "mismatches": mismatches[:20]}))
+
+
 # std_srvs/srv/Trigger's type hash in ROS 2 Jazzy (REP 2016, over its request, response and
 # event messages), as rmw_zenoh puts it in a service's key expression.
 TRIGGER_HASH = "RIHS01_eeff2cd6fa5ad9d27cdf4dec64818317839b62f212a91e6b5304b634b2062c5f"
@@ -332,6 +375,8 @@ if __name__ == "__main__":
         inspect(sys.argv[2], sys.argv[3], sys.argv[4], float(sys.argv[5]))
     elif cmd == "mcap":
         check_mcap(sys.argv[2], sys.argv[3])
+    elif cmd == "mcap-own":
+        check_mcap_own(sys.argv[2], sys.argv[3])
     elif cmd == "ros2":
         ros2(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]))
     elif cmd == "service":

@@ -199,9 +199,31 @@ fn bad_independent_settings_are_named() {
         let (ok, _, err) = host(&["coordinate", &settings, "--fleet", &fleet]);
         assert!(!ok && err.contains(want), "{text}\n→ {err}");
     }
-    // The nodes do not drive them yet: `settings` says so instead of sending them.
-    let settings = write(&d, "independent.toml", &format!("coupled = false\ncycle_ms = 20.0\n{both}"));
-    let (ok, _, err) = host(&["settings", &settings, "--fleet", "nowhere"]);
-    assert!(!ok && err.contains("mprd-host coordinate"), "{err}");
+    let _ = std::fs::remove_dir_all(d);
+}
+
+#[test]
+fn a_running_master_refuses_robots_head_on_in_one_corridor_at_settings() {
+    // The same refusal from the nodes: real master and slave processes, through `launch`.
+    let d = dir("corridor-launch");
+    let robot = example("robot3.toml").display().to_string();
+    let fleet = write(&d, "fleet.toml", &LINE_FLEET.replace("ROBOT", &robot));
+    write(&d, "left.toml", &line([0.0, 0.0, 0.0], 4.0));
+    write(&d, "right.toml", &line([4.0, 0.1, std::f64::consts::PI], 4.0));
+    let scenario = write(
+        &d,
+        "corridor.toml",
+        &format!(
+            "name = \"corridor\"\nfleet = \"{fleet}\"\n[drive]\ncoupled = false\ncycle_ms = 20.0\n\
+             [[drive.robot]]\nname = \"left\"\npath = \"left.toml\"\n[[drive.robot]]\nname = \"right\"\npath = \"right.toml\"\n"
+        ),
+    );
+    let out = d.join("out").display().to_string();
+    let (ok, text, err) = host(&["launch", &scenario, "--out", &out]);
+    let all = format!("{text}{err}");
+    assert!(!ok, "head on in one corridor was driven: {all}");
+    assert!(all.contains("settings failed") && all.contains("cannot get past"), "{all}");
+    assert!(all.contains("'left'") && all.contains("'right'") && all.contains("t = "), "{all}");
+    assert!(!all.contains("init "), "nothing after the refused settings: {all}");
     let _ = std::fs::remove_dir_all(d);
 }

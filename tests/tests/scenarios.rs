@@ -32,6 +32,7 @@ const HOLONOMIC_CYCLES: std::ops::RangeInclusive<u64> = 288..=300;
 /// Each drive runs three real-time processes on two cores: one drive at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
+/// A scenario of `deploy/scenarios/ci` (a full one above it as `../NAME`).
 fn scenario(name: &str) -> PathBuf {
     workspace_root().join("deploy").join("scenarios").join("ci").join(name)
 }
@@ -91,7 +92,7 @@ fn launch_once(name: &str, extra: &[&str], attempt: u32) -> (bool, String, Optio
     let _ = binary("mprd-master");
     let out = std::env::temp_dir().join(format!(
         "mprd-scenario-{}-{}-{}-run{attempt}",
-        name,
+        name.replace("../", "").replace('/', "-"),
         if extra.is_empty() { "default".to_string() } else { extra.join("").replace('-', "") },
         std::process::id()
     ));
@@ -651,4 +652,71 @@ fn a_plan_outside_b_m_is_refused_at_settings() {
     assert!(text.contains("segment 2 (arc)") && text.contains("needs ẏ"), "{text}");
     assert!(text.contains("translate along x_R,m and rotate about p0,m"), "{text}");
     assert!(!out.join("drive.csv").exists(), "nothing drove");
+}
+
+/// What every drive of robots on their own paths must show: no late or missing command, no
+/// underrun, no fault; every robot on its path and at its end within 5 mm; no two footprints
+/// closer than the clearance, recomputed from the recorded poses; the plots; the MCAP with
+/// every robot's own odometry and its frame moving on /tf where drive.csv has it.
+fn check_own_paths(s: &Value, out: &Path, robots: &[&str]) {
+    assert_eq!(s["late_commands"], 0, "{s}");
+    assert_eq!(s["missing_commands"], 0, "{s}");
+    assert_eq!(s["pt_underruns"], 0, "{s}");
+    assert_eq!(s["reconfigured_commands"], 0, "every robot's path lies in its own B_i: {s}");
+    assert!(s["faults"].as_array().is_some_and(|a| a.is_empty()), "{s}");
+    assert!(s["stop_reason"].is_null(), "{s}");
+    assert_eq!(s["mode"]["kind"], "own_paths", "{s}");
+    let own = &s["own_paths"];
+    let clearance = f(own, "clearance_m");
+    assert!(f(own, "min_clearance_m") >= clearance, "the robots came closer than the clearance: {own}");
+    assert!(f(own, "plan_ms") > 0.0 && f(own, "makespan_s") >= f(own, "longest_alone_s"), "{own}");
+    assert!(f(s, "cycles") >= f(own, "makespan_s") / f(s, "cycle_ms") * 1e3, "the drive ended early: {s}");
+    let named: Vec<&str> =
+        own["robots"].as_array().map_or(Vec::new(), |r| r.iter().filter_map(|r| r["robot"].as_str()).collect());
+    assert_eq!(named, robots, "{own}");
+    for r in own["robots"].as_array().into_iter().flatten() {
+        assert!(f(r, "end_error_m") < 0.005 && f(r, "tracking_max_m") < 0.005, "{r}");
+    }
+    let path = std::fs::read_to_string(out.join("path.svg")).unwrap_or_default();
+    for robot in robots {
+        assert!(path.contains(&format!(">{robot} 0")), "path.svg has no time marks of {robot}");
+    }
+    for file in ["path.svg", "errors.svg", "steering.svg", "speeds.svg", "following.svg", "timing.svg"] {
+        let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
+        assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");
+    }
+    let script = workspace_root().join("tests").join("py").join("ecosystem.py");
+    let o = std::process::Command::new(mprd_tests::python_with_zenoh())
+        .arg(&script)
+        .arg("mcap-own")
+        .arg(out.join("drive.mcap"))
+        .arg(out.join("drive.csv"))
+        .output()
+        .expect("python runs");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"));
+    assert_eq!(r["mismatches"].as_array().map(Vec::len), Some(0), "{r}");
+    let records = r["records"].as_u64().unwrap_or(0);
+    for robot in robots {
+        assert!(f(&r["travelled_m"], robot) > 1.0, "{robot} did not move on /tf: {r}");
+        let own_odometry = format!("/{robot}/odom");
+        let counts = r["counts"].as_object().into_iter().flatten();
+        let odom = counts.filter(|(k, _)| k.ends_with(&own_odometry)).find_map(|(_, v)| v.as_u64());
+        assert!(odom.is_some_and(|n| n * 100 >= records * 99), "{robot}'s own odometry: {r}");
+    }
+}
+
+#[test]
+fn four_robots_swap_corners_on_their_own_paths_without_touching() {
+    launch("../swap4.toml", &[], |s, out| check_own_paths(s, out, &["r1", "r2", "r3", "r4"]));
+}
+
+#[test]
+fn robots_of_three_models_cross_on_their_own_paths_without_touching() {
+    launch("cross3.toml", &[], |s, out| {
+        check_own_paths(s, out, &["a", "b", "c"]);
+        // Two of them wait for the others to pass.
+        assert!(f(&s["own_paths"], "makespan_s") > f(&s["own_paths"], "longest_alone_s") + 1.0, "{s}");
+    });
 }

@@ -161,7 +161,7 @@ fn forged_xi(from: u64) -> Vec<String> {
             let commands = (first..first + 30)
                 .map(|k| CycleCommand { k, t_us: 0, xi: [0.0; 3], align: false, roll: false, last: true })
                 .collect();
-            encoded(&XiWindow { commands })
+            encoded(&XiWindow { commands, robots: Vec::new() })
         })
         .collect()
 }

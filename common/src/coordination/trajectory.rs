@@ -55,6 +55,54 @@ impl Trajectory {
         a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0)
     }
 
+    /// The grid position every `dt` seconds from time 0, `samples` of them, moving as the
+    /// lanes move: with constant acceleration across every grid cell, from rest after every
+    /// stand (speeds continuous), where the knots' straight lines would jump in speed at every
+    /// knot. What a robot's tracker follows.
+    pub fn sampled(&self, dt: f64, samples: usize) -> Vec<f64> {
+        let k = &self.knots;
+        // Speed (grid points/s) at every knot: a cell of length l crossed in time t at constant
+        // acceleration from speed v ends at 2l/t − v. A rest-to-rest move within one cell has
+        // no such speed (it accelerates and brakes in the cell): it moves as a smooth step.
+        let mut speed = vec![0.0; k.len()];
+        let mut smooth = vec![false; k.len()];
+        for i in 0..k.len().saturating_sub(1) {
+            let (length, time) = (k[i + 1].1 - k[i].1, k[i + 1].0 - k[i].0);
+            if length <= 0.0 || time <= 0.0 {
+                continue;
+            }
+            let next = 2.0 * length / time - speed[i];
+            if next >= -1e-6 * length / time {
+                speed[i + 1] = next.max(0.0);
+            } else {
+                smooth[i] = true;
+            }
+        }
+        let mut cursor = 0;
+        (0..samples)
+            .map(|n| {
+                let t = n as f64 * dt;
+                while cursor + 1 < k.len() && k[cursor + 1].0 <= t {
+                    cursor += 1;
+                }
+                let a = k[cursor];
+                if t <= a.0 || cursor + 1 == k.len() {
+                    return a.1;
+                }
+                let b = k[cursor + 1];
+                let (length, time, tau) = (b.1 - a.1, b.0 - a.0, t - a.0);
+                let moved = if smooth[cursor] {
+                    let u = tau / time;
+                    length * u * u * (3.0 - 2.0 * u)
+                } else {
+                    let (va, vb) = (speed[cursor], speed[cursor + 1]);
+                    va * tau + (vb - va) * tau * tau / (2.0 * time)
+                };
+                a.1 + moved.clamp(0.0, length)
+            })
+            .collect()
+    }
+
     /// When the robot first is at or beyond grid position `g` (s; 0 if it starts there,
     /// infinite if it never gets there).
     pub fn reaches(&self, g: f64) -> f64 {
@@ -113,6 +161,34 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn samples_move_with_continuous_speed_through_the_knots() {
+        let lane = {
+            use crate::path::{DriveMode, Path, Piece};
+            let path = Path::new(crate::Pose2::IDENTITY, vec![Piece::Line { length: 2.0 }], 0.3, 0.3, 0.3)
+                .expect("a valid path");
+            let footprint = super::super::Footprint::hull(&[[0.1, 0.1], [-0.1, 0.1], [0.0, -0.1]]).expect("a hull");
+            Lane::new("a", footprint, &path, DriveMode::FixedTheta(0.0)).expect("a lane")
+        };
+        let mut t = Trajectory::standing(0.0);
+        t.push_move(&lane, 0, 10, 1.0);
+        t.push_move(&lane, 10, lane.last(), 4.0);
+        let dt = 0.02;
+        let g = t.sampled(dt, ((t.arrival() + 1.0) / dt) as usize);
+        // It passes every knot (within one cycle's motion), stands before and after, and its
+        // speed changes by at most the acceleration limit per cycle (plus rounding).
+        for &(tk, gk) in t.knots() {
+            let n = ((tk / dt).round() as usize).min(g.len() - 1);
+            assert!((g[n] - gk).abs() <= 0.3 * dt / lane.step() + 1e-6, "knot ({tk}, {gk}): {}", g[n]);
+        }
+        let v: Vec<f64> = g.windows(2).map(|w| (w[1] - w[0]) * lane.step() / dt).collect();
+        for w in v.windows(2) {
+            assert!((w[1] - w[0]).abs() <= 0.3 * dt * 1.01 + 1e-9, "{w:?}");
+        }
+        assert!(v.iter().all(|&x| (0.0..=0.3 + 1e-9).contains(&x)));
+        assert_eq!(g.last().copied(), Some(lane.last() as f64));
+    }
 
     #[test]
     fn reaches_and_leaves_invert_the_motion() {

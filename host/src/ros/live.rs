@@ -124,7 +124,7 @@ impl LiveFleet {
                 None => return Ok(()),
                 Some(Live::Xi(w)) => topics.xi_window(&w)?,
                 Some(Live::State(st)) => topics.robot_state(&st)?,
-                Some(Live::Odom(o)) => topics.odometry(o.t_us, o.pose, o.twist, &o.robots)?,
+                Some(Live::Odom(o)) => topics.odometry(o.t_us, o.pose, o.twist, &o.robots, o.robots_move)?,
                 Some(Live::Plan(p)) => topics.plan(mprd_node::clock::true_now_us() as u64, &p.poses)?,
                 Some(Live::Description(d)) => topics.description(mprd_node::clock::true_now_us() as u64, &d)?,
                 Some(Live::Status(s)) => topics.status(&s)?,

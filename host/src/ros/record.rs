@@ -158,7 +158,14 @@ pub fn write_drive(
             }
         }
         rec.command(r.t_us, r.xi_m)?;
-        rec.odometry(r.t_us, r.pose, r.twist, &robots)?;
+        if r.robot_poses.len() == robots.len() && !robots.is_empty() {
+            // Robots on their own paths: each where its own odometry puts it in Σ_I.
+            let moving: Vec<(String, [f64; 3])> =
+                robots.iter().zip(&r.robot_poses).map(|((name, _), p)| (name.clone(), *p)).collect();
+            rec.odometry(r.t_us, r.pose, r.twist, &moving, true)?;
+        } else {
+            rec.odometry(r.t_us, r.pose, r.twist, &robots, false)?;
+        }
         for s in &r.robots {
             rec.robot_state(s)?;
         }

@@ -165,6 +165,8 @@ pub struct FleetTopics<S: Sink> {
     description: FleetDescription,
     /// Every robot's pose in Σ_R,m, from the description or the odometry.
     placement: BTreeMap<String, [f64; 3]>,
+    /// Whether the placement moves (robots on their own paths): then on `/tf`, every cycle.
+    robots_move: bool,
     /// The formation's newest pose in `odom`.
     formation: Pose2,
     /// The static transforms as last sent.
@@ -217,6 +219,7 @@ impl<S: Sink> FleetTopics<S> {
             robots: BTreeMap::new(),
             description: FleetDescription::default(),
             placement: BTreeMap::new(),
+            robots_move: false,
             formation: Pose2::IDENTITY,
             statics: Vec::new(),
             cdr: CdrWriter::new(),
@@ -342,8 +345,12 @@ impl<S: Sink> FleetTopics<S> {
     /// The whole set of static transforms on `/tf_static` (a latched reader gets all of it).
     fn send_statics(&mut self, t_us: u64) -> Result<()> {
         let f = &self.frames;
-        let mut statics: Vec<(String, String, Transform)> =
-            self.placement.iter().map(|(r, p)| (f.base(), f.robot(r, "base_link"), Transform::planar(*p))).collect();
+        let placed = if self.robots_move { None } else { Some(&self.placement) };
+        let mut statics: Vec<(String, String, Transform)> = placed
+            .into_iter()
+            .flatten()
+            .map(|(r, p)| (f.base(), f.robot(r, "base_link"), Transform::planar(*p)))
+            .collect();
         for (r, track) in &self.robots {
             let o = track.origin;
             statics.push((f.odom(), f.robot(r, "odom"), Transform::planar([o.x, o.y, o.theta])));
@@ -357,20 +364,33 @@ impl<S: Sink> FleetTopics<S> {
     }
 
     /// The fused odometry of one cycle (pose in `odom`, twist in Σ_R,m), the transform
-    /// odom → p0,m, and the robots' placement (poses in Σ_R,m) where it changed.
+    /// odom → p0,m, and the robots' placement (poses in Σ_R,m) where it changed; with
+    /// `robots_move` (robots on their own paths) the placement is every robot's pose of this
+    /// cycle, sent on `/tf` with the formation's.
     pub fn odometry(
         &mut self,
         t_us: u64,
         pose: [f64; 3],
         twist: [f64; 3],
         robots: &[(String, [f64; 3])],
+        robots_move: bool,
     ) -> Result<()> {
         self.formation = Pose2::new(pose[0], pose[1], pose[2]);
         let (odom, base) = (self.frames.odom(), self.frames.base());
         msgs::write_odometry(&mut self.cdr, t_us, &odom, &base, pose, twist);
         self.sink.message(self.odom, t_us, self.cdr.bytes())?;
-        msgs::write_transforms(&mut self.cdr, t_us, &[(odom, base, Transform::planar(pose))]);
+        let mut moving = vec![(odom, base.clone(), Transform::planar(pose))];
+        if robots_move {
+            moving.extend(
+                robots.iter().map(|(r, p)| (base.clone(), self.frames.robot(r, "base_link"), Transform::planar(*p))),
+            );
+        }
+        msgs::write_transforms(&mut self.cdr, t_us, &moving);
         self.sink.message(self.tf, t_us, self.cdr.bytes())?;
+        if robots_move != self.robots_move {
+            self.robots_move = robots_move;
+            self.statics.clear();
+        }
         let placement: BTreeMap<String, [f64; 3]> = robots.iter().cloned().collect();
         if !placement.is_empty() {
             self.place(t_us, placement)?;
@@ -666,7 +686,7 @@ mod tests {
         };
         let robots = vec![("a".to_string(), [0.5, 0.0, 0.0]), ("b".to_string(), [-0.5, 0.0, 0.0])];
         for k in 0..5 {
-            assert!(t.odometry(k * 10_000, [k as f64 * 0.01, 0.0, 0.0], [1.0, 0.0, 0.0], &robots).is_ok());
+            assert!(t.odometry(k * 10_000, [k as f64 * 0.01, 0.0, 0.0], [1.0, 0.0, 0.0], &robots, false).is_ok());
         }
         let statics = t.tf_static;
         assert_eq!(t.sink.messages.iter().filter(|(c, _, _)| *c == statics).count(), 1);

@@ -11,7 +11,7 @@ use super::faults::FaultMonitor;
 use super::lease::{Holder, LeaseNote};
 use super::machine;
 use super::outbox::{Encoded, Outbox, Publication, Topic};
-use super::prepare::{Prepared, Preparer};
+use super::prepare::{IndependentNote, Prepared, Preparer};
 use super::recorder::Recorder;
 use super::schedule::{self, Schedule};
 use super::spaces;
@@ -22,13 +22,13 @@ use crate::keys;
 use crate::wire;
 use mprd_common::fleet::Fleet;
 use mprd_common::messages::{
-    Command, FormationOdometry, NodeState, Outcome, PlannedPath, Refusal, Reply, RobotState, Role, Settings,
-    SpacesMessage, Status, TeleopLease, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH, MAX_PLAN_POSES,
+    Command, FormationOdometry, NodeState, Outcome, OwnPathsPlan, PlannedPath, Refusal, Reply, RobotState, Role,
+    Settings, SpacesMessage, Status, TeleopLease, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH, MAX_PLAN_POSES,
 };
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{Pose2, RobotModel};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
@@ -189,6 +189,11 @@ pub struct NodeActor {
     fault_stop: Vec<String>,
     /// The newest cycle the cycle thread ran (from align).
     latest_k: u64,
+    /// The plan of a drive of robots on their own paths (master).
+    own_paths: Option<Arc<IndependentNote>>,
+    /// The planned length (cycles) of the master's drive of robots on their own paths, for the
+    /// settings it forwards to the slaves (set before its own settings are answered).
+    own_paths_cycles: Arc<AtomicU64>,
 }
 
 impl NodeActor {
@@ -240,6 +245,8 @@ impl NodeActor {
             fault_monitor: None,
             fault_stop: Vec::new(),
             latest_k: 0,
+            own_paths: None,
+            own_paths_cycles: Arc::default(),
         }
     }
 
@@ -321,9 +328,10 @@ impl NodeActor {
                 }
                 let (settings, key, sampling) =
                     (self.settings.clone(), keys::plan(&self.cfg.fleet), self.sampling_plan.clone());
+                let own_paths = self.own_paths.clone();
                 tokio::task::spawn_blocking(move || {
                     let _sampling = ClearOnDrop(sampling);
-                    reply_large_blocking(query, key, &planned_path(settings.as_ref()));
+                    reply_large_blocking(query, key, &planned_path(settings.as_ref(), own_paths.as_deref()));
                 });
             }
             Event::DescriptionQuery(query) => {
@@ -604,18 +612,35 @@ impl NodeActor {
     /// Installs settings prepared off the loop: the cycle thread gets them (and the master's
     /// plan), the counters of the last drive are cleared.
     fn configure(&mut self, prepared: Prepared) -> Reply {
-        let Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, drive_cycles, summary } = prepared;
+        let Prepared {
+            settings,
+            pose,
+            planner,
+            fault_monitor,
+            align_cycles_needed,
+            drive_cycles,
+            summary,
+            lanes,
+            independent,
+        } = prepared;
         self.align_cycles_needed = align_cycles_needed;
         if let (Some(r), Some(p)) = (self.recorder.as_mut(), planner.as_ref()) {
             r.reset(settings.cycle_us, p.initial());
         }
+        if let (Some(r), Some(note)) = (self.recorder.as_mut(), independent.as_ref()) {
+            r.reset(settings.cycle_us, Pose2::IDENTITY);
+            r.on_own_paths(&note.initial);
+        }
+        self.own_paths_cycles.store(settings.independent().map_or(0, |i| i.cycles), Ordering::SeqCst);
+        self.own_paths = independent.map(Arc::new);
         self.fault_monitor = fault_monitor;
         self.fault_stop.clear();
         if let Some(fleet) = &self.cfg.fleet_def {
             let slaves = fleet.robots.iter().skip(1).map(|r| r.name.clone()).collect();
             self.watch = Some(FormationWatch::new(slaves, settings.state_timeout_cycles, settings.max_rows_behind));
         }
-        let request = CycleRequest::Configure { settings: Box::new(settings.clone()), pose, planner, drive_cycles };
+        let request =
+            CycleRequest::Configure { settings: Box::new(settings.clone()), pose, planner, lanes, drive_cycles };
         if self.cycle.requests.try_send(request).is_err() {
             return self.refuse(Refusal::Busy { running: "the cycle thread".into() });
         }
@@ -782,18 +807,31 @@ impl NodeActor {
     /// Hands the newest fused pose to the cycle thread (the tracker's feedback) and publishes
     /// every newly closed cycle's odometry on `mprd/<fleet>/odom`.
     fn forward_odometry(&mut self, fused: Option<(u64, Pose2)>) {
-        if let Some((k, pose)) = fused {
-            let _ = self.cycle.inbox.try_send(Inbound::Odometry(k, pose));
-        }
         let Some(r) = self.recorder.as_mut() else { return };
+        if let Some((k, pose)) = fused {
+            if r.robot_poses().is_empty() {
+                let _ = self.cycle.inbox.try_send(Inbound::Odometry { lane: 0, k, pose });
+            }
+            for (lane, &pose) in r.robot_poses().iter().enumerate() {
+                let _ = self.cycle.inbox.try_send(Inbound::Odometry { lane, k, pose });
+            }
+        }
         for c in r.unpublished() {
+            // Robots on their own paths: the formation frame stands at the origin of Σ_I and
+            // every robot's frame is its own pose in Σ_I.
+            let robots = if c.robot_poses.is_empty() {
+                self.robot_poses.clone()
+            } else {
+                self.robot_poses.iter().zip(&c.robot_poses).map(|((name, _), p)| (name.clone(), *p)).collect()
+            };
             let odometry = FormationOdometry {
                 k: c.k,
                 t_us: c.t_us,
                 align: c.align,
                 pose: c.pose,
                 twist: c.twist,
-                robots: self.robot_poses.clone(),
+                robots,
+                robots_move: !c.robot_poses.is_empty(),
             };
             match Encoded::encode(&odometry) {
                 Ok(payload) => self.cfg.outbox.send(Publication { topic: Topic::Odom, payload }),
@@ -964,12 +1002,19 @@ impl NodeActor {
         let events = self.events.clone();
         let fleet_name = self.cfg.fleet.clone();
         let robot = self.cfg.robot.clone();
+        let own_paths_cycles = self.own_paths_cycles.clone();
         tokio::spawn(async move {
             let asks = fleet.robots.iter().skip(1).map(|r| {
                 let c = match &command {
-                    Command::Settings { settings, .. } => {
-                        Command::Settings { settings: settings.clone(), pose: [r.pose.x, r.pose.y, r.pose.theta] }
-                    }
+                    // Asked once the master's own settings are installed: robots on their own
+                    // paths get the planned drive's length.
+                    Command::Settings { settings, .. } => Command::Settings {
+                        settings: super::independent::with_cycles(
+                            settings.clone(),
+                            own_paths_cycles.load(Ordering::SeqCst),
+                        ),
+                        pose: [r.pose.x, r.pose.y, r.pose.theta],
+                    },
                     c => c.clone(),
                 };
                 let (session, key, name) = (session.clone(), keys::node_command(&fleet_name, &r.name), r.name.clone());
@@ -1062,16 +1107,40 @@ impl NodeActor {
     }
 }
 
-/// The planned path of `settings` (empty without a path), at most [`MAX_PLAN_POSES`] poses.
-fn planned_path(settings: Option<&Settings>) -> PlannedPath {
+/// The planned path of `settings` (empty without a path), at most [`MAX_PLAN_POSES`] poses;
+/// for robots on their own paths, every robot's (`own_paths`), at most that many in all.
+fn planned_path(settings: Option<&Settings>, own_paths: Option<&IndependentNote>) -> PlannedPath {
     let Some(settings) = settings else { return PlannedPath::default() };
-    let Some(plan) = settings.plan() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
-    let Ok(path) = plan.profiled() else { return PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new() } };
+    let none = PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new(), own_paths: None };
+    if let (Some(_), Some(note)) = (settings.independent(), own_paths) {
+        let total: usize = note.poses.iter().map(|(_, p)| p.len()).sum();
+        let stride = total.div_ceil(MAX_PLAN_POSES).max(1);
+        let robots = note
+            .poses
+            .iter()
+            .map(|(name, poses)| (name.clone(), poses.iter().step_by(stride).map(|p| [p.x, p.y, p.theta]).collect()))
+            .collect();
+        return PlannedPath {
+            cycle_us: settings.cycle_us.saturating_mul(stride as u32),
+            poses: Vec::new(),
+            own_paths: Some(OwnPathsPlan {
+                clearance_m: note.clearance_m,
+                min_gap_m: note.min_gap_m.is_finite().then_some(note.min_gap_m),
+                makespan_s: note.makespan_s,
+                longest_alone_s: note.longest_alone_s,
+                plan_ms: note.plan_ms,
+                robots,
+            }),
+        };
+    }
+    let Some(plan) = settings.plan() else { return none };
+    let Ok(path) = plan.profiled() else { return none };
     let poses = mprd_common::tracking::PlannedPoses::of_path(path, settings.cycle_us as f64 * 1e-6);
     let stride = poses.len().div_ceil(MAX_PLAN_POSES).max(1);
     PlannedPath {
         cycle_us: settings.cycle_us.saturating_mul(stride as u32),
         poses: (0..poses.len()).step_by(stride).map(|k| poses.get(k)).map(|p| [p.x, p.y, p.theta]).collect(),
+        own_paths: None,
     }
 }
 

@@ -15,6 +15,7 @@
 //! an old one; when ξ_m has been missing for more than `state_timeout_cycles` it stops its wheels
 //! and says why. The master plans ξ_m `lookahead` cycles ahead with its [`Planner`].
 
+use super::independent::Lanes;
 use super::lease::{Holder, LeaseNote};
 use super::outbox::{Encoded, Outbox, Publication, RobotStateView, Topic, XiWindowView};
 use super::planner::Planner;
@@ -48,8 +49,10 @@ pub enum CycleRequest {
         settings: Box<Settings>,
         /// This robot's pose in Σ_R,m.
         pose: Pose2,
-        /// The master's plan (`None` on a slave).
+        /// The master's plan (`None` on a slave, and for robots on their own paths).
         planner: Option<Box<Planner>>,
+        /// The master's plans of robots on their own paths, one per robot.
+        lanes: Option<Box<Lanes>>,
         /// Cycles of the drive ([`Settings::drive_cycles`], computed before: never in the cycle).
         drive_cycles: u64,
     },
@@ -118,8 +121,16 @@ pub enum Inbound {
     },
     /// An operator session's input (the operator named by its key) and when it arrived (master).
     Teleop(Holder, TeleopCommand, Instant),
-    /// The newest fused odometry of the formation: cycle and pose in Σ_I (master).
-    Odometry(u64, Pose2),
+    /// The newest odometry (master): of the formation (lane 0), or of robot `lane` (fleet
+    /// order) on its own path; cycle and pose in Σ_I.
+    Odometry {
+        /// The formation (0), or the robot on its own path.
+        lane: usize,
+        /// The cycle (from align) it is the pose after.
+        k: u64,
+        /// The pose in Σ_I.
+        pose: Pose2,
+    },
 }
 
 /// Counters of the cycle loop, for the status and the report.
@@ -232,6 +243,25 @@ pub struct CycleConfig {
     pub outbox: Outbox,
     /// Where events for the actor go.
     pub events: mpsc::Sender<CycleEvent>,
+    /// Which robot's commands of a ξ window this slave executes: its place in a drive of robots
+    /// on their own paths ([`mprd_common::messages::XiWindow::robots`]), or [`FORMATION`]. Set
+    /// at every configure, read by the ξ callback.
+    pub xi_lane: Arc<std::sync::atomic::AtomicUsize>,
+}
+
+/// [`CycleConfig::xi_lane`] of a formation's drive: the window's `commands` are ξ_m.
+pub const FORMATION: usize = usize::MAX;
+
+/// The commands of window `w` that a slave at `lane` ([`CycleConfig::xi_lane`]) executes: a
+/// formation's slave ξ_m, a robot on its own path its own commands; nothing from a window of
+/// the other kind, or one whose robots do not fit it (the slave then holds and says so).
+pub fn own_commands(w: &mprd_common::messages::XiWindow, lane: usize) -> &[CycleCommand] {
+    let n = w.commands.len();
+    match lane {
+        FORMATION if w.robots.is_empty() => &w.commands,
+        FORMATION => &[],
+        lane => w.robots.get(lane.saturating_mul(n)..lane.saturating_add(1).saturating_mul(n)).unwrap_or(&[]),
+    }
 }
 
 /// Starts the cycle thread.
@@ -268,6 +298,7 @@ struct CycleThread {
     drive_cycles: u64,
     shift: TwistShift,
     planner: Option<Box<Planner>>,
+    lanes: Option<Box<Lanes>>,
     /// ξ_m received for the cycles ahead (slave).
     ring: [Option<CycleCommand>; COMMAND_RING],
     /// The newest cycle executed.
@@ -290,6 +321,7 @@ impl CycleThread {
             drive_cycles: 0,
             shift: TwistShift::formation_to_robot(Pose2::IDENTITY),
             planner: None,
+            lanes: None,
             ring: [None; COMMAND_RING],
             consumed: None,
             start_k: None,
@@ -336,9 +368,12 @@ impl CycleThread {
     /// A request outside the cycles (or one that needs no cycle to run).
     async fn handle(&mut self, request: CycleRequest) {
         match request {
-            CycleRequest::Configure { settings, pose, planner, drive_cycles } => {
+            CycleRequest::Configure { settings, pose, planner, lanes, drive_cycles } => {
                 self.drive_cycles = drive_cycles;
                 self.shift = TwistShift::formation_to_robot(pose);
+                let lane = settings.independent().and_then(|i| i.robots.iter().position(|r| r.robot == self.cfg.robot));
+                self.cfg.xi_lane.store(lane.unwrap_or(FORMATION), Ordering::SeqCst);
+                self.lanes = lanes;
                 self.settings = Some(settings);
                 self.planner = planner;
                 self.ring = [None; COMMAND_RING];
@@ -387,11 +422,15 @@ impl CycleThread {
                 }
             }
             CycleRequest::Fault(response) => {
+                let brake = matches!(response, FaultResponse::Brake);
                 if let Some(p) = self.planner.as_mut() {
                     match response {
                         FaultResponse::Continue(space) => p.update_command_space(*space),
                         FaultResponse::Brake => p.brake(),
                     }
+                }
+                if let Some(l) = self.lanes.as_mut().filter(|_| brake) {
+                    l.brake();
                 }
             }
             CycleRequest::Stop(done) => {
@@ -473,9 +512,13 @@ impl CycleThread {
                         let _ = self.cfg.events.try_send(CycleEvent::Lease(note));
                     }
                 }
-                Inbound::Odometry(k, pose) => {
+                Inbound::Odometry { lane, k, pose } => {
+                    if let Some(l) = self.lanes.as_mut() {
+                        l.odometry(lane, k, pose);
+                        continue;
+                    }
                     let finite = [pose.x, pose.y, pose.theta].iter().all(|v| v.is_finite());
-                    if finite && self.odometry.is_none_or(|(old, _)| k > old) {
+                    if finite && lane == 0 && self.odometry.is_none_or(|(old, _)| k > old) {
                         self.odometry = Some((k, pose));
                     }
                 }
@@ -493,6 +536,9 @@ impl CycleThread {
     /// The master's ξ_m for cycle `k`.
     fn plan(&mut self, k: u64, align_at_us: u64) -> Option<CycleCommand> {
         let (start_k, odometry) = (self.start_k, self.odometry);
+        if let Some(l) = self.lanes.as_mut() {
+            return Some(l.own_command(k, align_at_us, start_k, Instant::now()));
+        }
         let p = self.planner.as_mut()?;
         let c = p.command(k, align_at_us, start_k, odometry, Instant::now());
         if let Some(note) = p.take_lease_note() {
@@ -544,7 +590,12 @@ impl CycleThread {
                         n += 1;
                     }
                 }
-                self.publish_window(&window[..n]);
+                let start_k = self.start_k;
+                let robots = match self.lanes.as_mut() {
+                    Some(l) => l.window(k, k + lookahead, at_us, start_k, Instant::now()),
+                    None => &[],
+                };
+                publish_window(&self.cfg, &window[..n], robots);
             }
             let at = self.drive.as_mut().and_then(|d| d.cycle_instant(k))?;
             sleep_until_precisely(at).await;
@@ -658,11 +709,20 @@ impl CycleThread {
                 );
             }
             c.dropped_publications = self.cfg.outbox.dropped();
-            c.reconfigured = self.planner.as_ref().map_or(0, |p| p.reconfigured());
-            c.reconfigured_max_distance = self.planner.as_ref().map_or(0.0, |p| p.reconfigured_max_distance());
-            c.tracking_law = self.planner.as_ref().and_then(|p| p.tracking_law());
-            c.braked = self.planner.as_ref().is_some_and(|p| p.braked_by(k));
-            let first_reconfiguration = match self.planner.as_ref().and_then(|p| p.first_reconfiguration()) {
+            let lanes = self.lanes.as_deref();
+            c.reconfigured =
+                lanes.map_or_else(|| self.planner.as_ref().map_or(0, |p| p.reconfigured()), Lanes::reconfigured);
+            c.reconfigured_max_distance = lanes.map_or_else(
+                || self.planner.as_ref().map_or(0.0, |p| p.reconfigured_max_distance()),
+                Lanes::reconfigured_max_distance,
+            );
+            c.tracking_law = self.planner.as_deref().or(lanes.and_then(Lanes::own)).and_then(|p| p.tracking_law());
+            c.braked = lanes.map_or_else(|| self.planner.as_ref().is_some_and(|p| p.braked_by(k)), |l| l.braked_by(k));
+            let first = lanes.map_or_else(
+                || self.planner.as_ref().and_then(|p| p.first_reconfiguration()),
+                |l| l.first_reconfiguration(),
+            );
+            let first_reconfiguration = match first {
                 Some(f) if !self.reported_first_reconfiguration => {
                     self.reported_first_reconfiguration = true;
                     Some(f)
@@ -706,12 +766,14 @@ impl CycleThread {
             k += 1;
         }
     }
+}
 
-    fn publish_window(&self, commands: &[CycleCommand]) {
-        match Encoded::encode(&XiWindowView { commands }) {
-            Ok(payload) => self.cfg.outbox.send(Publication { topic: Topic::Xi, payload }),
-            Err(e) => tracing::error!("{}: cannot encode the ξ_m window: {e}", self.cfg.robot),
-        }
+/// Publishes the master's window: ξ_m (or its own robot's commands) and, for robots on their
+/// own paths, every robot's.
+fn publish_window(cfg: &CycleConfig, commands: &[CycleCommand], robots: &[CycleCommand]) {
+    match Encoded::encode(&XiWindowView { commands, robots }) {
+        Ok(payload) => cfg.outbox.send(Publication { topic: Topic::Xi, payload }),
+        Err(e) => tracing::error!("{}: cannot encode the ξ_m window: {e}", cfg.robot),
     }
 }
 
@@ -763,4 +825,26 @@ fn in_phase(e: String, drive: &RobotDrive) -> String {
 /// Sends an input to the cycle thread without waiting; false when its queue is full.
 pub fn forward(inbox: &SyncSender<Inbound>, input: Inbound) -> bool {
     !matches!(inbox.try_send(input), Err(TrySendError::Full(_) | TrySendError::Disconnected(_)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mprd_common::messages::XiWindow;
+
+    #[test]
+    fn a_slave_executes_only_its_own_commands_of_a_window() {
+        let at = |k: u64, x: f64| CycleCommand { k, xi: [x, 0.0, 0.0], ..CycleCommand::default() };
+        let formation = XiWindow { commands: vec![at(4, 0.1), at(5, 0.1)], robots: Vec::new() };
+        assert_eq!(own_commands(&formation, FORMATION), &formation.commands[..]);
+        assert!(own_commands(&formation, 0).is_empty(), "a robot on its own path takes no ξ_m");
+        // Three robots, two cycles each: robot 1 gets its own two.
+        let robots = (0..3).flat_map(|r| [at(4, r as f64), at(5, r as f64)]).collect();
+        let own = XiWindow { commands: vec![at(4, 0.0), at(5, 0.0)], robots };
+        assert_eq!(own_commands(&own, 1), &[at(4, 1.0), at(5, 1.0)]);
+        assert!(own_commands(&own, FORMATION).is_empty(), "a formation's slave takes no robot's commands");
+        assert!(own_commands(&own, 3).is_empty(), "a robot the window has no commands for holds");
+        let short = XiWindow { commands: vec![at(4, 0.0), at(5, 0.0)], robots: vec![at(4, 0.0)] };
+        assert!(own_commands(&short, 0).is_empty());
+    }
 }

@@ -224,6 +224,7 @@ mod tests {
                     robots: Vec::new(),
                     pose: [0.0; 3],
                     twist: [0.0; 3],
+                    robot_poses: Vec::new(),
                 })
                 .collect(),
             events: vec![event.into()],

@@ -18,6 +18,7 @@ pub mod cycle;
 pub mod drive_log;
 pub mod fanout;
 pub mod faults;
+pub mod independent;
 pub mod lease;
 pub mod machine;
 pub mod outbox;
@@ -195,6 +196,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         None => None,
     };
     let (cycle_tx, cycle_rx) = mpsc::channel(EVENTS);
+    let xi_lane = Arc::new(std::sync::atomic::AtomicUsize::new(cycle::FORMATION));
     let cycle = cycle::spawn(CycleConfig {
         robot: robot.clone(),
         model: cfg.model.clone(),
@@ -206,6 +208,7 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         stall,
         outbox: outbox.clone(),
         events: cycle_tx,
+        xi_lane: xi_lane.clone(),
     })
     .map_err(|e| NodeError::Config(format!("cannot start the cycle thread: {e}")))?;
     if cfg.rt_priority > 0 {
@@ -273,7 +276,8 @@ pub async fn run(session: zenoh::Session, cfg: NodeConfig) -> Result<(), NodeErr
         Some(
             crate::session::subscribe_impaired(&session, keys::xi(&fleet), channel, move |w: XiWindow| {
                 let n = w.commands.len();
-                for (i, &command) in w.commands.iter().enumerate() {
+                let own = cycle::own_commands(&w, xi_lane.load(std::sync::atomic::Ordering::SeqCst));
+                for (i, &command) in own.iter().enumerate() {
                     if !cycle::forward(&inbox, Inbound::Xi { command, newest: i + 1 == n }) {
                         warn.warn(|| format!("the cycle thread's inbox is full: ξ_m of cycle {} dropped", command.k));
                     }

@@ -86,6 +86,8 @@ pub struct RobotStateView<'a> {
 pub struct XiWindowView<'a> {
     /// The commands, by increasing cycle.
     pub commands: &'a [mprd_common::messages::CycleCommand],
+    /// Every robot's own commands (robots on their own paths; empty for a formation).
+    pub robots: &'a [mprd_common::messages::CycleCommand],
 }
 
 /// Which publisher a publication goes to.

@@ -125,6 +125,34 @@ impl Planner {
         wheel_limits: Option<FormationLimits>,
         path: Option<ProfiledPath>,
     ) -> Result<Self, Refusal> {
+        Self::build(settings, limits, drive_lag, space, wheel_limits, path, None)
+    }
+
+    /// The plan of a path drive (`settings` of a path) that follows the path with the time
+    /// scaling of `poses` (Σ_I, one per drive cycle from the first; a coordinator's schedule
+    /// with its waits) instead of its own speed profile. Checked as [`Planner::new`] checks:
+    /// a time scaling changes when the robot moves, not where, so B_m holds the same motions.
+    pub fn on_schedule(
+        settings: &Settings,
+        limits: AlignLimits,
+        drive_lag: usize,
+        space: CommandSpace,
+        wheel_limits: FormationLimits,
+        path: ProfiledPath,
+        poses: Vec<Pose2>,
+    ) -> Result<Self, Refusal> {
+        Self::build(settings, limits, drive_lag, Some(space), Some(wheel_limits), Some(path), Some(poses))
+    }
+
+    fn build(
+        settings: &Settings,
+        limits: AlignLimits,
+        drive_lag: usize,
+        space: Option<CommandSpace>,
+        wheel_limits: Option<FormationLimits>,
+        path: Option<ProfiledPath>,
+        poses: Option<Vec<Pose2>>,
+    ) -> Result<Self, Refusal> {
         let dt = settings.cycle_us as f64 * 1e-6;
         let mut drive_cycles = settings.teleop().map_or(0, |_| u64::MAX);
         let (align, source, initial) = match &settings.source {
@@ -136,13 +164,24 @@ impl Planner {
                 if let Some(space) = &space {
                     check_path(&plan, space)?;
                 }
-                let tracker = Tracker::new(PlannedPoses::of_path(plan, dt), dt, drive_lag, p.tracking);
+                let planned = match poses {
+                    Some(poses) if !poses.is_empty() => PlannedPoses::Poses(poses),
+                    _ => PlannedPoses::of_path(plan, dt),
+                };
+                let tracker = Tracker::new(planned, dt, drive_lag, p.tracking);
                 drive_cycles = tracker.cycles() as u64;
                 let start = tracker.planned(0);
                 let heading = p.initial_heading.unwrap_or(start.theta);
-                // Pre-steer for the first motion of the path.
-                let ahead = tracker.cycles().clamp(1, 50);
-                let first = start.twist_to(tracker.planned(ahead), dt * ahead as f64);
+                // Pre-steer for the first motion of the path, however long the robot first
+                // waits on a schedule.
+                let moves = |k: usize| {
+                    let p = tracker.planned(k);
+                    (p.x - start.x).hypot(p.y - start.y) > 1e-9 || (p.theta - start.theta).abs() > 1e-9
+                };
+                let departs = (1..=tracker.cycles()).find(|&k| moves(k)).map_or(0, |k| k - 1);
+                let ahead = tracker.cycles().saturating_sub(departs).clamp(1, 50);
+                let from = tracker.planned(departs);
+                let first = from.twist_to(tracker.planned(departs + ahead), dt * ahead as f64);
                 (
                     AlignPlan::new(heading, start.theta, first, dt, limits),
                     Source::Path(Box::new(tracker)),
@@ -151,6 +190,11 @@ impl Planner {
             }
             CommandSource::Teleop(t) => {
                 (AlignPlan::new(0.0, 0.0, Twist::new(1.0, 0.0, 0.0), dt, limits), Source::Teleop(*t), Pose2::IDENTITY)
+            }
+            CommandSource::Independent(_) => {
+                return Err(Refusal::Failed(
+                    "robots on their own paths are planned robot by robot (runtime::independent)".into(),
+                ))
             }
             CommandSource::Segments(segments) => {
                 if let Some(space) = &space {
@@ -199,6 +243,7 @@ impl Planner {
                 CommandSource::Path(p) => (p.decel, limits.turn_accel),
                 CommandSource::Teleop(t) => (t.accel[0].min(t.accel[1]), t.accel[2]),
                 CommandSource::Segments(_) => (SEGMENTS_BRAKE_DECEL, limits.turn_accel),
+                CommandSource::Independent(_) => (SEGMENTS_BRAKE_DECEL, limits.turn_accel),
             },
             limits: wheel_limits,
         };

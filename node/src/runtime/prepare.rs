@@ -4,8 +4,9 @@
 //! `stop` and `status`. A plain function of its inputs: what it returns, the actor only installs.
 
 use super::faults::FaultMonitor;
+use super::independent::{self, Lanes};
 use super::planner::{align_limits, Planner};
-use mprd_common::fleet::Fleet;
+use mprd_common::fleet::{Fleet, FleetRobot};
 use mprd_common::formation::Formation;
 use mprd_common::limits::FormationLimits;
 use mprd_common::messages::{Refusal, Role, Settings};
@@ -47,6 +48,30 @@ pub struct Prepared {
     pub drive_cycles: u64,
     /// For the reply: the cycle time and the drive's length.
     pub summary: String,
+    /// The master's planners of a drive of robots on their own paths.
+    pub lanes: Option<Box<Lanes>>,
+    /// The master's record of that drive's plan.
+    pub independent: Option<IndependentNote>,
+}
+
+/// What the master keeps of a planned drive of robots on their own paths, for the record and
+/// the report.
+#[derive(Debug, Clone)]
+pub struct IndependentNote {
+    /// Every robot's planned poses (Σ_I, one per drive cycle from the first), fleet order.
+    pub poses: Vec<(String, Vec<Pose2>)>,
+    /// Every robot's pose before align (Σ_I), fleet order: its odometry starts there.
+    pub initial: Vec<Pose2>,
+    /// When the last robot arrives (s).
+    pub makespan_s: f64,
+    /// The longest drive alone (s).
+    pub longest_alone_s: f64,
+    /// The coordinator's time (ms).
+    pub plan_ms: f64,
+    /// The smallest footprint gap of the schedule (m; infinite: none came near).
+    pub min_gap_m: f64,
+    /// The least gap asked for (m).
+    pub clearance_m: f64,
 }
 
 impl Preparer {
@@ -73,6 +98,9 @@ impl Preparer {
             (Some(fleet), Role::Master) => Some(fleet),
             _ => None,
         };
+        if settings.independent().is_some() {
+            return self.prepare_independent(settings, master.map(|f| &**f), go_on);
+        }
         let limits = match master {
             Some(fleet) => FormationLimits::of_fleet(fleet, settings.max_speed),
             None => FormationLimits::of_robot(&self.robot, &self.model, pose, settings.max_speed),
@@ -110,6 +138,91 @@ impl Preparer {
         let align_cycles_needed = planner.as_ref().map_or(0, |p| p.align_cycles());
         let turn = if planner.as_ref().is_some_and(|p| p.turns()) { ", align turns the formation" } else { "" };
         let summary = format!("T_d = {:.1} ms, {cycles}{turn}", settings.cycle_us as f64 / 1000.0);
-        Ok(Prepared { settings, pose, planner, fault_monitor, align_cycles_needed, drive_cycles, summary })
+        Ok(Prepared {
+            settings,
+            pose,
+            planner,
+            fault_monitor,
+            align_cycles_needed,
+            drive_cycles,
+            summary,
+            lanes: None,
+            independent: None,
+        })
+    }
+
+    /// Robots on their own paths: the master checks and coordinates every robot's path and
+    /// plans each ([`independent::plan`]); a slave checks its own path against its own wheels
+    /// ([`independent::check_robot`]). Every robot executes its own twist: its pose in Σ_R,m
+    /// is the origin.
+    fn prepare_independent(
+        &self,
+        settings: Settings,
+        fleet: Option<&Fleet>,
+        go_on: impl Fn() -> Result<(), Refusal>,
+    ) -> Result<Prepared, Refusal> {
+        let ms = settings.cycle_us as f64 / 1000.0;
+        let Some(fleet) = fleet else {
+            let me =
+                FleetRobot { name: self.robot.clone(), model: self.model.clone(), pose: Pose2::IDENTITY, cells: None };
+            independent::check_robot(&settings, &me)?;
+            let drive_cycles = settings.drive_cycles();
+            let summary = format!("T_d = {ms:.1} ms, {drive_cycles} drive cycles on its own path");
+            return Ok(Prepared {
+                settings,
+                pose: Pose2::IDENTITY,
+                planner: None,
+                fault_monitor: None,
+                align_cycles_needed: 0,
+                drive_cycles,
+                summary,
+                lanes: None,
+                independent: None,
+            });
+        };
+        go_on()?;
+        let plan = independent::plan(&settings, fleet)?;
+        go_on()?;
+        let own = fleet.robots.iter().position(|r| r.name == self.robot).unwrap_or(0);
+        let clearance_m = settings.independent().map_or(0.0, |i| i.clearance);
+        let settings = independent::with_cycles(settings, plan.cycles);
+        let align_cycles_needed = plan.planners.iter().map(Planner::align_cycles).max().unwrap_or(0);
+        let turns = if plan.planners.iter().any(Planner::turns) { ", align turns a robot" } else { "" };
+        let gap = if plan.schedule.min_gap.is_finite() {
+            format!("smallest gap {:.3} m", plan.schedule.min_gap)
+        } else {
+            "no two robots come near".into()
+        };
+        let summary = format!(
+            "T_d = {ms:.1} ms, {} drive cycles, {} robots on their own paths: makespan {:.2} s (longest alone {:.2} s), {gap}, planned in {:.1} ms{turns}",
+            plan.cycles,
+            plan.planners.len(),
+            plan.schedule.makespan,
+            plan.longest_alone_s,
+            plan.plan_ms
+        );
+        // A wheel fault brakes every robot (`faults::remaining_fits`): the schedule keeps the
+        // gaps only while every robot follows it, and standing keeps them.
+        let monitor = FaultMonitor::new(fleet, &settings, None).map_err(Refusal::Settings)?;
+        let note = IndependentNote {
+            initial: plan.planners.iter().map(Planner::initial).collect(),
+            poses: plan.poses,
+            makespan_s: plan.schedule.makespan,
+            longest_alone_s: plan.longest_alone_s,
+            plan_ms: plan.plan_ms,
+            min_gap_m: plan.schedule.min_gap,
+            clearance_m,
+        };
+        Ok(Prepared {
+            settings,
+            pose: Pose2::IDENTITY,
+            planner: None,
+            fault_monitor: Some(monitor),
+            align_cycles_needed,
+            drive_cycles: plan.cycles,
+            summary,
+            lanes: Some(Box::new(Lanes::new(plan.planners, own))),
+            independent: Some(note),
+        })
     }
 }

@@ -44,6 +44,9 @@ pub struct Recorder {
     begun: bool,
     pending: BTreeMap<u64, (CycleCommand, BTreeMap<String, RobotState>)>,
     pose: Pose2,
+    /// Robots on their own paths: every robot's pose in Σ_I from its own odometry, fleet order
+    /// (empty for a formation).
+    robot_poses: Vec<Pose2>,
     dt: f64,
 }
 
@@ -67,6 +70,7 @@ impl Recorder {
             begun: false,
             pending: BTreeMap::new(),
             pose: Pose2::IDENTITY,
+            robot_poses: Vec::new(),
             dt: 0.01,
         }
     }
@@ -90,7 +94,20 @@ impl Recorder {
         self.newest_closed = None;
         self.pending.clear();
         self.pose = initial;
+        self.robot_poses.clear();
         self.dt = cycle_us as f64 * 1e-6;
+    }
+
+    /// The drive just reset is one of robots on their own paths, standing at `initial` (Σ_I,
+    /// fleet order) before align: each robot's own odometry is recorded from there.
+    pub fn on_own_paths(&mut self, initial: &[Pose2]) {
+        self.robot_poses = initial.to_vec();
+    }
+
+    /// Every robot's pose (Σ_I, fleet order) after the newest closed cycle, in a drive of
+    /// robots on their own paths (empty for a formation).
+    pub fn robot_poses(&self) -> &[Pose2] {
+        &self.robot_poses
     }
 
     /// Records an event (a robot left, a stop and why).
@@ -164,6 +181,17 @@ impl Recorder {
                 twist = Twist::ZERO;
             }
             let pose = self.pose;
+            // Each robot on its own path integrates its own wheels' odometry (Σ_R,i → Σ_I).
+            for (r, pose) in self.fleet.robots.iter().zip(self.robot_poses.iter_mut()) {
+                if let Some(s) = states.get(&r.name) {
+                    let [vx, vy, w] = s.odometry_twist;
+                    let twist = Twist::new(vx, vy, w);
+                    if [vx, vy, w].iter().all(|v| v.is_finite()) {
+                        *pose = pose.integrate(twist, self.dt);
+                    }
+                }
+            }
+            let robot_poses = self.robot_poses.iter().map(|p| [p.x, p.y, p.theta]).collect();
             let robots: Vec<RobotState> =
                 self.fleet.robots.iter().filter_map(|r| states.get(&r.name).cloned()).collect();
             self.unwritten.push(CycleRecord {
@@ -174,6 +202,7 @@ impl Recorder {
                 robots,
                 pose: [pose.x, pose.y, pose.theta],
                 twist: [twist.vx, twist.vy, twist.omega],
+                robot_poses,
             });
             newest_pose = Some((k, pose));
             self.newest_closed = Some(k);
