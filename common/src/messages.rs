@@ -139,7 +139,44 @@ pub enum CommandSource {
     /// coordinated in time by the master so that no two footprints come closer than the
     /// clearance.
     Independent(IndependentSettings),
+    /// A sequence of phases (SPEC §1: reconfiguration during the work): robots on their own
+    /// paths that join into the fleet's formation, drive coupled, and part again.
+    Phases(PhasedSettings),
 }
+
+/// One phase of a [`PhasedSettings`] drive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub enum Phase {
+    /// Every robot on its own path (fleet order once the master has them).
+    Own(Vec<RobotPath>),
+    /// The robots as the fleet file's formation, on one path of p0,m.
+    Coupled(PlanSettings),
+}
+
+/// A drive of phases: robots drive to their places, join, drive coupled, part.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct PhasedSettings {
+    /// The least gap (m) between two robots' footprints in the phases on their own paths.
+    pub clearance: f64,
+    /// How far (m) a robot may stand from its place in the formation when it joins.
+    pub dock_tolerance: f64,
+    /// Robots that join may come closer than the clearance to each other once both are this
+    /// close (m, along their paths) to their places; robots that part, until they are this far.
+    pub dock_approach: f64,
+    /// The phases, in order (at least one; two coupled phases are never next to each other).
+    pub phases: Vec<Phase>,
+    /// Cycles of the planned drive, from its start: 0 until the master has planned it.
+    pub cycles: u64,
+}
+
+/// The default join tolerance (m).
+pub const DEFAULT_DOCK_TOLERANCE: f64 = 0.005;
+/// The default contact approach distance (m).
+pub const DEFAULT_DOCK_APPROACH: f64 = 0.3;
+/// The most phases a drive may have.
+pub const MAX_PHASES: usize = 64;
 
 /// One robot's own path in a drive of robots on their own paths.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -150,6 +187,10 @@ pub struct RobotPath {
     /// Its path, its start being the robot's start pose in Σ_I; its steering limits are the
     /// robot's own wheels (the master fills them in).
     pub plan: PlanSettings,
+    /// In a phase after the first: the path begins where the robot's plan puts it when the
+    /// phase begins, at this heading (rad, Σ_I), and `plan.start` is not used until the master
+    /// has put that pose there (and this to `None`) in the settings it forwards.
+    pub heading: Option<f64>,
 }
 
 /// A drive of robots on their own paths.
@@ -406,6 +447,20 @@ impl Settings {
         }
     }
 
+    /// Robot `name`'s place in every ξ window's robots (robots on their own paths or phases,
+    /// fleet order): `None` for a formation's drive or a robot without a path.
+    pub fn own_lane(&self, name: &str) -> Option<usize> {
+        let robots = match &self.source {
+            CommandSource::Independent(i) => &i.robots,
+            CommandSource::Phases(p) => p.phases.iter().find_map(|ph| match ph {
+                Phase::Own(robots) => Some(robots),
+                Phase::Coupled(_) => None,
+            })?,
+            _ => return None,
+        };
+        robots.iter().position(|r| r.robot == name)
+    }
+
     /// Robot `name`'s settings as a formation of that robot alone: its own path as the source
     /// (`None` if these settings are not of robots on their own paths, or it has none).
     pub fn for_robot(&self, name: &str) -> Option<Settings> {
@@ -435,6 +490,22 @@ impl Settings {
                 }
                 // The fleet's order: the order of every ξ window's robots.
                 ind.robots.sort_by_key(|r| fleet.robots.iter().position(|m| m.name == r.robot));
+            }
+            CommandSource::Phases(p) => {
+                let steering = fleet.steering_limits();
+                for phase in &mut p.phases {
+                    match phase {
+                        Phase::Coupled(plan) => plan.steering = steering.clone(),
+                        Phase::Own(robots) => {
+                            for r in robots.iter_mut() {
+                                if let Some(member) = fleet.robots.iter().find(|m| m.name == r.robot) {
+                                    r.plan.steering = crate::fleet::Fleet::alone(member).steering_limits();
+                                }
+                            }
+                            robots.sort_by_key(|r| fleet.robots.iter().position(|m| m.name == r.robot));
+                        }
+                    }
+                }
             }
             _ => {}
         }
@@ -474,6 +545,20 @@ impl Settings {
                 .max()
                 .unwrap_or(0),
             CommandSource::Independent(ind) => ind.cycles,
+            // Before the master planned it: each phase's longest path alone, a lower bound.
+            CommandSource::Phases(p) if p.cycles == 0 => p
+                .phases
+                .iter()
+                .map(|phase| match phase {
+                    Phase::Own(robots) => robots
+                        .iter()
+                        .filter_map(|r| r.plan.path().ok().map(|p| p.duration(r.plan.mode)))
+                        .fold(0.0, f64::max),
+                    Phase::Coupled(plan) => plan.path().map_or(0.0, |p| p.duration(plan.mode)),
+                })
+                .map(|d| (d / (self.cycle_us as f64 * 1e-6)).ceil() as u64)
+                .sum(),
+            CommandSource::Phases(p) => p.cycles,
         }
     }
 
@@ -515,8 +600,8 @@ impl Settings {
                 }
             }
             // Each robot's path is checked against its own wheels, as a formation of one
-            // ([`Settings::for_robot`]), by whoever knows them.
-            CommandSource::Independent(_) => {}
+            // ([`Settings::for_robot`]), by whoever knows them; a phase's likewise.
+            CommandSource::Independent(_) | CommandSource::Phases(_) => {}
             CommandSource::Path(plan) => {
                 let built;
                 let p = match path {
@@ -651,27 +736,62 @@ impl Settings {
                         format!("{} m: must be from 0 to {MAX_CLEARANCE}", ind.clearance),
                     ));
                 }
-                if ind.robots.is_empty() || ind.robots.len() > MAX_INDEPENDENT_ROBOTS {
+                validate_robot_paths(&ind.robots, "robot")?;
+                if ind.robots.iter().any(|r| r.heading.is_some()) {
                     return Err(refuse(
                         "robot",
-                        format!("{} robots: must be 1 to {MAX_INDEPENDENT_ROBOTS}", ind.robots.len()),
+                        "a path begins at its start: `heading` is for a phase after the first",
                     ));
-                }
-                for (i, r) in ind.robots.iter().enumerate() {
-                    if ind.robots[..i].iter().any(|o| o.robot == r.robot) {
-                        return Err(refuse("robot", format!("robot '{}' has two paths", r.robot)));
-                    }
-                    let named = |e: SettingsError| refuse("robot", format!("robot '{}': {}", r.robot, e));
-                    if r.plan.steering.len() > MAX_STEERED_WHEELS {
-                        return Err(named(refuse("steering", format!("at most {MAX_STEERED_WHEELS} wheels"))));
-                    }
-                    r.plan.path().map_err(|e| named(refuse("path", e)))?;
-                    if r.plan.initial_heading.is_some_and(|h| !h.is_finite()) {
-                        return Err(named(refuse("initial_heading", "must be finite")));
-                    }
                 }
                 if ind.cycles > MAX_DRIVE_CYCLES {
                     return Err(refuse("cycles", format!("{}: at most {MAX_DRIVE_CYCLES}", ind.cycles)));
+                }
+            }
+            CommandSource::Phases(p) => {
+                let distance = |v: f64| v.is_finite() && (0.0..=MAX_CLEARANCE).contains(&v);
+                if !distance(p.clearance) {
+                    return Err(refuse("clearance_m", format!("{} m: must be from 0 to {MAX_CLEARANCE}", p.clearance)));
+                }
+                if !distance(p.dock_tolerance) {
+                    return Err(refuse(
+                        "dock_tolerance_m",
+                        format!("{} m: must be from 0 to {MAX_CLEARANCE}", p.dock_tolerance),
+                    ));
+                }
+                if !distance(p.dock_approach) {
+                    return Err(refuse(
+                        "dock_approach_m",
+                        format!("{} m: must be from 0 to {MAX_CLEARANCE}", p.dock_approach),
+                    ));
+                }
+                if p.phases.is_empty() || p.phases.len() > MAX_PHASES {
+                    return Err(refuse("phase", format!("{} phases: must be 1 to {MAX_PHASES}", p.phases.len())));
+                }
+                for (i, phase) in p.phases.iter().enumerate() {
+                    let named = |e: SettingsError| refuse("phase", format!("phase {}: {e}", i + 1));
+                    match phase {
+                        Phase::Own(robots) => {
+                            validate_robot_paths(robots, "robot").map_err(named)?;
+                            if i == 0 && robots.iter().any(|r| r.heading.is_some()) {
+                                return Err(named(refuse("heading", "the first phase's paths begin at their start")));
+                            }
+                        }
+                        Phase::Coupled(plan) => {
+                            plan.path().map_err(|e| named(refuse("path", e)))?;
+                            if plan.steering.len() > MAX_STEERED_WHEELS {
+                                return Err(named(refuse("steering", format!("at most {MAX_STEERED_WHEELS} wheels"))));
+                            }
+                            if i > 0 && plan.initial_heading.is_some() {
+                                return Err(named(refuse("initial_heading", "only the first phase turns before it")));
+                            }
+                            if i > 0 && matches!(p.phases[i - 1], Phase::Coupled(_)) {
+                                return Err(named(refuse("coupled", "two coupled phases in a row are one path")));
+                            }
+                        }
+                    }
+                }
+                if p.cycles > MAX_DRIVE_CYCLES {
+                    return Err(refuse("cycles", format!("{}: at most {MAX_DRIVE_CYCLES}", p.cycles)));
                 }
             }
             CommandSource::Teleop(t) => {
@@ -693,6 +813,31 @@ impl Settings {
         }
         Ok(())
     }
+}
+
+/// Checks every robot's own path of a phase (or of a drive of robots on their own paths):
+/// 1 to [`MAX_INDEPENDENT_ROBOTS`], each robot once, every path valid.
+fn validate_robot_paths(robots: &[RobotPath], field: &'static str) -> Result<(), SettingsError> {
+    if robots.is_empty() || robots.len() > MAX_INDEPENDENT_ROBOTS {
+        return Err(refuse(field, format!("{} robots: must be 1 to {MAX_INDEPENDENT_ROBOTS}", robots.len())));
+    }
+    for (i, r) in robots.iter().enumerate() {
+        if robots[..i].iter().any(|o| o.robot == r.robot) {
+            return Err(refuse(field, format!("robot '{}' has two paths", r.robot)));
+        }
+        let named = |e: SettingsError| refuse(field, format!("robot '{}': {}", r.robot, e));
+        if r.plan.steering.len() > MAX_STEERED_WHEELS {
+            return Err(named(refuse("steering", format!("at most {MAX_STEERED_WHEELS} wheels"))));
+        }
+        r.plan.path().map_err(|e| named(refuse("path", e)))?;
+        if r.plan.initial_heading.is_some_and(|h| !h.is_finite()) {
+            return Err(named(refuse("initial_heading", "must be finite")));
+        }
+        if r.heading.is_some_and(|h| !h.is_finite()) {
+            return Err(named(refuse("heading", "must be finite")));
+        }
+    }
+    Ok(())
 }
 
 /// A command to a node (host → master, master → slaves). A handful are sent per drive, so the
@@ -1075,6 +1220,39 @@ pub struct OwnPathsPlan {
     /// Every robot's planned poses [x m, y m, θ rad] in Σ_I, one per `cycle_us` of the
     /// [`PlannedPath`] from the drive's first cycle, by name in the fleet's order.
     pub robots: Vec<(String, Vec<[f64; 3]>)>,
+    /// The drive's phases (one for a drive of robots on their own paths).
+    pub phases: Vec<PlannedPhase>,
+    /// Every join: where each robot's place in the formation is.
+    pub joins: Vec<PlannedJoin>,
+    /// How far a robot may stand from its place when it joins (m).
+    pub dock_tolerance_m: f64,
+    /// Robots that join or part may come closer than the clearance to each other within this
+    /// distance of their places (m).
+    pub dock_approach_m: f64,
+}
+
+/// One phase of a planned drive: drive cycles from its start.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct PlannedPhase {
+    /// Whether the robots drive coupled (as the fleet's formation).
+    pub coupled: bool,
+    /// Its first drive cycle (the settle before it included).
+    pub from: u64,
+    /// The drive cycle after its last.
+    pub to: u64,
+}
+
+/// A planned join.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct PlannedJoin {
+    /// The phase (from 1) the robots join for.
+    pub phase: usize,
+    /// The drive cycle whose odometry the master checks (the robots stand).
+    pub check_at: u64,
+    /// Every robot's place in the formation [x m, y m, θ rad] in Σ_I, fleet order.
+    pub places: Vec<[f64; 3]>,
 }
 
 /// The status a node serves as JSON on its status queryable.

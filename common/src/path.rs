@@ -279,6 +279,9 @@ struct RawSegment {
 #[serde(deny_unknown_fields)]
 struct RawPath {
     start: Option<[f64; 3]>,
+    /// Instead of `start`, in a phase after the first: the path begins where its robot stands,
+    /// at this heading (rad, Σ_I).
+    heading: Option<f64>,
     speed: f64,
     accel: f64,
     decel: f64,
@@ -362,7 +365,16 @@ impl Path {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Path, DefinitionError> {
         let src = Source { origin, text };
         let raw: RawPath = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
-        let start = raw.start.map_or(Pose2::IDENTITY, |[x, y, t]| Pose2::new(x, y, t));
+        let start = match (raw.start, raw.heading) {
+            (Some(_), Some(_)) => return Err(src.error(None, "give start or heading, not both")),
+            (Some([x, y, t]), None) => Pose2::new(x, y, t),
+            // Where the robot will stand is not known here: the pieces are relative to it.
+            (None, Some(h)) if raw.segment.iter().any(|s| s.get_ref().waypoints.is_some()) => {
+                return Err(src.error(None, format!("heading = {h}: waypoints are absolute and need the path's start")))
+            }
+            (None, Some(h)) => Pose2::new(0.0, 0.0, h),
+            (None, None) => Pose2::IDENTITY,
+        };
         if ![start.x, start.y, start.theta].iter().all(|v| v.is_finite()) {
             return Err(src.error(None, "start must be three finite numbers"));
         }
@@ -403,6 +415,14 @@ impl Path {
         }
         let pieces = insert_transitions(&pieces, transition);
         Path::new(start, pieces, raw.speed, raw.accel, raw.decel).map_err(|m| src.error(None, m))
+    }
+
+    /// The `heading` a path file gives instead of `start` (a path that begins where its robot
+    /// stands), if it does; `origin` names it in errors.
+    pub fn heading_of_toml(text: &str, origin: &str) -> Result<Option<f64>, DefinitionError> {
+        let src = Source { origin, text };
+        let raw: RawPath = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
+        Ok(raw.heading)
     }
 
     /// Total length (m).

@@ -8,7 +8,7 @@ use crate::footprint::{CpuReading, NodeFootprint, ProcessMeter};
 use crate::report::{self, RunFigures, Summary};
 use crate::scenario::{DrivesIn, Scenario};
 use anyhow::{anyhow, bail, Context, Result};
-use mprd_common::messages::{Command, DriveData, NodeState, OwnPathsPlan, PlannedPath, Reply, Status};
+use mprd_common::messages::{Command, CommandSource, DriveData, NodeState, OwnPathsPlan, PlannedPath, Reply, Status};
 use mprd_common::Pose2;
 use mprd_node::client::ask;
 use mprd_node::keys;
@@ -445,7 +445,7 @@ async fn drive(
     fleet.step(Command::Settings { settings: scenario.settings.clone(), pose: [0.0; 3] }).await?;
     // Robots on their own paths: the master's coordinated plan (how long the drive takes, and
     // every robot's planned poses for the report).
-    if scenario.settings.independent().is_some() {
+    if own_paths(&scenario.settings) {
         *plan = Some(fleet.plan().await?);
     }
     // The slaves need a few clock exchanges before init can lock their drives to master time.
@@ -577,6 +577,12 @@ fn write_report(
     Ok(summary)
 }
 
+/// Whether `settings` are of robots on their own paths (or phases of them), whose plan the
+/// master makes.
+fn own_paths(settings: &mprd_common::messages::Settings) -> bool {
+    matches!(settings.source, CommandSource::Independent(_) | CommandSource::Phases(_))
+}
+
 /// Writes the report files of a drive of robots on their own paths (`own`: the master's plan,
 /// sampled every `plan_cycle_us`); returns the summary.
 fn write_own_paths_report(
@@ -694,9 +700,10 @@ fn mcap_context(
 pub async fn launch(path: &Path, out: &Path, options: &LaunchOptions) -> Result<Summary> {
     let scenario = Scenario::load(path, options.tracking.as_deref())?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let length = match scenario.settings.independent() {
-        Some(_) => "on their own paths".to_string(),
-        None => format!("{} drive cycles", scenario.settings.drive_cycles()),
+    let length = match scenario.settings.source {
+        CommandSource::Phases(ref p) => format!("{} phases", p.phases.len()),
+        CommandSource::Independent(_) => "on their own paths".to_string(),
+        _ => format!("{} drive cycles", scenario.settings.drive_cycles()),
     };
     progress!(
         "mprd-host launch: scenario '{}' ({} robots, {length} of {:.1} ms), results in {}",

@@ -55,6 +55,34 @@ pub struct OwnPathsSummary {
     pub plan_ms: f64,
     /// Every robot's tracking, fleet order.
     pub robots: Vec<RobotTracking>,
+    /// Every join: how far the robots stood from their places.
+    pub joins: Vec<JoinSummary>,
+    /// Every coupled phase: how p0,m tracked its path and how the formation kept its figure.
+    pub coupled: Vec<CoupledSummary>,
+}
+
+/// A join as the recorded poses show it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct JoinSummary {
+    /// The phase (from 1) the robots joined for.
+    pub phase: usize,
+    /// The largest distance of a robot from its place in the formation at the check (m).
+    pub dock_error_max_m: f64,
+    /// That robot.
+    pub robot: String,
+}
+
+/// A coupled phase as the recorded poses show it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct CoupledSummary {
+    /// The phase (from 1).
+    pub phase: usize,
+    /// RMS distance of p0,m (the formation's odometry) from its planned path (m).
+    pub tracking_rms_m: f64,
+    /// Largest distance of p0,m from its planned path (m).
+    pub tracking_max_m: f64,
+    /// Largest deviation of a robot from its place relative to the first robot (m).
+    pub formation_max_m: f64,
 }
 
 /// Every robot's planned poses (Σ_I), one per cycle from the drive's first, fleet order.
@@ -78,7 +106,7 @@ fn in_order(data: &DriveData) -> Vec<&CycleRecord> {
 
 /// Every robot's track (Σ_I) as the master recorded it from the robot's own odometry, from
 /// its start pose `initial` (fleet order); where a record lacks the poses, integrated from the
-/// robot's state. `formation` is the first robot's track.
+/// robot's state. `formation` is the formation's odometry (p0,m), meaningful in coupled phases.
 pub fn tracks(data: &DriveData, fleet: &Fleet, initial: &[Pose2]) -> Tracks {
     let dt = data.cycle_us as f64 * 1e-6;
     let records = in_order(data);
@@ -98,7 +126,7 @@ pub fn tracks(data: &DriveData, fleet: &Fleet, initial: &[Pose2]) -> Tracks {
             };
             out.robots[i].push(pose[i]);
         }
-        out.formation.push(pose.first().copied().unwrap_or_default());
+        out.formation.push(Pose2::new(r.pose[0], r.pose[1], r.pose[2]));
     }
     out
 }
@@ -153,9 +181,144 @@ fn errors(planned: &[Vec<Pose2>], tracks: &Tracks) -> Vec<Vec<(f64, f64)>> {
         .collect()
 }
 
+/// Every record's drive cycle (from the start; 0 while aligning).
+fn drive_cycles(tracks: &Tracks) -> Vec<u64> {
+    let mut j = 0u64;
+    tracks
+        .align
+        .iter()
+        .map(|&align| {
+            let here = j;
+            if !align {
+                j += 1;
+            }
+            here
+        })
+        .collect()
+}
+
+/// Whether the pair of robots `a`, `b` is exempt from the clearance at record `n`: in a phase
+/// on their own paths that ends in a join, both within `approach` (straight line) of their
+/// places; in one that follows a coupled phase, both within it of where they parted.
+fn in_contact(
+    plan: &OwnPathsPlan,
+    planned: &[Vec<Pose2>],
+    tracks: &Tracks,
+    j: u64,
+    n: usize,
+    pair: (usize, usize),
+) -> bool {
+    let Some(i) = plan.phases.iter().position(|p| (p.from..p.to).contains(&j)) else { return false };
+    let near = |robot: usize, at: Pose2| {
+        let p = tracks.robots[robot][n];
+        (p.x - at.x).hypot(p.y - at.y) <= plan.dock_approach_m + 1e-9
+    };
+    let place = |robot: usize, cycle: u64| {
+        let poses = &planned[robot];
+        poses.get((cycle as usize).min(poses.len().saturating_sub(1))).copied().unwrap_or_default()
+    };
+    let phase = plan.phases[i];
+    let joins_next = plan.phases.get(i + 1).is_some_and(|p| p.coupled);
+    let parted = i > 0 && plan.phases[i - 1].coupled;
+    let (a, b) = pair;
+    (joins_next && near(a, place(a, phase.to)) && near(b, place(b, phase.to)))
+        || (parted && near(a, place(a, phase.from)) && near(b, place(b, phase.from)))
+}
+
+/// The smallest footprint gap between two robots on their own paths (every record in a phase
+/// that is not coupled, robots that join or part exempt near their places), with the two
+/// robots and the time; `None` when no two come within `clearance + WATCH_M`.
+pub fn min_clearance_of_plan(
+    fleet: &Fleet,
+    plan: &OwnPathsPlan,
+    planned: &[Vec<Pose2>],
+    tracks: &Tracks,
+) -> Option<(f64, String, String, f64)> {
+    let cycles = drive_cycles(tracks);
+    let own = |j: u64| !plan.phases.iter().any(|p| p.coupled && (p.from..p.to).contains(&j));
+    let skip = |n: usize, a: usize, b: usize| {
+        let j = cycles[n];
+        !own(j) || in_contact(plan, planned, tracks, j, n, (a, b))
+    };
+    closest(fleet, tracks, plan.clearance_m, skip)
+}
+
+/// Every join's largest distance of a robot from its place, at the record of its check.
+fn joins(fleet: &Fleet, plan: &OwnPathsPlan, tracks: &Tracks) -> Vec<JoinSummary> {
+    let cycles = drive_cycles(tracks);
+    plan.joins
+        .iter()
+        .filter_map(|join| {
+            let n = cycles.iter().zip(&tracks.align).position(|(&j, &a)| !a && j == join.check_at)?;
+            let (error, robot) = join
+                .places
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let at = tracks.robots[i][n];
+                    ((at.x - p[0]).hypot(at.y - p[1]), i)
+                })
+                .fold((0.0, 0), |best, e| if e.0 >= best.0 { e } else { best });
+            Some(JoinSummary { phase: join.phase, dock_error_max_m: error, robot: fleet.robots[robot].name.clone() })
+        })
+        .collect()
+}
+
+/// Every coupled phase's tracking of p0,m and the formation's figure, from the first robot's
+/// planned poses (its place in the formation).
+fn coupled(fleet: &Fleet, plan: &OwnPathsPlan, planned: &[Vec<Pose2>], tracks: &Tracks) -> Vec<CoupledSummary> {
+    let cycles = drive_cycles(tracks);
+    let Some(first) = fleet.robots.first() else { return Vec::new() };
+    let to_formation = first.pose.relative(Pose2::IDENTITY);
+    let formation_plan: Vec<Pose2> = planned[0].iter().map(|p| p.compose(to_formation)).collect();
+    plan.phases
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.coupled)
+        .map(|(i, phase)| {
+            // From the join on: before it, the drives still run out the last motion in flight.
+            let from = plan.joins.iter().find(|j| j.phase == i + 1).map_or(phase.from, |j| j.check_at);
+            let (mut sum, mut max, mut figure, mut n) = (0.0, 0.0f64, 0.0f64, 0usize);
+            for (k, &j) in cycles.iter().enumerate() {
+                if tracks.align[k] || !(from..phase.to).contains(&j) {
+                    continue;
+                }
+                let lo = (j as usize).saturating_sub(NEAR_CYCLES);
+                let hi = (j as usize + NEAR_CYCLES + 1).min(formation_plan.len());
+                let (d, _) = nearest(&formation_plan[lo.min(hi)..hi], tracks.formation[k]);
+                sum += d * d;
+                max = max.max(d);
+                n += 1;
+                for (r, robot) in fleet.robots.iter().enumerate().skip(1) {
+                    let nominal = first.pose.relative(robot.pose);
+                    let rel = tracks.robots[0][k].relative(tracks.robots[r][k]);
+                    figure = figure.max((rel.x - nominal.x).hypot(rel.y - nominal.y));
+                }
+            }
+            CoupledSummary {
+                phase: i + 1,
+                tracking_rms_m: if n > 0 { (sum / n as f64).sqrt() } else { 0.0 },
+                tracking_max_m: max,
+                formation_max_m: figure,
+            }
+        })
+        .collect()
+}
+
 /// The smallest footprint gap between two robots over every record of `tracks`, with the two
 /// robots and the time; `None` when no two come within `clearance + WATCH_M`.
-pub fn min_clearance(fleet: &Fleet, tracks: &Tracks, clearance: f64) -> Option<(f64, String, String, f64)> {
+#[cfg(test)]
+fn min_clearance(fleet: &Fleet, tracks: &Tracks, clearance: f64) -> Option<(f64, String, String, f64)> {
+    closest(fleet, tracks, clearance, |_, _, _| false)
+}
+
+/// [`min_clearance`] without the pairs `skip` (record, robot, robot) names.
+fn closest(
+    fleet: &Fleet,
+    tracks: &Tracks,
+    clearance: f64,
+    skip: impl Fn(usize, usize, usize) -> bool,
+) -> Option<(f64, String, String, f64)> {
     let footprints: Vec<Footprint> = fleet.robots.iter().filter_map(|r| Footprint::of_model(&r.model).ok()).collect();
     if footprints.len() != fleet.robots.len() {
         return None;
@@ -166,7 +329,7 @@ pub fn min_clearance(fleet: &Fleet, tracks: &Tracks, clearance: f64) -> Option<(
         let posed: Vec<_> = footprints.iter().zip(&tracks.robots).map(|(f, track)| f.at(track[n])).collect();
         for a in 0..posed.len() {
             for b in a + 1..posed.len() {
-                if !posed[a].may_be_within(&posed[b], watch) {
+                if !posed[a].may_be_within(&posed[b], watch) || skip(n, a, b) {
                     continue;
                 }
                 let gap = posed[a].gap(&posed[b]);
@@ -231,11 +394,12 @@ pub fn summarize(
         all.rms_m = (sum_d / n as f64).sqrt();
         all.heading_rms_rad = (sum_h / n as f64).sqrt();
     }
-    let closest = min_clearance(fleet, tracks, plan.clearance_m);
-    let mode = (
-        crate::report::ModeSummary { kind: "own_paths", theta_rad: None, eye_m: None },
-        format!("{} robots on their own paths", fleet.robots.len()),
-    );
+    let closest = min_clearance_of_plan(fleet, plan, planned, tracks);
+    let text = match plan.phases.len() {
+        0 | 1 => format!("{} robots on their own paths", fleet.robots.len()),
+        n => format!("{} robots in {n} phases ({} joins)", fleet.robots.len(), plan.joins.len()),
+    };
+    let mode = (crate::report::ModeSummary { kind: "own_paths", theta_rad: None, eye_m: None }, text);
     let mut summary = crate::report::summary_of(scenario, tracking, mode, data, fleet, tracks, run, lag_cycles, all);
     summary.own_paths = Some(OwnPathsSummary {
         clearance_m: plan.clearance_m,
@@ -246,6 +410,8 @@ pub fn summarize(
         longest_alone_s: plan.longest_alone_s,
         plan_ms: plan.plan_ms,
         robots,
+        joins: joins(fleet, plan, tracks),
+        coupled: coupled(fleet, plan, planned, tracks),
     });
     summary
 }

@@ -156,7 +156,8 @@ impl Scenario {
         // The speed profile respects the fleet's steering, as the master's plan will.
         let settings = settings_from(raw.drive, path)?.for_fleet(&fleet);
         settings.validate().map_err(|e| anyhow!("{}: [drive]: {e}", path.display()))?;
-        if settings.plan().is_none() && settings.independent().is_none() {
+        let phased = matches!(settings.source, mprd_common::messages::CommandSource::Phases(_));
+        if settings.plan().is_none() && settings.independent().is_none() && !phased {
             bail!(
                 "{}: [drive] needs a path (or coupled = false with every robot's own path): a scenario drives planned paths",
                 path.display()

@@ -5,7 +5,8 @@
 
 use anyhow::{anyhow, bail, Result};
 use mprd_common::messages::{
-    CommandSource, IndependentSettings, PlanSettings, RobotPath, Segment, Settings, TeleopSettings, MAX_CLEARANCE,
+    CommandSource, IndependentSettings, Phase, PhasedSettings, PlanSettings, RobotPath, Segment, Settings,
+    TeleopSettings, DEFAULT_DOCK_APPROACH, DEFAULT_DOCK_TOLERANCE, MAX_CLEARANCE,
 };
 use mprd_common::path::{DriveMode, Path as PlannedPath};
 use mprd_common::tracking::TrackingMethod;
@@ -77,6 +78,28 @@ pub struct RawSettings {
     /// Every robot's own path, robots on their own paths.
     #[serde(default)]
     pub(crate) robot: Vec<RawRobotPath>,
+    /// A drive of phases instead: robots on their own paths that join, drive coupled, part.
+    #[serde(default)]
+    phase: Vec<RawPhase>,
+    /// How far a robot may stand from its place in the formation when it joins (m).
+    dock_tolerance_m: Option<f64>,
+    /// Robots that join or part may come closer than the clearance to each other within this
+    /// distance of their places (m, along their paths).
+    dock_approach_m: Option<f64>,
+}
+
+/// `[[phase]]`: robots on their own paths (`coupled = false`, `robot = [...]`) or the fleet's
+/// formation on one path (`coupled = true`, `path`, `mode`, …).
+#[derive(Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawPhase {
+    coupled: bool,
+    #[serde(default)]
+    robot: Vec<RawRobotPath>,
+    path: Option<String>,
+    mode: Option<String>,
+    theta: Option<f64>,
+    eye: Option<[f64; 2]>,
 }
 
 /// `[[robot]]`: one robot's own path (its `start` is the robot's start pose in Σ_I) and mode.
@@ -96,6 +119,11 @@ pub struct RawRobotPath {
 }
 
 impl RawSettings {
+    /// Whether the file gives the formation's own source of ξ_m (segments, a path or teleop).
+    fn has_formation_source(&self) -> bool {
+        !self.segment.is_empty() || self.path.is_some() || self.teleop.is_some()
+    }
+
     /// The settings of one robot of an independent drive driving its own path as a formation
     /// of one: these settings with that robot's path and mode.
     pub(crate) fn for_robot(&self, robot: &RawRobotPath) -> RawSettings {
@@ -110,6 +138,24 @@ impl RawSettings {
             coupled: None,
             clearance_m: None,
             robot: Vec::new(),
+            phase: Vec::new(),
+            ..self.clone()
+        }
+    }
+
+    /// The settings of a coupled phase: these settings with its path and mode.
+    fn for_phase(&self, phase: &RawPhase) -> RawSettings {
+        RawSettings {
+            segment: Vec::new(),
+            path: phase.path.clone(),
+            mode: phase.mode.clone(),
+            theta: phase.theta,
+            eye: phase.eye,
+            teleop: None,
+            coupled: None,
+            clearance_m: None,
+            robot: Vec::new(),
+            phase: Vec::new(),
             ..self.clone()
         }
     }
@@ -159,28 +205,45 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
         }
         segments.push(Segment { xi: s.xi, cycles: (s.duration_s * 1e6 / cycle_us.max(1.0)).round().max(1.0) as u32 });
     }
+    let phases = if raw.phase.is_empty() {
+        if raw.dock_tolerance_m.is_some() || raw.dock_approach_m.is_some() {
+            bail!("{file}: dock_tolerance_m and dock_approach_m are for a drive of [[phase]]s");
+        }
+        None
+    } else {
+        if raw.coupled.is_some() || !raw.robot.is_empty() || raw.has_formation_source() {
+            bail!("{file}: a drive of [[phase]]s gives every path in its phases, not in coupled, [[robot]], path, [[segment]] or teleop");
+        }
+        Some(phases_of(&raw, path)?)
+    };
     let independent = match raw.coupled {
-        Some(false) => Some(own_paths(&raw, path)?),
-        _ if !raw.robot.is_empty() || raw.clearance_m.is_some() => {
+        Some(false) => Some(own_paths(&raw, &raw.robot, path)?),
+        _ if phases.is_none() && (!raw.robot.is_empty() || raw.clearance_m.is_some()) => {
             bail!("{file}: [[robot]] and clearance_m are for robots on their own paths: set coupled = false")
         }
         _ => None,
     };
-    let plan = plan_of(&raw, path)?;
+    let plan = match plan_of(&raw, path)? {
+        Some((_, Some(h))) => {
+            bail!("{file}: its path gives heading = {h} instead of a start: that is for a phase's path")
+        }
+        other => other.map(|(plan, _)| plan),
+    };
     let teleop = raw.teleop.map(|t| TeleopSettings {
         max: t.max,
         accel: t.accel,
         timeout_ms: t.timeout_ms.unwrap_or(DEFAULT_TELEOP_TIMEOUT_MS),
     });
-    let source = match (independent, segments.is_empty(), plan, teleop) {
-        (Some(own), true, None, None) => CommandSource::Independent(own),
-        (Some(_), ..) => {
+    let source = match (phases, independent, segments.is_empty(), plan, teleop) {
+        (Some(phases), ..) => CommandSource::Phases(phases),
+        (None, Some(own), true, None, None) => CommandSource::Independent(own),
+        (None, Some(_), ..) => {
             bail!("{file}: coupled = false: every robot's path goes in its [[robot]] table, not in path, [[segment]] or teleop")
         }
-        (None, false, None, None) => CommandSource::Segments(segments),
-        (None, true, Some(plan), None) => CommandSource::Path(plan),
-        (None, true, None, Some(teleop)) => CommandSource::Teleop(teleop),
-        (None, true, None, None) => bail!("{file}: no [[segment]], no path and no teleop"),
+        (None, None, false, None, None) => CommandSource::Segments(segments),
+        (None, None, true, Some(plan), None) => CommandSource::Path(plan),
+        (None, None, true, None, Some(teleop)) => CommandSource::Teleop(teleop),
+        (None, None, true, None, None) => bail!("{file}: no [[segment]], no path and no teleop"),
         _ => bail!("{file}: give exactly one of [[segment]]s, path and teleop"),
     };
     let settings = Settings {
@@ -205,12 +268,14 @@ pub fn settings_from(raw: RawSettings, path: &Path) -> Result<Settings> {
 }
 
 /// The path of `raw` (a path file relative to the settings file `path`) with its mode and
-/// tracking law, if it names one.
-fn plan_of(raw: &RawSettings, path: &Path) -> Result<Option<PlanSettings>> {
+/// tracking law, if it names one; and the heading it gives instead of a start, if it does.
+fn plan_of(raw: &RawSettings, path: &Path) -> Result<Option<(PlanSettings, Option<f64>)>> {
     let Some(file) = &raw.path else { return Ok(None) };
     let file = path.parent().map(|d| d.join(file)).unwrap_or_else(|| PathBuf::from(file));
     let text = mprd_node::files::read_text(&file).map_err(|e| anyhow!(e))?;
-    let p = PlannedPath::from_toml_str(&text, &file.display().to_string()).map_err(|e| anyhow!(e))?;
+    let origin = file.display().to_string();
+    let p = PlannedPath::from_toml_str(&text, &origin).map_err(|e| anyhow!(e))?;
+    let heading = PlannedPath::heading_of_toml(&text, &origin).map_err(|e| anyhow!(e))?;
     let mode = match raw.mode.as_deref().unwrap_or("fixed_theta") {
         "fixed_theta" => DriveMode::FixedTheta(raw.theta.unwrap_or(0.0)),
         "tangent" => DriveMode::Tangent,
@@ -225,7 +290,7 @@ fn plan_of(raw: &RawSettings, path: &Path) -> Result<Option<PlanSettings>> {
         "predecessor" => TrackingMethod::Predecessor,
         other => bail!("{}: tracking '{other}': expected mprd or predecessor", path.display()),
     };
-    Ok(Some(PlanSettings {
+    let plan = PlanSettings {
         start: [p.start.x, p.start.y, p.start.theta],
         pieces: p.pieces.clone(),
         speed: p.speed,
@@ -235,29 +300,72 @@ fn plan_of(raw: &RawSettings, path: &Path) -> Result<Option<PlanSettings>> {
         tracking,
         initial_heading: raw.initial_heading,
         steering: Vec::new(),
-    }))
+    };
+    Ok(Some((plan, heading)))
 }
 
-/// Every robot's own path of `raw` (`coupled = false`), in the file's order (the master puts
-/// them in the fleet's).
-fn own_paths(raw: &RawSettings, path: &Path) -> Result<IndependentSettings> {
+/// The phases of `raw` (`[[phase]]`).
+fn phases_of(raw: &RawSettings, path: &Path) -> Result<PhasedSettings> {
+    let file = path.display();
+    let distance = |name: &str, v: Option<f64>, default: f64| {
+        let v = v.unwrap_or(default);
+        if v.is_finite() && (0.0..=MAX_CLEARANCE).contains(&v) {
+            Ok(v)
+        } else {
+            Err(anyhow!("{file}: {name} {v} must be from 0 to {MAX_CLEARANCE} m"))
+        }
+    };
+    let clearance = distance("clearance_m", raw.clearance_m, DEFAULT_CLEARANCE_M)?;
+    let dock_tolerance = distance("dock_tolerance_m", raw.dock_tolerance_m, DEFAULT_DOCK_TOLERANCE)?;
+    let dock_approach = distance("dock_approach_m", raw.dock_approach_m, DEFAULT_DOCK_APPROACH)?;
+    let mut phases = Vec::with_capacity(raw.phase.len());
+    for (i, phase) in raw.phase.iter().enumerate() {
+        let named = |e: anyhow::Error| anyhow!("phase {}: {e:#}", i + 1);
+        if phase.coupled {
+            if !phase.robot.is_empty() {
+                bail!("{file}: phase {}: a coupled phase has one path, not robot = [...]", i + 1);
+            }
+            let (plan, heading) = plan_of(&raw.for_phase(phase), path)
+                .map_err(named)?
+                .ok_or_else(|| anyhow!("{file}: phase {}: a coupled phase needs a path", i + 1))?;
+            if heading.is_some() {
+                bail!("{file}: phase {}: a coupled phase's path gives its start (the formation's place)", i + 1);
+            }
+            phases.push(Phase::Coupled(plan));
+        } else {
+            if phase.path.is_some() || phase.mode.is_some() || phase.theta.is_some() || phase.eye.is_some() {
+                bail!("{file}: phase {}: robots on their own paths give them in robot = [...]", i + 1);
+            }
+            let own = own_paths(raw, &phase.robot, path).map_err(named)?;
+            if i == 0 && own.robots.iter().any(|r| r.heading.is_some()) {
+                bail!("{file}: phase 1: every path begins at its start (heading is for a phase after another)");
+            }
+            phases.push(Phase::Own(own.robots));
+        }
+    }
+    Ok(PhasedSettings { clearance, dock_tolerance, dock_approach, phases, cycles: 0 })
+}
+
+/// Every robot's own path in `robots` (of `raw`: `coupled = false`, or a phase), in the file's
+/// order (the master puts them in the fleet's).
+fn own_paths(raw: &RawSettings, robots_of: &[RawRobotPath], path: &Path) -> Result<IndependentSettings> {
     let file = path.display();
     let clearance = raw.clearance_m.unwrap_or(DEFAULT_CLEARANCE_M);
     if !(clearance.is_finite() && (0.0..=MAX_CLEARANCE).contains(&clearance)) {
         bail!("{file}: clearance_m {clearance} must be from 0 to {MAX_CLEARANCE} m");
     }
-    if raw.robot.is_empty() {
+    if robots_of.is_empty() {
         bail!("{file}: coupled = false and no [[robot]] tables: every robot of the fleet needs its own path");
     }
-    let mut robots = Vec::with_capacity(raw.robot.len());
-    for (i, r) in raw.robot.iter().enumerate() {
-        if raw.robot[..i].iter().any(|o| o.name == r.name) {
+    let mut robots = Vec::with_capacity(robots_of.len());
+    for (i, r) in robots_of.iter().enumerate() {
+        if robots_of[..i].iter().any(|o| o.name == r.name) {
             bail!("{file}: robot '{}' has two [[robot]] tables", r.name);
         }
-        let plan = plan_of(&raw.for_robot(r), path)
+        let (plan, heading) = plan_of(&raw.for_robot(r), path)
             .map_err(|e| anyhow!("robot '{}': {e}", r.name))?
             .ok_or_else(|| anyhow!("{file}: robot '{}' has no path", r.name))?;
-        robots.push(RobotPath { robot: r.name.clone(), plan });
+        robots.push(RobotPath { robot: r.name.clone(), plan, heading });
     }
     Ok(IndependentSettings { clearance, robots, cycles: 0 })
 }
@@ -314,6 +422,51 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         let e = load_settings(&teleop).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("teleop.max"), "{e}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    /// Phases written wrongly: each refused, naming what is wrong.
+    #[test]
+    fn bad_phases_are_named() {
+        let dir = std::env::temp_dir().join(format!("mprd-phases-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let write = |name: &str, text: &str| std::fs::write(dir.join(name), text).unwrap_or_else(|e| panic!("{e}"));
+        let path = |start: &str| format!("{start}\nspeed = 0.3\naccel = 0.3\ndecel = 0.3\n[[segment]]\nline = 1.0\n");
+        write("a.toml", &path("start = [0.0, 0.0, 0.0]"));
+        write("b.toml", &path("start = [0.0, 1.0, 0.0]"));
+        write("h.toml", &path("heading = 0.5"));
+        write("both.toml", &path("start = [0.0, 0.0, 0.0]\nheading = 0.5"));
+        let own = "[[phase]]\ncoupled = false\nrobot = [{ name = \"a\", path = \"a.toml\" }, { name = \"b\", path = \"b.toml\" }]\n";
+        let out = "[[phase]]\ncoupled = false\nrobot = [{ name = \"a\", path = \"h.toml\" }, { name = \"b\", path = \"h.toml\" }]\n";
+        let coupled = "[[phase]]\ncoupled = true\npath = \"a.toml\"\n";
+        let cases = [
+            (format!("cycle_ms = 20.0\n{own}{coupled}{out}"), ""),
+            (format!("cycle_ms = 20.0\npath = \"a.toml\"\n{own}"), "not in coupled, [[robot]], path"),
+            (format!("cycle_ms = 20.0\n{own}[[phase]]\ncoupled = true\n"), "phase 2: a coupled phase needs a path"),
+            (
+                format!("cycle_ms = 20.0\n{own}[[phase]]\ncoupled = true\npath = \"a.toml\"\nrobot = [{{ name = \"a\", path = \"a.toml\" }}]\n"),
+                "phase 2: a coupled phase has one path",
+            ),
+            ("cycle_ms = 20.0\n[[phase]]\ncoupled = false\npath = \"a.toml\"\n".to_string(), "phase 1: robots on their own paths"),
+            (format!("cycle_ms = 20.0\n{out}"), "phase 1: every path begins at its start"),
+            (format!("cycle_ms = 20.0\n{own}[[phase]]\ncoupled = true\npath = \"h.toml\"\n"), "gives its start"),
+            (format!("cycle_ms = 20.0\ndock_tolerance_m = -1.0\n{own}"), "dock_tolerance_m"),
+            (format!("cycle_ms = 20.0\ndock_approach_m = inf\n{own}"), "dock_approach_m"),
+            ("cycle_ms = 20.0\ndock_tolerance_m = 0.01\npath = \"a.toml\"\n".to_string(), "for a drive of [[phase]]s"),
+            ("cycle_ms = 20.0\npath = \"h.toml\"\n".to_string(), "that is for a phase's path"),
+            (format!("cycle_ms = 20.0\n{own}{coupled}{coupled}"), "two coupled phases in a row"),
+            ("cycle_ms = 20.0\n[[phase]]\ncoupled = false\nrobot = [{ name = \"a\", path = \"both.toml\" }]\n".to_string(), "not both"),
+        ];
+        for (i, (text, want)) in cases.iter().enumerate() {
+            let file = dir.join(format!("p{i}.toml"));
+            std::fs::write(&file, text).unwrap_or_else(|e| panic!("{e}"));
+            match (load_settings(&file), want.is_empty()) {
+                (Ok(s), true) => assert!(matches!(s.source, CommandSource::Phases(ref p) if p.phases.len() == 3)),
+                (Ok(_), false) => panic!("{text}: accepted, expected '{want}'"),
+                (Err(e), true) => panic!("{text}: {e:#}"),
+                (Err(e), false) => assert!(format!("{e:#}").contains(want), "{text}\n→ {e:#}"),
+            }
+        }
         let _ = std::fs::remove_dir_all(dir);
     }
 }

@@ -11,7 +11,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// Schema version of all mprd messages on the wire.
-pub const SCHEMA_VERSION: u16 = 12;
+pub const SCHEMA_VERSION: u16 = 13;
 
 /// A message type on the wire, by the name its samples' encodings carry.
 pub trait Message: Serialize + DeserializeOwned {

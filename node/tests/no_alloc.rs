@@ -125,7 +125,8 @@ fn planning_encoding_and_master_time_do_not_allocate() {
 #[test]
 fn every_robot_s_window_on_its_own_path_does_not_allocate() {
     use mprd_common::messages::{IndependentSettings, RobotPath};
-    use mprd_node::runtime::independent::{plan, Lanes};
+    use mprd_node::runtime::independent::plan;
+    use mprd_node::runtime::phases::Lanes;
     let fleet_file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples/swap4/fleet.toml");
     let fleet = mprd_node::files::load_fleet(&fleet_file).unwrap_or_else(|e| panic!("{e}"));
     // Every robot on a line of its own, two of them crossing.
@@ -141,7 +142,8 @@ fn every_robot_s_window_on_its_own_path_does_not_allocate() {
         steering: Vec::new(),
     };
     let starts = [[0.0, 0.0, 0.0], [1.0, -1.0, std::f64::consts::FRAC_PI_2], [0.0, 3.0, 0.0], [0.0, 6.0, 0.0]];
-    let robots = fleet.robots.iter().zip(starts).map(|(r, s)| RobotPath { robot: r.name.clone(), plan: line(s) });
+    let robots =
+        fleet.robots.iter().zip(starts).map(|(r, s)| RobotPath { robot: r.name.clone(), plan: line(s), heading: None });
     let s = Settings {
         source: CommandSource::Independent(IndependentSettings { clearance: 0.1, robots: robots.collect(), cycles: 0 }),
         ..settings(CommandSource::Segments(Vec::new()))
@@ -149,7 +151,7 @@ fn every_robot_s_window_on_its_own_path_does_not_allocate() {
     .for_fleet(&fleet);
     let planned = plan(&s, &fleet).unwrap_or_else(|e| panic!("{e}"));
     let cycles = planned.cycles;
-    let mut lanes = Lanes::new(planned.planners, 0);
+    let mut lanes = Lanes::single(planned.planners, 0, s.cycle_us);
     let now = Instant::now();
     let (checksum, allocations) = count(|| {
         let mut checksum = 0.0;

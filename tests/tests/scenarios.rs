@@ -668,7 +668,9 @@ fn check_own_paths(s: &Value, out: &Path, robots: &[&str]) {
     assert_eq!(s["mode"]["kind"], "own_paths", "{s}");
     let own = &s["own_paths"];
     let clearance = f(own, "clearance_m");
-    assert!(f(own, "min_clearance_m") >= clearance, "the robots came closer than the clearance: {own}");
+    // None: no two came within 0.25 m more than the clearance (outside the contact zones).
+    let closest = own["min_clearance_m"].as_f64().unwrap_or(f64::INFINITY);
+    assert!(closest >= clearance, "the robots came closer than the clearance: {own}");
     assert!(f(own, "plan_ms") > 0.0 && f(own, "makespan_s") >= f(own, "longest_alone_s"), "{own}");
     assert!(f(s, "cycles") >= f(own, "makespan_s") / f(s, "cycle_ms") * 1e3, "the drive ended early: {s}");
     let named: Vec<&str> =
@@ -709,7 +711,29 @@ fn check_own_paths(s: &Value, out: &Path, robots: &[&str]) {
 
 #[test]
 fn four_robots_swap_corners_on_their_own_paths_without_touching() {
-    launch("../swap4.toml", &[], |s, out| check_own_paths(s, out, &["r1", "r2", "r3", "r4"]));
+    launch("../swap4.toml", &[], |s, out| {
+        check_own_paths(s, out, &["r1", "r2", "r3", "r4"]);
+        assert!(s["own_paths"]["min_clearance_m"].is_number(), "they pass each other closely: {s}");
+    });
+}
+
+#[test]
+fn a_pair_drives_in_joins_drives_coupled_and_parts() {
+    launch("pair-part-join.toml", &[], |s, out| {
+        check_own_paths(s, out, &["master", "slave"]);
+        let own = &s["own_paths"];
+        assert_eq!(s["mode_text"], "2 robots in 3 phases (1 joins)", "{s}");
+        // The join: both within 5 mm of their places, on their own odometry.
+        let joins = own["joins"].as_array().cloned().unwrap_or_default();
+        assert_eq!(joins.len(), 1, "{own}");
+        assert!(f(&joins[0], "dock_error_max_m") < 0.005, "{own}");
+        assert!(s["events"].to_string().contains("join for phase 2: every robot within"), "{s}");
+        // The coupled phase tracks as test drive 2 does, and keeps the figure.
+        let coupled = own["coupled"].as_array().cloned().unwrap_or_default();
+        assert_eq!(coupled.len(), 1, "{own}");
+        assert!(f(&coupled[0], "tracking_max_m") < 0.001, "{own}");
+        assert!(f(&coupled[0], "formation_max_m") < 0.002, "{own}");
+    });
 }
 
 #[test]

@@ -137,19 +137,23 @@ pub fn survey(lanes: &[Lane], trajectories: &[Trajectory], clearance: f64, stop_
     let r_max = lanes.iter().map(|l| l.footprint().radius()).fold(0.0, f64::max);
     let mut buckets = Buckets::new(lanes, 2.0 * r_max + watch);
     let mut poses: Vec<Pose2> = Vec::with_capacity(lanes.len());
+    let mut at: Vec<f64> = Vec::with_capacity(lanes.len());
     let mut cursors = vec![0usize; lanes.len()];
     let mut too_close: HashSet<(usize, usize)> = HashSet::new();
     for t in instants(lanes, trajectories) {
         poses.clear();
+        at.clear();
         for ((lane, tr), cursor) in lanes.iter().zip(trajectories).zip(cursors.iter_mut()) {
-            poses.push(lane.pose(tr.at_from(t, cursor)));
+            let g = tr.at_from(t, cursor);
+            at.push(g);
+            poses.push(lane.pose(g));
         }
         buckets.fill(&poses);
         let go_on = buckets.pairs(&poses, |i, j| {
             let (fi, fj) = (lanes[i].footprint(), lanes[j].footprint());
             let (dx, dy) = (poses[i].x - poses[j].x, poses[i].y - poses[j].y);
             let reach = watch + fi.radius() + fj.radius();
-            if dx * dx + dy * dy >= reach * reach {
+            if dx * dx + dy * dy >= reach * reach || lanes[i].in_contact(at[i], &lanes[j], at[j]) {
                 return true;
             }
             let gap = fi.at(poses[i]).gap(&fj.at(poses[j]));

@@ -95,6 +95,9 @@ impl Conflicts {
                     if d2 >= outer * outer {
                         continue;
                     }
+                    if la.in_contact(ka as f64, lb, kb as f64) {
+                        continue;
+                    }
                     if (has_inner && d2 < inner * inner) || fa.at(pa).within(&fb.at(pb), within) {
                         cells.push((ka, kb));
                     }

@@ -30,6 +30,9 @@ pub struct Lane {
     tail: usize,
     /// The most a footprint corner moves between two neighbouring grid points (m).
     sweep: f64,
+    /// Contact zones (grid positions): up to `contact.0` from the start (robots that part), and
+    /// from `contact.1` to the end (robots that join); see [`Lane::with_contact`].
+    contact: (f64, f64),
 }
 
 impl Lane {
@@ -69,6 +72,7 @@ impl Lane {
             head: cells_to(path.accel),
             tail: cells_to(path.decel),
             sweep,
+            contact: (-1.0, f64::INFINITY),
         };
         let mut prefix = Vec::with_capacity(cells + 1);
         let mut t = 0.0;
@@ -79,6 +83,30 @@ impl Lane {
         }
         lane.prefix = prefix;
         Ok(lane)
+    }
+
+    /// This lane with contact zones: within `head` (m along the path) of its start, and within
+    /// `tail` of its end, its robot may come closer than the clearance to another robot in the
+    /// same zone of its own lane (robots that part after a coupled phase, robots that join
+    /// for the next; `None`: no such zone).
+    pub fn with_contact(mut self, head: Option<f64>, tail: Option<f64>) -> Lane {
+        let last = self.last() as f64;
+        self.contact = (
+            head.map_or(-1.0, |h| (h.max(0.0) / self.step).min(last)),
+            tail.map_or(f64::INFINITY, |t| (last - t.max(0.0) / self.step).max(0.0)),
+        );
+        self
+    }
+
+    /// Whether robots at grid positions `g` on this lane and `h` on `other` are exempt from the
+    /// clearance: both in the contact zone at their start, or both in the one at their end.
+    pub fn in_contact(&self, g: f64, other: &Lane, h: f64) -> bool {
+        (g <= self.contact.0 && h <= other.contact.0) || (g >= self.contact.1 && h >= other.contact.1)
+    }
+
+    /// Whether this lane has a contact zone.
+    pub fn has_contact(&self) -> bool {
+        self.contact.0 >= 0.0 || self.contact.1.is_finite()
     }
 
     /// The robot's footprint.

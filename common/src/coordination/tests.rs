@@ -232,3 +232,44 @@ fn turning_robots_crossing_at_the_centre_get_a_schedule() {
     let unhindered: Vec<Trajectory> = lanes.iter().map(Trajectory::unhindered).collect();
     assert!(check(&lanes, &unhindered, 0.1).is_err(), "they would collide alone");
 }
+
+#[test]
+fn robots_that_join_may_touch_only_each_other_and_only_near_their_places() {
+    // Two single cells converge side by side to neighbouring places 0.26 m apart (touching
+    // hexagons): without contact zones their ends are refused; with them they dock.
+    let converging = || [line("a", [0.0, 1.0], [2.0, 0.13]), line("b", [0.0, -1.0], [2.0, -0.13])];
+    let e = coordinate(&converging(), 0.1).expect_err("their places touch");
+    assert!(matches!(e, CoordinationError::TooClose { what: "end poses", .. }), "{e}");
+    let docking = converging().map(|l| l.with_contact(None, Some(0.3)));
+    let s = coordinate(&docking, 0.1).expect("they may touch near their places");
+    assert_eq!(check(&docking, &s.trajectories, 0.1).map(|_| ()), Ok(()));
+    // Closer than the clearance only once both are within 0.3 m of their ends.
+    let survey_all = |lanes: &[Lane], dt: f64| {
+        let mut closest_outside = f64::INFINITY;
+        let end = s.makespan;
+        let mut t = 0.0;
+        while t <= end {
+            let g: Vec<f64> = s.trajectories.iter().map(|tr| tr.at(t)).collect();
+            let (pa, pb) = (lanes[0].pose(g[0]), lanes[1].pose(g[1]));
+            let gap = lanes[0].footprint().at(pa).gap(&lanes[1].footprint().at(pb));
+            if !lanes[0].in_contact(g[0], &lanes[1], g[1]) {
+                closest_outside = closest_outside.min(gap);
+            }
+            t += dt;
+        }
+        closest_outside
+    };
+    assert!(survey_all(&docking, 0.01) >= 0.1, "outside the contact zone the clearance holds");
+    // A third robot crossing their places keeps the clearance to both, docked or not.
+    let crossing = line("c", [2.0, -1.5], [2.0, 1.5]);
+    let mut three = docking.to_vec();
+    three.push(crossing.with_contact(None, Some(0.3)));
+    let s = coordinate(&three, 0.1).expect("c crosses before they dock, or they wait");
+    let near = survey(&three[..], &s.trajectories, 0.1, false);
+    assert_eq!(near.pairs_too_close, 0, "{near:?}");
+    // Parting: the same two from their places outwards, exempt only near their starts.
+    let parting = [line("a", [2.0, 0.13], [4.0, 1.0]), line("b", [2.0, -0.13], [4.0, -1.0])]
+        .map(|l| l.with_contact(Some(0.3), None));
+    let s = coordinate(&parting, 0.1).expect("they part");
+    assert!((s.makespan - parting[0].duration()).abs() < 1e-6, "neither waits: {s:?}");
+}

@@ -22,13 +22,14 @@ use crate::keys;
 use crate::wire;
 use mprd_common::fleet::Fleet;
 use mprd_common::messages::{
-    Command, FormationOdometry, NodeState, Outcome, OwnPathsPlan, PlannedPath, Refusal, Reply, RobotState, Role,
-    Settings, SpacesMessage, Status, TeleopLease, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH, MAX_PLAN_POSES,
+    Command, FormationOdometry, NodeState, Outcome, OwnPathsPlan, PlannedJoin, PlannedPath, PlannedPhase, Refusal,
+    Reply, RobotState, Role, Settings, SpacesMessage, Status, TeleopLease, WheelSample, DEFAULT_CHARACTERISTIC_LENGTH,
+    MAX_PLAN_POSES,
 };
 use mprd_common::motion::{CommandSpace, MotionSpaces};
 use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{Pose2, RobotModel};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
@@ -191,9 +192,12 @@ pub struct NodeActor {
     latest_k: u64,
     /// The plan of a drive of robots on their own paths (master).
     own_paths: Option<Arc<IndependentNote>>,
-    /// The planned length (cycles) of the master's drive of robots on their own paths, for the
-    /// settings it forwards to the slaves (set before its own settings are answered).
-    own_paths_cycles: Arc<AtomicU64>,
+    /// The settings the master forwards to the slaves when they are not the ones it was sent:
+    /// robots on their own paths, planned (their length, and every path that begins where its
+    /// robot stands resolved). Set before the master's own settings are answered.
+    forwarded: Arc<std::sync::Mutex<Option<Settings>>>,
+    /// Joins of the drive checked so far.
+    joins_checked: usize,
 }
 
 impl NodeActor {
@@ -246,7 +250,8 @@ impl NodeActor {
             fault_stop: Vec::new(),
             latest_k: 0,
             own_paths: None,
-            own_paths_cycles: Arc::default(),
+            forwarded: Arc::default(),
+            joins_checked: 0,
         }
     }
 
@@ -631,8 +636,11 @@ impl NodeActor {
             r.reset(settings.cycle_us, Pose2::IDENTITY);
             r.on_own_paths(&note.initial);
         }
-        self.own_paths_cycles.store(settings.independent().map_or(0, |i| i.cycles), Ordering::SeqCst);
+        if let Ok(mut f) = self.forwarded.lock() {
+            *f = independent.is_some().then(|| settings.clone());
+        }
         self.own_paths = independent.map(Arc::new);
+        self.joins_checked = 0;
         self.fault_monitor = fault_monitor;
         self.fault_stop.clear();
         if let Some(fleet) = &self.cfg.fleet_def {
@@ -807,13 +815,20 @@ impl NodeActor {
     /// Hands the newest fused pose to the cycle thread (the tracker's feedback) and publishes
     /// every newly closed cycle's odometry on `mprd/<fleet>/odom`.
     fn forward_odometry(&mut self, fused: Option<(u64, Pose2)>) {
+        if let Some((k, _)) = fused {
+            self.check_joins(k);
+        }
         let Some(r) = self.recorder.as_mut() else { return };
         if let Some((k, pose)) = fused {
             if r.robot_poses().is_empty() {
                 let _ = self.cycle.inbox.try_send(Inbound::Odometry { lane: 0, k, pose });
-            }
-            for (lane, &pose) in r.robot_poses().iter().enumerate() {
-                let _ = self.cycle.inbox.try_send(Inbound::Odometry { lane, k, pose });
+            } else {
+                // Every robot's own, and the formation's in the lane after theirs.
+                let robots = r.robot_poses();
+                for (lane, &p) in robots.iter().enumerate() {
+                    let _ = self.cycle.inbox.try_send(Inbound::Odometry { lane, k, pose: p });
+                }
+                let _ = self.cycle.inbox.try_send(Inbound::Odometry { lane: robots.len(), k, pose });
             }
         }
         for c in r.unpublished() {
@@ -839,6 +854,38 @@ impl NodeActor {
             }
         }
         r.persist_if_due();
+    }
+
+    /// A join is due once the cycle its check names has closed: every robot's pose on its own
+    /// odometry against its place in the formation, within the tolerance, or the drive stops
+    /// naming the robot and by how much. The formation's odometry then starts where the robots
+    /// stand (their places, as the odometry has them).
+    fn check_joins(&mut self, closed: u64) {
+        let (Some(note), Some(start)) = (self.own_paths.clone(), self.start_k) else { return };
+        let Some(join) = note.joins.get(self.joins_checked) else { return };
+        if closed < start + join.check_at {
+            return;
+        }
+        self.joins_checked += 1;
+        let (Some(r), Some(fleet)) = (self.recorder.as_mut(), self.cfg.fleet_def.clone()) else { return };
+        let (worst, formation) = super::phases::join_check(r.robot_poses(), join, &fleet);
+        r.set_formation_pose(formation);
+        let name = fleet.robots.get(worst.1).map_or("?", |r| r.name.as_str()).to_string();
+        let text = format!(
+            "join for phase {}: every robot within {:.2} mm of its place in the formation (farthest: '{name}'; tolerance {:.1} mm)",
+            join.phase,
+            worst.0 * 1e3,
+            note.dock_tolerance_m * 1e3
+        );
+        r.event(text);
+        if worst.0 > note.dock_tolerance_m {
+            self.halt(HaltReason::Join(format!(
+                "join for phase {}: robot '{name}' stands {:.1} mm from its place in the formation (tolerance {:.1} mm)",
+                join.phase,
+                worst.0 * 1e3,
+                note.dock_tolerance_m * 1e3
+            )));
+        }
     }
 
     fn on_robot_state(&mut self, s: RobotState) {
@@ -1002,17 +1049,14 @@ impl NodeActor {
         let events = self.events.clone();
         let fleet_name = self.cfg.fleet.clone();
         let robot = self.cfg.robot.clone();
-        let own_paths_cycles = self.own_paths_cycles.clone();
+        let forwarded = self.forwarded.clone();
         tokio::spawn(async move {
             let asks = fleet.robots.iter().skip(1).map(|r| {
                 let c = match &command {
                     // Asked once the master's own settings are installed: robots on their own
                     // paths get the planned drive's length.
                     Command::Settings { settings, .. } => Command::Settings {
-                        settings: super::independent::with_cycles(
-                            settings.clone(),
-                            own_paths_cycles.load(Ordering::SeqCst),
-                        ),
+                        settings: forwarded.lock().ok().and_then(|f| f.clone()).unwrap_or_else(|| settings.clone()),
                         pose: [r.pose.x, r.pose.y, r.pose.theta],
                     },
                     c => c.clone(),
@@ -1112,7 +1156,7 @@ impl NodeActor {
 fn planned_path(settings: Option<&Settings>, own_paths: Option<&IndependentNote>) -> PlannedPath {
     let Some(settings) = settings else { return PlannedPath::default() };
     let none = PlannedPath { cycle_us: settings.cycle_us, poses: Vec::new(), own_paths: None };
-    if let (Some(_), Some(note)) = (settings.independent(), own_paths) {
+    if let Some(note) = own_paths {
         let total: usize = note.poses.iter().map(|(_, p)| p.len()).sum();
         let stride = total.div_ceil(MAX_PLAN_POSES).max(1);
         let robots = note
@@ -1130,6 +1174,22 @@ fn planned_path(settings: Option<&Settings>, own_paths: Option<&IndependentNote>
                 longest_alone_s: note.longest_alone_s,
                 plan_ms: note.plan_ms,
                 robots,
+                phases: note
+                    .spans
+                    .iter()
+                    .map(|p| PlannedPhase { coupled: p.coupled, from: p.from, to: p.to })
+                    .collect(),
+                joins: note
+                    .joins
+                    .iter()
+                    .map(|j| PlannedJoin {
+                        phase: j.phase,
+                        check_at: j.check_at,
+                        places: j.places.iter().map(|p| [p.x, p.y, p.theta]).collect(),
+                    })
+                    .collect(),
+                dock_tolerance_m: note.dock_tolerance_m,
+                dock_approach_m: note.dock_approach_m,
             }),
         };
     }

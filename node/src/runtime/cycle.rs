@@ -15,9 +15,9 @@
 //! an old one; when ξ_m has been missing for more than `state_timeout_cycles` it stops its wheels
 //! and says why. The master plans ξ_m `lookahead` cycles ahead with its [`Planner`].
 
-use super::independent::Lanes;
 use super::lease::{Holder, LeaseNote};
 use super::outbox::{Encoded, Outbox, Publication, RobotStateView, Topic, XiWindowView};
+use super::phases::Lanes;
 use super::planner::Planner;
 use crate::clock::MasterTime;
 use crate::quiet::RateLimited;
@@ -371,7 +371,7 @@ impl CycleThread {
             CycleRequest::Configure { settings, pose, planner, lanes, drive_cycles } => {
                 self.drive_cycles = drive_cycles;
                 self.shift = TwistShift::formation_to_robot(pose);
-                let lane = settings.independent().and_then(|i| i.robots.iter().position(|r| r.robot == self.cfg.robot));
+                let lane = settings.own_lane(&self.cfg.robot);
                 self.cfg.xi_lane.store(lane.unwrap_or(FORMATION), Ordering::SeqCst);
                 self.lanes = lanes;
                 self.settings = Some(settings);
@@ -717,7 +717,7 @@ impl CycleThread {
                 Lanes::reconfigured_max_distance,
             );
             c.tracking_law = self.planner.as_deref().or(lanes.and_then(Lanes::own)).and_then(|p| p.tracking_law());
-            c.braked = lanes.map_or_else(|| self.planner.as_ref().is_some_and(|p| p.braked_by(k)), |l| l.braked_by(k));
+            c.braked = lanes.map_or_else(|| self.planner.as_ref().is_some_and(|p| p.braked_by(k)), Lanes::braked);
             let first = lanes.map_or_else(
                 || self.planner.as_ref().and_then(|p| p.first_reconfiguration()),
                 |l| l.first_reconfiguration(),

@@ -140,7 +140,9 @@ fn remaining_fits(
 ) -> Result<(), String> {
     let t = drive_s.unwrap_or(0.0);
     match &settings.source {
-        CommandSource::Independent(_) => Err("robots on their own paths brake at a wheel fault".into()),
+        CommandSource::Independent(_) | CommandSource::Phases(_) => {
+            Err("robots on their own paths brake at a wheel fault".into())
+        }
         CommandSource::Path(_) => {
             let Some(p) = path else { return Err("the path was not prepared".into()) };
             let path = &p.path;

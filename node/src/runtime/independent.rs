@@ -10,7 +10,7 @@ use mprd_common::coordination::{coordinate, Footprint, Lane, Schedule};
 use mprd_common::fleet::{Fleet, FleetRobot};
 use mprd_common::formation::Formation;
 use mprd_common::limits::FormationLimits;
-use mprd_common::messages::{CommandSource, CycleCommand, IndependentSettings, Refusal, Settings, MAX_LOOKAHEAD};
+use mprd_common::messages::{CommandSource, IndependentSettings, Refusal, Settings};
 use mprd_common::motion::CommandSpace;
 use mprd_common::path::ProfiledPath;
 use mprd_common::subspace::DEFAULT_TOLERANCE;
@@ -108,9 +108,20 @@ pub struct IndependentPlan {
 /// ([`check_all`]), coordinated in time (or refused naming both robots, the place and the
 /// time), and every robot's planner on its schedule.
 pub fn plan(settings: &Settings, fleet: &Fleet) -> Result<IndependentPlan, Refusal> {
+    plan_with_contact(settings, fleet, (None, None))
+}
+
+/// [`plan`] with contact zones (m along every path, see `Lane::with_contact`): within
+/// `contact.0` of their starts (robots that part) and `contact.1` of their ends (robots that
+/// join) the robots may come closer than the clearance to each other.
+pub fn plan_with_contact(
+    settings: &Settings,
+    fleet: &Fleet,
+    contact: (Option<f64>, Option<f64>),
+) -> Result<IndependentPlan, Refusal> {
     let clearance = independent(settings)?.clearance;
     let checked = check_all(settings, fleet)?;
-    let lanes: Vec<Lane> = checked.iter().map(|c| c.lane.clone()).collect();
+    let lanes: Vec<Lane> = checked.iter().map(|c| c.lane.clone().with_contact(contact.0, contact.1)).collect();
     let began = Instant::now();
     let schedule = coordinate(&lanes, clearance).map_err(|e| Refusal::Settings(e.to_string()))?;
     let plan_ms = began.elapsed().as_secs_f64() * 1e3;
@@ -143,97 +154,6 @@ pub fn with_cycles(mut settings: Settings, cycles: u64) -> Settings {
         ind.cycles = cycles;
     }
     settings
-}
-
-/// The master's planners of a drive of robots on their own paths, owned by its cycle thread:
-/// each robot's commands from its own planner, fed with that robot's own odometry. After
-/// [`Lanes::new`] nothing allocates.
-pub struct Lanes {
-    planners: Vec<Planner>,
-    /// The master robot's lane.
-    own: usize,
-    /// Every robot's newest odometry: cycle (from align) and pose in Σ_I.
-    odometry: Vec<Option<(u64, Pose2)>>,
-    /// Every robot's commands of the window being published, robot after robot.
-    window: Vec<CycleCommand>,
-}
-
-impl Lanes {
-    /// The planners of every robot (fleet order); the master robot's is at `own`.
-    pub fn new(planners: Vec<Planner>, own: usize) -> Self {
-        let n = planners.len();
-        Lanes {
-            planners,
-            own: own.min(n.saturating_sub(1)),
-            odometry: vec![None; n],
-            window: Vec::with_capacity(n * (MAX_LOOKAHEAD as usize + 1)),
-        }
-    }
-
-    /// The master robot's planner.
-    pub fn own(&self) -> Option<&Planner> {
-        self.planners.get(self.own)
-    }
-
-    /// Robot `lane`'s newest odometry after cycle `k` (older or not finite ones are ignored).
-    pub fn odometry(&mut self, lane: usize, k: u64, pose: Pose2) {
-        let Some(slot) = self.odometry.get_mut(lane) else { return };
-        let finite = [pose.x, pose.y, pose.theta].iter().all(|v| v.is_finite());
-        if finite && slot.is_none_or(|(old, _)| k > old) {
-            *slot = Some((k, pose));
-        }
-    }
-
-    /// The master robot's command of cycle `k` (see [`Planner::command`]).
-    pub fn own_command(&mut self, k: u64, align_at_us: u64, start_k: Option<u64>, now: Instant) -> CycleCommand {
-        let odometry = self.odometry[self.own];
-        self.planners[self.own].command(k, align_at_us, start_k, odometry, now)
-    }
-
-    /// Every robot's commands of cycles `from..=to`, robot after robot in the fleet's order
-    /// ([`mprd_common::messages::XiWindow::robots`]).
-    pub fn window(
-        &mut self,
-        from: u64,
-        to: u64,
-        align_at_us: u64,
-        start_k: Option<u64>,
-        now: Instant,
-    ) -> &[CycleCommand] {
-        self.window.clear();
-        for (planner, odometry) in self.planners.iter_mut().zip(&self.odometry) {
-            for k in from..=to.min(from + MAX_LOOKAHEAD as u64) {
-                self.window.push(planner.command(k, align_at_us, start_k, *odometry, now));
-            }
-        }
-        &self.window
-    }
-
-    /// Every robot brakes to a standstill (a fault anywhere: the schedule holds only if all
-    /// follow it, and standing still keeps every gap).
-    pub fn brake(&mut self) {
-        self.planners.iter_mut().for_each(Planner::brake);
-    }
-
-    /// Whether every robot stands after braking by cycle `k`.
-    pub fn braked_by(&self, k: u64) -> bool {
-        self.planners.iter().all(|p| p.braked_by(k))
-    }
-
-    /// Cycles whose command had to be reconfigured onto a robot's B_i, over all robots.
-    pub fn reconfigured(&self) -> u64 {
-        self.planners.iter().map(Planner::reconfigured).sum()
-    }
-
-    /// The largest change of a reconfigured command, over all robots (m/s, weighted metric).
-    pub fn reconfigured_max_distance(&self) -> f64 {
-        self.planners.iter().map(Planner::reconfigured_max_distance).fold(0.0, f64::max)
-    }
-
-    /// The first reconfigured command of any robot: (cycle, requested, executed).
-    pub fn first_reconfiguration(&self) -> Option<(u64, [f64; 3], [f64; 3])> {
-        self.planners.iter().filter_map(Planner::first_reconfiguration).min_by_key(|f| f.0)
-    }
 }
 
 #[cfg(test)]
@@ -277,7 +197,11 @@ mod tests {
         let robots: Vec<RobotPath> = names
             .iter()
             .enumerate()
-            .map(|(i, n)| RobotPath { robot: n.clone(), plan: line([0.0, 2.0 * i as f64, 0.0], 1.0 + i as f64) })
+            .map(|(i, n)| RobotPath {
+                robot: n.clone(),
+                plan: line([0.0, 2.0 * i as f64, 0.0], 1.0 + i as f64),
+                heading: None,
+            })
             .collect();
         let settings = Settings {
             source: CommandSource::Independent(IndependentSettings { clearance: 0.1, robots, cycles: 0 }),

@@ -22,6 +22,7 @@ pub mod independent;
 pub mod lease;
 pub mod machine;
 pub mod outbox;
+pub mod phases;
 pub mod planner;
 pub mod prepare;
 pub mod recorder;

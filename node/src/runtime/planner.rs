@@ -191,7 +191,7 @@ impl Planner {
             CommandSource::Teleop(t) => {
                 (AlignPlan::new(0.0, 0.0, Twist::new(1.0, 0.0, 0.0), dt, limits), Source::Teleop(*t), Pose2::IDENTITY)
             }
-            CommandSource::Independent(_) => {
+            CommandSource::Independent(_) | CommandSource::Phases(_) => {
                 return Err(Refusal::Failed(
                     "robots on their own paths are planned robot by robot (runtime::independent)".into(),
                 ))
@@ -243,7 +243,7 @@ impl Planner {
                 CommandSource::Path(p) => (p.decel, limits.turn_accel),
                 CommandSource::Teleop(t) => (t.accel[0].min(t.accel[1]), t.accel[2]),
                 CommandSource::Segments(_) => (SEGMENTS_BRAKE_DECEL, limits.turn_accel),
-                CommandSource::Independent(_) => (SEGMENTS_BRAKE_DECEL, limits.turn_accel),
+                CommandSource::Independent(_) | CommandSource::Phases(_) => (SEGMENTS_BRAKE_DECEL, limits.turn_accel),
             },
             limits: wheel_limits,
         };
@@ -256,6 +256,19 @@ impl Planner {
     /// The settings planned for.
     pub fn settings(&self) -> &Settings {
         &self.settings
+    }
+
+    /// The planned pose (Σ_I) of drive cycle `j` of a path drive (its last past the end).
+    pub fn planned(&self, j: usize) -> Option<Pose2> {
+        match &self.source {
+            Source::Path(tracker) => Some(tracker.planned(j)),
+            _ => None,
+        }
+    }
+
+    /// Cycles of the drive (`u64::MAX` for teleop).
+    pub fn drive_cycles(&self) -> u64 {
+        self.drive_cycles
     }
 
     /// Where the formation stands before align (Σ_I).

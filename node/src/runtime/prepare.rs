@@ -4,12 +4,13 @@
 //! `stop` and `status`. A plain function of its inputs: what it returns, the actor only installs.
 
 use super::faults::FaultMonitor;
-use super::independent::{self, Lanes};
+use super::independent;
+use super::phases::{self, Lanes};
 use super::planner::{align_limits, Planner};
 use mprd_common::fleet::{Fleet, FleetRobot};
 use mprd_common::formation::Formation;
 use mprd_common::limits::FormationLimits;
-use mprd_common::messages::{Refusal, Role, Settings};
+use mprd_common::messages::{CommandSource, Refusal, Role, Settings};
 use mprd_common::motion::CommandSpace;
 use mprd_common::subspace::DEFAULT_TOLERANCE;
 use mprd_common::{Pose2, RobotModel};
@@ -72,6 +73,14 @@ pub struct IndependentNote {
     pub min_gap_m: f64,
     /// The least gap asked for (m).
     pub clearance_m: f64,
+    /// How far a robot may stand from its place when it joins (m).
+    pub dock_tolerance_m: f64,
+    /// Within how far of their places robots that join or part may touch (m).
+    pub dock_approach_m: f64,
+    /// Every join's check.
+    pub joins: Vec<phases::JoinNote>,
+    /// Every phase's span.
+    pub spans: Vec<phases::PhaseSpan>,
 }
 
 impl Preparer {
@@ -98,8 +107,8 @@ impl Preparer {
             (Some(fleet), Role::Master) => Some(fleet),
             _ => None,
         };
-        if settings.independent().is_some() {
-            return self.prepare_independent(settings, master.map(|f| &**f), go_on);
+        if matches!(settings.source, CommandSource::Independent(_) | CommandSource::Phases(_)) {
+            return self.prepare_independent(settings, master.map(|f| &**f), pose, go_on);
         }
         let limits = match master {
             Some(fleet) => FormationLimits::of_fleet(fleet, settings.max_speed),
@@ -159,15 +168,35 @@ impl Preparer {
         &self,
         settings: Settings,
         fleet: Option<&Fleet>,
+        pose: Pose2,
         go_on: impl Fn() -> Result<(), Refusal>,
     ) -> Result<Prepared, Refusal> {
         let ms = settings.cycle_us as f64 / 1000.0;
         let Some(fleet) = fleet else {
             let me =
                 FleetRobot { name: self.robot.clone(), model: self.model.clone(), pose: Pose2::IDENTITY, cells: None };
-            independent::check_robot(&settings, &me)?;
+            let phases = match &settings.source {
+                CommandSource::Phases(p) => p.phases.len(),
+                _ => 0,
+            };
+            if phases == 0 {
+                independent::check_robot(&settings, &me)?;
+            }
+            for i in 0..phases {
+                let named = |e: Refusal| Refusal::Settings(format!("phase {}: {e}", i + 1));
+                let Some(phase) = phases::phase_settings(&settings, i) else { continue };
+                if phase.independent().is_some() {
+                    independent::check_robot(&phase, &me).map_err(named)?;
+                } else {
+                    // A coupled phase: this robot's wheels at its place in the formation.
+                    let limits = FormationLimits::of_robot(&self.robot, &self.model, pose, settings.max_speed);
+                    phase.check_limits(&limits, None).map_err(|e| named(Refusal::Settings(e.to_string())))?;
+                }
+                go_on()?;
+            }
             let drive_cycles = settings.drive_cycles();
-            let summary = format!("T_d = {ms:.1} ms, {drive_cycles} drive cycles on its own path");
+            let what = if phases > 0 { format!("{phases} phases") } else { "its own path".into() };
+            let summary = format!("T_d = {ms:.1} ms, {drive_cycles} drive cycles, {what}");
             return Ok(Prepared {
                 settings,
                 pose: Pose2::IDENTITY,
@@ -181,23 +210,37 @@ impl Preparer {
             });
         };
         go_on()?;
-        let plan = independent::plan(&settings, fleet)?;
+        let (plan, settings, clearance_m, (dock_tolerance_m, dock_approach_m)) = match &settings.source {
+            CommandSource::Phases(p) => {
+                let (clearance, dock) = (p.clearance, (p.dock_tolerance, p.dock_approach));
+                let plan = phases::plan(&settings, fleet)?;
+                let settings = phases::resolved(settings, &plan);
+                (plan, settings, clearance, dock)
+            }
+            _ => {
+                let clearance = settings.independent().map_or(0.0, |i| i.clearance);
+                let plan = phases::single(independent::plan(&settings, fleet)?, settings.cycle_us);
+                let settings = independent::with_cycles(settings, plan.cycles);
+                (plan, settings, clearance, (0.0, 0.0))
+            }
+        };
         go_on()?;
-        let own = fleet.robots.iter().position(|r| r.name == self.robot).unwrap_or(0);
-        let clearance_m = settings.independent().map_or(0.0, |i| i.clearance);
-        let settings = independent::with_cycles(settings, plan.cycles);
-        let align_cycles_needed = plan.planners.iter().map(Planner::align_cycles).max().unwrap_or(0);
-        let turns = if plan.planners.iter().any(Planner::turns) { ", align turns a robot" } else { "" };
-        let gap = if plan.schedule.min_gap.is_finite() {
-            format!("smallest gap {:.3} m", plan.schedule.min_gap)
+        let min_gap_m = plan.schedules.iter().map(|(_, s)| s.min_gap).fold(f64::INFINITY, f64::min);
+        let turns = if plan.turns { ", align turns a robot" } else { "" };
+        let gap = if min_gap_m.is_finite() {
+            format!("smallest gap {min_gap_m:.3} m")
         } else {
             "no two robots come near".into()
         };
+        let phases = match plan.spans.len() {
+            1 => String::new(),
+            n => format!(" in {n} phases ({} joins)", plan.joins.len()),
+        };
         let summary = format!(
-            "T_d = {ms:.1} ms, {} drive cycles, {} robots on their own paths: makespan {:.2} s (longest alone {:.2} s), {gap}, planned in {:.1} ms{turns}",
+            "T_d = {ms:.1} ms, {} drive cycles, {} robots on their own paths{phases}: makespan {:.2} s (longest alone {:.2} s), {gap}, planned in {:.1} ms{turns}",
             plan.cycles,
-            plan.planners.len(),
-            plan.schedule.makespan,
+            fleet.robots.len(),
+            plan.makespan_s,
             plan.longest_alone_s,
             plan.plan_ms
         );
@@ -205,23 +248,27 @@ impl Preparer {
         // gaps only while every robot follows it, and standing keeps them.
         let monitor = FaultMonitor::new(fleet, &settings, None).map_err(Refusal::Settings)?;
         let note = IndependentNote {
-            initial: plan.planners.iter().map(Planner::initial).collect(),
+            initial: plan.initial,
             poses: plan.poses,
-            makespan_s: plan.schedule.makespan,
+            makespan_s: plan.makespan_s,
             longest_alone_s: plan.longest_alone_s,
             plan_ms: plan.plan_ms,
-            min_gap_m: plan.schedule.min_gap,
+            min_gap_m,
             clearance_m,
+            dock_tolerance_m,
+            dock_approach_m,
+            joins: plan.joins,
+            spans: plan.spans,
         };
         Ok(Prepared {
             settings,
             pose: Pose2::IDENTITY,
             planner: None,
             fault_monitor: Some(monitor),
-            align_cycles_needed,
+            align_cycles_needed: plan.align_cycles,
             drive_cycles: plan.cycles,
             summary,
-            lanes: Some(Box::new(Lanes::new(plan.planners, own))),
+            lanes: Some(Box::new(plan.lanes)),
             independent: Some(note),
         })
     }

@@ -104,6 +104,12 @@ impl Recorder {
         self.robot_poses = initial.to_vec();
     }
 
+    /// The formation's odometry starts again at `pose` (Σ_I) after the newest closed cycle:
+    /// robots on their own paths joined into the formation there.
+    pub fn set_formation_pose(&mut self, pose: Pose2) {
+        self.pose = pose;
+    }
+
     /// Every robot's pose (Σ_I, fleet order) after the newest closed cycle, in a drive of
     /// robots on their own paths (empty for a formation).
     pub fn robot_poses(&self) -> &[Pose2] {

@@ -22,6 +22,8 @@ pub enum HaltReason {
     /// A wheel fault (named: robot, wheel, mode) left a B_m the rest of the plan does not fit,
     /// and the formation braked to a standstill.
     Fault(String),
+    /// At a join, a robot stood farther from its place in the formation than the tolerance.
+    Join(String),
     /// The robot lost this many cycles of motion (more than the limit).
     Behind {
         /// Robot.
@@ -37,6 +39,7 @@ impl std::fmt::Display for HaltReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             HaltReason::Left(robot) => write!(f, "robot '{robot}' left"),
+            HaltReason::Join(what) => write!(f, "{what}"),
             HaltReason::Fault(what) => write!(f, "{what}: the formation braked to a standstill"),
             HaltReason::Silent { robot, cycles, last } => {
                 let last = last.map_or("none yet".to_string(), |k| format!("the newest is of cycle {k}"));
