@@ -736,6 +736,26 @@ fn a_pair_drives_in_joins_drives_coupled_and_parts() {
     });
 }
 
+/// A join the robots miss (its tolerance below what their odometry shows): the master stops the
+/// drive at the join, naming the robot and by how much, and the coupled phase never drives.
+#[test]
+fn a_join_outside_its_tolerance_stops_the_drive_naming_the_robot() {
+    launch_expecting("pair-join-off.toml", &[], false, |s, out, text| {
+        assert!(text.contains("the drive was stopped"), "{text}");
+        let reason = s["stop_reason"].as_str().unwrap_or_default();
+        assert!(reason.contains("join for phase 2: robot '") && reason.contains("mm from its place"), "{s}");
+        assert!(reason.contains("(tolerance 0.10 mm)"), "{s}");
+        let own = &s["own_paths"];
+        let joins = own["joins"].as_array().cloned().unwrap_or_default();
+        assert!(joins.len() == 1 && f(&joins[0], "dock_error_max_m") > 0.0001, "{own}");
+        let driven_s = f(s, "cycles") * f(s, "cycle_ms") / 1e3;
+        assert!(driven_s < f(own, "makespan_s") - 3.0, "it stopped at the join: {s}");
+        for file in ["drive.csv", "path.svg", "summary.json", "drive.mcap"] {
+            assert!(out.join(file).exists(), "{file} was not written");
+        }
+    });
+}
+
 #[test]
 fn robots_of_three_models_cross_on_their_own_paths_without_touching() {
     launch("cross3.toml", &[], |s, out| {

@@ -871,19 +871,14 @@ impl NodeActor {
         let (worst, formation) = super::phases::join_check(r.robot_poses(), join, &fleet);
         r.set_formation_pose(formation);
         let name = fleet.robots.get(worst.1).map_or("?", |r| r.name.as_str()).to_string();
-        let text = format!(
-            "join for phase {}: every robot within {:.2} mm of its place in the formation (farthest: '{name}'; tolerance {:.1} mm)",
-            join.phase,
-            worst.0 * 1e3,
-            note.dock_tolerance_m * 1e3
-        );
-        r.event(text);
-        if worst.0 > note.dock_tolerance_m {
+        let (phase, off_mm, tolerance_mm) = (join.phase, worst.0 * 1e3, note.dock_tolerance_m * 1e3);
+        if worst.0 <= note.dock_tolerance_m {
+            r.event(format!(
+                "join for phase {phase}: every robot within {off_mm:.2} mm of its place in the formation (farthest: '{name}'; tolerance {tolerance_mm:.2} mm)"
+            ));
+        } else {
             self.halt(HaltReason::Join(format!(
-                "join for phase {}: robot '{name}' stands {:.1} mm from its place in the formation (tolerance {:.1} mm)",
-                join.phase,
-                worst.0 * 1e3,
-                note.dock_tolerance_m * 1e3
+                "join for phase {phase}: robot '{name}' stands {off_mm:.2} mm from its place in the formation (tolerance {tolerance_mm:.2} mm)"
             )));
         }
     }
