@@ -1253,6 +1253,12 @@ pub struct PlannedJoin {
     pub check_at: u64,
     /// Every robot's place in the formation [x m, y m, θ rad] in Σ_I, fleet order.
     pub places: Vec<[f64; 3]>,
+    /// Robots given by their cells: the new cell contacts at the join, as the geometry protocol
+    /// found the joined robot (`None`: robots of model files, nothing to check).
+    pub cell_contacts: Option<u32>,
+    /// The largest distance of a wheel of that joined robot from where the fleet file puts it
+    /// (m).
+    pub cell_wheel_error_m: Option<f64>,
 }
 
 /// The status a node serves as JSON on its status queryable.

@@ -70,6 +70,11 @@ pub struct JoinSummary {
     pub dock_error_max_m: f64,
     /// That robot.
     pub robot: String,
+    /// Robots given by their cells: the new cell contacts the geometry protocol found at the
+    /// join (`None`: robots of model files).
+    pub cell_contacts: Option<u32>,
+    /// The largest distance of a wheel of the protocol's joined robot from the fleet file's (m).
+    pub cell_wheel_error_m: Option<f64>,
 }
 
 /// A coupled phase as the recorded poses show it.
@@ -259,7 +264,13 @@ fn joins(fleet: &Fleet, plan: &OwnPathsPlan, tracks: &Tracks) -> Vec<JoinSummary
                     ((at.x - p[0]).hypot(at.y - p[1]), i)
                 })
                 .fold((0.0, 0), |best, e| if e.0 >= best.0 { e } else { best });
-            Some(JoinSummary { phase: join.phase, dock_error_max_m: error, robot: fleet.robots[robot].name.clone() })
+            Some(JoinSummary {
+                phase: join.phase,
+                dock_error_max_m: error,
+                robot: fleet.robots[robot].name.clone(),
+                cell_contacts: join.cell_contacts,
+                cell_wheel_error_m: join.cell_wheel_error_m,
+            })
         })
         .collect()
 }

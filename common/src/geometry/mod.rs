@@ -8,6 +8,7 @@
 //! rounding, and "two cells at one place" or "a cycle that disagrees" are exact decisions.
 
 pub mod agent;
+pub mod join;
 pub mod shapes;
 pub mod table;
 

@@ -1181,6 +1181,8 @@ fn planned_path(settings: Option<&Settings>, own_paths: Option<&IndependentNote>
                         phase: j.phase,
                         check_at: j.check_at,
                         places: j.places.iter().map(|p| [p.x, p.y, p.theta]).collect(),
+                        cell_contacts: j.cells.as_ref().map(|c| c.contacts as u32),
+                        cell_wheel_error_m: j.cells.as_ref().map(|c| c.wheel_error_max_m),
                     })
                     .collect(),
                 dock_tolerance_m: note.dock_tolerance_m,

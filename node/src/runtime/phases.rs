@@ -52,6 +52,31 @@ pub struct JoinNote {
     pub places: Vec<Pose2>,
     /// The formation's pose (p0,m in Σ_I) at the join.
     pub formation: Pose2,
+    /// Robots given by their cells: the geometry protocol's joined robot against the fleet
+    /// file (new cell contacts, the largest wheel distance); `None` for robots of model files.
+    pub cells: Option<mprd_common::geometry::join::Agreement>,
+}
+
+/// Where every robot of `fleet` is given by its cells: the geometry protocol run on the cells
+/// as the formation puts them together must find the robot the fleet file describes (every
+/// wheel within [`mprd_common::geometry::join::AGREEMENT_TOLERANCE`] of its place). `None`
+/// where a robot has only a model file.
+fn join_geometry(fleet: &Fleet) -> Result<Option<mprd_common::geometry::join::Agreement>, String> {
+    use mprd_common::geometry::join::{check, AGREEMENT_TOLERANCE};
+    let Some(robots) =
+        fleet.robots.iter().map(|r| r.cells.as_ref().map(|c| (&c.file, r.pose))).collect::<Option<Vec<_>>>()
+    else {
+        return Ok(None);
+    };
+    let models: Vec<_> = fleet.robots.iter().map(|r| &r.model).collect();
+    let a = check(&robots, &models).map_err(|e| format!("the cells at the join: {e}"))?;
+    if a.wheel_error_max_m > AGREEMENT_TOLERANCE {
+        return Err(format!(
+            "the cells at the join form a robot whose wheels lie up to {:.1} mm from where the fleet file puts them",
+            a.wheel_error_max_m * 1e3
+        ));
+    }
+    Ok(Some(a))
 }
 
 /// A join as the robots' odometry `poses` (Σ_I, fleet order) show it: the largest distance of a
@@ -464,11 +489,13 @@ pub fn plan(settings: &Settings, fleet: &Fleet) -> Result<PhasedPlan, Refusal> {
                             ))));
                         }
                     }
+                    let cells = join_geometry(fleet).map_err(|e| refused(Refusal::Settings(e)))?;
                     joins.push(JoinNote {
                         phase: i + 1,
                         check_at: settle_from + settle - 1,
                         places: places.clone(),
                         formation,
+                        cells,
                     });
                 }
                 let steer = if i == 0 { 0 } else { planner.align_cycles() };
@@ -653,6 +680,20 @@ mod tests {
     }
 
     #[test]
+    fn robots_given_by_their_cells_join_into_the_robot_their_fleet_file_describes() {
+        let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples/pair-cells.toml");
+        let fleet = crate::files::load_fleet(&file).unwrap_or_else(|e| panic!("{e}"));
+        let a = join_geometry(&fleet).unwrap_or_else(|e| panic!("{e}")).unwrap_or_else(|| panic!("checked"));
+        assert!(a.contacts >= 1 && a.wheel_error_max_m < 1e-3, "{a:?}");
+        // The same cells placed 5 mm off: the protocol's robot is not the fleet file's.
+        let mut off = fleet.clone();
+        off.robots[1].pose.y += 0.005;
+        let why = join_geometry(&off).err().unwrap_or_default();
+        assert!(why.contains("the cells at the join"), "{why}");
+        assert_eq!(join_geometry(&pair()), Ok(None), "model files: nothing to check");
+    }
+
+    #[test]
     fn a_robot_whose_path_ends_off_its_place_is_refused_naming_it_and_by_how_much() {
         let why = plan(&phases(0.366667), &pair()).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(why.contains("phase 2") && why.contains("robot 'slave'") && why.contains("20.0 mm"), "{why}");
@@ -700,7 +741,13 @@ mod tests {
     fn a_join_names_the_farthest_robot_and_puts_the_formation_where_the_robots_stand() {
         let fleet = pair();
         let places: Vec<Pose2> = fleet.robots.iter().map(|r| Pose2::new(1.0, 2.0, 0.5).compose(r.pose)).collect();
-        let join = JoinNote { phase: 2, check_at: 10, places: places.clone(), formation: Pose2::new(1.0, 2.0, 0.5) };
+        let join = JoinNote {
+            phase: 2,
+            check_at: 10,
+            places: places.clone(),
+            formation: Pose2::new(1.0, 2.0, 0.5),
+            cells: None,
+        };
         let poses = [places[0], Pose2::new(places[1].x + 0.003, places[1].y - 0.004, places[1].theta)];
         let ((worst, robot), formation) = join_check(&poses, &join, &fleet);
         assert!((worst - 0.005).abs() < 1e-9 && robot == 1, "{worst} {robot}");

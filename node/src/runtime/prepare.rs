@@ -232,9 +232,23 @@ impl Preparer {
         } else {
             "no two robots come near".into()
         };
+        let cells: String = plan
+            .joins
+            .iter()
+            .filter_map(|j| {
+                let c = j.cells.as_ref()?;
+                Some(format!(
+                    "; the join for phase {} checked on the cells: {} new contact{}, every wheel within {:.2} mm of the fleet file",
+                    j.phase,
+                    c.contacts,
+                    if c.contacts == 1 { "" } else { "s" },
+                    c.wheel_error_max_m * 1e3
+                ))
+            })
+            .collect();
         let phases = match plan.spans.len() {
             1 => String::new(),
-            n => format!(" in {n} phases ({} joins)", plan.joins.len()),
+            n => format!(" in {n} phases ({} joins{cells})", plan.joins.len()),
         };
         let summary = format!(
             "T_d = {ms:.1} ms, {} drive cycles, {} robots on their own paths{phases}: makespan {:.2} s (longest alone {:.2} s), {gap}, planned in {:.1} ms{turns}",
