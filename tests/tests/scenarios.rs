@@ -756,6 +756,36 @@ fn a_join_outside_its_tolerance_stops_the_drive_naming_the_robot() {
     });
 }
 
+/// A wheel fault on one robot on its own path brakes every robot (the schedule keeps the gaps only
+/// while all follow it) to a standstill, and the drive stops naming the wheel; no two robots came
+/// closer than the clearance.
+#[test]
+fn a_wheel_fault_on_one_robot_on_its_own_path_brakes_every_robot() {
+    launch_expecting("cross3-fault.toml", &[], false, |s, out, text| {
+        assert!(text.contains("the drive was stopped"), "{text}");
+        let events = s["fault_events"].as_array().cloned().unwrap_or_default();
+        assert!(events.iter().any(|e| e["robot"] == "c" && e["wheel"] == 1 && e["decision"] == "stop"), "{s}");
+        assert!(s["stop_reason"].as_str().is_some_and(|r| r.contains("robot 'c' wheel 1")), "{s}");
+        let closest = s["own_paths"]["min_clearance_m"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(closest >= 0.1, "{s}");
+        // Every robot had all but stopped when the drive ended (its last recorded twist: a
+        // state of the last cycles may come too late to be recorded): all of them braked.
+        let data: Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("drive-data.json")).unwrap_or_default())
+                .unwrap_or_default();
+        let mut cycles: Vec<&Value> = data["cycles"].as_array().map(|c| c.iter().collect()).unwrap_or_default();
+        cycles.sort_by_key(|r| r["k"].as_u64());
+        for robot in ["a", "b", "c"] {
+            let last =
+                cycles.iter().rev().find_map(|r| r["robots"].as_array()?.iter().find(|x| x["robot"] == robot).cloned());
+            let xi: Vec<f64> = last
+                .and_then(|l| l["xi"].as_array().map(|x| x.iter().filter_map(Value::as_f64).collect()))
+                .unwrap_or_default();
+            assert!(xi.len() == 3 && xi[0].hypot(xi[1]) < 0.01, "{robot} still moves: {xi:?}");
+        }
+    });
+}
+
 #[test]
 fn robots_of_three_models_cross_on_their_own_paths_without_touching() {
     launch("cross3.toml", &[], |s, out| {

@@ -717,7 +717,10 @@ impl CycleThread {
                 Lanes::reconfigured_max_distance,
             );
             c.tracking_law = self.planner.as_deref().or(lanes.and_then(Lanes::own)).and_then(|p| p.tracking_law());
-            c.braked = lanes.map_or_else(|| self.planner.as_ref().is_some_and(|p| p.braked_by(k)), Lanes::braked);
+            c.braked = match lanes {
+                Some(l) => l.braked_by(k, self.start_k),
+                None => self.planner.as_ref().is_some_and(|p| p.braked_by(k)),
+            };
             let first = lanes.map_or_else(
                 || self.planner.as_ref().and_then(|p| p.first_reconfiguration()),
                 |l| l.first_reconfiguration(),

@@ -195,6 +195,18 @@ impl Lanes {
         }
     }
 
+    /// The phase cycle `k` belongs to and the cycle (from align) of its local cycle 0 (`None`
+    /// for the first phase, whose planners count from align); `None` during a settle.
+    fn locate(&self, k: u64, start_k: Option<u64>) -> Option<(usize, Option<u64>)> {
+        let Some(s) = start_k else { return Some((0, None)) };
+        let j = k.saturating_sub(s);
+        let p = (1..self.phases.len()).rev().find(|&p| k >= s && j >= self.phases[p].settle_from).unwrap_or(0);
+        if p > 0 && j < self.phases[p].origin {
+            return None;
+        }
+        Some((p, (p > 0).then(|| s + self.phases[p].origin)))
+    }
+
     /// Robot `lane`'s command of cycle `k` (counted from the align instant `align_at_us`, the
     /// drive starting at `start_k` once started).
     pub fn command(
@@ -214,17 +226,7 @@ impl Lanes {
             roll: false,
             last: false,
         };
-        let (p, origin) = match start_k {
-            None => (0, None),
-            Some(s) => {
-                let j = k.saturating_sub(s);
-                let p = (1..self.phases.len()).rev().find(|&p| k >= s && j >= self.phases[p].settle_from).unwrap_or(0);
-                if p > 0 && j < self.phases[p].origin {
-                    return hold(k);
-                }
-                (p, (p > 0).then(|| s + self.phases[p].origin))
-            }
-        };
+        let Some((p, origin)) = self.locate(k, start_k) else { return hold(k) };
         let n = self.n;
         let odometry = |lane: usize| {
             let o = self.odometry.get(lane).copied().flatten()?;
@@ -295,10 +297,18 @@ impl Lanes {
         }
     }
 
-    /// Whether every robot stands after braking: every planner of the phase that was driving
-    /// when the brake came has issued its standstill (a later phase's commands are all zero).
-    pub fn braked(&self) -> bool {
-        self.phases.iter().any(|phase| phase.planners().all(|p| p.braked_by(u64::MAX)))
+    /// Whether every robot stands in cycle `k` after braking: every planner of the phase of
+    /// cycle `k` commands a standstill by then (a settle's commands stand; a later phase's
+    /// commands after a brake are all zero).
+    pub fn braked_by(&self, k: u64, start_k: Option<u64>) -> bool {
+        let braking = self.phases.iter().flat_map(LanePhase::planners).any(Planner::braking);
+        match self.locate(k, start_k) {
+            None => braking,
+            Some((p, origin)) => {
+                let local = origin.map_or(k, |at| k.saturating_sub(at));
+                braking && self.phases[p].planners().all(|planner| planner.braked_by(local))
+            }
+        }
     }
 
     /// Cycles whose command had to be reconfigured onto a B_i or B_m, over all planners.

@@ -316,6 +316,11 @@ impl Planner {
         }
     }
 
+    /// Whether it brakes after a fault.
+    pub fn braking(&self) -> bool {
+        self.braking.is_some()
+    }
+
     /// Whether the formation, braking after a fault, stands in cycle `k` (its ξ_m is zero).
     pub fn braked_by(&self, k: u64) -> bool {
         self.braking.and_then(|(_, stands)| stands).is_some_and(|s| k >= s)
