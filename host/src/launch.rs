@@ -552,29 +552,51 @@ fn write_report(
     let lag_s = lag_cycles as f64 * dt;
     let fleet = &scenario.fleet;
     let master_drift = scenario.clock(&fleet.robots[0].name).drift_ppm;
-    let files: [(&str, String); 9] = [
+    let mut files = vec![
         ("drive.csv", report::csv(data, fleet, &tracks, &planned)),
         ("path.svg", report::path_svg(&title, plan, &planned, fleet, &tracks)),
         ("errors.svg", report::errors_svg(&format!("{title}: errors"), &planned, fleet, &tracks)),
-        ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, fleet, &tracks, lag_s)),
-        ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, fleet, &tracks, lag_s)),
-        ("following.svg", report::following_svg(&format!("{title}: following errors"), data, fleet, &tracks, lag_s)),
         ("twist.svg", report::twist_svg(&format!("{title}: ξ_m and odometry"), data, &tracks, lag_s)),
-        (
-            "timing.svg",
-            report::timing_svg(&format!("{title}: timing"), data, fleet, &tracks, &figures.timeline, master_drift),
-        ),
-        ("summary.json", serde_json::to_string_pretty(&summary)? + "\n"),
     ];
-    for (name, text) in files {
-        let p = out.join(name);
-        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
-    }
+    files.extend(wheel_and_timing_plots(&title, data, fleet, &tracks, figures, lag_s, master_drift));
+    files.push(("summary.json", serde_json::to_string_pretty(&summary)? + "\n"));
+    write_files(out, files)?;
     let poses: Vec<[f64; 3]> = planned.iter().map(|p| [p.x, p.y, p.theta]).collect();
     let mut context = mcap_context(scenario, scenario_file, &summary)?;
     context.statuses = figures.timeline.clone();
     crate::ros::record::write_drive(&out.join("drive.mcap"), &scenario.fleet, data, &poses, &context)?;
     Ok(summary)
+}
+
+/// The plots of every drive over its wheels and its timing: steering, speeds, following errors,
+/// timing (`lag_s`: the drives' lag, s).
+fn wheel_and_timing_plots(
+    title: &str,
+    data: &DriveData,
+    fleet: &mprd_common::fleet::Fleet,
+    tracks: &report::Tracks,
+    figures: &RunFigures,
+    lag_s: f64,
+    master_drift: f64,
+) -> [(&'static str, String); 4] {
+    [
+        ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, fleet, tracks, lag_s)),
+        ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, fleet, tracks, lag_s)),
+        ("following.svg", report::following_svg(&format!("{title}: following errors"), data, fleet, tracks, lag_s)),
+        (
+            "timing.svg",
+            report::timing_svg(&format!("{title}: timing"), data, fleet, tracks, &figures.timeline, master_drift),
+        ),
+    ]
+}
+
+/// Writes every (file name, text) of `files` into `out`.
+fn write_files(out: &Path, files: Vec<(&str, String)>) -> Result<()> {
+    for (name, text) in files {
+        let p = out.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(())
 }
 
 /// Whether `settings` are of robots on their own paths (or phases of them), whose plan the
@@ -632,23 +654,14 @@ fn write_own_paths_report(
     let dt = settings.cycle_us as f64 * 1e-6;
     let lag_s = lag_cycles as f64 * dt;
     let master_drift = scenario.clock(&fleet.robots[0].name).drift_ppm;
-    let files: [(&str, String); 8] = [
+    let mut files = vec![
         ("drive.csv", own_paths::csv(fleet, &planned, &tracks)),
         ("path.svg", own_paths::path_svg(&title, fleet, &planned, &tracks, dt)),
         ("errors.svg", own_paths::errors_svg(&format!("{title}: errors"), fleet, &planned, &tracks)),
-        ("steering.svg", report::steering_svg(&format!("{title}: steering angles"), data, fleet, &tracks, lag_s)),
-        ("speeds.svg", report::speeds_svg(&format!("{title}: wheel speeds"), data, fleet, &tracks, lag_s)),
-        ("following.svg", report::following_svg(&format!("{title}: following errors"), data, fleet, &tracks, lag_s)),
-        (
-            "timing.svg",
-            report::timing_svg(&format!("{title}: timing"), data, fleet, &tracks, &figures.timeline, master_drift),
-        ),
-        ("summary.json", serde_json::to_string_pretty(&summary)? + "\n"),
     ];
-    for (name, text) in files {
-        let p = out.join(name);
-        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
-    }
+    files.extend(wheel_and_timing_plots(&title, data, fleet, &tracks, figures, lag_s, master_drift));
+    files.push(("summary.json", serde_json::to_string_pretty(&summary)? + "\n"));
+    write_files(out, files)?;
     let mut context = mcap_context(scenario, scenario_file, &summary)?;
     context.statuses = figures.timeline.clone();
     crate::ros::record::write_drive(&out.join("drive.mcap"), fleet, data, &[], &context)?;

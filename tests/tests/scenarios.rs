@@ -137,14 +137,14 @@ fn first_drive_rows(csv: &str) -> Vec<std::collections::BTreeMap<String, f64>> {
     out
 }
 
-/// drive.mcap read by the stock MCAP reader with its ROS 2 decoder (`mcap`, `mcap-ros2-support`):
-/// every message decodes, one command and one odometry message per cycle of drive.csv, the
-/// values of the commands, the odometry and the wheels those of the CSV.
-fn check_mcap(out: &std::path::Path, robots: &[&str]) {
+/// `OUT/drive.mcap` against `OUT/drive.csv` as `tests/py/ecosystem.py MODE` reads them (`mcap`
+/// for a formation's drive, `mcap-own` for robots on their own paths): its report, which must
+/// list no mismatch.
+fn read_mcap(mode: &str, out: &Path) -> Value {
     let script = workspace_root().join("tests").join("py").join("ecosystem.py");
     let o = std::process::Command::new(mprd_tests::python_with_zenoh())
         .arg(&script)
-        .arg("mcap")
+        .arg(mode)
         .arg(out.join("drive.mcap"))
         .arg(out.join("drive.csv"))
         .output()
@@ -153,6 +153,14 @@ fn check_mcap(out: &std::path::Path, robots: &[&str]) {
     assert!(o.status.success(), "{text}{}", String::from_utf8_lossy(&o.stderr));
     let r: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"));
     assert_eq!(r["mismatches"].as_array().map(Vec::len), Some(0), "{r}");
+    r
+}
+
+/// drive.mcap read by the stock MCAP reader with its ROS 2 decoder (`mcap`, `mcap-ros2-support`):
+/// every message decodes, one command and one odometry message per cycle of drive.csv, the
+/// values of the commands, the odometry and the wheels those of the CSV.
+fn check_mcap(out: &std::path::Path, robots: &[&str]) {
+    let r = read_mcap("mcap", out);
     let cycles = r["csv_cycles"].as_u64().unwrap_or(0);
     let counts = &r["counts"];
     let fleet =
@@ -687,18 +695,7 @@ fn check_own_paths(s: &Value, out: &Path, robots: &[&str]) {
         let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
         assert!(text.starts_with("<svg") && text.contains("<polyline"), "{file} is not a plot");
     }
-    let script = workspace_root().join("tests").join("py").join("ecosystem.py");
-    let o = std::process::Command::new(mprd_tests::python_with_zenoh())
-        .arg(&script)
-        .arg("mcap-own")
-        .arg(out.join("drive.mcap"))
-        .arg(out.join("drive.csv"))
-        .output()
-        .expect("python runs");
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{text}{}", String::from_utf8_lossy(&o.stderr));
-    let r: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"));
-    assert_eq!(r["mismatches"].as_array().map(Vec::len), Some(0), "{r}");
+    let r = read_mcap("mcap-own", out);
     let records = r["records"].as_u64().unwrap_or(0);
     for robot in robots {
         assert!(f(&r["travelled_m"], robot) > 1.0, "{robot} did not move on /tf: {r}");
