@@ -222,6 +222,7 @@ def check_mcap_own(path, csv_path):
     rows = list(csv.DictReader(open(csv_path)))
     robots = [c[: -len("_x_m")] for c in rows[0].keys() if c.endswith("_x_m") and not c.endswith("_plan_m")]
     moves = {r: [] for r in robots}
+    base_moves = []
     counts = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -230,6 +231,11 @@ def check_mcap_own(path, csv_path):
             if channel.topic != "/tf":
                 continue
             for x in ros.transforms:
+                # The formation's frame stands at the origin: a robot's frame is where it is.
+                if x.header.frame_id == "odom" and x.child_frame_id == "base_link":
+                    t = x.transform.translation
+                    if abs(t.x) > 1e-9 or abs(t.y) > 1e-9 or abs(x.transform.rotation.z) > 1e-9:
+                        base_moves.append((t.x, t.y))
                 for r in robots:
                     if x.header.frame_id == "base_link" and x.child_frame_id == f"{r}/base_link":
                         q = x.transform.rotation
@@ -245,6 +251,8 @@ def check_mcap_own(path, csv_path):
             if abs(m[0] - want[0]) > 2e-5 or abs(m[1] - want[1]) > 2e-5 or abs(dtheta) > 2e-5:
                 mismatches.append(f"{r} record {i}: {m} vs {want}")
                 break
+    if base_moves:
+        mismatches.append(f"odom -> base_link moves ({len(base_moves)} transforms, e.g. {base_moves[0]}): robots shown off their poses")
     travelled = {r: math.hypot(moves[r][-1][0] - moves[r][0][0], moves[r][-1][1] - moves[r][0][1]) if moves[r] else 0.0
                  for r in robots}
     print(json.dumps({"robots": robots, "counts": counts, "travelled_m": travelled, "records": len(rows),

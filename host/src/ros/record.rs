@@ -162,7 +162,8 @@ pub fn write_drive(
             // Robots on their own paths: each where its own odometry puts it in Σ_I.
             let moving: Vec<(String, [f64; 3])> =
                 robots.iter().zip(&r.robot_poses).map(|((name, _), p)| (name.clone(), *p)).collect();
-            rec.odometry(r.t_us, r.pose, r.twist, &moving, true)?;
+            // The formation's frame stands at the origin: every robot is where its own odometry is.
+            rec.odometry(r.t_us, [0.0; 3], [0.0; 3], &moving, true)?;
         } else {
             rec.odometry(r.t_us, r.pose, r.twist, &robots, false)?;
         }

@@ -839,14 +839,15 @@ impl NodeActor {
             } else {
                 self.robot_poses.iter().zip(&c.robot_poses).map(|((name, _), p)| (name.clone(), *p)).collect()
             };
+            let robots_move = !c.robot_poses.is_empty();
             let odometry = FormationOdometry {
                 k: c.k,
                 t_us: c.t_us,
                 align: c.align,
-                pose: c.pose,
-                twist: c.twist,
+                pose: if robots_move { [0.0; 3] } else { c.pose },
+                twist: if robots_move { [0.0; 3] } else { c.twist },
                 robots,
-                robots_move: !c.robot_poses.is_empty(),
+                robots_move,
             };
             match Encoded::encode(&odometry) {
                 Ok(payload) => self.cfg.outbox.send(Publication { topic: Topic::Odom, payload }),
