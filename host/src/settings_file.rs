@@ -125,32 +125,33 @@ impl RawSettings {
     }
 
     /// The settings of one robot of an independent drive driving its own path as a formation
-    /// of one: these settings with that robot's path and mode.
+    /// of one: these settings with that robot's path and mode (it stands at its start heading).
     pub(crate) fn for_robot(&self, robot: &RawRobotPath) -> RawSettings {
-        RawSettings {
-            segment: Vec::new(),
-            path: Some(robot.path.clone()),
-            mode: robot.mode.clone(),
-            theta: robot.theta,
-            eye: robot.eye,
-            initial_heading: None,
-            teleop: None,
-            coupled: None,
-            clearance_m: None,
-            robot: Vec::new(),
-            phase: Vec::new(),
-            ..self.clone()
-        }
+        let path = Some(robot.path.clone());
+        self.with_path(path, robot.mode.clone(), robot.theta, robot.eye, None)
     }
 
     /// The settings of a coupled phase: these settings with its path and mode.
     fn for_phase(&self, phase: &RawPhase) -> RawSettings {
+        self.with_path(phase.path.clone(), phase.mode.clone(), phase.theta, phase.eye, self.initial_heading)
+    }
+
+    /// These settings with one path as their only source of ξ_m.
+    fn with_path(
+        &self,
+        path: Option<String>,
+        mode: Option<String>,
+        theta: Option<f64>,
+        eye: Option<[f64; 2]>,
+        initial_heading: Option<f64>,
+    ) -> RawSettings {
         RawSettings {
             segment: Vec::new(),
-            path: phase.path.clone(),
-            mode: phase.mode.clone(),
-            theta: phase.theta,
-            eye: phase.eye,
+            path,
+            mode,
+            theta,
+            eye,
+            initial_heading,
             teleop: None,
             coupled: None,
             clearance_m: None,

@@ -1,5 +1,5 @@
 //! A drive of robots on their own paths (SPEC §1 "coupled or not"; settings
-//! [`CommandSource::Independent`]): every robot's path checked as a formation of that robot
+//! [`mprd_common::messages::CommandSource::Independent`]): every robot's path checked as a formation of that robot
 //! alone (its wheels' limits, its B_i, its align), the coordinator's schedule that keeps every
 //! two footprints the clearance apart, and one [`Planner`] per robot that tracks its path with
 //! the schedule's time scaling. Plain functions of their inputs, run where settings are
@@ -10,7 +10,7 @@ use mprd_common::coordination::{coordinate, Footprint, Lane, Schedule};
 use mprd_common::fleet::{Fleet, FleetRobot};
 use mprd_common::formation::Formation;
 use mprd_common::limits::FormationLimits;
-use mprd_common::messages::{CommandSource, IndependentSettings, Refusal, Settings};
+use mprd_common::messages::{IndependentSettings, Refusal, Settings};
 use mprd_common::motion::CommandSpace;
 use mprd_common::path::ProfiledPath;
 use mprd_common::subspace::DEFAULT_TOLERANCE;
@@ -148,18 +148,10 @@ pub fn plan_with_contact(
     Ok(IndependentPlan { planners, poses, lanes, schedule, cycles, plan_ms, longest_alone_s })
 }
 
-/// `settings` with the planned drive's length, as the master forwards them to the slaves.
-pub fn with_cycles(mut settings: Settings, cycles: u64) -> Settings {
-    if let CommandSource::Independent(ind) = &mut settings.source {
-        ind.cycles = cycles;
-    }
-    settings
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mprd_common::messages::{PlanSettings, RobotPath};
+    use mprd_common::messages::{CommandSource, PlanSettings, RobotPath};
     use mprd_common::path::{DriveMode, Piece};
     use mprd_common::tracking::TrackingMethod;
 

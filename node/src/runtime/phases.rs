@@ -129,11 +129,12 @@ impl LanePhase {
         own.iter().chain(coupled)
     }
 
-    fn planners_mut(&mut self) -> Vec<&mut Planner> {
-        match &mut self.kind {
-            LaneKind::Own(p) => p.iter_mut().collect(),
-            LaneKind::Coupled { planner, .. } => vec![&mut **planner],
-        }
+    fn planners_mut(&mut self) -> impl Iterator<Item = &mut Planner> {
+        let (own, coupled) = match &mut self.kind {
+            LaneKind::Own(p) => (p.as_mut_slice(), None),
+            LaneKind::Coupled { planner, .. } => (&mut [][..], Some(&mut **planner)),
+        };
+        own.iter_mut().chain(coupled)
     }
 }
 
@@ -340,6 +341,9 @@ pub struct PhaseSpan {
 
 /// A planned drive of phases.
 pub struct PhasedPlan {
+    /// The settings as planned, which the master installs and forwards to the slaves: with the
+    /// drive's length, and every path that begins where its robot stands resolved to that pose.
+    pub settings: Settings,
     /// The master's planners.
     pub lanes: Lanes,
     /// Every robot's planned poses (Σ_I), one per drive cycle from the start, fleet order.
@@ -367,15 +371,20 @@ pub struct PhasedPlan {
     pub longest_alone_s: f64,
 }
 
-/// The plan of one phase of robots on their own paths (settings [`CommandSource::Independent`])
-/// as a drive of phases.
-pub fn single(plan: IndependentPlan, cycle_us: u32) -> PhasedPlan {
+/// The plan of one phase of robots on their own paths (`settings` of
+/// [`CommandSource::Independent`], planned as `plan`) as a drive of phases.
+pub fn single(settings: &Settings, plan: IndependentPlan) -> PhasedPlan {
     let IndependentPlan { planners, poses, lanes, schedule, cycles, plan_ms, longest_alone_s } = plan;
+    let mut planned = settings.clone();
+    if let CommandSource::Independent(ind) = &mut planned.source {
+        ind.cycles = cycles;
+    }
     PhasedPlan {
+        settings: planned,
         align_cycles: planners.iter().map(Planner::align_cycles).max().unwrap_or(0),
         turns: planners.iter().any(Planner::turns),
         initial: planners.iter().map(Planner::initial).collect(),
-        lanes: Lanes::single(planners, 0, cycle_us),
+        lanes: Lanes::single(planners, 0, settings.cycle_us),
         poses,
         cycles,
         spans: vec![PhaseSpan { coupled: false, from: 0, to: cycles }],
@@ -409,6 +418,7 @@ pub fn plan(settings: &Settings, fleet: &Fleet) -> Result<PhasedPlan, Refusal> {
     let (mut spans, mut joins, mut schedules) = (Vec::new(), Vec::new(), Vec::new());
     let (mut plan_ms, mut align_cycles, mut turns, mut alone_s) = (0.0, 0u64, false, 0.0);
     let mut initial = Vec::new();
+    let mut planned_phases = p.phases.clone();
     // Where every robot stands at the end of the phase before (Σ_I).
     let mut standing: Vec<Pose2> = Vec::new();
     let mut end = 0u64;
@@ -436,7 +446,8 @@ pub fn plan(settings: &Settings, fleet: &Fleet) -> Result<PhasedPlan, Refusal> {
                     r.plan.start = [at.x, at.y, heading];
                     r.plan.initial_heading = Some(at.theta);
                 }
-                let own = own_settings(settings, p, resolved);
+                let own = own_settings(settings, p, resolved.clone());
+                planned_phases[i] = Phase::Own(resolved);
                 let contact = (after_coupled.then_some(p.dock_approach), next_coupled.then_some(p.dock_approach));
                 let plan = independent::plan_with_contact(&own, fleet, contact).map_err(refused)?;
                 plan_ms += plan.plan_ms;
@@ -539,7 +550,9 @@ pub fn plan(settings: &Settings, fleet: &Fleet) -> Result<PhasedPlan, Refusal> {
         planned.push(last);
     }
     let own = 0;
+    let source = CommandSource::Phases(PhasedSettings { phases: planned_phases, cycles: end, ..p.clone() });
     Ok(PhasedPlan {
+        settings: Settings { source, ..settings.clone() },
         lanes: Lanes::new(phases, own, settings.cycle_us),
         poses: fleet.robots.iter().map(|r| r.name.clone()).zip(poses).collect(),
         align_cycles,
@@ -563,30 +576,6 @@ pub fn phase_settings(settings: &Settings, phase: usize) -> Option<Settings> {
         Phase::Own(robots) => Some(own_settings(settings, p, robots.clone())),
         Phase::Coupled(path) => Some(Settings { source: CommandSource::Path(path.clone()), ..settings.clone() }),
     }
-}
-
-/// `settings` as the master forwards them to the slaves: the planned drive's length, and every
-/// path that begins where its robot stands resolved to where that is.
-pub fn resolved(mut settings: Settings, plan: &PhasedPlan) -> Settings {
-    if let CommandSource::Phases(p) = &mut settings.source {
-        p.cycles = plan.cycles;
-        let mut own_phase = 0;
-        for (i, phase) in p.phases.iter_mut().enumerate() {
-            let Phase::Own(robots) = phase else { continue };
-            let starts =
-                plan.schedules.get(own_phase).map(|(lanes, _)| lanes.iter().map(Lane::start).collect::<Vec<_>>());
-            own_phase += 1;
-            if i == 0 {
-                continue;
-            }
-            for (r, start) in robots.iter_mut().zip(starts.into_iter().flatten()) {
-                if let Some(h) = r.heading.take() {
-                    r.plan.start = [start.x, start.y, h];
-                }
-            }
-        }
-    }
-    settings
 }
 
 #[cfg(test)]
@@ -679,8 +668,7 @@ mod tests {
             "{ends:?}"
         );
         // The forwarded settings: the drive's length, and the parting paths' starts resolved.
-        let forwarded = resolved(settings, &plan);
-        let Some(CommandSource::Phases(p)) = Some(&forwarded.source) else { panic!("phases") };
+        let Some(CommandSource::Phases(p)) = Some(&plan.settings.source) else { panic!("phases") };
         assert_eq!(p.cycles, plan.cycles);
         let Phase::Own(out) = &p.phases[2] else { panic!("own") };
         assert!(out.iter().all(|r| r.heading.is_none()));

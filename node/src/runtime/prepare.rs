@@ -210,20 +210,16 @@ impl Preparer {
             });
         };
         go_on()?;
-        let (plan, settings, clearance_m, (dock_tolerance_m, dock_approach_m)) = match &settings.source {
+        let (plan, clearance_m, (dock_tolerance_m, dock_approach_m)) = match &settings.source {
             CommandSource::Phases(p) => {
-                let (clearance, dock) = (p.clearance, (p.dock_tolerance, p.dock_approach));
-                let plan = phases::plan(&settings, fleet)?;
-                let settings = phases::resolved(settings, &plan);
-                (plan, settings, clearance, dock)
+                (phases::plan(&settings, fleet)?, p.clearance, (p.dock_tolerance, p.dock_approach))
             }
             _ => {
                 let clearance = settings.independent().map_or(0.0, |i| i.clearance);
-                let plan = phases::single(independent::plan(&settings, fleet)?, settings.cycle_us);
-                let settings = independent::with_cycles(settings, plan.cycles);
-                (plan, settings, clearance, (0.0, 0.0))
+                (phases::single(&settings, independent::plan(&settings, fleet)?), clearance, (0.0, 0.0))
             }
         };
+        let settings = plan.settings.clone();
         go_on()?;
         let min_gap_m = plan.schedules.iter().map(|(_, s)| s.min_gap).fold(f64::INFINITY, f64::min);
         let turns = if plan.turns { ", align turns a robot" } else { "" };
