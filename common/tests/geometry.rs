@@ -275,3 +275,170 @@ fn a_cell_added_and_removed_leads_to_the_new_model() {
 fn theta_rule_is_used_for_orientations() {
     assert_eq!(relative_rotation(Side::B, Side::A), 4);
 }
+
+mod wave {
+    //! The aggregating echo wave ([`WaveAgent`]): the same answers as the flooding protocol, with
+    //! messages that grow with the links.
+
+    use super::*;
+    use mprd_common::geometry::protocol::lockstep;
+    use mprd_common::geometry::wave::{WaveAgent, WaveMessage};
+
+    proptest! {
+        #![proptest_config(support::proptest_cases(64))]
+
+        /// Every cell's p0 and place in Σ_R, the master's positions and the model equal the
+        /// direct computation and the flood's model.
+        #[test]
+        fn random_shapes_match_direct_computation(n in 2usize..60, seed in 1u64..u64::MAX, order in 0u64..1000) {
+            let (file, poses) = shape(n, seed);
+            let out = lockstep::<WaveAgent>(&file, order);
+            if let Err(RunError::Geometry(GeometryError::CockpitAtCentre { .. })) = out { return Ok(()); }
+            let out = out.expect("solves");
+            let global = |id: u32| poses[&id].0.to_xy();
+            let count = poses.len() as f64;
+            let (sx, sy) = poses.keys().map(|&id| global(id)).fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+            let p0 = (sx / count, sy / count);
+            let pc = global(2);
+            let eta = (pc.1 - p0.1).atan2(pc.0 - p0.0);
+            let in_robot = |g: (f64, f64)| {
+                let (dx, dy) = (g.0 - p0.0, g.1 - p0.1);
+                (eta.cos() * dx + eta.sin() * dy, -eta.sin() * dx + eta.cos() * dy)
+            };
+            prop_assert_eq!(out.cells.len(), poses.len());
+            for view in &out.cells {
+                let (p, o) = poses[&view.id];
+                let (px, py) = p.to_xy();
+                let theta = o as f64 * std::f64::consts::PI / 3.0;
+                let to_local = |g: (f64, f64)| {
+                    let (dx, dy) = (g.0 - px, g.1 - py);
+                    (theta.cos() * dx + theta.sin() * dy, -theta.sin() * dx + theta.cos() * dy)
+                };
+                prop_assert!(close(view.p0_local, to_local(p0)), "cell {} p0 {:?} vs {:?}", view.id, view.p0_local, to_local(p0));
+                prop_assert!(close(view.robot_xy, in_robot(global(view.id))));
+                if view.id == 1 {
+                    prop_assert_eq!(view.positions.len(), poses.len());
+                    for (&other, &xy) in &view.positions {
+                        prop_assert!(close(xy, to_local(global(other))));
+                    }
+                }
+            }
+            for w in &out.wheels {
+                prop_assert!(close((w.x, w.y), in_robot(global(w.id))));
+            }
+            if n < 40 {
+                let flood = simulate(&file, 0).expect("flood solves").model;
+                prop_assert_eq!(out.model.wheels.len(), flood.wheels.len());
+                for (a, b) in out.model.wheels.iter().zip(&flood.wheels) {
+                    prop_assert!(a.id == b.id && close((a.x, a.y), (b.x, b.y)) && (a.offset - b.offset).abs() < 1e-9);
+                }
+                prop_assert_eq!(&out.model.footprint, &flood.footprint);
+            }
+            let links: u64 = file.cells.iter().map(|c| c.contacts.len() as u64).sum::<u64>() / 2;
+            prop_assert_eq!(out.messages, 2 * links + 2 * (n as u64 - 1));
+        }
+    }
+
+    #[test]
+    fn inconsistent_cycles_and_collisions_are_found() {
+        let ring = "[[cell]]\nid = 1\nkind = \"cpu\"\nmaster = true\ncontacts = { a = [2, \"d\"], b = [3, \"e\"] }\n\
+                    [[cell]]\nid = 2\nkind = \"wheel\"\ncockpit = true\ncontacts = { d = [1, \"a\"], b = [3, \"f\"] }\n\
+                    [[cell]]\nid = 3\nkind = \"wheel\"\ncontacts = { e = [1, \"b\"], f = [2, \"b\"] }\n";
+        let file = CellsFile::from_toml_str(ring, "ring.toml").expect("pairwise consistent");
+        for order in 0..20 {
+            match lockstep::<WaveAgent>(&file, order) {
+                Err(RunError::Geometry(GeometryError::Inconsistent { id, via_a, via_b, .. })) => {
+                    assert!([2, 3].contains(&id) && via_a != via_b, "{id} {via_a} {via_b}")
+                }
+                other => panic!("expected an inconsistent cycle, got {other:?}"),
+            }
+        }
+        let clash = "[[cell]]\nid = 1\nkind = \"cpu\"\nmaster = true\ncontacts = { a = [2, \"d\"], b = [4, \"e\"] }\n\
+                     [[cell]]\nid = 2\nkind = \"wheel\"\ncockpit = true\ncontacts = { d = [1, \"a\"] }\n\
+                     [[cell]]\nid = 4\nkind = \"battery\"\ncontacts = { e = [1, \"b\"], f = [3, \"c\"] }\n\
+                     [[cell]]\nid = 3\nkind = \"wheel\"\ncontacts = { c = [4, \"f\"] }\n";
+        let file = CellsFile::from_toml_str(clash, "clash.toml").expect("pairwise consistent");
+        let r = lockstep::<WaveAgent>(&file, 0);
+        assert!(matches!(r, Err(RunError::Geometry(GeometryError::Collision { a: 2, b: 3, seen_by: 1 }))), "{r:?}");
+        // Two cockpits.
+        let two = SPEC4.replacen("kind = \"wheel\"\n", "kind = \"wheel\"\ncockpit = true\n", 3);
+        if let Ok(file) = CellsFile::from_toml_str(&two, "two.toml") {
+            let r = lockstep::<WaveAgent>(&file, 0);
+            assert!(matches!(r, Err(RunError::Geometry(GeometryError::Cockpit { .. }))), "{r:?}");
+        }
+    }
+
+    #[test]
+    fn a_table_its_neighbour_does_not_share_is_named_and_nothing_completes() {
+        let file = CellsFile::from_toml_str(SPEC4, "spec4.toml").expect("valid");
+        let mut defs = file.cells.clone();
+        // Cell 3 says it touches cell 1 with side b instead of a.
+        let three = defs.iter_mut().find(|c| c.id == 3).expect("cell 3");
+        let (_, (n, t)) = three.contacts.pop_first().expect("a contact");
+        three.contacts.insert(Side::B, (n, t));
+        let mut agents: Vec<WaveAgent> = defs.into_iter().map(|c| WaveAgent::new(c, "robot3")).collect();
+        let mut queue: Vec<WaveMessage> = Vec::new();
+        for a in agents.iter_mut() {
+            a.start(&mut queue);
+        }
+        while let Some(m) = queue.pop() {
+            if let Some(a) = agents.iter_mut().find(|a| a.id() == m.to) {
+                a.receive(&m, &mut queue);
+            }
+        }
+        let r = mprd_common::geometry::protocol::collect(&agents);
+        assert!(matches!(r, Err(RunError::Geometry(GeometryError::Asymmetric { .. }))), "{r:?}");
+        assert!(agents.iter().all(|a| !a.is_complete()));
+    }
+
+    #[test]
+    fn a_cell_added_and_removed_leads_to_the_new_model() {
+        let file = CellsFile::from_toml_str(SPEC4, "spec4.toml").expect("valid");
+        let mut agents: Vec<WaveAgent> = file.cells.iter().map(|c| WaveAgent::new(c.clone(), "robot3")).collect();
+        let mut queue: Vec<WaveMessage> = Vec::new();
+        let run = |agents: &mut Vec<WaveAgent>, queue: &mut Vec<WaveMessage>| {
+            while let Some(m) = queue.pop() {
+                if let Some(a) = agents.iter_mut().find(|a| a.id() == m.to) {
+                    a.receive(&m, queue);
+                }
+            }
+        };
+        for a in agents.iter_mut() {
+            a.start(&mut queue);
+        }
+        run(&mut agents, &mut queue);
+        let model = |agents: &Vec<WaveAgent>| {
+            agents.iter().find(|a| a.id() == 1).and_then(|a| a.model()).expect("model").expect("ok")
+        };
+        assert_eq!(model(&agents).wheels.len(), 3);
+
+        // A new wheel cell 5 docks on side c of wheel cell 3 (not the master) with its side e.
+        let new_cell = CellDef {
+            id: 5,
+            kind: CellKind::Wheel,
+            master: false,
+            cockpit: false,
+            contacts: BTreeMap::from([(Side::E, (3, Side::C))]),
+            wheel: None,
+        };
+        agents.push(WaveAgent::new(new_cell, "robot3"));
+        let five = agents.len() - 1;
+        agents[five].start(&mut queue);
+        let three = agents.iter().position(|a| a.id() == 3).expect("cell 3");
+        let mut contacts = file.cells.iter().find(|c| c.id == 3).expect("cell 3").contacts.clone();
+        contacts.insert(Side::C, (5, Side::E));
+        agents[three].set_contacts(contacts.clone(), &mut queue);
+        run(&mut agents, &mut queue);
+        let m = model(&agents);
+        assert_eq!(m.wheels.iter().map(|w| w.id).collect::<BTreeSet<_>>(), BTreeSet::from([2, 3, 4, 5]));
+        assert!(agents.iter().all(|a| a.generation() == 1 && a.is_complete()));
+
+        // It leaves again: the model is the original one.
+        contacts.remove(&Side::C);
+        agents[three].set_contacts(contacts, &mut queue);
+        agents.remove(five);
+        run(&mut agents, &mut queue);
+        assert_eq!(model(&agents), simulate(&file, 0).expect("solves").model);
+        assert!(agents.iter().all(|a| a.generation() == 2 && a.is_complete()));
+    }
+}

@@ -1,9 +1,11 @@
 //! `mprd-host geometry`: runs the cell agents of SPEC §4 on a robot's contact tables, in memory
-//! or over Zenoh, and reports every cell's view, the wheel coordinates and the message counts.
+//! or over Zenoh (or the aggregating wave, in memory), and reports every cell's view, the wheel
+//! coordinates and the message counts.
 
 use anyhow::{anyhow, Result};
-use mprd_common::geometry::agent::GeometryOutcome;
+use mprd_common::geometry::agent::{CellAgent, GeometryOutcome};
 use mprd_common::geometry::table::CellsFile;
+use mprd_common::geometry::wave::WaveAgent;
 use mprd_node::cells::{run_in_memory, ZenohCells};
 use mprd_node::session::{self, Endpoints};
 use serde::Serialize;
@@ -32,22 +34,51 @@ pub struct WheelJson {
     offset: f64,
 }
 
+/// Which protocol runs on which transport.
+#[derive(Debug, Clone, Copy)]
+pub enum Transport<'a> {
+    /// SPEC §4's flood, one task per cell, in-memory channels.
+    Memory,
+    /// SPEC §4's flood over Zenoh (one session in this process), with this configuration file.
+    Zenoh(Option<&'a Path>),
+    /// The aggregating echo wave (`geometry::wave`), one task per cell, in-memory channels.
+    Wave,
+}
+
+impl Transport<'_> {
+    fn name(self) -> &'static str {
+        match self {
+            Transport::Memory | Transport::Wave => "memory",
+            Transport::Zenoh(_) => "zenoh",
+        }
+    }
+
+    fn protocol(self) -> &'static str {
+        match self {
+            Transport::Wave => "wave",
+            _ => "flood",
+        }
+    }
+}
+
 /// The JSON report.
 #[derive(Serialize)]
 pub struct GeometryJson {
     robot: String,
     transport: &'static str,
+    /// `flood` (SPEC §4: every cell lists every position) or `wave` (only the master does).
+    protocol: &'static str,
     cells: Vec<CellJson>,
     wheels: Vec<WheelJson>,
     messages: u64,
     rounds: u32,
 }
 
-/// Runs the agents; `zenoh` selects the transport.
-pub fn run(file: &CellsFile, zenoh: bool, zenoh_config: Option<&Path>) -> Result<GeometryOutcome> {
+/// Runs the agents of the protocol on the transport `transport` names.
+pub fn run(file: &CellsFile, transport: Transport) -> Result<GeometryOutcome> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(async {
-        if zenoh {
+        if let Transport::Zenoh(zenoh_config) = transport {
             let session = session::open(zenoh_config, &Endpoints::default()).await?;
             let cells = ZenohCells::spawn(&session, "geometry", file, None).await?;
             cells.settle(Duration::from_secs(60)).await?;
@@ -55,17 +86,20 @@ pub fn run(file: &CellsFile, zenoh: bool, zenoh_config: Option<&Path>) -> Result
             cells.stop().await;
             let _ = session.close().await;
             outcome.map_err(|e| anyhow!(e))
+        } else if let Transport::Wave = transport {
+            run_in_memory::<WaveAgent>(file, None).await.map_err(|e| anyhow!(e))
         } else {
-            run_in_memory(file, None).await.map_err(|e| anyhow!(e))
+            run_in_memory::<CellAgent>(file, None).await.map_err(|e| anyhow!(e))
         }
     })
 }
 
 /// The JSON report of an outcome.
-pub fn json(out: &GeometryOutcome, file: &CellsFile, zenoh: bool) -> GeometryJson {
+pub fn json(out: &GeometryOutcome, file: &CellsFile, transport: Transport) -> GeometryJson {
     GeometryJson {
         robot: file.name.clone(),
-        transport: if zenoh { "zenoh" } else { "memory" },
+        transport: transport.name(),
+        protocol: transport.protocol(),
         cells: out
             .cells
             .iter()
@@ -87,15 +121,16 @@ pub fn json(out: &GeometryOutcome, file: &CellsFile, zenoh: bool) -> GeometryJso
 }
 
 /// The readable report.
-pub fn text(out: &GeometryOutcome, file: &CellsFile, zenoh: bool) -> String {
+pub fn text(out: &GeometryOutcome, file: &CellsFile, transport: Transport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "robot '{}': {} cells, {} messages over {}, {} rounds",
+        "robot '{}': {} cells, {} messages of the {} over {}, {} rounds",
         file.name,
         out.cells.len(),
         out.messages,
-        if zenoh { "Zenoh" } else { "in-memory channels" },
+        transport.protocol(),
+        if let Transport::Zenoh(_) = transport { "Zenoh" } else { "in-memory channels" },
         out.rounds
     );
     for c in &out.cells {

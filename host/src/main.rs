@@ -101,6 +101,11 @@ enum Command {
         /// Zenoh configuration file (default: peer mode, multicast scouting off).
         #[arg(long, requires = "zenoh")]
         zenoh_config: Option<PathBuf>,
+        /// Run the aggregating echo wave from the master cell instead of SPEC §4's flood: every
+        /// cell learns p0 and the cockpit, only the master every position (for large robots:
+        /// messages grow with the links, not with cells × links).
+        #[arg(long, conflicts_with = "zenoh")]
+        wave: bool,
     },
     /// Run a simulated test drive end to end: start the master and slave processes with
     /// simulated drives, run settings → init → reference → align → start, wait for the end,
@@ -537,18 +542,23 @@ fn run(cli: Cli) -> Result<()> {
                 Ok(())
             }
         }
-        Command::Geometry { cells, json, emit_model, zenoh, zenoh_config } => {
+        Command::Geometry { cells, json, emit_model, zenoh, zenoh_config, wave } => {
             let text = read(&cells)?;
             let file = CellsFile::from_toml_str(&text, &cells.display().to_string()).map_err(|e| anyhow!(e))?;
-            let outcome = geometry::run(&file, zenoh, zenoh_config.as_deref())?;
+            let transport = match (zenoh, wave) {
+                (true, _) => geometry::Transport::Zenoh(zenoh_config.as_deref()),
+                (false, false) => geometry::Transport::Memory,
+                (false, true) => geometry::Transport::Wave,
+            };
+            let outcome = geometry::run(&file, transport)?;
             if let Some(out) = emit_model {
                 std::fs::write(&out, outcome.model.to_toml())
                     .with_context(|| format!("cannot write {}", out.display()))?;
             }
             if json {
-                print_json(&geometry::json(&outcome, &file, zenoh))
+                print_json(&geometry::json(&outcome, &file, transport))
             } else {
-                out!("{}", geometry::text(&outcome, &file, zenoh));
+                out!("{}", geometry::text(&outcome, &file, transport));
                 Ok(())
             }
         }

@@ -9,6 +9,7 @@
 use crate::keys;
 use crate::wire;
 use mprd_common::geometry::agent::{collect, CellAgent, CellMessage, GeometryOutcome, RunError};
+use mprd_common::geometry::protocol::CellProtocol;
 use mprd_common::geometry::table::{CellDef, CellsFile};
 use mprd_common::geometry::Side;
 use std::collections::BTreeMap;
@@ -59,39 +60,43 @@ pub struct Delays {
     pub max: Duration,
 }
 
-enum Control {
+enum Control<A> {
     Contacts(BTreeMap<Side, (u32, Side)>),
-    Snapshot(oneshot::Sender<CellAgent>),
+    Snapshot(oneshot::Sender<A>),
     Stop,
 }
 
-/// Runs all cells of `file` as concurrent tasks connected by channels, until no message is in
-/// flight, and collects the outcome.
-pub async fn run_in_memory(file: &CellsFile, delays: Option<Delays>) -> Result<GeometryOutcome, RunError> {
+/// Runs all cells of `file` with protocol `P` (SPEC §4's flood, `CellAgent`, or the aggregating
+/// wave, `WaveAgent`) as concurrent tasks connected by channels, until no message is in flight,
+/// and collects the outcome.
+pub async fn run_in_memory<P: CellProtocol>(
+    file: &CellsFile,
+    delays: Option<Delays>,
+) -> Result<GeometryOutcome, RunError> {
     let in_flight = Arc::new(InFlight::default());
     in_flight.add(file.cells.len() as i64);
     let mut inboxes = BTreeMap::new();
     let mut receivers = Vec::new();
     for c in &file.cells {
-        let (tx, rx) = mpsc::unbounded_channel::<CellMessage>();
+        let (tx, rx) = mpsc::unbounded_channel::<P::Message>();
         inboxes.insert(c.id, tx);
         receivers.push((c.clone(), rx));
     }
     let inboxes = Arc::new(inboxes);
-    let mut tasks: Vec<(mpsc::UnboundedSender<Control>, JoinHandle<CellAgent>)> = Vec::new();
+    let mut tasks: Vec<(mpsc::UnboundedSender<Control<P>>, JoinHandle<P>)> = Vec::new();
     for (i, (def, mut rx)) in receivers.into_iter().enumerate() {
-        let (ctl_tx, mut ctl) = mpsc::unbounded_channel::<Control>();
+        let (ctl_tx, mut ctl) = mpsc::unbounded_channel::<Control<P>>();
         let inboxes = inboxes.clone();
         let in_flight = in_flight.clone();
         let name = file.name.clone();
         let mut rng = delays.map_or(1, |d| (d.seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)) | 1);
         let max = delays.map(|d| d.max);
         let task = tokio::spawn(async move {
-            let mut agent = CellAgent::new(def, &name);
+            let mut agent = P::create(def, &name);
             let mut out = Vec::new();
-            let mut dispatch = |out: &mut Vec<CellMessage>| {
+            let mut dispatch = |out: &mut Vec<P::Message>| {
                 for m in out.drain(..) {
-                    let Some(tx) = inboxes.get(&m.to).cloned() else { continue };
+                    let Some(tx) = inboxes.get(&P::recipient(&m)).cloned() else { continue };
                     in_flight.add(1);
                     match max {
                         Some(max) if !max.is_zero() => {
@@ -177,7 +182,7 @@ pub enum CellsError {
 
 /// One cell agent over Zenoh, as seen from the process that runs it.
 struct ZenohAgent {
-    control: mpsc::UnboundedSender<Control>,
+    control: mpsc::UnboundedSender<Control<CellAgent>>,
     task: JoinHandle<CellAgent>,
 }
 
@@ -275,7 +280,7 @@ impl ZenohCells {
         mut rx: mpsc::UnboundedReceiver<CellMessage>,
         mut links: Links,
     ) {
-        let (ctl_tx, mut ctl) = mpsc::unbounded_channel::<Control>();
+        let (ctl_tx, mut ctl) = mpsc::unbounded_channel::<Control<CellAgent>>();
         let in_flight = self.in_flight.clone();
         let local = self.local.clone();
         let name = self.robot.clone();

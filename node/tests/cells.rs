@@ -1,8 +1,9 @@
 //! The cell agents on both transports: the same answer as the reference run for any delivery
 //! order and delay, over Zenoh too, and a new model when a cell docks or leaves at run time.
 
-use mprd_common::geometry::agent::simulate;
+use mprd_common::geometry::agent::{simulate, CellAgent};
 use mprd_common::geometry::table::{CellDef, CellKind, CellsFile, WheelParams};
+use mprd_common::geometry::wave::WaveAgent;
 use mprd_common::geometry::Side;
 use mprd_node::cells::{run_in_memory, Delays, ZenohCells};
 use mprd_node::session::{self, Endpoints};
@@ -22,9 +23,29 @@ async fn random_delays_and_orders_give_the_same_result() {
         let f = file(text);
         let reference = simulate(&f, 0).expect("solves");
         for seed in 1..8 {
-            let out = run_in_memory(&f, Some(Delays { seed, max: Duration::from_millis(3) })).await.expect("solves");
+            let out = run_in_memory::<CellAgent>(&f, Some(Delays { seed, max: Duration::from_millis(3) }))
+                .await
+                .expect("solves");
             assert_eq!(out.cells, reference.cells, "seed {seed}");
             assert_eq!(out.model, reference.model, "seed {seed}");
+        }
+    }
+}
+
+/// The aggregating wave: the same wheels and centres under random delays, from its own
+/// lock-step run.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_wave_gives_the_same_result_under_random_delays() {
+    for text in [SPEC4, BLOB] {
+        let f = file(text);
+        let reference = mprd_common::geometry::protocol::lockstep::<WaveAgent>(&f, 0).expect("solves");
+        for seed in 1..8 {
+            let out = run_in_memory::<WaveAgent>(&f, Some(Delays { seed, max: Duration::from_millis(3) }))
+                .await
+                .expect("solves");
+            assert_eq!(out.cells, reference.cells, "seed {seed}");
+            assert_eq!(out.model, reference.model, "seed {seed}");
+            assert_eq!(out.messages, reference.messages, "seed {seed}");
         }
     }
 }

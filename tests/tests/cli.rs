@@ -240,6 +240,45 @@ fn geometry_reproduces_the_spec_example_on_both_transports() {
     }
     assert_eq!(memory["cells"], zenoh["cells"], "both transports give the same answer");
     assert_eq!(memory["wheels"], zenoh["wheels"]);
+    assert_eq!(memory["protocol"], "flood");
+}
+
+#[test]
+fn the_wave_finds_the_floods_wheels_with_fewer_messages() {
+    for file in ["spec4.toml", "blob19.toml"] {
+        let flood = json(&host(&["geometry", &cells(file), "--json"]));
+        let wave = json(&host(&["geometry", &cells(file), "--json", "--wave"]));
+        assert_eq!(wave["protocol"], "wave");
+        let (f, w) = (
+            flood["wheels"].as_array().cloned().unwrap_or_default(),
+            wave["wheels"].as_array().cloned().unwrap_or_default(),
+        );
+        assert!(!w.is_empty() && f.len() == w.len(), "{file}: {} vs {} wheels", f.len(), w.len());
+        for (a, b) in f.iter().zip(&w) {
+            assert_eq!(a["id"], b["id"]);
+            for key in ["x", "y", "l", "alpha", "offset"] {
+                assert!((num(&a[key]) - num(&b[key])).abs() < 1e-9, "{file}: wheel {} {key}", a["id"]);
+            }
+        }
+        assert!(
+            num(&wave["messages"]) < num(&flood["messages"]),
+            "{file}: {} vs {}",
+            wave["messages"],
+            flood["messages"]
+        );
+        // Every cell knows p0; only the master lists every position.
+        let listed: Vec<usize> = wave["cells"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default()
+            .iter()
+            .map(|c| c["positions"].as_object().map_or(0, |o| o.len()))
+            .collect();
+        assert_eq!(listed.iter().filter(|&&l| l == listed.len()).count(), 1, "{file}: {listed:?}");
+        assert_eq!(listed.iter().filter(|&&l| l == 1).count(), listed.len() - 1, "{file}: {listed:?}");
+    }
+    let r = host(&["geometry", &cells("spec4.toml"), "--wave", "--zenoh"]);
+    assert!(!r.status.success(), "--wave runs in memory only");
 }
 
 #[test]
@@ -277,6 +316,7 @@ fn geometry_errors_name_the_cells() {
     )
     .expect("write");
     fails_with(&["geometry", &clash.display().to_string()], "cells 2 and 3 are at the same position");
+    fails_with(&["geometry", &clash.display().to_string(), "--wave"], "cells 2 and 3 are at the same position");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

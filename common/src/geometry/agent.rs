@@ -30,6 +30,8 @@
 //! sends them towards the master, hop by hop along the neighbour through which it learned of the
 //! master; the master assembles the [`RobotModel`] once it has the report of every wheel cell.
 
+pub use super::protocol::{collect, GeometryOutcome, RunError};
+use super::protocol::{lockstep, CellProtocol};
 use super::table::{CellDef, CellKind, CellsFile, WheelParams};
 use super::{relative_rotation, Lattice, Side};
 use crate::constraints::WheelRows;
@@ -571,68 +573,14 @@ impl CellAgent {
         if cockpits.len() != 1 {
             return Some(Err(GeometryError::Cockpit { count: cockpits.len(), seen_by: self.def.id }));
         }
-        let pc = positions[&cockpits[0]];
-        let (dx, dy) = (pc.0 - p0.0, pc.1 - p0.1);
-        if dx.hypot(dy) < SAME {
-            return Some(Err(GeometryError::CockpitAtCentre { cockpit: cockpits[0] }));
-        }
-        let eta = dy.atan2(dx);
-        // This cell's centre (the origin) in Σ_R: R(−η)·(0 − p0).
-        let (s, c) = (-eta).sin_cos();
-        let robot_xy = (c * -p0.0 - s * -p0.1, s * -p0.0 + c * -p0.1);
-        Some(Ok(CellView {
-            id: self.def.id,
-            kind: self.def.kind,
-            p0_local: p0,
-            positions,
-            robot_xy,
-            robot_orientation: wrap_angle(-eta),
-        }))
+        let cockpit = (cockpits[0], positions[&cockpits[0]]);
+        Some(view_from(self.def.id, self.def.kind, p0, cockpit, positions))
     }
 
     fn wheel_report(&self) -> Result<WheelReport, GeometryError> {
-        let view = match self.view() {
-            Some(v) => v?,
-            None => return Err(GeometryError::Cockpit { count: 0, seen_by: self.def.id }),
-        };
-        let params =
-            self.def.wheel.unwrap_or(WheelParams { radius: super::table::DEFAULT_RADIUS, ..WheelParams::default() });
-        let (x, y) = view.robot_xy;
-        let (l, alpha) = (x.hypot(y), if x.hypot(y) < SAME { 0.0 } else { y.atan2(x) });
-        // The light barrier marks the cell's local x axis as rolling direction: the drive angle
-        // is the axle angle less ψ + π/2, so β_os = α − ψ − π/2.
-        let offset = params.offset.unwrap_or_else(|| wrap_angle(alpha - view.robot_orientation - FRAC_PI_2));
-        let wheel = self.wheel_of(x, y, offset, &params);
-        let rows = WheelRows::of(&wheel);
-        Ok(WheelReport {
-            id: self.def.id,
-            x,
-            y,
-            l,
-            alpha,
-            orientation: view.robot_orientation,
-            params,
-            offset,
-            j_q: rows.rolling().iter().map(|r| [r[0], r[1], r[2]]).collect(),
-            c_q: rows.sliding().iter().map(|r| [r[0], r[1], r[2]]).collect(),
-        })
-    }
-
-    fn wheel_of(&self, x: f64, y: f64, offset: f64, params: &WheelParams) -> Wheel {
-        Wheel {
-            id: self.def.id,
-            kind: WheelKind::Steered,
-            mode: WheelMode::Ok,
-            x,
-            y,
-            beta: 0.0,
-            offset,
-            radius: params.radius,
-            roller_angle: 0.0,
-            drive_node: params.drive_node,
-            steer_node: params.steer_node,
-            drive_profile: None,
-            steer_profile: None,
+        match self.view() {
+            Some(v) => Ok(report_of(&self.def, &v?)),
+            None => Err(GeometryError::Cockpit { count: 0, seen_by: self.def.id }),
         }
     }
 
@@ -655,41 +603,7 @@ impl CellAgent {
         if wheel_ids.iter().any(|id| !self.reports.contains_key(id)) {
             return None;
         }
-        // Cross-check every report against the master's own view of that cell.
-        let eta = -view.robot_orientation;
-        let (s, c) = (-eta).sin_cos();
-        let mut wheels = Vec::with_capacity(wheel_ids.len());
-        for id in &wheel_ids {
-            let r = &self.reports[id];
-            let (px, py) = view.positions[id];
-            let (qx, qy) = (px - view.p0_local.0, py - view.p0_local.1);
-            let (x, y) = (c * qx - s * qy, s * qx + c * qy);
-            if (x - r.x).abs() > 1e-6 || (y - r.y).abs() > 1e-6 {
-                return Some(Err(GeometryError::ReportMismatch { master: self.def.id, wheel: *id }));
-            }
-            let mut w = self.wheel_of(r.x, r.y, r.offset, &r.params);
-            w.id = *id;
-            wheels.push(w);
-        }
-        // Every cell's hexagon in Σ_R: corners at k·60° in the lattice's frame (its sides face
-        // 30° + k·60°), turned as the positions are.
-        let mut outline = Vec::with_capacity(6 * view.positions.len());
-        for &(px, py) in view.positions.values() {
-            let (qx, qy) = (px - view.p0_local.0, py - view.p0_local.1);
-            for k in 0..6 {
-                let (ks, kc) = (k as f64 * std::f64::consts::FRAC_PI_3).sin_cos();
-                let (cx, cy) = (qx + CELL_CIRCUMRADIUS * kc, qy + CELL_CIRCUMRADIUS * ks);
-                outline.push([c * cx - s * cy, s * cx + c * cy]);
-            }
-        }
-        let footprint = crate::coordination::Footprint::hull(&outline).ok().map(|f| f.vertices().to_vec());
-        Some(Ok(RobotModel {
-            name: self.robot_name.clone(),
-            wheels,
-            drive: DriveConstants::default(),
-            limits: MotionLimits::default(),
-            footprint,
-        }))
+        Some(assemble(&self.robot_name, self.def.id, &view, &wheel_ids, &self.reports))
     }
 
     /// The wheel report this cell made (wheel cells, once complete).
@@ -702,63 +616,113 @@ impl CellAgent {
     }
 }
 
-/// The outcome of running all agents of a robot to completion.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GeometryOutcome {
-    /// Every cell's view, by id.
-    pub cells: Vec<CellView>,
-    /// Every wheel cell's report.
-    pub wheels: Vec<WheelReport>,
-    /// The master's assembled model.
-    pub model: RobotModel,
-    /// Messages sent in total.
-    pub messages: u64,
-    /// Largest hop count of a position message.
-    pub rounds: u32,
+/// The view of cell `id` from p0 and the cockpit's centre in its own frame (m): x_R runs from p0
+/// through the cockpit; an error if the cockpit lies at p0.
+pub(super) fn view_from(
+    id: u32,
+    kind: CellKind,
+    p0: (f64, f64),
+    (cockpit, pc): (u32, (f64, f64)),
+    positions: BTreeMap<u32, (f64, f64)>,
+) -> Result<CellView, GeometryError> {
+    let (dx, dy) = (pc.0 - p0.0, pc.1 - p0.1);
+    if dx.hypot(dy) < SAME {
+        return Err(GeometryError::CockpitAtCentre { cockpit });
+    }
+    let eta = dy.atan2(dx);
+    // This cell's centre (the origin) in Σ_R: R(−η)·(0 − p0).
+    let (s, c) = (-eta).sin_cos();
+    let robot_xy = (c * -p0.0 - s * -p0.1, s * -p0.0 + c * -p0.1);
+    Ok(CellView { id, kind, p0_local: p0, positions, robot_xy, robot_orientation: wrap_angle(-eta) })
 }
 
-/// Why a run of the agents did not produce a model.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum RunError {
-    /// A cell found an inconsistency.
-    #[error(transparent)]
-    Geometry(#[from] GeometryError),
-    /// The messages stopped before every cell was complete.
-    #[error("the computation stopped before cells {0:?} knew their robot")]
-    Incomplete(Vec<u32>),
+/// The model that wheel cell `def` reports, from its view.
+pub(super) fn report_of(def: &CellDef, view: &CellView) -> WheelReport {
+    let params = def.wheel.unwrap_or(WheelParams { radius: super::table::DEFAULT_RADIUS, ..WheelParams::default() });
+    // Rounding noise (1e-17 m) must not decide the sign of a coordinate: a wheel on the −x_R
+    // axis has α = +π whichever way p0 was summed.
+    let snap = |v: f64| if v.abs() < SAME { 0.0 } else { v };
+    let (x, y) = (snap(view.robot_xy.0), snap(view.robot_xy.1));
+    let (l, alpha) = (x.hypot(y), if x.hypot(y) < SAME { 0.0 } else { y.atan2(x) });
+    // The light barrier marks the cell's local x axis as rolling direction: the drive angle
+    // is the axle angle less ψ + π/2, so β_os = α − ψ − π/2.
+    let offset = params.offset.unwrap_or_else(|| wrap_angle(alpha - view.robot_orientation - FRAC_PI_2));
+    let wheel = wheel_of(def.id, x, y, offset, &params);
+    let rows = WheelRows::of(&wheel);
+    WheelReport {
+        id: def.id,
+        x,
+        y,
+        l,
+        alpha,
+        orientation: view.robot_orientation,
+        params,
+        offset,
+        j_q: rows.rolling().iter().map(|r| [r[0], r[1], r[2]]).collect(),
+        c_q: rows.sliding().iter().map(|r| [r[0], r[1], r[2]]).collect(),
+    }
 }
 
-/// Collects the outcome from agents that have stopped exchanging messages.
-pub fn collect(agents: &[CellAgent]) -> Result<GeometryOutcome, RunError> {
-    for a in agents {
-        if let Some(e) = a.errors().first() {
-            return Err(e.clone().into());
+fn wheel_of(id: u32, x: f64, y: f64, offset: f64, params: &WheelParams) -> Wheel {
+    Wheel {
+        id,
+        kind: WheelKind::Steered,
+        mode: WheelMode::Ok,
+        x,
+        y,
+        beta: 0.0,
+        offset,
+        radius: params.radius,
+        roller_angle: 0.0,
+        drive_node: params.drive_node,
+        steer_node: params.steer_node,
+        drive_profile: None,
+        steer_profile: None,
+    }
+}
+
+/// The robot model master cell `master` assembles from its view (which knows every cell's
+/// position) and the reports of the wheel cells `wheel_ids`, every report cross-checked against
+/// the master's own view of that cell. The footprint is the hull of every cell's hexagon.
+pub(super) fn assemble(
+    robot_name: &str,
+    master: u32,
+    view: &CellView,
+    wheel_ids: &BTreeSet<u32>,
+    reports: &BTreeMap<u32, WheelReport>,
+) -> Result<RobotModel, GeometryError> {
+    let eta = -view.robot_orientation;
+    let (s, c) = (-eta).sin_cos();
+    let mut wheels = Vec::with_capacity(wheel_ids.len());
+    for id in wheel_ids {
+        let (Some(r), Some(&(px, py))) = (reports.get(id), view.positions.get(id)) else {
+            return Err(GeometryError::ReportMismatch { master, wheel: *id });
+        };
+        let (qx, qy) = (px - view.p0_local.0, py - view.p0_local.1);
+        let (x, y) = (c * qx - s * qy, s * qx + c * qy);
+        if (x - r.x).abs() > 1e-6 || (y - r.y).abs() > 1e-6 {
+            return Err(GeometryError::ReportMismatch { master, wheel: *id });
+        }
+        wheels.push(wheel_of(*id, r.x, r.y, r.offset, &r.params));
+    }
+    // Every cell's hexagon in Σ_R: corners at k·60° in the lattice's frame (its sides face
+    // 30° + k·60°), turned as the positions are.
+    let mut outline = Vec::with_capacity(6 * view.positions.len());
+    for &(px, py) in view.positions.values() {
+        let (qx, qy) = (px - view.p0_local.0, py - view.p0_local.1);
+        for k in 0..6 {
+            let (ks, kc) = (k as f64 * std::f64::consts::FRAC_PI_3).sin_cos();
+            let (cx, cy) = (qx + CELL_CIRCUMRADIUS * kc, qy + CELL_CIRCUMRADIUS * ks);
+            outline.push([c * cx - s * cy, s * cx + c * cy]);
         }
     }
-    let mut cells = Vec::with_capacity(agents.len());
-    let mut incomplete = Vec::new();
-    for a in agents {
-        match a.view() {
-            Some(Ok(v)) => cells.push(v),
-            Some(Err(e)) => return Err(e.into()),
-            None => incomplete.push(a.id()),
-        }
-    }
-    if !incomplete.is_empty() {
-        return Err(RunError::Incomplete(incomplete));
-    }
-    let master = agents.iter().find(|a| a.def().master).ok_or_else(|| RunError::Incomplete(vec![]))?;
-    let model = match master.model() {
-        Some(Ok(m)) => m,
-        Some(Err(e)) => return Err(e.into()),
-        None => return Err(RunError::Incomplete(vec![master.id()])),
-    };
-    Ok(GeometryOutcome {
-        wheels: agents.iter().filter_map(CellAgent::own_report).collect(),
-        cells,
-        model,
-        messages: agents.iter().map(CellAgent::messages_sent).sum(),
-        rounds: agents.iter().map(CellAgent::max_round).max().unwrap_or(0),
+    let footprint = crate::coordination::Footprint::hull(&outline).ok().map(|f| f.vertices().to_vec());
+    Ok(RobotModel {
+        name: robot_name.to_string(),
+        wheels,
+        drive: DriveConstants::default(),
+        limits: MotionLimits::default(),
+        footprint,
     })
 }
 
@@ -771,37 +735,54 @@ pub fn model_of(file: &CellsFile) -> Result<RobotModel, RunError> {
     Ok(model)
 }
 
-/// Runs every cell of `file` in one thread in lock-step rounds: every message of a round is
-/// delivered (in an order chosen by `seed`; 0: first in, first out), then every cell flushes
-/// what it learned. For tests and analysis; transports run the same agents.
+/// Runs every cell of `file` in one thread in lock-step rounds ([`lockstep`] of this protocol):
+/// every message of a round is delivered (in an order chosen by `seed`; 0: first in, first
+/// out), then every cell flushes what it learned. For tests and analysis; transports run the
+/// same agents.
 pub fn simulate(file: &CellsFile, seed: u64) -> Result<GeometryOutcome, RunError> {
-    let mut agents: Vec<CellAgent> = file.cells.iter().map(|c| CellAgent::new(c.clone(), &file.name)).collect();
-    let index: BTreeMap<u32, usize> = agents.iter().enumerate().map(|(i, a)| (a.id(), i)).collect();
-    let mut round = Vec::new();
-    for a in agents.iter_mut() {
-        a.start(&mut round);
+    lockstep::<CellAgent>(file, seed)
+}
+
+impl CellProtocol for CellAgent {
+    type Message = CellMessage;
+
+    fn create(def: CellDef, robot_name: &str) -> Self {
+        CellAgent::new(def, robot_name)
     }
-    let mut next = Vec::new();
-    let mut rng = seed | 1;
-    while !round.is_empty() {
-        if seed != 0 {
-            // Fisher–Yates with xorshift: the order within a round.
-            for i in (1..round.len()).rev() {
-                rng ^= rng << 13;
-                rng ^= rng >> 7;
-                rng ^= rng << 17;
-                round.swap(i, (rng % (i as u64 + 1)) as usize);
-            }
-        }
-        for msg in round.drain(..) {
-            if let Some(&i) = index.get(&msg.to) {
-                agents[i].receive(&msg, &mut next);
-            }
-        }
-        for a in agents.iter_mut() {
-            a.flush(&mut next);
-        }
-        std::mem::swap(&mut round, &mut next);
+    fn def(&self) -> &CellDef {
+        &self.def
     }
-    collect(&agents)
+    fn start(&mut self, out: &mut Vec<CellMessage>) {
+        CellAgent::start(self, out)
+    }
+    fn receive(&mut self, msg: &CellMessage, out: &mut Vec<CellMessage>) {
+        CellAgent::receive(self, msg, out)
+    }
+    fn flush(&mut self, out: &mut Vec<CellMessage>) {
+        CellAgent::flush(self, out)
+    }
+    fn set_contacts(&mut self, contacts: BTreeMap<Side, (u32, Side)>, out: &mut Vec<CellMessage>) {
+        CellAgent::set_contacts(self, contacts, out)
+    }
+    fn recipient(msg: &CellMessage) -> u32 {
+        msg.to
+    }
+    fn errors(&self) -> &[GeometryError] {
+        &self.errors
+    }
+    fn view(&self) -> Option<Result<CellView, GeometryError>> {
+        CellAgent::view(self)
+    }
+    fn model(&self) -> Option<Result<RobotModel, GeometryError>> {
+        CellAgent::model(self)
+    }
+    fn own_report(&self) -> Option<WheelReport> {
+        CellAgent::own_report(self)
+    }
+    fn messages_sent(&self) -> u64 {
+        self.sent
+    }
+    fn max_round(&self) -> u32 {
+        self.max_round
+    }
 }

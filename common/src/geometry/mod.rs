@@ -9,8 +9,10 @@
 
 pub mod agent;
 pub mod join;
+pub mod protocol;
 pub mod shapes;
 pub mod table;
+pub mod wave;
 
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -81,6 +83,13 @@ impl Side {
     }
 }
 
+/// Cartesian coordinates (m) of a·u + b·v with real coefficients (a point between lattice
+/// points, such as p0).
+pub fn lattice_xy(a: f64, b: f64) -> (f64, f64) {
+    let (ux, uy) = (CELL_PITCH * (PI / 6.0).cos(), CELL_PITCH * 0.5);
+    (a * ux, a * uy + b * CELL_PITCH)
+}
+
 /// The rotation Θ(s, t) = π + φ(s) − φ(t) of the frame of a neighbour whose side `t` touches
 /// side `s` of this cell, in sixths of a turn (0 to 5).
 pub fn relative_rotation(s: Side, t: Side) -> u8 {
@@ -124,8 +133,7 @@ impl Lattice {
 
     /// Cartesian coordinates (m).
     pub fn to_xy(self) -> (f64, f64) {
-        let (ux, uy) = (CELL_PITCH * (PI / 6.0).cos(), CELL_PITCH * 0.5);
-        (self.a as f64 * ux, self.a as f64 * uy + self.b as f64 * CELL_PITCH)
+        lattice_xy(self.a as f64, self.b as f64)
     }
 
     /// Converts a point known in the frame of the neighbour on side `s` (touching with its side

@@ -3,7 +3,7 @@
 
 use super::table::{CellDef, CellKind, CellsFile, WheelParams, DEFAULT_RADIUS};
 use super::{Lattice, Side};
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 
 /// The pose of a generated cell: lattice position and orientation (sixths of a turn), in a
 /// global frame.
@@ -65,23 +65,28 @@ pub fn random_shape(n: usize, seed: u64) -> (CellsFile, BTreeMap<u32, CellPose>)
     (file, poses)
 }
 
-/// The hop diameter of the cell graph of `file`: the largest number of links between two cells.
+/// The hop diameter of the cell graph of `file`: the largest number of links between two cells
+/// (a breadth-first search from every cell, on dense indices).
 pub fn hop_diameter(file: &CellsFile) -> usize {
-    let adj: BTreeMap<u32, Vec<u32>> =
-        file.cells.iter().map(|c| (c.id, c.contacts.values().map(|(n, _)| *n).collect())).collect();
+    let index: HashMap<u32, usize> = file.cells.iter().enumerate().map(|(i, c)| (c.id, i)).collect();
+    let adj: Vec<Vec<usize>> =
+        file.cells.iter().map(|c| c.contacts.values().filter_map(|(n, _)| index.get(n).copied()).collect()).collect();
+    let mut dist = vec![usize::MAX; adj.len()];
+    let mut queue = VecDeque::with_capacity(adj.len());
     let mut best = 0;
-    for &start in adj.keys() {
-        let mut dist = BTreeMap::from([(start, 0usize)]);
-        let mut queue = VecDeque::from([start]);
+    for start in 0..adj.len() {
+        dist.fill(usize::MAX);
+        dist[start] = 0;
+        queue.push_back(start);
         while let Some(u) = queue.pop_front() {
-            for v in adj.get(&u).into_iter().flatten() {
-                if !dist.contains_key(v) {
-                    dist.insert(*v, dist[&u] + 1);
-                    queue.push_back(*v);
+            best = best.max(dist[u]);
+            for &v in &adj[u] {
+                if dist[v] == usize::MAX {
+                    dist[v] = dist[u] + 1;
+                    queue.push_back(v);
                 }
             }
         }
-        best = best.max(dist.values().copied().max().unwrap_or(0));
     }
     best
 }
