@@ -3,34 +3,13 @@
 //! run in processes of their own) and peak resident memory. `launch` reads it at
 //! the start and at the end of a drive and reports the share of a core in between.
 
+use mprd_node::bench::cpu_seconds;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
 
 /// The name the node gives the thread that runs its simulated drives (`/proc/…/comm`).
 const SIM_DRIVES_THREAD: &str = "mprd-sim-drives";
-
-/// Clock ticks per second of `/proc/…/stat` times (`_SC_CLK_TCK`; 100 on Linux).
-fn ticks_per_second() -> f64 {
-    // SAFETY: sysconf only reads a constant of the system.
-    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    if t > 0 {
-        t as f64
-    } else {
-        100.0
-    }
-}
-
-/// utime + stime (s) from the text of a `/proc/…/stat` file; `None` if it does not parse.
-fn cpu_seconds(stat: &str) -> Option<f64> {
-    // The command name (field 2) is in parentheses and may contain spaces: count after it.
-    let rest = &stat[stat.rfind(')')? + 1..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // After the name: state is field 3, utime field 14 and stime field 15 of the whole line.
-    let utime: f64 = fields.get(11)?.parse().ok()?;
-    let stime: f64 = fields.get(12)?.parse().ok()?;
-    Some((utime + stime) / ticks_per_second())
-}
 
 /// The `comm` of a `/proc/…/stat` line (the thread's name).
 fn comm(stat: &str) -> Option<&str> {
@@ -130,6 +109,7 @@ impl NodeFootprint {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mprd_node::bench::ticks_per_second;
     use std::time::Duration;
 
     #[test]

@@ -3,7 +3,9 @@
 //! TCP, next to a raw Zenoh ping/pong (half its round trip) and the thread wake-up latency at the
 //! same periods, measured in the same run; and the error of 1, 4 and 8 slaves' clock estimates
 //! against an injected offset and drift, on a clean and on a jittery link, with how often the
-//! error left the reported uncertainty. With `--pki DIR`
+//! error left the reported uncertainty; and the share of a core that Zenoh alone costs a process
+//! that sends and receives one message per T_d (against a child process of its own). With
+//! `--pki DIR`
 //! (a PKI of fleet `bench` holding `master`, a master's, and `front`, a slave's certificate, as
 //! `mprd-host pki` writes them) it also measures plain TCP against the secured link (QUIC, mutual
 //! TLS, each role's access control) side by side in the same run. Prints tables.
@@ -70,7 +72,7 @@ async fn tcp_against_tls(pki: &std::path::Path) -> Result<(), String> {
         let mut row = Vec::new();
         for secured in [false, true] {
             let (m, s) = linked_sessions(n, 27_600 + 2 * i as u16 + secured as u16, secured.then_some(pki)).await?;
-            let lat = fanout(&m, &s, Duration::from_millis(10), 500).await;
+            let lat = fanout(&m, &s, Duration::from_millis(10), 500, Payload::Xi).await;
             row.push((lat.len(), percentiles(lat)));
             let _ = m.close().await;
             for x in s {
@@ -86,33 +88,62 @@ async fn tcp_against_tls(pki: &std::path::Path) -> Result<(), String> {
     Ok(())
 }
 
-/// One-way latencies (µs) of `count` ξ_m messages at period `period` to every slave.
-async fn fanout(master: &zenoh::Session, slaves: &[zenoh::Session], period: Duration, count: usize) -> Vec<f64> {
+/// What a fan-out publishes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Payload {
+    /// ξ_m as the master sends it: a `CycleCommand` in the wire format, on `xi`, real-time
+    /// priority, express, congestion control `Block`.
+    Xi,
+    /// The raw ping's message: 64 bytes with the send time in the first 8, express, default
+    /// QoS: what Zenoh itself costs to fan one message out to every slave session.
+    Raw,
+}
+
+/// One-way latencies (µs) of `count` messages at period `period` to every slave.
+async fn fanout(
+    master: &zenoh::Session,
+    slaves: &[zenoh::Session],
+    period: Duration,
+    count: usize,
+    payload: Payload,
+) -> Vec<f64> {
     let epoch = Instant::now();
+    let key = match payload {
+        Payload::Xi => keys::xi("bench"),
+        Payload::Raw => "bench/raw-fanout".to_string(),
+    };
     let lat = Arc::new(Mutex::new(Vec::with_capacity(count * slaves.len())));
     let mut subs = Vec::new();
     for s in slaves {
         let lat = lat.clone();
         let sub = s
-            .declare_subscriber(keys::xi("bench"))
+            .declare_subscriber(key.clone())
             .callback(move |sample| {
                 let now = epoch.elapsed().as_secs_f64() * 1e6;
-                if let Ok(c) = wire::decode::<CycleCommand>(&sample.payload().to_bytes(), "bench") {
-                    if let Ok(mut l) = lat.lock() {
-                        l.push(now - c.t_us as f64);
-                    }
+                let bytes = sample.payload().to_bytes();
+                let sent = match payload {
+                    Payload::Xi => wire::decode::<CycleCommand>(&bytes, "bench").ok().map(|c| c.t_us as f64),
+                    Payload::Raw => bytes.get(..8).and_then(|b| <[u8; 8]>::try_from(b).ok()).map(f64::from_le_bytes),
+                };
+                if let (Some(sent), Ok(mut l)) = (sent, lat.lock()) {
+                    l.push(now - sent);
                 }
             })
             .await;
         subs.push(sub);
     }
-    let Ok(publisher) = master
-        .declare_publisher(keys::xi("bench"))
-        .priority(zenoh::qos::Priority::RealTime)
-        .express(true)
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .await
-    else {
+    let publisher = match payload {
+        Payload::Xi => {
+            master
+                .declare_publisher(key)
+                .priority(zenoh::qos::Priority::RealTime)
+                .express(true)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+        }
+        Payload::Raw => master.declare_publisher(key).express(true).await,
+    };
+    let Ok(publisher) = publisher else {
         return Vec::new();
     };
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -120,17 +151,23 @@ async fn fanout(master: &zenoh::Session, slaves: &[zenoh::Session], period: Dura
     for k in 0..count as u64 {
         next += period;
         tokio::time::sleep_until(next).await;
-        let c = CycleCommand {
-            k,
-            t_us: (epoch.elapsed().as_secs_f64() * 1e6) as u64,
-            xi: [0.1, 0.0, 0.2],
-            align: false,
-            roll: true,
-            last: false,
+        let now_us = epoch.elapsed().as_secs_f64() * 1e6;
+        let bytes = match payload {
+            Payload::Xi => {
+                let c =
+                    CycleCommand { k, t_us: now_us as u64, xi: [0.1, 0.0, 0.2], align: false, roll: true, last: false };
+                match wire::encode(&c) {
+                    Ok(b) => b,
+                    Err(_) => continue,
+                }
+            }
+            Payload::Raw => {
+                let mut b = vec![0u8; 64];
+                b[..8].copy_from_slice(&now_us.to_le_bytes());
+                b
+            }
         };
-        if let Ok(bytes) = wire::encode(&c) {
-            let _ = publisher.put(bytes).await;
-        }
+        let _ = publisher.put(bytes).await;
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
     drop(subs);
@@ -310,6 +347,70 @@ async fn clock_table() -> Result<(), String> {
     Ok(())
 }
 
+/// `--zenoh-peer PORT`, the far side of [`zenoh_floor`]: a session that connects to the bench's
+/// and answers every ping with a pong, until its standard input closes.
+async fn zenoh_peer(port: &str) -> Result<(), String> {
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let s = session::open(None, &Endpoints { listen: vec![], connect: vec![ep] }).await.map_err(|e| e.to_string())?;
+    let pong = s.declare_publisher("bench/cpu/pong").express(true).await.map_err(|e| e.to_string())?;
+    let _sub = s
+        .declare_subscriber("bench/cpu/ping")
+        .callback(move |sample| {
+            let _ = zenoh::Wait::wait(pong.put(sample.payload().clone()));
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    let _ = tokio::task::spawn_blocking(|| {
+        let mut line = String::new();
+        let _ = std::io::stdin().read_line(&mut line);
+    })
+    .await;
+    let _ = s.close().await;
+    Ok(())
+}
+
+/// What Zenoh alone costs a node at T_d: this process publishes one 64-byte ping every `period`
+/// for `span`, a child process (`--zenoh-peer`) answers each with a pong, as a slave takes ξ_m
+/// and sends its state. Returns the share of one core (%) of this process and of the child over
+/// the span, and the pongs received.
+async fn zenoh_floor(port: u16, period: Duration, span: Duration) -> Result<(f64, f64, usize), String> {
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let s = session::open(None, &Endpoints { listen: vec![ep], connect: vec![] }).await.map_err(|e| e.to_string())?;
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let mut child = std::process::Command::new(exe)
+        .args(["--zenoh-peer", &port.to_string()])
+        .stdin(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start the peer: {e}"))?;
+    let pongs = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let seen = pongs.clone();
+    let _sub = s
+        .declare_subscriber("bench/cpu/pong")
+        .callback(move |_| {
+            seen.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    let ping = s.declare_publisher("bench/cpu/ping").express(true).await.map_err(|e| e.to_string())?;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let me = std::process::id();
+    let cpu = |pid| mprd_node::bench::process_cpu_seconds(pid).ok_or_else(|| format!("no /proc/{pid}/stat"));
+    let (mine0, peer0, start) = (cpu(me)?, cpu(child.id())?, Instant::now());
+    pongs.store(0, std::sync::atomic::Ordering::Relaxed);
+    let mut next = tokio::time::Instant::now();
+    while start.elapsed() < span {
+        next += period;
+        tokio::time::sleep_until(next).await;
+        let _ = ping.put(vec![0u8; 64]).await;
+    }
+    let (mine1, peer1, elapsed) = (cpu(me)?, cpu(child.id())?, start.elapsed().as_secs_f64());
+    let got = pongs.load(std::sync::atomic::Ordering::Relaxed);
+    drop(child.stdin.take());
+    let _ = child.wait();
+    let _ = s.close().await;
+    Ok((100.0 * (mine1 - mine0) / elapsed, 100.0 * (peer1 - peer0) / elapsed, got))
+}
+
 fn main() {
     let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(r) => r,
@@ -322,6 +423,13 @@ fn main() {
     let pki = match args.as_slice() {
         [] => None,
         [flag, dir] if flag == "--pki" => Some(std::path::PathBuf::from(dir)),
+        [flag, port] if flag == "--zenoh-peer" => {
+            if let Err(e) = rt.block_on(zenoh_peer(port)) {
+                eprintln!("mprd-fanout-bench --zenoh-peer: error: {e}");
+                std::process::exit(1);
+            }
+            return;
+        }
         _ => {
             eprintln!("usage: mprd-fanout-bench [--pki DIR]");
             std::process::exit(2);
@@ -357,18 +465,19 @@ fn main() {
         let _ = b[0].close().await;
         println!();
         clock_table().await?;
-        println!("\nξ_m fan-out, master → N slaves, one way; against the raw ping's one-way trip at the same T_d and at 1 ms:\n");
-        println!("| slaves | T_d | messages | p50 | p99 | p99.9 | max | p50 / ping p50 | p99 / ping p99 | p50 / 1 ms ping p50 |");
-        println!("|---|---|---|---|---|---|---|---|---|---|");
+        println!("\nξ_m fan-out, master → N slaves, one way; against the raw ping's one-way trip at the same T_d, and against a raw fan-out (the ping's message, published to the same N sessions, in the same run):\n");
+        println!("| slaves | T_d | messages | p50 | p99 | p99.9 | max | p50 / ping p50 | p99 / ping p99 | raw fan-out p50 | raw p99 | p50 / raw p50 | p99 / raw p99 |");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for (i, n) in [1usize, 4, 8].into_iter().enumerate() {
             let (m, s) = sessions(n, 27_500 + i as u16).await?;
             for (period, ping) in periods.into_iter().zip(&pings) {
                 let count = (3000 / period.as_millis() as usize).clamp(250, 3000);
-                let lat = fanout(&m, &s, period, count).await;
+                let lat = fanout(&m, &s, period, count, Payload::Xi).await;
+                let raw = percentiles(fanout(&m, &s, period, count, Payload::Raw).await);
                 let got = lat.len();
                 let p = percentiles(lat);
                 println!(
-                    "| {n} | {} ms | {got} | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.2} | {:.2} | {:.2} |",
+                    "| {n} | {} ms | {got} | {:.0} µs | {:.0} µs | {:.0} µs | {:.0} µs | {:.2} | {:.2} | {:.0} µs | {:.0} µs | {:.2} | {:.2} |",
                     period.as_millis(),
                     p.0,
                     p.1,
@@ -376,13 +485,23 @@ fn main() {
                     p.3,
                     p.0 / ping.0,
                     p.1 / ping.1,
-                    p.0 / pings[0].0
+                    raw.0,
+                    raw.1,
+                    p.0 / raw.0,
+                    p.1 / raw.1
                 );
             }
             let _ = m.close().await;
             for x in s {
                 let _ = x.close().await;
             }
+        }
+        println!("\nWhat Zenoh alone costs a node: one 64-byte message out and one in every T_d (this process pings, a child process answers), share of one core over 10 s:\n");
+        println!("| T_d | pinging process | answering process | pongs |");
+        println!("|---|---|---|---|");
+        for (i, period) in [Duration::from_millis(10), Duration::from_millis(1)].into_iter().enumerate() {
+            let (mine, peer, pongs) = zenoh_floor(27_700 + i as u16, period, Duration::from_secs(10)).await?;
+            println!("| {} ms | {mine:.1} % | {peer:.1} % | {pongs} |", period.as_millis());
         }
         if let Some(dir) = &pki {
             tcp_against_tls(dir).await?;
