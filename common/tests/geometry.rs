@@ -82,6 +82,46 @@ fn shape(n: usize, seed: u64) -> (CellsFile, BTreeMap<u32, (Lattice, u8)>) {
     mprd_common::geometry::shapes::random_shape(n, seed)
 }
 
+/// The direct computation from a generated shape's global poses (cell 2 is its cockpit).
+struct Direct<'a> {
+    poses: &'a BTreeMap<u32, (Lattice, u8)>,
+    /// p0 in the global frame (m).
+    p0: (f64, f64),
+    /// Heading of x_R in the global frame (rad).
+    eta: f64,
+}
+
+impl<'a> Direct<'a> {
+    fn of(poses: &'a BTreeMap<u32, (Lattice, u8)>) -> Self {
+        let global = |id: u32| poses[&id].0.to_xy();
+        let count = poses.len() as f64;
+        let (sx, sy) = poses.keys().map(|&id| global(id)).fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let p0 = (sx / count, sy / count);
+        let pc = global(2);
+        Direct { poses, p0, eta: (pc.1 - p0.1).atan2(pc.0 - p0.0) }
+    }
+
+    /// Cell `id`'s centre in the global frame (m).
+    fn global(&self, id: u32) -> (f64, f64) {
+        self.poses[&id].0.to_xy()
+    }
+
+    /// Global point `g` in the frame of cell `id`.
+    fn in_cell(&self, id: u32, g: (f64, f64)) -> (f64, f64) {
+        let (p, o) = self.poses[&id];
+        let (px, py) = p.to_xy();
+        let theta = o as f64 * std::f64::consts::PI / 3.0;
+        let (dx, dy) = (g.0 - px, g.1 - py);
+        (theta.cos() * dx + theta.sin() * dy, -theta.sin() * dx + theta.cos() * dy)
+    }
+
+    /// Global point `g` in Σ_R.
+    fn in_robot(&self, g: (f64, f64)) -> (f64, f64) {
+        let (dx, dy) = (g.0 - self.p0.0, g.1 - self.p0.1);
+        (self.eta.cos() * dx + self.eta.sin() * dy, -self.eta.sin() * dx + self.eta.cos() * dy)
+    }
+}
+
 proptest! {
     #![proptest_config(support::proptest_cases(64))]
 
@@ -94,32 +134,18 @@ proptest! {
         // A cockpit exactly at the centroid is a legitimate error; skip that shape.
         if let Err(RunError::Geometry(GeometryError::CockpitAtCentre { .. })) = out { return Ok(()); }
         let out = out.expect("solves");
-        let global = |id: u32| poses[&id].0.to_xy();
-        let count = poses.len() as f64;
-        let (sx, sy) = poses.keys().map(|&id| global(id)).fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-        let p0 = (sx / count, sy / count);
+        let direct = Direct::of(&poses);
         for view in &out.cells {
-            let (p, o) = poses[&view.id];
-            let (px, py) = p.to_xy();
-            let theta = o as f64 * std::f64::consts::PI / 3.0;
-            let to_local = |g: (f64, f64)| {
-                let (dx, dy) = (g.0 - px, g.1 - py);
-                (theta.cos() * dx + theta.sin() * dy, -theta.sin() * dx + theta.cos() * dy)
-            };
-            prop_assert!(close(view.p0_local, to_local(p0)), "cell {} p0 {:?} vs {:?}", view.id, view.p0_local, to_local(p0));
+            let want = direct.in_cell(view.id, direct.p0);
+            prop_assert!(close(view.p0_local, want), "cell {} p0 {:?} vs {:?}", view.id, view.p0_local, want);
             prop_assert_eq!(view.positions.len(), poses.len());
             for (&other, &xy) in &view.positions {
-                prop_assert!(close(xy, to_local(global(other))));
+                prop_assert!(close(xy, direct.in_cell(view.id, direct.global(other))));
             }
         }
         // Wheel coordinates in Σ_R: x_R from p0 towards the cockpit.
-        let pc = global(2);
-        let eta = (pc.1 - p0.1).atan2(pc.0 - p0.0);
         for w in &out.wheels {
-            let g = global(w.id);
-            let (dx, dy) = (g.0 - p0.0, g.1 - p0.1);
-            let want = (eta.cos() * dx + eta.sin() * dy, -eta.sin() * dx + eta.cos() * dy);
-            prop_assert!(close((w.x, w.y), want));
+            prop_assert!(close((w.x, w.y), direct.in_robot(direct.global(w.id))));
         }
         prop_assert_eq!(out.model.wheels.len(), out.wheels.len());
     }
@@ -295,36 +321,21 @@ mod wave {
             let out = lockstep::<WaveAgent>(&file, order);
             if let Err(RunError::Geometry(GeometryError::CockpitAtCentre { .. })) = out { return Ok(()); }
             let out = out.expect("solves");
-            let global = |id: u32| poses[&id].0.to_xy();
-            let count = poses.len() as f64;
-            let (sx, sy) = poses.keys().map(|&id| global(id)).fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-            let p0 = (sx / count, sy / count);
-            let pc = global(2);
-            let eta = (pc.1 - p0.1).atan2(pc.0 - p0.0);
-            let in_robot = |g: (f64, f64)| {
-                let (dx, dy) = (g.0 - p0.0, g.1 - p0.1);
-                (eta.cos() * dx + eta.sin() * dy, -eta.sin() * dx + eta.cos() * dy)
-            };
+            let direct = Direct::of(&poses);
             prop_assert_eq!(out.cells.len(), poses.len());
             for view in &out.cells {
-                let (p, o) = poses[&view.id];
-                let (px, py) = p.to_xy();
-                let theta = o as f64 * std::f64::consts::PI / 3.0;
-                let to_local = |g: (f64, f64)| {
-                    let (dx, dy) = (g.0 - px, g.1 - py);
-                    (theta.cos() * dx + theta.sin() * dy, -theta.sin() * dx + theta.cos() * dy)
-                };
-                prop_assert!(close(view.p0_local, to_local(p0)), "cell {} p0 {:?} vs {:?}", view.id, view.p0_local, to_local(p0));
-                prop_assert!(close(view.robot_xy, in_robot(global(view.id))));
+                let want = direct.in_cell(view.id, direct.p0);
+                prop_assert!(close(view.p0_local, want), "cell {} p0 {:?} vs {:?}", view.id, view.p0_local, want);
+                prop_assert!(close(view.robot_xy, direct.in_robot(direct.global(view.id))));
                 if view.id == 1 {
                     prop_assert_eq!(view.positions.len(), poses.len());
                     for (&other, &xy) in &view.positions {
-                        prop_assert!(close(xy, to_local(global(other))));
+                        prop_assert!(close(xy, direct.in_cell(1, direct.global(other))));
                     }
                 }
             }
             for w in &out.wheels {
-                prop_assert!(close((w.x, w.y), in_robot(global(w.id))));
+                prop_assert!(close((w.x, w.y), direct.in_robot(direct.global(w.id))));
             }
             if n < 40 {
                 let flood = simulate(&file, 0).expect("flood solves").model;

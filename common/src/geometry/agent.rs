@@ -108,11 +108,12 @@ pub enum Payload {
     Wheel(WheelReport),
 }
 
-/// A message from one cell to a docked neighbour. On the network it travels in the node's wire
+/// A message from one cell to a docked neighbour, carrying `P` (the flood's [`Payload`] unless
+/// named; the wave's is `wave::WavePayload`). On the network it travels in the node's wire
 /// format, whose one schema version covers every mprd payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
-pub struct CellMessage {
+pub struct CellMessage<P = Payload> {
     /// Generation of the computation.
     pub generation: u64,
     /// Sender.
@@ -126,7 +127,7 @@ pub struct CellMessage {
     /// Hop count: 1 for a cell's first messages, one more than the message that caused it.
     pub round: u32,
     /// Contents.
-    pub payload: Payload,
+    pub payload: P,
 }
 
 /// An inconsistency found by a cell.

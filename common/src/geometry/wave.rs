@@ -25,7 +25,7 @@
 //!
 //! Positions are exact lattice points in the root frame, so every decision is exact.
 
-use super::agent::{assemble, report_of, view_from, CellView, GeometryError, WheelReport};
+use super::agent::{assemble, report_of, view_from, CellMessage, CellView, GeometryError, WheelReport};
 use super::protocol::CellProtocol;
 use super::table::{CellDef, CellKind};
 use super::{lattice_xy, relative_rotation, Lattice, Side};
@@ -89,24 +89,7 @@ pub enum WavePayload {
 }
 
 /// A message of the wave from one cell to a docked neighbour.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
-pub struct WaveMessage {
-    /// Generation of the computation.
-    pub generation: u64,
-    /// Sender.
-    pub from: u32,
-    /// Receiver.
-    pub to: u32,
-    /// The sender's side that touches the receiver.
-    pub from_side: Side,
-    /// The receiver's side, as the sender's table has it.
-    pub to_side: Side,
-    /// Hop count from the start of the generation's wave.
-    pub round: u32,
-    /// Contents.
-    pub payload: WavePayload,
-}
+pub type WaveMessage = CellMessage<WavePayload>;
 
 /// p0 and the cockpit in the root frame, as the centre message brings them.
 #[derive(Debug, Clone, Copy, PartialEq)]
