@@ -106,7 +106,7 @@ pub fn urdf(model: &RobotModel, cells: &[(f64, f64)]) -> String {
 /// The centres (m, in Σ_R) of a fleet robot's cells: every cell of a robot given by its
 /// contact tables (where the geometry protocol puts them), else its wheel cells.
 pub fn cell_centres(robot: &FleetRobot) -> Vec<(f64, f64)> {
-    match robot.cells.as_ref().map(|c| crate::geometry::agent::simulate(&c.file, 0)) {
+    match robot.cells.as_ref().map(|c| crate::geometry::wave::solve(&c.file)) {
         Some(Ok(outcome)) => outcome.cells.iter().map(|c| c.robot_xy).collect(),
         _ => robot.model.wheels.iter().map(|w| (w.x, w.y)).collect(),
     }

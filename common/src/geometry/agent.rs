@@ -727,10 +727,11 @@ pub(super) fn assemble(
     })
 }
 
-/// The robot model the cells of `file` find by the geometry protocol (SPEC §4; run in
-/// lock-step, [`simulate`]), with the file's encoder constants and motion limits.
+/// The robot model the cells of `file` find, with the file's encoder constants and motion
+/// limits. Computed with the aggregating wave ([`super::wave::solve`]), which finds the flood's
+/// model with messages that grow with the links, so that a robot of any size loads at once.
 pub fn model_of(file: &CellsFile) -> Result<RobotModel, RunError> {
-    let mut model = simulate(file, 0)?.model;
+    let mut model = super::wave::solve(file)?.model;
     model.drive = file.drive;
     model.limits = file.limits;
     Ok(model)

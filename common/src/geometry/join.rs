@@ -6,8 +6,9 @@
 //! [`check`] runs the protocol on the merged tables and compares the joined model's wheels with
 //! the fleet's, after the best rigid fit of one frame onto the other.
 
-use super::agent::{model_of, simulate};
+use super::agent::model_of;
 use super::table::CellsFile;
+use super::wave::solve;
 use super::{Side, CELL_PITCH};
 use crate::model::RobotModel;
 use crate::twist::{wrap_angle, Pose2};
@@ -47,7 +48,7 @@ pub fn joined(robots: &[(&CellsFile, Pose2)]) -> Result<Joined, String> {
     // Every cell: robot index, position and frame orientation in Σ_R,m.
     let mut placed: BTreeMap<u32, (usize, f64, f64, f64)> = BTreeMap::new();
     for (r, (file, pose)) in robots.iter().enumerate() {
-        let outcome = simulate(file, 0).map_err(|e| format!("robot '{}': {e}", file.name))?;
+        let outcome = solve(file).map_err(|e| format!("robot '{}': {e}", file.name))?;
         for v in &outcome.cells {
             let at = pose.compose(Pose2::new(v.robot_xy.0, v.robot_xy.1, v.robot_orientation));
             if let Some((other, ..)) = placed.insert(v.id, (r, at.x, at.y, at.theta)) {

@@ -26,8 +26,8 @@
 //! Positions are exact lattice points in the root frame, so every decision is exact.
 
 use super::agent::{assemble, report_of, view_from, CellMessage, CellView, GeometryError, WheelReport};
-use super::protocol::CellProtocol;
-use super::table::{CellDef, CellKind};
+use super::protocol::{lockstep, CellProtocol, GeometryOutcome, RunError};
+use super::table::{CellDef, CellKind, CellsFile};
 use super::{lattice_xy, relative_rotation, Lattice, Side};
 use crate::model::RobotModel;
 use serde::{Deserialize, Serialize};
@@ -463,6 +463,12 @@ impl WaveAgent {
     }
 }
 
+/// Every cell's place and the master's model, as this process computes them for a robot given
+/// by its contact tables (fleet files, joins, URDF): the wave in lock-step, delivery in order.
+pub fn solve(file: &CellsFile) -> Result<GeometryOutcome, RunError> {
+    lockstep::<WaveAgent>(file, 0)
+}
+
 impl CellProtocol for WaveAgent {
     type Message = WaveMessage;
 
@@ -511,9 +517,7 @@ impl CellProtocol for WaveAgent {
 mod tests {
     use super::*;
     use crate::geometry::agent::simulate;
-    use crate::geometry::protocol::lockstep;
     use crate::geometry::shapes::random_shape;
-    use crate::geometry::table::CellsFile;
 
     const SPEC4: &str = include_str!("../../../deploy/cells/spec4.toml");
 
@@ -531,6 +535,15 @@ mod tests {
         // Two messages per link (3 links) to explore and echo, two per tree link for the centre
         // and the reports.
         assert_eq!(wave.messages, 2 * 3 + 2 * 3);
+    }
+
+    #[test]
+    fn a_robot_of_thousands_of_cells_gets_its_model() {
+        let (file, _) = (1..20u64).map(|s| random_shape(3000, s)).find(|(f, _)| solve(f).is_ok()).expect("a shape");
+        let model = crate::geometry::agent::model_of(&file).expect("model");
+        let wheels = file.cells.iter().filter(|c| c.kind == CellKind::Wheel).count();
+        assert_eq!(model.wheels.len(), wheels);
+        assert!(model.footprint.is_some_and(|f| f.len() >= 6));
     }
 
     #[test]
