@@ -78,18 +78,18 @@ pub struct GeometryJson {
 pub fn run(file: &CellsFile, transport: Transport) -> Result<GeometryOutcome> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(async {
-        if let Transport::Zenoh(zenoh_config) = transport {
-            let session = session::open(zenoh_config, &Endpoints::default()).await?;
-            let cells = ZenohCells::spawn(&session, "geometry", file, None).await?;
-            cells.settle(Duration::from_secs(60)).await?;
-            let outcome = cells.outcome().await;
-            cells.stop().await;
-            let _ = session.close().await;
-            outcome.map_err(|e| anyhow!(e))
-        } else if let Transport::Wave = transport {
-            run_in_memory::<WaveAgent>(file, None).await.map_err(|e| anyhow!(e))
-        } else {
-            run_in_memory::<CellAgent>(file, None).await.map_err(|e| anyhow!(e))
+        match transport {
+            Transport::Zenoh(zenoh_config) => {
+                let session = session::open(zenoh_config, &Endpoints::default()).await?;
+                let cells = ZenohCells::spawn(&session, "geometry", file, None).await?;
+                cells.settle(Duration::from_secs(60)).await?;
+                let outcome = cells.outcome().await;
+                cells.stop().await;
+                let _ = session.close().await;
+                outcome.map_err(|e| anyhow!(e))
+            }
+            Transport::Wave => run_in_memory::<WaveAgent>(file, None).await.map_err(|e| anyhow!(e)),
+            Transport::Memory => run_in_memory::<CellAgent>(file, None).await.map_err(|e| anyhow!(e)),
         }
     })
 }

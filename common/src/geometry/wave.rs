@@ -72,18 +72,7 @@ pub enum WavePayload {
         faulty: bool,
     },
     /// The robot's centre and cockpit in the root frame.
-    Centre {
-        /// Σ of every cell's lattice coordinate a.
-        sum_a: i64,
-        /// Σ of every cell's lattice coordinate b.
-        sum_b: i64,
-        /// Number of cells n (p0 = sum / n).
-        count: u32,
-        /// The cockpit cell.
-        cockpit: u32,
-        /// Its centre.
-        cockpit_at: Lattice,
-    },
+    Centre(Centre),
     /// The wheel reports of the sender's subtree.
     Reports(Vec<WheelReport>),
 }
@@ -91,13 +80,19 @@ pub enum WavePayload {
 /// A message of the wave from one cell to a docked neighbour.
 pub type WaveMessage = CellMessage<WavePayload>;
 
-/// p0 and the cockpit in the root frame, as the centre message brings them.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Centre {
-    sum: (i64, i64),
-    count: u32,
-    cockpit: u32,
-    cockpit_at: Lattice,
+/// p0 and the cockpit in the root (master's) frame, as the master finds them and the centre
+/// message carries them down the tree.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct Centre {
+    /// Σ of every cell's lattice coordinates (a, b): p0 = sum / count.
+    pub sum: (i64, i64),
+    /// Number of cells n.
+    pub count: u32,
+    /// The cockpit cell.
+    pub cockpit: u32,
+    /// Its centre.
+    pub cockpit_at: Lattice,
 }
 
 /// One cell's agent of the wave.
@@ -315,9 +310,9 @@ impl WaveAgent {
                 self.gathered.extend_from_slice(entries);
                 self.after_heard(round, out);
             }
-            &WavePayload::Centre { sum_a, sum_b, count, cockpit, cockpit_at } => {
+            &WavePayload::Centre(centre) => {
                 if self.parent == Some(msg.from) && self.centre.is_none() {
-                    self.centred(Centre { sum: (sum_a, sum_b), count, cockpit, cockpit_at }, round, out);
+                    self.centred(centre, round, out);
                 }
             }
             WavePayload::Reports(reports) => {
@@ -387,13 +382,7 @@ impl WaveAgent {
     /// The centre reached this cell: pass it on to the children, report once they have.
     fn centred(&mut self, centre: Centre, round: u32, out: &mut Vec<WaveMessage>) {
         self.centre = Some(centre);
-        let msg = WavePayload::Centre {
-            sum_a: centre.sum.0,
-            sum_b: centre.sum.1,
-            count: centre.count,
-            cockpit: centre.cockpit,
-            cockpit_at: centre.cockpit_at,
-        };
+        let msg = WavePayload::Centre(centre);
         self.send_to(self.children, round, &msg, out);
         if let Some(report) = self.own_report() {
             self.reports.insert(report.id, report);
