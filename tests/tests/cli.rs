@@ -260,12 +260,12 @@ fn the_wave_finds_the_floods_wheels_with_fewer_messages() {
                 assert!((num(&a[key]) - num(&b[key])).abs() < 1e-9, "{file}: wheel {} {key}", a["id"]);
             }
         }
-        assert!(
-            num(&wave["messages"]) < num(&flood["messages"]),
-            "{file}: {} vs {}",
-            wave["messages"],
-            flood["messages"]
-        );
+        // The flood's count depends on the order of delivery. In the star of spec4 (3 links) the
+        // wave always takes 2·3 + 2·3 = 12 messages; so does the flood's luckiest order (seen once
+        // in 40 runs), its usual one 15. In blob19 the flood takes 290–450, the wave 120.
+        let (w, f) = (num(&wave["messages"]), num(&flood["messages"]));
+        let fewer = if file == "spec4.toml" { w <= f } else { w < f };
+        assert!(fewer, "{file}: {w} vs {f}");
         // Every cell knows p0; only the master lists every position.
         let listed: Vec<usize> = wave["cells"]
             .as_array()

@@ -738,7 +738,9 @@ fn a_subscriber_that_stops_reading_does_not_hold_the_master() {
 
 fn judge_unread_subscriber(f: &Fleet, statuses: &[Value]) {
     for s in statuses {
-        eprintln!("{}: cycle late {} µs, blocked {} µs", s["robot"], s["cycle_late_max_us"], s["cycle_blocked_max_us"]);
+        let figures = ["cycle_late_max_us", "cycle_blocked_max_us", "missing", "late", "stall_max_us", "stalls"]
+            .map(|k| format!("{k} {}", s[k]));
+        eprintln!("{}: {}", s["robot"], figures.join(", "));
     }
     for s in statuses {
         assert_eq!(s["missing"], 0, "{s}");
