@@ -11,8 +11,8 @@ pub const CHECK_MOTION: f64 = 0.005;
 /// What driving all `trajectories` at once amounts to.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Survey {
-    /// The smallest gap between two footprints (m; infinite if no two came within 0.25 m of
-    /// the clearance).
+    /// The smallest gap between two footprints (m), exact where it is within 0.25 m of the
+    /// clearance; infinite if no two came that near.
     pub min_gap: f64,
     /// Pairs of robots that came closer than the clearance somewhere.
     pub pairs_too_close: usize,
@@ -157,7 +157,11 @@ pub fn survey(lanes: &[Lane], trajectories: &[Trajectory], clearance: f64, stop_
                 return true;
             }
             let gap = fi.at(poses[i]).gap(&fj.at(poses[j]));
-            out.min_gap = out.min_gap.min(gap);
+            // Only gaps within the watch are exact minima: a larger one is seen only at the
+            // instants the centres happen to come within reach, not at every instant.
+            if gap <= watch {
+                out.min_gap = out.min_gap.min(gap);
+            }
             if gap < clearance && too_close.insert((i, j)) {
                 out.pairs_too_close += 1;
                 if out.first.is_none() {

@@ -56,7 +56,8 @@ pub struct Schedule {
     pub trajectories: Vec<Trajectory>,
     /// When the last robot arrives (s).
     pub makespan: f64,
-    /// The smallest gap between two footprints over the schedule, as checked (m).
+    /// The smallest gap between two footprints over the schedule, as checked (m; infinite if no
+    /// two came within 0.25 m of the clearance).
     pub min_gap: f64,
     /// Restarts with another order it took.
     pub restarts: usize,
