@@ -104,11 +104,15 @@ fn master_and_two_slaves_drive_in_step() {
     judged_drive(1, "drive-short.toml", |f| f.until_stopped(Duration::from_millis(3500)), judge_drive_in_step);
 }
 
+/// The figures `keys` of status `s`, as "key value" pairs for a test's log.
+fn figures(s: &Value, keys: &[&str]) -> String {
+    keys.iter().map(|k| format!("{k} {}", s[k])).collect::<Vec<_>>().join(", ")
+}
+
 fn judge_drive_in_step(f: &Fleet, statuses: &[Value]) {
     assert_eq!(statuses.len(), 3);
     for s in statuses {
-        let figures = ["late", "missing", "stall_max_us", "cycle_late_max_us"].map(|k| format!("{k} {}", s[k]));
-        eprintln!("{}: {}", s["robot"], figures.join(", "));
+        eprintln!("{}: {}", s["robot"], figures(s, &["late", "missing", "stall_max_us", "cycle_late_max_us"]));
     }
     for s in statuses {
         assert_eq!(s["late"], 0, "late commands at {}: {s}", s["robot"]);
@@ -738,9 +742,8 @@ fn a_subscriber_that_stops_reading_does_not_hold_the_master() {
 
 fn judge_unread_subscriber(f: &Fleet, statuses: &[Value]) {
     for s in statuses {
-        let figures = ["cycle_late_max_us", "cycle_blocked_max_us", "missing", "late", "stall_max_us", "stalls"]
-            .map(|k| format!("{k} {}", s[k]));
-        eprintln!("{}: {}", s["robot"], figures.join(", "));
+        let keys = ["cycle_late_max_us", "cycle_blocked_max_us", "missing", "late", "stall_max_us", "stalls"];
+        eprintln!("{}: {}", s["robot"], figures(s, &keys));
     }
     for s in statuses {
         assert_eq!(s["missing"], 0, "{s}");
